@@ -1,0 +1,58 @@
+"""Parameter files: the ROS 2 `node: ros__parameters:` YAML, read without ROS."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+NODES = ("plant_node", "dob_node", "controller_node", "reference_node", "recorder_node")
+
+
+def default_params_file() -> Path:
+    """config/eha.yaml of the source tree, or of the installed share/eha_control."""
+    here = Path(__file__).resolve().parent.parent / "config" / "eha.yaml"
+    if here.exists():
+        return here
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        return Path(get_package_share_directory("eha_control")) / "config" / "eha.yaml"
+    except Exception as exc:  # pragma: no cover - only without a source tree
+        raise FileNotFoundError("config/eha.yaml not found") from exc
+
+
+def load_params(path: str | os.PathLike | None = None) -> dict[str, dict[str, Any]]:
+    """Return {node_name: {param: value}} with defaults, overlaid by `path` if given."""
+    params = _read(default_params_file())
+    if path is not None:
+        for node, values in _read(Path(path)).items():
+            params.setdefault(node, {}).update(values)
+    return params
+
+
+def _read(path: Path) -> dict[str, dict[str, Any]]:
+    """Per-node dicts; the `/**` wildcard section is applied to every node, as rcl does."""
+    with open(path) as f:
+        raw = yaml.safe_load(f) or {}
+    common: dict[str, Any] = {}
+    out: dict[str, dict[str, Any]] = {}
+    for node, body in raw.items():
+        if not isinstance(body, dict) or "ros__parameters" not in body:
+            raise ValueError(f"{path}: section '{node}' has no ros__parameters")
+        values = dict(body["ros__parameters"] or {})
+        if node in ("/**", "**"):
+            common.update(values)
+        else:
+            out[node.lstrip("/")] = values
+    for name in set(NODES) | set(out):
+        out[name] = {**common, **out.get(name, {})}
+    return out
+
+
+def write_params(params: dict[str, dict[str, Any]], path: str | os.PathLike) -> None:
+    """Write params in the ROS 2 params-file form."""
+    doc = {node: {"ros__parameters": dict(values)} for node, values in params.items()}
+    with open(path, "w") as f:
+        yaml.safe_dump(doc, f, sort_keys=False)

@@ -1,0 +1,175 @@
+"""Position tracking controllers, ROS-free: the DOB-based law (25)-(29) and the PI baseline.
+
+Symbols follow the paper: e0 = int(x1 - x1d) [m s], e1 = x1 - x1d [m], e2 = x2 - x2* [m/s],
+e3 = x3 - x3* [Pa]; x2* = x1d' - K1v e1 [m/s]; x3d (25) and x3* (28) [Pa]; u [mA].
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Any
+
+from eha_control.reference import Ref
+from eha_sim.plant import EHAParams
+
+LAWS = ("comp", "nocomp", "pi")
+FLOW_VELOCITY = ("desired", "measured")
+
+
+@dataclass(frozen=True)
+class Gains:
+    """Controller gains; one immutable object, swapped atomically between steps."""
+
+    law: str  # comp: (27)-(29) with d_hat and VSC; nocomp: (37); pi: PI + velocity FF
+    K0: float  # [1/s^3]
+    K1: float  # [1/s^2]
+    K2: float  # [1/s]
+    K3: float  # [1/s]
+    K1v: float  # [1/s]
+    d_tilde_max: float  # VSC amplitude [N]
+    tanh_h: float  # tanh slope [1/(unit of sigma)]
+    p0: float  # sigma weight on e0
+    p1: float  # sigma weight on e1
+    p2: float  # sigma weight on e2
+    flow_velocity: str  # desired: alpha*x2*, measured: alpha*x2 (literal (27))
+    ff_lead: float  # feed-forward lead [control periods]; 0.5 centres it on the held period
+    dhat_rate: float  # 1: use the backward-difference d_hat' in x3*', 0: neglect it
+    pi_Kp: float  # [mA/m]
+    pi_Ki: float  # [mA/(m s)]
+    pi_Kff: float  # [mA/(m/s)]
+    u_max: float  # [mA]
+
+    def __post_init__(self) -> None:
+        problems = validate_gains(self)
+        if problems:
+            raise ValueError("; ".join(problems))
+
+    @classmethod
+    def from_dict(cls, p: dict[str, Any]) -> Gains:
+        kw: dict[str, Any] = {}
+        for name, f in cls.__dataclass_fields__.items():
+            kw[name] = str(p[name]) if f.type == "str" else float(p[name])  # bools -> 0.0/1.0
+        return cls(**kw)
+
+    def with_(self, **changes: Any) -> Gains:
+        return replace(self, **changes)
+
+
+def validate_gains(g: Gains) -> list[str]:
+    """Reasons the gain set is unusable (empty when fine)."""
+    out = []
+    if g.law not in LAWS:
+        out.append(f"law must be one of {LAWS}")
+    if g.flow_velocity not in FLOW_VELOCITY:
+        out.append(f"flow_velocity must be one of {FLOW_VELOCITY}")
+    for name in ("K0", "K1", "K2", "K3", "K1v", "d_tilde_max", "tanh_h", "p0", "p1", "p2",
+                 "ff_lead", "dhat_rate", "pi_Kp", "pi_Ki", "pi_Kff", "u_max"):
+        v = getattr(g, name)
+        if not math.isfinite(v):
+            out.append(f"{name} must be finite")
+        elif v < 0.0:
+            out.append(f"{name} must be >= 0")
+    if g.u_max <= 0.0:
+        out.append("u_max must be > 0")
+    if not out and not error_dynamics_hurwitz(g):
+        out.append("K0, K1, K2, K1v do not make the tracking-error matrix Am of (31) Hurwitz")
+    return out
+
+
+def error_dynamics_hurwitz(g: Gains) -> bool:
+    """Routh-Hurwitz for det(sI - Am) = s^3 + (K1v + K2) s^2 + (K1v K2 + K1) s + K0."""
+    a2, a1, a0 = g.K1v + g.K2, g.K1v * g.K2 + g.K1, g.K0
+    return a2 > 0.0 and a1 > 0.0 and a0 > 0.0 and a2 * a1 > a0
+
+
+def _clamp(v: float, lim: float) -> float:
+    return lim if v > lim else (-lim if v < -lim else v)
+
+
+class TrackingController:
+    """The paper's controller in sampled-data form; also runs (37) and the PI baseline.
+
+    step() is called once per period with the reference, the measured state and d_hat, and
+    returns the current held until the next call. Gains are swapped with set_gains().
+    """
+
+    def __init__(self, model: EHAParams, gains: Gains, dt: float) -> None:
+        if dt <= 0.0:
+            raise ValueError("dt must be > 0")
+        self.model = model
+        self.gains = gains
+        self.dt = dt
+        self.e0 = 0.0  # int(x1 - x1d) [m s]
+        self.pi_int = 0.0  # PI integral of (x1d - x1) [m s]
+        self.d_hat_prev = 0.0
+        self.saturated = False
+
+    def reset(self) -> None:
+        self.e0 = 0.0
+        self.pi_int = 0.0
+        self.d_hat_prev = 0.0
+        self.saturated = False
+
+    def set_gains(self, gains: Gains) -> None:
+        """Swap the whole gain set at once (called between two steps)."""
+        self.gains = gains
+
+    def step(self, ref: Ref, x1: float, x2: float, x3: float, d_hat: float) -> float:
+        g = self.gains
+        u = self._pi(ref, x1) if g.law == "pi" else self._tracking(ref, x1, x2, x3, d_hat)
+        out = _clamp(u, g.u_max)
+        self.saturated = out != u
+        return out
+
+    def _tracking(self, ref: Ref, x1: float, x2: float, x3: float, d_hat: float) -> float:
+        """(25)-(29) with the tanh VSC of Remark 5 and the sign rule of Remark 4."""
+        p, g = self.model, self.gains
+        x1d, v1d, a1d, j1d = ref
+        comp = g.law == "comp"
+        dh = d_hat if comp else 0.0
+        m, A, k, b = p.m, p.A, p.k, p.b
+        e0 = self.e0
+        e1 = x1 - x1d
+        x2s = v1d - g.K1v * e1  # backstepping virtual velocity x2* [m/s]
+        e2 = x2 - x2s
+        c1 = k - b * g.K1v + m * g.K1v * g.K1v - m * g.K1
+        c2 = b - m * g.K1v - m * g.K2
+        # Feed-forward terms lead by ff_lead: the held current acts over the whole period.
+        tau = g.ff_lead * self.dt
+        v_ff = v1d + tau * a1d + 0.5 * tau * tau * j1d
+        a_ff = a1d + tau * j1d
+        x3d = (m * a_ff + b * v_ff + k * x1d) / A  # flatness (25) [Pa]
+        x3d_dot = (m * j1d + b * a_ff + k * v_ff) / A
+        # Model-based derivatives of the errors (d_hat stands in for d).
+        x2_dot = (-k * x1 - b * x2 + A * x3 - dh) / m
+        e1_dot = x2 - v1d
+        e2_dot = x2_dot - a1d + g.K1v * e1_dot
+        vsc = vsc_dot = 0.0
+        if comp and g.d_tilde_max > 0.0:
+            sigma = g.p0 * e0 + g.p1 * e1 + g.p2 * e2
+            th = math.tanh(g.tanh_h * sigma)
+            vsc = g.d_tilde_max * th
+            vsc_dot = g.d_tilde_max * g.tanh_h * (1.0 - th * th) * (g.p0 * e1 + g.p1 * e1_dot + g.p2 * e2_dot)
+        x3s = x3d + (-m * g.K0 * e0 + c1 * e1 + c2 * e2 + dh - vsc) / A  # (28) [Pa]
+        dh_dot = g.dhat_rate * (dh - self.d_hat_prev) / self.dt
+        self.d_hat_prev = dh
+        x3s_dot = x3d_dot + (-m * g.K0 * e1 + c1 * e1_dot + c2 * e2_dot + dh_dot - vsc_dot) / A
+        e3 = x3 - x3s
+        v_flow = v_ff - g.K1v * e1 if g.flow_velocity == "desired" else x2
+        ub = p.alpha * v_flow + p.beta * x3 - g.K3 * e3 + x3s_dot  # u_b of (29)
+        s = 1.0 if ub >= 0.0 else -1.0
+        dp = p.Ps - s * x3
+        # Remark 3: keep the square root away from zero.
+        dp = dp if dp > 1e-3 * p.Ps else 1e-3 * p.Ps
+        self.e0 = e0 + self.dt * e1
+        return ub / (p.g * math.sqrt(dp))
+
+    def _pi(self, ref: Ref, x1: float) -> float:
+        """PI on position error with velocity feed-forward (Section V baseline)."""
+        g = self.gains
+        e = ref[0] - x1
+        u = g.pi_Kff * ref[1] + g.pi_Kp * e + g.pi_Ki * self.pi_int
+        # Conditional integration: no wind-up while saturated in the error's direction.
+        if abs(u) < g.u_max or (u > 0.0) != (e > 0.0):
+            self.pi_int += self.dt * e
+        return u

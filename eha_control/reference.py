@@ -1,0 +1,88 @@
+"""Reference profiles x1d(t) with the three derivatives the flatness-based x3d needs.
+
+Each profile returns (x1d [m], x1d' [m/s], x1d'' [m/s^2], x1d''' [m/s^3]).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+Ref = tuple[float, float, float, float]
+TWO_PI = 2.0 * math.pi
+
+
+@dataclass(frozen=True)
+class Reference:
+    """One reference generator; `profile` is sine | step | chirp | multisine."""
+
+    profile: str
+    amplitude: float  # [m]
+    frequency: float = 1.0  # [Hz]
+    step_time: float = 0.5  # [s]
+    step_rise: float = 0.2  # [s]
+    chirp_f0: float = 0.2  # [Hz]
+    chirp_f1: float = 5.0  # [Hz]
+    chirp_T: float = 6.0  # [s]
+    multisine_freqs: tuple[float, ...] = (0.5, 1.0, 2.0, 3.5)  # [Hz]
+
+    def __post_init__(self) -> None:
+        if self.profile not in ("sine", "step", "chirp", "multisine"):
+            raise ValueError(f"unknown reference profile '{self.profile}'")
+        if self.step_rise <= 0.0 or self.chirp_T <= 0.0:
+            raise ValueError("step_rise and chirp_T must be > 0")
+
+    @classmethod
+    def from_dict(cls, p: dict[str, Any]) -> Reference:
+        return cls(
+            profile=str(p.get("profile", "sine")), amplitude=float(p["amplitude"]),
+            frequency=float(p.get("frequency", 1.0)), step_time=float(p.get("step_time", 0.5)),
+            step_rise=float(p.get("step_rise", 0.2)), chirp_f0=float(p.get("chirp_f0", 0.2)),
+            chirp_f1=float(p.get("chirp_f1", 5.0)), chirp_T=float(p.get("chirp_T", 6.0)),
+            multisine_freqs=tuple(float(f) for f in p.get("multisine_freqs", (0.5, 1.0, 2.0, 3.5))),
+        )
+
+    def __call__(self, t: float) -> Ref:
+        if self.profile == "sine":
+            return _sine(self.amplitude, TWO_PI * self.frequency, t)
+        if self.profile == "step":
+            return _smooth_step(self.amplitude, self.step_time, self.step_rise, t)
+        if self.profile == "chirp":
+            return _chirp(self, t)
+        n = len(self.multisine_freqs)
+        out = [0.0, 0.0, 0.0, 0.0]
+        for f in self.multisine_freqs:
+            for i, v in enumerate(_sine(self.amplitude / n, TWO_PI * f, t)):
+                out[i] += v
+        return out[0], out[1], out[2], out[3]
+
+
+def _sine(a: float, w: float, t: float) -> Ref:
+    s, c = math.sin(w * t), math.cos(w * t)
+    return a * s, a * w * c, -a * w * w * s, -a * w * w * w * c
+
+
+def _smooth_step(a: float, t0: float, rise: float, t: float) -> Ref:
+    """C3 septic smooth step from 0 to a over [t0, t0 + rise]."""
+    tau = (t - t0) / rise
+    if tau <= 0.0:
+        return 0.0, 0.0, 0.0, 0.0
+    if tau >= 1.0:
+        return a, 0.0, 0.0, 0.0
+    t2, t3 = tau * tau, tau * tau * tau
+    s = t3 * tau * (35.0 - 84.0 * tau + 70.0 * t2 - 20.0 * t3)
+    ds = t3 * (140.0 - 420.0 * tau + 420.0 * t2 - 140.0 * t3)
+    dds = t2 * (420.0 - 1680.0 * tau + 2100.0 * t2 - 840.0 * t3)
+    ddds = tau * (840.0 - 5040.0 * tau + 8400.0 * t2 - 4200.0 * t3)
+    return a * s, a * ds / rise, a * dds / rise**2, a * ddds / rise**3
+
+
+def _chirp(r: Reference, t: float) -> Ref:
+    """Linear chirp f0 -> f1 over chirp_T, then held at f1."""
+    tc = min(t, r.chirp_T)
+    k = (r.chirp_f1 - r.chirp_f0) / r.chirp_T
+    ph = TWO_PI * (r.chirp_f0 * tc + 0.5 * k * tc * tc) + TWO_PI * r.chirp_f1 * (t - tc)
+    w = TWO_PI * (r.chirp_f0 + k * tc)
+    wd = TWO_PI * k if t < r.chirp_T else 0.0
+    s, c, a = math.sin(ph), math.cos(ph), r.amplitude
+    return a * s, a * c * w, a * (-s * w * w + c * wd), a * (-c * w**3 - 3.0 * s * w * wd)

@@ -1,0 +1,123 @@
+"""Closed-loop simulation without ROS: the paper's cases through the same core objects the nodes use."""
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from eha_control.controller import Gains, TrackingController
+from eha_control.observer import make_estimator
+from eha_control.reference import Reference
+from eha_sim.plant import EHAParams, EHAPlant, SensorModel, disturbance
+
+CASES = ("1", "2", "3", "4", "pi")
+CASE_TITLES = {
+    "1": "Case 1: controller (37), no disturbance",
+    "2": "Case 2: controller (37), with disturbance",
+    "3": "Case 3: controller (27)-(28) with the Friedland estimator (36)",
+    "4": "Case 4: proposed DOB method (8)-(9), (27)-(29)",
+    "pi": "PI + velocity feed-forward baseline",
+}
+
+
+def case_params(case: str, params: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """The parameter set of one case (Section IV), derived from a base parameter set."""
+    if case not in CASES:
+        raise ValueError(f"unknown case '{case}' (one of {', '.join(CASES)})")
+    p = copy.deepcopy(params)
+    plant, dob, ctl = p["plant_node"], p["dob_node"], p["controller_node"]
+    plant["disturbance_enabled"] = case != "1"
+    dob["estimator"] = "friedland" if case == "3" else "dob"
+    ctl["law"] = {"1": "nocomp", "2": "nocomp", "3": "comp", "4": "comp", "pi": "pi"}[case]
+    return p
+
+
+def set_rate(params: dict[str, dict[str, Any]], rate_hz: float) -> dict[str, dict[str, Any]]:
+    """Same parameters at another loop rate (plant substeps scaled to keep the RK4 step)."""
+    p = copy.deepcopy(params)
+    base = float(p["plant_node"]["rate_hz"])
+    sub = int(p["plant_node"]["substeps"])
+    for node in p.values():
+        if "rate_hz" in node:
+            node["rate_hz"] = float(rate_hz)
+    p["plant_node"]["substeps"] = max(1, int(round(sub * base / rate_hz)))
+    return p
+
+
+@dataclass
+class Trace:
+    """Sampled closed-loop signals, one entry per control period."""
+
+    t: list[float] = field(default_factory=list)  # [s]
+    x1d: list[float] = field(default_factory=list)  # [m]
+    v1d: list[float] = field(default_factory=list)  # [m/s]
+    a1d: list[float] = field(default_factory=list)  # [m/s^2]
+    x1: list[float] = field(default_factory=list)  # measured [m]
+    x2: list[float] = field(default_factory=list)  # [m/s]
+    x3: list[float] = field(default_factory=list)  # [Pa]
+    force: list[float] = field(default_factory=list)  # A*x3 [N]
+    d: list[float] = field(default_factory=list)  # true disturbance [N]
+    d_hat: list[float] = field(default_factory=list)  # [N]
+    u: list[float] = field(default_factory=list)  # commanded current [mA]
+
+
+def simulate(params: dict[str, dict[str, Any]], duration: float) -> Trace:
+    """Run plant + estimator + controller for `duration` seconds; returns the sampled trace."""
+    pp, dp, cp, rp = (params[n] for n in ("plant_node", "dob_node", "controller_node", "reference_node"))
+    rate = float(cp["rate_hz"])
+    dt = 1.0 / rate
+    truth = EHAParams.from_dict(pp)
+    model = EHAParams.from_dict({**cp, "disturbance_enabled": False})
+    plant = EHAPlant(truth, int(pp["substeps"]))
+    sensor = SensorModel.from_dict(pp)
+    est = make_estimator(model, dp)
+    ctl = TrackingController(model, Gains.from_dict(cp), dt)
+    ref = Reference.from_dict(rp)
+    ilim = float(pp["current_limit"])
+    tr = Trace()
+    n = int(round(duration * rate))
+    for i in range(n + 1):
+        t = i * dt
+        x1, x2, x3 = sensor.measure(*plant.state)
+        r = ref(t)
+        d_hat = est.update(x1, x2, x3, dt)
+        u = ctl.step(r, x1, x2, x3, d_hat)
+        tr.t.append(t)
+        tr.x1d.append(r[0])
+        tr.v1d.append(r[1])
+        tr.a1d.append(r[2])
+        tr.x1.append(x1)
+        tr.x2.append(x2)
+        tr.x3.append(x3)
+        tr.force.append(truth.A * x3)
+        tr.d.append(disturbance(truth, plant.x1, plant.x2))
+        tr.d_hat.append(d_hat)
+        tr.u.append(u)
+        if not (math.isfinite(plant.x1) and abs(plant.x1) < 1.0):
+            break  # diverged: the trace ends here, metrics report it
+        if i < n:
+            plant.advance(max(-ilim, min(ilim, u)), dt)
+    return tr
+
+
+def metrics(tr: Trace, t0: float = 2.0, t1: float = 6.0, u_from: float = 0.5) -> dict[str, float]:
+    """Tracking and estimation figures over [t0, t1] (max |u| from `u_from` on)."""
+    idx = [i for i, t in enumerate(tr.t) if t0 <= t <= t1 + 1e-9]
+    uidx = [i for i, t in enumerate(tr.t) if t >= u_from]
+    if not idx:
+        return {"stable": 0.0, "rms_err_mm": math.inf, "max_err_mm": math.inf}
+    e = [tr.x1d[i] - tr.x1[i] for i in idx]
+    dd = [tr.d[i] - tr.d_hat[i] for i in idx]
+    d_rms = math.sqrt(sum(tr.d[i] ** 2 for i in idx) / len(idx))
+    out = {
+        "stable": float(tr.t[-1] >= t1 - 1e-9 and all(math.isfinite(v) for v in e)),
+        "rms_err_mm": 1e3 * math.sqrt(sum(v * v for v in e) / len(e)),
+        "max_err_mm": 1e3 * max(abs(v) for v in e),
+        "max_abs_u_mA": max(abs(tr.u[i]) for i in uidx) if uidx else math.nan,
+        "force_amp_N": max(abs(tr.force[i]) for i in idx),
+        "d_rms_N": d_rms,
+        "d_hat_err_rms_N": math.sqrt(sum(v * v for v in dd) / len(dd)),
+    }
+    out["d_hat_err_rel"] = out["d_hat_err_rms_N"] / d_rms if d_rms > 0 else math.nan
+    return out

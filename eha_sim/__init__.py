@@ -1,0 +1,1 @@
+"""eha_sim: the EHA plant model (7) with disturbance (6), and a CAN rig emulator."""

@@ -1,0 +1,157 @@
+"""EHA plant model (7) with the biased-sinusoidal disturbance (6), integrated with fixed-step RK4.
+
+State x = (x1, x2, x3): piston position [m], velocity [m/s], load pressure [Pa].
+Input u: servo-valve current [mA], held constant over a control period (zero-order hold).
+The hydraulic mode sqrt(alpha*A/m) ~ 5.7e3 rad/s is nearly undamped, so the plant takes
+`substeps` RK4 steps per period; test_plant.py measures that choice against a fine reference.
+"""
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import dataclass, field
+from typing import Any
+
+
+def sgn(v: float) -> float:
+    """Signum with sgn(0) = 0."""
+    return 1.0 if v > 0.0 else (-1.0 if v < 0.0 else 0.0)
+
+
+@dataclass(frozen=True)
+class EHAParams:
+    """Model (7) parameters (SI, u in mA) and the disturbance (6)."""
+
+    m: float  # mass [kg]
+    A: float  # piston area [m^2]
+    k: float  # spring [N/m]
+    b: float  # viscous damping [N s/m]
+    Ps: float  # supply pressure [Pa]
+    alpha: float  # [Pa/m]
+    beta: float  # [1/s]
+    gamma: float  # valve coefficient; flow gain is gamma*kv
+    kv: float  # torque-motor gain [m/mA]
+    dist_a: float = 0.0  # Coulomb friction a [N]
+    dist_m_L: float = 0.0  # load amplitude m_L [N]
+    dist_r: float = 0.0  # r [rad/m]
+    disturbance_enabled: bool = False
+    valve_tau: float = 0.0  # servo-valve lag [s], 0 = ideal
+
+    @property
+    def g(self) -> float:
+        """Flow gain gamma*kv [Pa/(s mA sqrt(Pa))]."""
+        return self.gamma * self.kv
+
+    @property
+    def omega_h(self) -> float:
+        """Hydraulic natural frequency sqrt(alpha*A/m) [rad/s]."""
+        return math.sqrt(self.alpha * self.A / self.m)
+
+    @classmethod
+    def from_dict(cls, p: dict[str, Any]) -> EHAParams:
+        names = cls.__dataclass_fields__.keys()
+        return cls(**{n: (bool(p[n]) if n == "disturbance_enabled" else float(p[n])) for n in names if n in p})
+
+
+def disturbance(p: EHAParams, x1: float, x2: float) -> float:
+    """d = a*sgn(x2) + m_L*sin(r*x1) [N], eq. (6); 0 when disabled."""
+    if not p.disturbance_enabled:
+        return 0.0
+    return p.dist_a * sgn(x2) + p.dist_m_L * math.sin(p.dist_r * x1)
+
+
+def derivatives(p: EHAParams, x1: float, x2: float, x3: float, u: float) -> tuple[float, float, float]:
+    """Right-hand side of (7) for spool current u [mA]."""
+    d = disturbance(p, x1, x2)
+    dp = p.Ps - sgn(u) * x3
+    flow = p.g * math.sqrt(dp if dp > 0.0 else 0.0) * u
+    return x2, (-p.k * x1 - p.b * x2 + p.A * x3 - d) / p.m, -p.alpha * x2 - p.beta * x3 + flow
+
+
+@dataclass
+class EHAPlant:
+    """Explicit-state plant: call `advance(u, dt)` once per control period."""
+
+    p: EHAParams
+    substeps: int
+    x1: float = 0.0
+    x2: float = 0.0
+    x3: float = 0.0
+    i_valve: float = 0.0  # effective valve current after the optional lag [mA]
+    t: float = 0.0
+    _f: Any = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.substeps < 1:
+            raise ValueError("substeps must be >= 1")
+        self._f = derivatives
+
+    @property
+    def state(self) -> tuple[float, float, float]:
+        return self.x1, self.x2, self.x3
+
+    def reset(self, x1: float = 0.0, x2: float = 0.0, x3: float = 0.0) -> None:
+        self.x1, self.x2, self.x3, self.i_valve, self.t = x1, x2, x3, 0.0, 0.0
+
+    def advance(self, u: float, dt: float) -> None:
+        """Integrate (7) over dt with u held (ZOH), `substeps` RK4 steps."""
+        p, f = self.p, self._f
+        h = dt / self.substeps
+        x1, x2, x3 = self.x1, self.x2, self.x3
+        lag = p.valve_tau > 0.0
+        iv = self.i_valve if lag else u
+        a_lag = 1.0 - math.exp(-h / p.valve_tau) if lag else 1.0
+        for _ in range(self.substeps):
+            if lag:
+                iv += a_lag * (u - iv)
+            k1 = f(p, x1, x2, x3, iv)
+            k2 = f(p, x1 + 0.5 * h * k1[0], x2 + 0.5 * h * k1[1], x3 + 0.5 * h * k1[2], iv)
+            k3 = f(p, x1 + 0.5 * h * k2[0], x2 + 0.5 * h * k2[1], x3 + 0.5 * h * k2[2], iv)
+            k4 = f(p, x1 + h * k3[0], x2 + h * k3[1], x3 + h * k3[2], iv)
+            x1 += h / 6.0 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+            x2 += h / 6.0 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+            x3 += h / 6.0 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+            # Supply-pressure limit: the load pressure cannot exceed the supply.
+            if x3 > p.Ps:
+                x3 = p.Ps
+            elif x3 < -p.Ps:
+                x3 = -p.Ps
+        self.x1, self.x2, self.x3, self.i_valve = x1, x2, x3, iv
+        self.t += dt
+
+
+@dataclass
+class SensorModel:
+    """Optional sensor noise and quantization (off when all zero)."""
+
+    noise_x1: float = 0.0
+    noise_x2: float = 0.0
+    noise_x3: float = 0.0
+    quant_x1: float = 0.0
+    quant_x3: float = 0.0
+    seed: int = 1
+    _rng: random.Random = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self._rng = random.Random(self.seed)
+
+    @classmethod
+    def from_dict(cls, p: dict[str, Any]) -> SensorModel:
+        return cls(
+            float(p.get("noise_x1", 0.0)), float(p.get("noise_x2", 0.0)), float(p.get("noise_x3", 0.0)),
+            float(p.get("quant_x1", 0.0)), float(p.get("quant_x3", 0.0)), int(p.get("noise_seed", 1)),
+        )
+
+    def measure(self, x1: float, x2: float, x3: float) -> tuple[float, float, float]:
+        g = self._rng.gauss
+        if self.noise_x1:
+            x1 += g(0.0, self.noise_x1)
+        if self.noise_x2:
+            x2 += g(0.0, self.noise_x2)
+        if self.noise_x3:
+            x3 += g(0.0, self.noise_x3)
+        if self.quant_x1:
+            x1 = round(x1 / self.quant_x1) * self.quant_x1
+        if self.quant_x3:
+            x3 = round(x3 / self.quant_x3) * self.quant_x3
+        return x1, x2, x3
