@@ -24,7 +24,7 @@ plant_node:
     dist_m_L: 294.0     # load-torque amplitude [N]
     dist_r: 62.83       # pendulum angle rate [rad/m]
     # --- integration ---
-    substeps: 10        # RK4 steps per period (accuracy measured in test_plant.py)
+    substeps: 20        # RK4 steps per period at rate_hz (50 us at 1 kHz; accuracy measured in test_plant.py)
     # --- optional realism, all off by default ---
     valve_tau: 0.0      # servo-valve first-order lag [s] (0 = ideal valve, paper (1))
     noise_x1: 0.0       # position sensor noise std [m]
@@ -48,11 +48,11 @@ dob_node:
 
 controller_node:
   ros__parameters:
-    law: "dob"          # dob: (25)-(29) with d_hat and VSC; nocomp: (37) d_hat = 0, no VSC; pi: PI + velocity FF
+    law: "comp"         # comp: (25)-(29) with d_hat and VSC; nocomp: (37), d_hat = 0, no VSC; pi: PI + velocity FF
     K0: 1000.0          # integral-error gain [1/s^3]
     K1: 200000.0        # position-error gain [1/s^2]
     K2: 0.0             # velocity-error gain [1/s]; paper 2500, 0 for the sampled-data design (README)
-    K3: 50.0            # pressure-error gain [1/s]; paper 600, 50 for the sampled-data design (README)
+    K3: 15.0            # pressure-error gain [1/s]; paper 600, 15 for the sampled-data design (README)
     K1v: 100.0          # backstepping velocity gain [1/s]
     d_tilde_max: 5.0    # VSC amplitude, bound on DOB error [N]
     tanh_h: 1.0e5       # tanh slope h of Remark 5 [1/m] (sigma is in metres with p1 = 1)

@@ -1,0 +1,58 @@
+"""Controller design checks: Hurwitz error dynamics, the sampled closed loop, gain validation."""
+import numpy as np
+import pytest
+
+from eha_control.config import load_params
+from eha_control.controller import Gains, error_dynamics_hurwitz
+from eha_control.linearize import closed_loop_jacobian
+from eha_sim.plant import EHAParams
+
+LITERAL = "config/paper_literal.yaml"
+
+
+def _mode_growth(params, rate: float) -> float:
+    """Largest real part [1/s] of the oscillatory closed-loop poles (the hydraulic mode)."""
+    cp = {**params["controller_node"], "law": "nocomp"}
+    pp = {**params["plant_node"], "disturbance_enabled": False}
+    p = EHAParams.from_dict(pp)
+    sub = max(1, int(round(int(pp["substeps"]) * 1000.0 / rate)))
+    ev = np.linalg.eigvals(closed_loop_jacobian(p, p, Gains.from_dict(cp), 1.0 / rate, sub))
+    s = np.log(ev.astype(complex)) * rate
+    return max(z.real for z in s if abs(z.imag) > 1.0)
+
+
+def test_default_error_dynamics_hurwitz():
+    g = Gains.from_dict(load_params()["controller_node"])
+    assert error_dynamics_hurwitz(g)
+    am = np.array([[0, 1, 0], [0, -g.K1v, 1], [-g.K0, -g.K1, -g.K2]])
+    assert np.all(np.linalg.eigvals(am).real < 0)
+
+
+def test_paper_gains_hurwitz_too():
+    g = Gains.from_dict(load_params(LITERAL)["controller_node"])
+    assert error_dynamics_hurwitz(g)
+
+
+@pytest.mark.parametrize("rate", [1000.0, 10000.0])
+def test_sampled_design_stable(rate):
+    """The hydraulic mode of the sampled closed loop decays at 1 kHz and 10 kHz (measured -0.4, -2.6 1/s)."""
+    assert _mode_growth(load_params(), rate) < -0.2
+
+
+def test_literal_law_unstable_at_1khz_stable_at_10khz():
+    """The measured-x2 cancellation sampled at 1 kHz grows at ~+103 1/s; at 10 kHz it works."""
+    lit = load_params(LITERAL)
+    assert _mode_growth(lit, 1000.0) > 50.0
+    jac = closed_loop_jacobian(
+        EHAParams.from_dict({**lit["plant_node"], "disturbance_enabled": False}),
+        EHAParams.from_dict({**lit["plant_node"], "disturbance_enabled": False}),
+        Gains.from_dict({**lit["controller_node"], "law": "nocomp"}), 1e-4, 2)
+    assert np.max(np.abs(np.linalg.eigvals(jac))) < 1.0
+
+
+@pytest.mark.parametrize("bad", [{"K3": -1.0}, {"K1": float("nan")}, {"u_max": 0.0}, {"law": "magic"},
+                                 {"K0": 1e12}])
+def test_invalid_gains_rejected_with_reason(bad):
+    with pytest.raises(ValueError) as err:
+        Gains.from_dict({**load_params()["controller_node"], **bad})
+    assert str(err.value)

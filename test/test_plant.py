@@ -1,0 +1,78 @@
+"""Plant integrator accuracy: the chosen RK4 step against a 20x finer reference solution."""
+import math
+
+import pytest
+
+from eha_control.config import load_params
+from eha_control.simulate import case_params, simulate
+from eha_sim.plant import EHAParams, EHAPlant, derivatives
+
+DT = 1e-3
+
+
+def _replay(p: EHAParams, currents: list[float], substeps: int) -> list[tuple[float, float, float]]:
+    plant = EHAPlant(p, substeps)
+    out = []
+    for u in currents:
+        plant.advance(u, DT)
+        out.append(plant.state)
+    return out
+
+
+def _rms(a, b, i):
+    return math.sqrt(sum((x[i] - y[i]) ** 2 for x, y in zip(a, b)) / len(a))
+
+
+@pytest.fixture(scope="module")
+def case_inputs():
+    out = {}
+    for case in ("1", "4"):
+        prm = case_params(case, load_params())
+        out[case] = (EHAParams.from_dict(prm["plant_node"]), simulate(prm, 2.0).u, int(prm["plant_node"]["substeps"]))
+    return out
+
+
+def test_default_step_resolves_hydraulic_mode(case_inputs):
+    p, _, n = case_inputs["1"]
+    # omega_h * h: RK4 phase error per step ~ (omega_h h)^5 / 120; 0.29 keeps it ~1e-5 rad.
+    assert p.omega_h == pytest.approx(5.74e3, rel=0.01)
+    assert p.omega_h * DT / n < 0.3
+
+
+def test_rk4_fourth_order_on_smooth_case(case_inputs):
+    """Case 1 (no sgn(x2) friction): halving h cuts the error ~16x (measured 14x)."""
+    p, u, n = case_inputs["1"]
+    ref = _replay(p, u, 20 * n)
+    e_half = _rms(_replay(p, u, n // 2), ref, 0)
+    e_full = _rms(_replay(p, u, n), ref, 0)
+    assert e_half / e_full > 8.0
+    # Chosen step: position error 1e-8 m RMS, a tenth of Case 1's tracking error (~7e-8 m).
+    assert e_full < 2e-8
+    assert _rms(_replay(p, u, n), ref, 2) * p.A < 0.5  # force error [N], Case 1 force ~1.6 N
+
+
+def test_accuracy_with_coulomb_friction(case_inputs):
+    """With sgn(x2) the order drops at each reversal; error stays well below Case 4's RMS (5e-7 m)."""
+    p, u, n = case_inputs["4"]
+    ref = _replay(p, u, 20 * n)
+    assert _rms(_replay(p, u, n), ref, 0) < 2.5e-7
+
+
+def test_derivatives_match_model_7():
+    prm = load_params()["plant_node"]
+    p = EHAParams.from_dict({**prm, "disturbance_enabled": True})
+    x1, x2, x3, u = 0.004, 0.02, 2e5, 1.5
+    d = p.dist_a + p.dist_m_L * math.sin(p.dist_r * x1)
+    f = derivatives(p, x1, x2, x3, u)
+    assert f[0] == x2
+    assert f[1] == pytest.approx((p.A * x3 - d) / p.m)
+    assert f[2] == pytest.approx(-p.alpha * x2 - p.beta * x3 + p.gamma * p.kv * math.sqrt(p.Ps - x3) * u)
+
+
+def test_supply_pressure_limits_load_pressure():
+    p = EHAParams.from_dict(load_params()["plant_node"])
+    plant = EHAPlant(p, 20)
+    plant.reset(0.0, 0.0, 0.0)
+    for _ in range(50):
+        plant.advance(10.0, DT)
+        assert abs(plant.x3) <= p.Ps
