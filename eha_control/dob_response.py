@@ -10,6 +10,11 @@ the model's spring and damper are cancelled and the motion is the closed form of
 The observer samples (x1, x2, x3) at t_k = k dt and d~_k = d(t_k) - d_hat_k, with d_hat_k the value it
 returns for sample k (the one a controller would use at t_k). The result is compared with the derived
 H(s) = s^2/(s^2 + (KP/m) s + KI/m) (`observer.error_tf`) and with the paper's (10), s^2/(s^2 + KP s + KI).
+
+Sampling effect: the forward-Euler observer's d_hat_k tracks slow disturbances half a sample ahead of
+d(t_k) (it matches the mean of d over the hold interval [t_k, t_k + dt]), so against d(t_k) the error is
+about H(jw) - jw dt/2. That changes the gain by < 0.3 dB at dt = 1 ms but the phase by up to ~11 deg at
+0.3 Hz, where |H| is tiny. `reference="interval"` measures d~ against that interval mean instead.
 """
 from __future__ import annotations
 
@@ -52,17 +57,24 @@ def measure_point(
     amplitude: float = 1.0,
     n_tau: float = 15.0,
     min_window: float = 1.0,
+    reference: str = "sample",
 ) -> complex:
-    """Measured complex gain of d~/d at f_hz (steady state, sampled at dt)."""
+    """Measured complex gain of d~/d at f_hz (steady state, sampled at dt).
+
+    reference: "sample" compares d_hat_k with d(t_k); "interval" with the mean of d over [t_k, t_k + dt].
+    """
+    if reference not in ("sample", "interval"):
+        raise ValueError(f"reference must be 'sample' or 'interval', not '{reference}'")
+    interval = reference == "interval"
     m, A, k, b = model.m, model.A, model.k, model.b
     w = 2.0 * math.pi * f_hz
     D = amplitude
     v0, x0 = D / (m * w), D / (m * w * w)
     # Start the observer with x2_hat = x2(0), so d_hat(0) = 0 = d(0) and the transient is small.
     obs = DisturbanceObserver(model, KP, KI, x2_hat=v0)
-    n_settle = int(math.ceil(settle_time(KP, KI, m, n_tau) / dt))
+    n_settle = math.ceil(settle_time(KP, KI, m, n_tau) / dt)
     n_periods = max(1, math.ceil(min_window * f_hz))
-    n_win = max(8, int(round(n_periods / (f_hz * dt))))
+    n_win = max(8, round(n_periods / (f_hz * dt)))
     upd = obs.update
     t_win = np.empty(n_win)
     e_win = np.empty(n_win)
@@ -75,7 +87,8 @@ def measure_point(
         j = i - n_settle
         if j >= 0:
             t_win[j] = t
-            e_win[j] = D * s - d_hat
+            d = D * (c - math.cos(w * (t + dt))) / (w * dt) if interval else D * s
+            e_win[j] = d - d_hat
     # d~ ~ G (cos(phi) sin(wt) + sin(phi) cos(wt)) + offset
     basis = np.column_stack((np.sin(w * t_win), np.cos(w * t_win), np.ones(n_win)))
     (ps, pc, _), *_ = np.linalg.lstsq(basis, e_win, rcond=None)
@@ -91,18 +104,19 @@ def measure_dob_response(
     amplitude: float = 1.0,
     n_tau: float = 15.0,
     min_window: float = 1.0,
+    reference: str = "sample",
 ) -> list[dict[str, float]]:
     """Measured vs analytic d~/d of `DisturbanceObserver` at each frequency.
 
     Per frequency: f_hz, w [rad/s], gain_db, phase_deg (measured), analytic_gain_db, analytic_phase_deg
     (derived `error_tf`), paper_gain_db, paper_phase_deg (the paper's (10)), and err_db = measured - analytic.
     The observer settles for n_tau slowest-pole time constants; the fit spans an integer number of periods,
-    at least min_window seconds.
+    at least min_window seconds; `reference` as in `measure_point`.
     """
     rows: list[dict[str, float]] = []
     for f in freqs_hz:
         w = 2.0 * math.pi * f
-        h = measure_point(model, KP, KI, dt, f, amplitude, n_tau, min_window)
+        h = measure_point(model, KP, KI, dt, f, amplitude, n_tau, min_window, reference)
         ha = error_tf(KP, KI, model.m, w)
         hp = error_tf_paper(KP, KI, w)
         an_ph = error_phase_deg(ha)
