@@ -8,10 +8,10 @@
     A: 5.058e-4         # piston pressure area [m^2]
     k: 0.0              # load spring constant [N/m]
     b: 0.0              # viscous damping [N/(m/s)]; > 0 adds the optional viscous friction
-    Ps: 2.1e7           # supply pressure [Pa]
-    alpha: 3.257e10     # 4*beta_e*A/Vt [Pa/m]
+    Ps: 2.1e+7           # supply pressure [Pa]
+    alpha: 3.257e+10     # 4*beta_e*A/Vt [Pa/m]
     beta: 2.146         # 4*beta_e*Ctl/Vt [1/s]
-    gamma: 7.169e9      # 4*beta_e*Cd*w/(Vt*sqrt(rho)); the flow gain per mA is gamma*kv
+    gamma: 7.169e+9      # 4*beta_e*Cd*w/(Vt*sqrt(rho)); the flow gain per mA is gamma*kv
     kv: 1.333e-5        # torque-motor gain [m/mA]
     rate_hz: 1000.0     # loop rate: state samples, DOB, control and reference [Hz]
 
@@ -55,7 +55,7 @@ controller_node:
     K3: 15.0            # pressure-error gain [1/s]; paper 600, 15 for the sampled-data design (README)
     K1v: 100.0          # backstepping velocity gain [1/s]
     d_tilde_max: 5.0    # VSC amplitude, bound on DOB error [N]
-    tanh_h: 1.0e5       # tanh slope h of Remark 5 [1/m] (sigma is in metres with p1 = 1)
+    tanh_h: 1.0e+5       # tanh slope h of Remark 5 [1/m] (sigma is in metres with p1 = 1)
     p0: 0.0             # switching-surface weight on e0 [1/s]
     p1: 1.0             # switching-surface weight on e1 [-]
     p2: 0.0             # switching-surface weight on e2 [s]

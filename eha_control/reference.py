@@ -42,6 +42,11 @@ class Reference:
             multisine_freqs=tuple(float(f) for f in p.get("multisine_freqs", (0.5, 1.0, 2.0, 3.5))),
         )
 
+    def sample(self, t: float, dt: float) -> Ref:
+        """The reference as the nodes see it: x, v, a at t, jerk from the accelerations at t and t + dt."""
+        x, v, a, _ = self(t)
+        return jerk_from_points(x, v, a, self(t + dt)[2], dt)
+
     def __call__(self, t: float) -> Ref:
         if self.profile == "sine":
             return _sine(self.amplitude, TWO_PI * self.frequency, t)
@@ -55,6 +60,19 @@ class Reference:
             for i, v in enumerate(_sine(self.amplitude / n, TWO_PI * f, t)):
                 out[i] += v
         return out[0], out[1], out[2], out[3]
+
+
+def jerk_from_points(x: float, v: float, a: float, a_next: float, dt: float) -> Ref:
+    """Ref from a trajectory point and the next point's acceleration (JointTrajectory carries no jerk)."""
+    return x, v, a, (a_next - a) / dt
+
+
+def shift(r: Ref, tau: float) -> Ref:
+    """Taylor-extrapolate a reference sample by tau seconds (exact for tau = 0)."""
+    if tau == 0.0:
+        return r
+    x, v, a, j = r
+    return (x + tau * (v + tau * (0.5 * a + tau * j / 6.0)), v + tau * (a + 0.5 * tau * j), a + tau * j, j)
 
 
 def _sine(a: float, w: float, t: float) -> Ref:

@@ -80,7 +80,7 @@ def simulate(params: dict[str, dict[str, Any]], duration: float) -> Trace:
     for i in range(n + 1):
         t = i * dt
         x1, x2, x3 = sensor.measure(*plant.state)
-        r = ref(t)
+        r = ref.sample(t, dt)
         d_hat = est.update(x1, x2, x3, dt)
         u = ctl.step(r, x1, x2, x3, d_hat)
         tr.t.append(t)

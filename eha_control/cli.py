@@ -1,0 +1,190 @@
+"""./eha.sh subcommands: run (the node graph), cases (offline paper cases), and the rest as they land."""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from eha_control.config import load_params, write_params
+from eha_control.simulate import CASES, case_params
+
+GRAPH = ("recorder_node", "dob_node", "controller_node", "reference_node", "plant_node")
+STOP_TIMEOUT_S = 10.0
+
+
+def node_command(exe: str) -> list[str]:
+    """`ros2 run eha_control <exe>` where a ros2 CLI exists, else the installed executable."""
+    if shutil.which("ros2"):
+        return ["ros2", "run", "eha_control", exe]
+    path = shutil.which(exe) or os.path.join(os.path.dirname(sys.executable), exe)
+    return [path]
+
+
+def run_params(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
+    params = case_params(args.case, load_params(args.params))
+    for node in ("plant_node", "dob_node", "controller_node", "reference_node"):
+        params[node]["lockstep"] = not args.realtime
+    params["plant_node"]["duration"] = float(args.duration)
+    params["plant_node"]["min_state_subscribers"] = 4  # dob, controller, reference, recorder
+    return params
+
+
+def start_graph(params_file: Path, run_dir: Path, bag: Path, lockstep: bool, extra_env: dict | None = None,
+                nodes: tuple[str, ...] = GRAPH) -> dict[str, subprocess.Popen]:
+    env = {**os.environ, **(extra_env or {})}
+    procs: dict[str, subprocess.Popen] = {}
+    for exe in nodes:
+        ros_args = ["--ros-args", "--params-file", str(params_file),
+                    "-p", f"summary_path:={run_dir / (exe + '.json')}", "--log-level", "warn"]
+        if exe == "recorder_node":
+            ros_args += ["-p", f"output:={bag}", "-p", f"params_file:={params_file}"]
+        if lockstep and exe != "plant_node":
+            ros_args += ["-p", "use_sim_time:=true"]
+        log = open(run_dir / f"{exe}.log", "w")
+        procs[exe] = subprocess.Popen(node_command(exe) + ros_args, env=env, stdout=log, stderr=subprocess.STDOUT)
+    return procs
+
+
+def stop(procs: dict[str, subprocess.Popen], names: tuple[str, ...]) -> None:
+    for n in names:
+        if n in procs and procs[n].poll() is None:
+            procs[n].send_signal(signal.SIGINT)
+    deadline = time.monotonic() + STOP_TIMEOUT_S
+    for n in names:
+        if n not in procs:
+            continue
+        try:
+            procs[n].wait(timeout=max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            print(f"eha.sh: {n} did not stop on SIGINT; killing it", file=sys.stderr)
+            procs[n].kill()
+            procs[n].wait()
+
+
+def tail(path: Path, n: int = 15) -> str:
+    try:
+        return "\n".join(path.read_text().splitlines()[-n:])
+    except OSError:
+        return ""
+
+
+def run_graph(args: argparse.Namespace) -> int:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    bag = Path(args.record) if args.record else Path("runs") / f"case-{args.case}-{stamp}.mcap"
+    run_dir = bag.with_suffix("")
+    run_dir = run_dir.parent / (run_dir.name + ".d")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if bag.exists():
+        bag.unlink()
+    params = run_params(args)
+    if args.mode == "can":
+        print("eha.sh: --mode can needs the CAN bridge (issue 5); not available yet", file=sys.stderr)
+        return 2
+    pfile = run_dir / "params.yaml"
+    write_params(params, pfile)
+    lockstep = not args.realtime
+    procs = start_graph(pfile, run_dir, bag, lockstep)
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    t0 = time.monotonic()
+    limit = args.duration * (30.0 if lockstep else 1.0) + 30.0
+    failed = ""
+    try:
+        while True:
+            time.sleep(0.05)
+            for n, p in procs.items():
+                if p.poll() is not None and (n != "plant_node" or p.returncode != 0):
+                    failed = f"{n} exited with code {p.returncode}"
+                    break
+            if failed or procs["plant_node"].poll() is not None:
+                break
+            if time.monotonic() - t0 > limit:
+                failed = f"timed out after {limit:.0f} s wall"
+                break
+    except KeyboardInterrupt:
+        failed = "interrupted"
+    wall = time.monotonic() - t0
+    stop(procs, ("plant_node", "controller_node", "dob_node", "reference_node"))
+    time.sleep(0.3)  # let the recorder drain its queues
+    stop(procs, ("recorder_node",))
+    if failed:
+        bad = failed.split()[0]
+        print(f"eha.sh run: FAILED: {failed}", file=sys.stderr)
+        if bad in procs:
+            print(tail(run_dir / f"{bad}.log"), file=sys.stderr)
+        return 1
+    summary = run_summary(bag, run_dir, wall)
+    print_summary(summary)
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
+    return 0
+
+
+def run_summary(bag: Path, run_dir: Path, wall: float) -> dict[str, Any]:
+    from eha_control.bag import read_bag_info
+    from eha_control.bag_metrics import tracking_metrics
+
+    info = read_bag_info(bag)
+    m = tracking_metrics(bag)
+    nodes = {}
+    for f in run_dir.glob("*_node.json"):
+        nodes[f.stem] = json.loads(f.read_text())
+    ctl = nodes.get("controller_node", {}).get("loop", {})
+    sim_t = nodes.get("plant_node", {}).get("sim_time_s", math.nan)
+    return {"bag": str(bag), "wall_s": wall, "sim_time_s": sim_t, "rtf": sim_t / wall if wall > 0 else math.nan,
+            **m, "controller_loop": ctl,
+            "bag_counts": {t: v["count"] for t, v in info["topics"].items()},
+            "published": {t: c for n in nodes.values() for t, c in n.get("published", {}).items()}}
+
+
+def print_summary(s: dict[str, Any]) -> None:
+    loop = s["controller_loop"]
+    print(f"run: {s['sim_time_s']:.3f} s simulated in {s['wall_s']:.2f} s wall ({s['rtf']:.2f}x real time)")
+    print(f"tracking error over {s['window']}: RMS {s['rms_err_mm']:.5f} mm, max {s['max_err_mm']:.5f} mm; "
+          f"max |u| {s['max_abs_u_mA']:.3f} mA")
+    print(f"controller loop: {loop.get('rate_hz', math.nan):.1f} Hz, period p50 {loop.get('period_p50_ms', math.nan):.3f}"
+          f" / p99 {loop.get('period_p99_ms', math.nan):.3f} / max {loop.get('period_max_ms', math.nan):.3f} ms")
+    lost = {t: s["published"][t] - s["bag_counts"].get(t, 0) for t in s["published"]}
+    print("messages published vs recorded: " + ", ".join(f"{t} {s['published'][t]}/{s['bag_counts'].get(t, 0)}"
+                                                          for t in sorted(lost)))
+    print(f"bag: {s['bag']}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="eha.sh")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run", help="start the node graph")
+    r.add_argument("--case", default="4", choices=CASES)
+    r.add_argument("--duration", type=float, default=6.0)
+    r.add_argument("--record", default="")
+    r.add_argument("--params", default=None)
+    r.add_argument("--mode", default="sim", choices=("sim", "can"))
+    g = r.add_mutually_exclusive_group()
+    g.add_argument("--lockstep", action="store_true", default=True)
+    g.add_argument("--realtime", action="store_true")
+    r.add_argument("--can-interface", default="virtual")
+    r.add_argument("--can-channel", default="eha")
+    c = sub.add_parser("cases", help="offline paper cases, bags, metrics and figures")
+    c.add_argument("--out", default="out/cases")
+    c.add_argument("--rate", type=float, default=1000.0)
+    c.add_argument("--duration", type=float, default=6.0)
+    c.add_argument("--params", default=None)
+    args = ap.parse_args(argv)
+    if args.cmd == "run":
+        return run_graph(args)
+    if args.cmd == "cases":
+        from eha_control.cases_cli import run_cases
+
+        return run_cases(args)
+    print(f"eha.sh: '{args.cmd}' is not implemented yet", file=sys.stderr)
+    return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

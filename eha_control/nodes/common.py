@@ -1,0 +1,126 @@
+"""Shared node plumbing: parameter declaration with descriptors, QoS, stamps, diagnostics, main()."""
+from __future__ import annotations
+
+import json
+import math
+import sys
+from typing import Any, Callable
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from eha_control.config import load_params
+from eha_control.param_specs import EXTRA_DEFAULTS, check_value
+
+# Reliable, deep queues: at 1 kHz nothing may be dropped between nodes or into the recorder.
+EHA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.VOLATILE)
+
+TOPIC_STATE = "/eha/state"
+TOPIC_REF = "/eha/reference"
+TOPIC_DHAT = "/eha/disturbance_estimate"
+TOPIC_VALVE = "/eha/valve_current"
+TOPIC_APPLIED = "/eha/applied_current"
+
+
+def stamp_ns(stamp: Any) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def set_stamp(stamp: Any, ns: int) -> None:
+    stamp.sec, stamp.nanosec = divmod(int(ns), 1_000_000_000)
+
+
+def finite(*vals: float) -> bool:
+    return all(math.isfinite(v) for v in vals)
+
+
+def declare_params(node: Node, specs: dict[str, tuple], node_name: str) -> dict[str, Any]:
+    """Declare every spec'd parameter (default from config/eha.yaml) with its descriptor; return values."""
+    defaults = {**EXTRA_DEFAULTS, **load_params().get(node_name, {})}
+    out = {}
+    for name, spec in specs.items():
+        desc, unit, lo, hi = spec
+        default = defaults[name]
+        d = ParameterDescriptor(description=f"{desc} [{unit}]")
+        if lo is not None and isinstance(default, float):
+            d.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi))]
+        elif lo is not None and isinstance(default, int) and not isinstance(default, bool):
+            d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
+        out[name] = node.declare_parameter(name, default, d).value
+        reason = check_value(spec, name, out[name])
+        if reason:
+            raise ValueError(f"{node_name}: {reason}")
+    return out
+
+
+def make_param_callback(node: Node, specs: dict[str, tuple], current: dict[str, Any],
+                        apply: Callable[[dict[str, Any]], str | None],
+                        fixed: tuple[str, ...] = ()) -> Callable:
+    """on_set_parameters callback: range/finiteness check, then `apply(new_values)`; reason on reject."""
+
+    def cb(params: list) -> SetParametersResult:
+        new = dict(current)
+        for p in params:
+            if p.name in fixed:
+                return SetParametersResult(successful=False, reason=f"{p.name} cannot change at run time")
+            if p.name in specs:
+                reason = check_value(specs[p.name], p.name, p.value)
+                if reason:
+                    return SetParametersResult(successful=False, reason=reason)
+            new[p.name] = p.value
+        reason = apply(new)
+        if reason:
+            node.get_logger().warning(f"rejected parameter change: {reason}")
+            return SetParametersResult(successful=False, reason=reason)
+        current.update(new)
+        return SetParametersResult(successful=True)
+
+    return cb
+
+
+def diagnostics(node: Node, name: str, values: dict[str, Any], level: int = 0, message: str = "ok") -> DiagnosticArray:
+    msg = DiagnosticArray()
+    msg.header.stamp = node.get_clock().now().to_msg()
+    st = DiagnosticStatus(level=bytes([level]), name=name, message=message, hardware_id="eha")
+    st.values = [KeyValue(key=k, value=f"{v:.6g}" if isinstance(v, float) else str(v)) for k, v in values.items()]
+    msg.status = [st]
+    return msg
+
+
+def write_summary(path: str, data: dict[str, Any]) -> None:
+    if path:
+        with open(path, "w") as f:
+            json.dump(data, f, indent=1, default=float)
+
+
+def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
+    """rclpy main: build the node, spin until SIGINT/SIGTERM or node.done, then shut down cleanly."""
+    rclpy.init(args=args if args is not None else sys.argv)
+    node = None
+    code = 0
+    try:
+        node = node_factory()
+        while rclpy.ok() and not getattr(node, "done", False):
+            rclpy.spin_once(node, timeout_sec=0.1)
+        code = int(getattr(node, "exit_code", 0))
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as exc:  # bad parameters: say why and fail
+        print(f"error: {exc}", file=sys.stderr)
+        code = 2
+    finally:
+        if node is not None:
+            try:
+                node.on_shutdown()
+            except Exception as exc:  # noqa: BLE001 - report, never hide a failing shutdown
+                print(f"error during shutdown: {exc}", file=sys.stderr)
+                code = code or 1
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return code

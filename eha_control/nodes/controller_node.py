@@ -1,0 +1,169 @@
+"""controller_node: the tracking law on the latest state, d_hat and reference -> /eha/valve_current.
+
+Lockstep: one current per state sample, computed once the state, d_hat and reference of that
+sample have all arrived. Realtime: an absolute-deadline loop at rate_hz on its own thread takes
+the latest samples (handed over by reference swap, never blocking the loop); a state older than
+state_timeout, or any non-finite input, commands 0 mA and is reported.
+"""
+from __future__ import annotations
+
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import WrenchStamped
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+from trajectory_msgs.msg import JointTrajectory
+
+from eha_control.controller import Gains, TrackingController
+from eha_control.loop_stats import LoopStats
+from eha_control.nodes.common import (EHA_QOS, TOPIC_DHAT, TOPIC_REF, TOPIC_STATE, TOPIC_VALVE, declare_params,
+                                      diagnostics, finite, make_param_callback, run, stamp_ns, write_summary)
+from eha_control.param_specs import CONTROLLER
+from eha_control.reference import Ref, jerk_from_points, shift
+from eha_control.rt_loop import DeadlineLoop
+from eha_sim.plant import EHAParams
+
+
+class ControllerNode(Node):
+    def __init__(self) -> None:
+        super().__init__("controller_node")
+        self.p = declare_params(self, CONTROLLER, "controller_node")
+        self.dt = 1.0 / float(self.p["rate_hz"])
+        model = EHAParams.from_dict({**self.p, "disturbance_enabled": False})
+        self.ctl = TrackingController(model, Gains.from_dict(self.p), self.dt)
+        self.lockstep = bool(self.p["lockstep"])
+        # Latest samples: (stamp_ns, values, monotonic receive time), swapped whole.
+        self.state: tuple[int, tuple[float, float, float], float] | None = None
+        self.dhat: tuple[int, float] | None = None
+        self.ref: tuple[int, Ref] | None = None
+        self.last_done_ns = -1
+        self.counts = {"published": 0, "rejected_state": 0, "rejected_dhat": 0, "rejected_ref": 0,
+                       "stale": 0, "gain_updates": 0, "saturated": 0}
+        self.fault = ""
+        self.stats = LoopStats(self.dt)
+        self.pub = self.create_publisher(Float64, TOPIC_VALVE, EHA_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_subscription(JointState, TOPIC_STATE, self.on_state, EHA_QOS)
+        self.create_subscription(WrenchStamped, TOPIC_DHAT, self.on_dhat, EHA_QOS)
+        self.create_subscription(JointTrajectory, TOPIC_REF, self.on_ref, EHA_QOS)
+        self.add_on_set_parameters_callback(make_param_callback(
+            self, CONTROLLER, self.p, self.apply_params, fixed=("rate_hz", "lockstep")))
+        if not self.lockstep:
+            self.loop = DeadlineLoop(self.dt, self.realtime_step)
+            self.create_timer(1.0, self.publish_diagnostics)
+            self.loop.start()
+
+    def apply_params(self, new: dict) -> str | None:
+        """Validate the whole gain set; swap it in one assignment, between two steps."""
+        try:
+            gains = Gains.from_dict(new)
+            model = EHAParams.from_dict({**new, "disturbance_enabled": False})
+        except (TypeError, ValueError) as exc:
+            return str(exc)
+        self.ctl.model = model
+        self.ctl.set_gains(gains)
+        self.counts["gain_updates"] += 1
+        self.get_logger().info("gains updated")
+        return None
+
+    # --- inputs -------------------------------------------------------------------------------
+    def on_state(self, msg: JointState) -> None:
+        try:
+            x1, x2, f = msg.position[0], msg.velocity[0], msg.effort[0]
+        except IndexError:
+            self.counts["rejected_state"] += 1
+            return
+        if not finite(x1, x2, f):
+            self.counts["rejected_state"] += 1
+            return
+        self.state = (stamp_ns(msg.header.stamp), (x1, x2, f / self.ctl.model.A), time.monotonic())
+        if self.lockstep:
+            self.lockstep_try()
+
+    def on_dhat(self, msg: WrenchStamped) -> None:
+        d = msg.wrench.force.x
+        if not finite(d):
+            self.counts["rejected_dhat"] += 1
+            return
+        self.dhat = (stamp_ns(msg.header.stamp), d)
+        if self.lockstep:
+            self.lockstep_try()
+
+    def on_ref(self, msg: JointTrajectory) -> None:
+        try:
+            p0, p1 = msg.points[0], msg.points[1]
+            vals = (p0.positions[0], p0.velocities[0], p0.accelerations[0], p1.accelerations[0])
+        except IndexError:
+            self.counts["rejected_ref"] += 1
+            return
+        if not finite(*vals):
+            self.counts["rejected_ref"] += 1
+            return
+        self.ref = (stamp_ns(msg.header.stamp), jerk_from_points(*vals, self.dt))
+        if self.lockstep:
+            self.lockstep_try()
+
+    # --- lockstep -----------------------------------------------------------------------------
+    def lockstep_try(self) -> None:
+        s, d, r = self.state, self.dhat, self.ref
+        if s is None or d is None or r is None:
+            return
+        t = s[0]
+        if t <= self.last_done_ns or d[0] != t or r[0] != t:
+            return
+        self.last_done_ns = t
+        t0 = time.perf_counter()
+        u = self.ctl.step(r[1], *s[1], d[1])
+        self.publish_u(u)
+        self.stats.tick(t * 1e-9, time.perf_counter() - t0)
+        if self.counts["published"] % int(self.p["rate_hz"]) == 0:
+            self.publish_diagnostics()
+
+    # --- realtime -----------------------------------------------------------------------------
+    def realtime_step(self, now: float) -> None:
+        t0 = time.perf_counter()
+        s, d, r = self.state, self.dhat, self.ref
+        if s is None or r is None or now - s[2] > float(self.p["state_timeout"]):
+            if s is not None and not self.fault:
+                self.fault = "state stale"
+                self.get_logger().warning(f"state older than {self.p['state_timeout']} s: commanding 0 mA")
+            self.counts["stale"] += 1
+            u = 0.0
+        else:
+            if self.fault == "state stale":
+                self.get_logger().info("state fresh again: control resumed")
+                self.fault = ""
+            # The reference sample, extrapolated to the state's sample time (shared system clock).
+            u = self.ctl.step(shift(r[1], (s[0] - r[0]) * 1e-9), *s[1], d[1] if d is not None else 0.0)
+        self.publish_u(u)
+        self.stats.tick(now, time.perf_counter() - t0)
+
+    def publish_u(self, u: float) -> None:
+        if not finite(u):  # never reaches the valve
+            self.counts["rejected_state"] += 1
+            u = 0.0
+        self.pub.publish(Float64(data=u))
+        self.counts["published"] += 1
+        self.counts["saturated"] += int(self.ctl.saturated)
+
+    def publish_diagnostics(self) -> None:
+        vals = {**self.stats.summary(), **{k: float(v) for k, v in self.counts.items()}}
+        if not self.lockstep:
+            vals["missed_deadlines"] = float(self.loop.missed)
+        self.pub_diag.publish(diagnostics(self, "eha/controller", vals, 1 if self.fault else 0, self.fault or "ok"))
+
+    def on_shutdown(self) -> None:
+        if not self.lockstep:
+            self.loop.stop()
+        write_summary(self.p["summary_path"], {"node": "controller_node", "published": {TOPIC_VALVE: self.counts["published"]},
+                                               "counts": self.counts, "loop": self.stats.summary(lifetime=True)})
+
+
+def main(args: list[str] | None = None) -> None:
+    raise SystemExit(run(ControllerNode, args))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,90 @@
+"""dob_node: the disturbance estimate d_hat on every state sample (DOB (8)-(9) or Friedland (36))."""
+from __future__ import annotations
+
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import WrenchStamped
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from eha_control.loop_stats import LoopStats
+from eha_control.nodes.common import (EHA_QOS, TOPIC_DHAT, TOPIC_STATE, declare_params, diagnostics, finite,
+                                      make_param_callback, run, stamp_ns, write_summary)
+from eha_control.observer import make_estimator
+from eha_control.param_specs import DOB
+from eha_sim.plant import EHAParams
+
+
+class DobNode(Node):
+    def __init__(self) -> None:
+        super().__init__("dob_node")
+        self.p = declare_params(self, DOB, "dob_node")
+        self.model = EHAParams.from_dict({**self.p, "disturbance_enabled": False})
+        self.est = make_estimator(self.model, self.p)
+        self.dt = 1.0 / float(self.p["rate_hz"])
+        self.lockstep = bool(self.p["lockstep"])
+        self.last_ns = -1
+        self.counts = {"published": 0, "rejected": 0, "duplicates": 0}
+        self.stats = LoopStats(self.dt)
+        self.pub = self.create_publisher(WrenchStamped, TOPIC_DHAT, EHA_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_subscription(JointState, TOPIC_STATE, self.on_state, EHA_QOS)
+        self.add_on_set_parameters_callback(make_param_callback(
+            self, DOB, self.p, self.apply_params, fixed=("rate_hz", "lockstep", "estimator")))
+        self.msg = WrenchStamped()
+        self.msg.header.frame_id = "piston"
+
+    def apply_params(self, new: dict) -> str | None:
+        try:
+            model = EHAParams.from_dict({**new, "disturbance_enabled": False})
+            est = make_estimator(model, new)
+        except (TypeError, ValueError) as exc:
+            return str(exc)
+        # Keep the observer state, change the gains (and model) atomically.
+        for name in ("KP", "KI", "Ka", "mu"):
+            if hasattr(est, name):
+                setattr(self.est, name, getattr(est, name))
+        self.est.model = model
+        self.model = model
+        return None
+
+    def on_state(self, msg: JointState) -> None:
+        t_ns = stamp_ns(msg.header.stamp)
+        if t_ns <= self.last_ns:
+            self.counts["duplicates"] += 1
+            return
+        try:
+            x1, x2, f = msg.position[0], msg.velocity[0], msg.effort[0]
+        except IndexError:
+            self.counts["rejected"] += 1
+            return
+        if not finite(x1, x2, f):
+            self.counts["rejected"] += 1
+            return
+        t0 = time.perf_counter()
+        dt = self.dt
+        if not self.lockstep and self.last_ns >= 0:
+            meas = (t_ns - self.last_ns) * 1e-9
+            dt = meas if 0.0 < meas < 10.0 * self.dt else self.dt
+        self.last_ns = t_ns
+        d_hat = self.est.update(x1, x2, f / self.model.A, dt)
+        self.msg.header.stamp = msg.header.stamp
+        self.msg.wrench.force.x = d_hat
+        self.pub.publish(self.msg)
+        self.counts["published"] += 1
+        self.stats.tick(t_ns * 1e-9, time.perf_counter() - t0)
+        if self.counts["published"] % int(self.p["rate_hz"]) == 0:
+            self.pub_diag.publish(diagnostics(self, "eha/dob", {**self.stats.summary(), **self.counts}))
+
+    def on_shutdown(self) -> None:
+        write_summary(self.p["summary_path"], {"node": "dob_node", "published": {TOPIC_DHAT: self.counts["published"]},
+                                               "counts": self.counts, "loop": self.stats.summary(lifetime=True)})
+
+
+def main(args: list[str] | None = None) -> None:
+    raise SystemExit(run(DobNode, args))
+
+
+if __name__ == "__main__":
+    main()

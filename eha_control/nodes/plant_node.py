@@ -1,0 +1,210 @@
+"""plant_node: the simulated EHA (eha_sim) behind /eha/state, driven by /eha/valve_current.
+
+Lockstep: publishes /clock and the state at t_k, waits for the period's valve current, integrates
+to t_{k+1}. Realtime: integrates on an absolute-deadline wall-clock loop with the latest current
+(zero-order hold) and a watchdog that applies 0 mA when commands stop.
+"""
+from __future__ import annotations
+
+import threading
+import time
+
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+
+from eha_control.loop_stats import LoopStats
+from eha_control.nodes.common import (EHA_QOS, TOPIC_APPLIED, TOPIC_DHAT, TOPIC_REF, TOPIC_STATE, TOPIC_VALVE,
+                                      declare_params, diagnostics, finite, make_param_callback, run, set_stamp,
+                                      write_summary)
+from eha_control.param_specs import PLANT
+from eha_control.rt_loop import DeadlineLoop
+from eha_sim.plant import EHAParams, EHAPlant, SensorModel
+from rclpy.node import Node
+
+START_SETTLE_S = 0.5  # after discovery, before the first lockstep sample [s]
+LOCKSTEP_RETRY_S = 2.0  # republish the state if no command arrives for this long [s]
+
+
+class PlantNode(Node):
+    def __init__(self) -> None:
+        super().__init__("plant_node")
+        self.p = declare_params(self, PLANT, "plant_node")
+        self.params = EHAParams.from_dict(self.p)
+        self.plant = EHAPlant(self.params, int(self.p["substeps"]))
+        self.sensor = SensorModel.from_dict(self.p)
+        self.dt = 1.0 / float(self.p["rate_hz"])
+        self.period_ns = int(round(1e9 * self.dt))
+        self.k = 0
+        self.n_end = int(round(float(self.p["duration"]) / self.dt)) if self.p["duration"] > 0 else None
+        self.lockstep = bool(self.p["lockstep"])
+        self.ilim = float(self.p["current_limit"])
+        self.done = False
+        self.exit_code = 0
+        self.counts = {"state": 0, "clock": 0, "applied": 0, "valve_rx": 0, "valve_rejected": 0, "retries": 0,
+                       "watchdog_trips": 0}
+        self.fault = ""
+        self.watchdog_active = False
+        self.u_cmd = 0.0
+        self.t_cmd = time.monotonic()
+        self.stats = LoopStats(self.dt)
+        self.pub_state = self.create_publisher(JointState, TOPIC_STATE, EHA_QOS)
+        self.pub_applied = self.create_publisher(Float64, TOPIC_APPLIED, EHA_QOS)
+        self.pub_clock = self.create_publisher(Clock, "/clock", EHA_QOS) if self.lockstep else None
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_subscription(Float64, TOPIC_VALVE, self.on_valve, EHA_QOS)
+        self.add_on_set_parameters_callback(make_param_callback(
+            self, PLANT, self.p, self.apply_params, fixed=("rate_hz", "substeps", "lockstep", "duration")))
+        self.msg = JointState(name=["piston"], position=[0.0], velocity=[0.0], effort=[0.0])
+        self.lock = threading.Lock()
+        if self.lockstep:
+            self.started = False
+            self.waiting_since = 0.0
+            self.ready_since: float | None = None
+            self.create_timer(0.05, self.lockstep_supervise)
+            self.get_logger().info("lockstep: waiting for dob, controller, reference and subscribers")
+        else:
+            self.loop = DeadlineLoop(self.dt, self.realtime_step)
+            self.create_timer(1.0, self.publish_diagnostics)
+            self.loop.start()
+
+    # --- parameters ---------------------------------------------------------------------------
+    def apply_params(self, new: dict) -> str | None:
+        try:
+            params = EHAParams.from_dict(new)
+        except (TypeError, ValueError) as exc:
+            return str(exc)
+        with self.lock:
+            self.params = params
+            self.plant.p = params
+            self.ilim = float(new["current_limit"])
+            self.sensor = SensorModel.from_dict(new)
+        return None
+
+    # --- common -------------------------------------------------------------------------------
+    def applied_current(self, u_cmd: float) -> float:
+        """Current limit, and the stroke-limit safe stop (latched)."""
+        if abs(self.plant.x1) > float(self.p["stroke_limit"]) and not self.fault:
+            self.fault = f"stroke limit: |x1| = {abs(self.plant.x1):.4g} m"
+            self.get_logger().error(f"safe stop: {self.fault}; valve to 0 mA")
+        if self.fault:
+            return 0.0
+        return max(-self.ilim, min(self.ilim, u_cmd))
+
+    def publish_sample(self) -> None:
+        # Lockstep: simulation time k*T. Realtime: the system clock, shared with the reference.
+        t_ns = self.k * self.period_ns if self.lockstep else self.get_clock().now().nanoseconds
+        x1, x2, x3 = self.sensor.measure(*self.plant.state)
+        m = self.msg
+        set_stamp(m.header.stamp, t_ns)
+        m.position[0], m.velocity[0], m.effort[0] = x1, x2, self.params.A * x3
+        if self.pub_clock is not None:
+            c = Clock()
+            set_stamp(c.clock, t_ns)
+            self.pub_clock.publish(c)
+            self.counts["clock"] += 1
+        self.pub_state.publish(m)
+        self.counts["state"] += 1
+
+    def publish_applied(self, u: float) -> None:
+        self.pub_applied.publish(Float64(data=u))
+        self.counts["applied"] += 1
+
+    def publish_diagnostics(self) -> None:
+        vals = {**self.stats.summary(), **{k: float(v) for k, v in self.counts.items()},
+                "sim_time_s": self.k * self.dt, "x1_m": self.plant.x1,
+                "watchdog": "tripped" if self.watchdog_active else "ok"}
+        level = 2 if self.fault else (1 if self.watchdog_active else 0)
+        self.pub_diag.publish(diagnostics(self, "eha/plant", vals, level, self.fault or "ok"))
+
+    # --- lockstep -----------------------------------------------------------------------------
+    def lockstep_supervise(self) -> None:
+        now = time.monotonic()
+        if not self.started:
+            ready = (self.count_subscribers(TOPIC_STATE) >= int(self.p["min_state_subscribers"])
+                     and self.count_publishers(TOPIC_VALVE) >= 1 and self.count_publishers(TOPIC_DHAT) >= 1
+                     and self.count_publishers(TOPIC_REF) >= 1)
+            if not ready:
+                self.ready_since = None
+                return
+            if self.ready_since is None:
+                self.ready_since = now
+            if now - self.ready_since < START_SETTLE_S:
+                return
+            self.started = True
+            self.get_logger().info("lockstep: graph ready, starting")
+            self.waiting_since = now
+            self.publish_sample()
+        elif not self.done and now - self.waiting_since > LOCKSTEP_RETRY_S:
+            self.counts["retries"] += 1
+            self.get_logger().warning(f"lockstep: no valve current for t = {self.k * self.dt:.3f} s; resending state")
+            self.waiting_since = now
+            self.publish_sample()
+
+    def on_valve(self, msg: Float64) -> None:
+        u = float(msg.data)
+        if not finite(u):
+            self.counts["valve_rejected"] += 1
+            return
+        self.counts["valve_rx"] += 1
+        if not self.lockstep:
+            self.u_cmd, self.t_cmd = u, time.monotonic()
+            return
+        if not self.started or self.done:
+            return
+        t0 = time.perf_counter()
+        ua = self.applied_current(u)
+        self.publish_applied(ua)
+        self.plant.advance(ua, self.dt)
+        self.k += 1
+        self.stats.tick(self.k * self.dt, time.perf_counter() - t0)
+        if self.k % int(self.p["rate_hz"]) == 0:
+            self.publish_diagnostics()
+        if self.n_end is not None and self.k > self.n_end:
+            self.finish()
+            return
+        self.waiting_since = time.monotonic()
+        self.publish_sample()
+
+    # --- realtime -----------------------------------------------------------------------------
+    def realtime_step(self, now: float) -> None:
+        t0 = time.perf_counter()
+        stale = now - self.t_cmd > float(self.p["watchdog_timeout"])
+        if stale and not self.watchdog_active:
+            self.counts["watchdog_trips"] += 1
+            self.get_logger().warning("watchdog: no fresh valve command; applying 0 mA")
+        elif not stale and self.watchdog_active:
+            self.get_logger().info("watchdog: valve commands resumed")
+        self.watchdog_active = stale
+        with self.lock:
+            self.publish_sample()
+            ua = self.applied_current(0.0 if stale else self.u_cmd)
+            self.publish_applied(ua)
+            self.plant.advance(ua, self.dt)
+            self.k += 1
+        self.stats.tick(now, time.perf_counter() - t0)
+        if self.n_end is not None and self.k > self.n_end:
+            self.finish()
+
+    def finish(self) -> None:
+        if not self.done:
+            self.get_logger().info(f"plant: reached t = {self.k * self.dt:.3f} s")
+            self.done = True
+
+    def on_shutdown(self) -> None:
+        if not self.lockstep:
+            self.loop.stop()
+        write_summary(self.p["summary_path"], {"node": "plant_node", "published": {
+            "/eha/state": self.counts["state"], "/clock": self.counts["clock"], "/eha/applied_current": self.counts["applied"]},
+            "counts": self.counts, "loop": self.stats.summary(lifetime=True), "fault": self.fault,
+            "sim_time_s": self.k * self.dt})
+
+
+def main(args: list[str] | None = None) -> None:
+    raise SystemExit(run(PlantNode, args))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,72 @@
+"""reference_node: /eha/reference, two trajectory points (t and t + dt) so the controller gets the jerk."""
+from __future__ import annotations
+
+from builtin_interfaces.msg import Duration
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from eha_control.nodes.common import (EHA_QOS, TOPIC_REF, TOPIC_STATE, declare_params, make_param_callback, run,
+                                      set_stamp, stamp_ns, write_summary)
+from eha_control.param_specs import REFERENCE
+from eha_control.reference import Reference
+
+
+class ReferenceNode(Node):
+    def __init__(self) -> None:
+        super().__init__("reference_node")
+        self.p = declare_params(self, REFERENCE, "reference_node")
+        self.ref = Reference.from_dict(self.p)
+        self.dt = 1.0 / float(self.p["rate_hz"])
+        self.n_points = max(2, int(self.p["horizon_points"]))
+        self.count = 0
+        self.last_ns = -1
+        self.pub = self.create_publisher(JointTrajectory, TOPIC_REF, EHA_QOS)
+        self.add_on_set_parameters_callback(make_param_callback(
+            self, REFERENCE, self.p, self.apply_params, fixed=("rate_hz", "lockstep")))
+        if bool(self.p["lockstep"]):
+            self.create_subscription(JointState, TOPIC_STATE, self.on_state, EHA_QOS)
+        else:
+            self.t0_ns = self.get_clock().now().nanoseconds  # reference time 0 [system clock]
+            self.create_timer(self.dt, self.on_timer)
+
+    def apply_params(self, new: dict) -> str | None:
+        try:
+            self.ref = Reference.from_dict(new)
+        except (TypeError, ValueError, KeyError) as exc:
+            return str(exc)
+        return None
+
+    def on_state(self, msg: JointState) -> None:
+        t_ns = stamp_ns(msg.header.stamp)
+        if t_ns > self.last_ns:
+            self.last_ns = t_ns
+            self.publish(t_ns)
+
+    def on_timer(self) -> None:
+        now = self.get_clock().now().nanoseconds
+        self.publish(now, now - self.t0_ns)
+
+    def publish(self, stamp: int, t_ref_ns: int | None = None) -> None:
+        """Points of x1d at reference time t_ref (= stamp in lockstep), header.stamp = stamp."""
+        msg = JointTrajectory(joint_names=["piston"])
+        set_stamp(msg.header.stamp, stamp)
+        t = (stamp if t_ref_ns is None else t_ref_ns) * 1e-9
+        for i in range(self.n_points):
+            x, v, a, _ = self.ref(t + i * self.dt)
+            dns = int(round(i * self.dt * 1e9))
+            msg.points.append(JointTrajectoryPoint(positions=[x], velocities=[v], accelerations=[a],
+                                                   time_from_start=Duration(sec=dns // 10**9, nanosec=dns % 10**9)))
+        self.pub.publish(msg)
+        self.count += 1
+
+    def on_shutdown(self) -> None:
+        write_summary(self.p["summary_path"], {"node": "reference_node", "published": {TOPIC_REF: self.count}})
+
+
+def main(args: list[str] | None = None) -> None:
+    raise SystemExit(run(ReferenceNode, args))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,109 @@
+"""Parameter descriptions, units and ranges for every node (defaults live in config/eha.yaml)."""
+from __future__ import annotations
+
+import math
+
+# name: (description, unit, min, max); min/max None for strings and booleans
+MODEL = {
+    "m": ("piston + load mass", "kg", 1e-3, 1e4),
+    "A": ("piston pressure area", "m^2", 1e-7, 1.0),
+    "k": ("load spring constant", "N/m", 0.0, 1e9),
+    "b": ("viscous damping", "N s/m", 0.0, 1e7),
+    "Ps": ("supply pressure", "Pa", 1e5, 1e8),
+    "alpha": ("4 beta_e A / Vt", "Pa/m", 1e6, 1e14),
+    "beta": ("4 beta_e Ctl / Vt", "1/s", 0.0, 1e6),
+    "gamma": ("valve coefficient (flow gain gamma*kv)", "Pa^0.5/(m s)", 1e3, 1e14),
+    "kv": ("torque-motor gain", "m/mA", 1e-9, 1e-2),
+    "rate_hz": ("loop rate", "Hz", 10.0, 20000.0),
+}
+PLANT = {
+    **MODEL,
+    "stroke_limit": ("|x1| beyond this stops the plant safely", "m", 1e-4, 10.0),
+    "disturbance_enabled": ("apply disturbance (6)", "bool", None, None),
+    "dist_a": ("Coulomb friction a", "N", 0.0, 1e6),
+    "dist_m_L": ("load amplitude m_L", "N", 0.0, 1e6),
+    "dist_r": ("pendulum rate r", "rad/m", 0.0, 1e6),
+    "substeps": ("RK4 steps per period", "-", 1, 1000),
+    "valve_tau": ("servo-valve lag, 0 = ideal", "s", 0.0, 1.0),
+    "noise_x1": ("position noise std", "m", 0.0, 1.0),
+    "noise_x2": ("velocity noise std", "m/s", 0.0, 10.0),
+    "noise_x3": ("pressure noise std", "Pa", 0.0, 1e8),
+    "quant_x1": ("position quantization step", "m", 0.0, 1.0),
+    "quant_x3": ("pressure quantization step", "Pa", 0.0, 1e8),
+    "noise_seed": ("sensor noise seed", "-", 0, 2**31 - 1),
+    "watchdog_timeout": ("no fresh valve command for this long -> 0 mA", "s", 1e-4, 10.0),
+    "current_limit": ("applied |u| clamp", "mA", 0.0, 100.0),
+    "lockstep": ("lockstep with /clock (else realtime)", "bool", None, None),
+    "duration": ("simulated run length, 0 = until stopped", "s", 0.0, 1e6),
+    "min_state_subscribers": ("lockstep waits for this many /eha/state subscribers", "-", 0, 100),
+    "summary_path": ("write a JSON summary here at exit ('' = none)", "path", None, None),
+}
+DOB = {
+    **MODEL,
+    "estimator": ("dob | friedland | none", "enum", None, None),
+    "KP": ("DOB proportional gain", "N s/m", 0.0, 1e9),
+    "KI": ("DOB integral gain", "N/m", 0.0, 1e12),
+    "Ka": ("Friedland gain", "kg/s", 0.0, 1e9),
+    "mu": ("Friedland exponent", "-", 1.0, 10.0),
+    "lockstep": ("lockstep with /clock (else realtime)", "bool", None, None),
+    "summary_path": ("write a JSON summary here at exit ('' = none)", "path", None, None),
+}
+CONTROLLER = {
+    **MODEL,
+    "law": ("comp | nocomp | pi", "enum", None, None),
+    "K0": ("integral-error gain", "1/s^3", 0.0, 1e12),
+    "K1": ("position-error gain", "1/s^2", 0.0, 1e12),
+    "K2": ("velocity-error gain", "1/s", 0.0, 1e6),
+    "K3": ("pressure-error gain", "1/s", 0.0, 1e6),
+    "K1v": ("backstepping velocity gain", "1/s", 0.0, 1e5),
+    "d_tilde_max": ("VSC amplitude", "N", 0.0, 1e5),
+    "tanh_h": ("VSC tanh slope", "1/m", 0.0, 1e9),
+    "p0": ("switching weight on e0", "1/s", 0.0, 1e6),
+    "p1": ("switching weight on e1", "-", 0.0, 1e6),
+    "p2": ("switching weight on e2", "s", 0.0, 1e6),
+    "flow_velocity": ("desired | measured", "enum", None, None),
+    "ff_lead": ("feed-forward lead", "periods", 0.0, 2.0),
+    "dhat_rate": ("use d_hat' in x3*'", "bool", None, None),
+    "pi_Kp": ("PI proportional gain", "mA/m", 0.0, 1e9),
+    "pi_Ki": ("PI integral gain", "mA/(m s)", 0.0, 1e10),
+    "pi_Kff": ("PI velocity feed-forward", "mA s/m", 0.0, 1e6),
+    "u_max": ("commanded |u| limit", "mA", 1e-3, 100.0),
+    "state_timeout": ("state older than this -> 0 mA", "s", 1e-4, 10.0),
+    "lockstep": ("lockstep with /clock (else realtime)", "bool", None, None),
+    "summary_path": ("write a JSON summary here at exit ('' = none)", "path", None, None),
+}
+REFERENCE = {
+    "profile": ("sine | step | chirp | multisine", "enum", None, None),
+    "amplitude": ("reference amplitude", "m", 0.0, 1.0),
+    "frequency": ("sine frequency", "Hz", 0.0, 1000.0),
+    "step_time": ("smoothed-step start", "s", 0.0, 1e6),
+    "step_rise": ("smoothed-step rise time", "s", 1e-4, 1e3),
+    "chirp_f0": ("chirp start frequency", "Hz", 0.0, 1000.0),
+    "chirp_f1": ("chirp end frequency", "Hz", 0.0, 1000.0),
+    "chirp_T": ("chirp duration", "s", 1e-3, 1e6),
+    "multisine_freqs": ("multisine frequencies", "Hz", None, None),
+    "rate_hz": ("publication rate", "Hz", 1.0, 20000.0),
+    "horizon_points": ("trajectory points per message", "-", 1, 100),
+    "lockstep": ("lockstep with /clock (else realtime)", "bool", None, None),
+    "summary_path": ("write a JSON summary here at exit ('' = none)", "path", None, None),
+}
+RECORDER = {
+    "output": ("bag path ('' = runs/<time>.mcap)", "path", None, None),
+    "chunk_size": ("MCAP chunk size", "bytes", 1024, 1 << 28),
+    "flush_period": ("chunks flushed at least this often", "s", 0.01, 60.0),
+    "summary_path": ("write a JSON summary here at exit ('' = none)", "path", None, None),
+    "params_file": ("parameter file recorded into the bag as metadata", "path", None, None),
+}
+EXTRA_DEFAULTS = {"duration": 0.0, "min_state_subscribers": 3, "summary_path": "", "lockstep": True,
+                  "params_file": ""}
+
+
+def check_value(spec: tuple, name: str, value: object) -> str | None:
+    """Reason `value` is out of range for `name`, or None."""
+    lo, hi = spec[2], spec[3]
+    if isinstance(value, float) and not math.isfinite(value):
+        return f"{name} must be finite"
+    if lo is not None and isinstance(value, (int, float)) and not isinstance(value, bool):
+        if not lo <= value <= hi:
+            return f"{name}={value} outside [{lo}, {hi}] {spec[1]}"
+    return None
