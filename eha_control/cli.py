@@ -137,7 +137,9 @@ def run_summary(bag: Path, run_dir: Path, wall: float) -> dict[str, Any]:
         nodes[f.stem] = json.loads(f.read_text())
     ctl = nodes.get("controller_node", {}).get("loop", {})
     sim_t = nodes.get("plant_node", {}).get("sim_time_s", math.nan)
-    return {"bag": str(bag), "wall_s": wall, "sim_time_s": sim_t, "rtf": sim_t / wall if wall > 0 else math.nan,
+    loop_wall = nodes.get("plant_node", {}).get("loop_wall_s", math.nan)
+    return {"bag": str(bag), "wall_s": wall, "sim_time_s": sim_t, "loop_wall_s": loop_wall,
+            "rtf": sim_t / loop_wall if loop_wall > 0 else math.nan,
             **m, "controller_loop": ctl,
             "bag_counts": {t: v["count"] for t, v in info["topics"].items()},
             "published": {t: c for n in nodes.values() for t, c in n.get("published", {}).items()}}
@@ -145,7 +147,8 @@ def run_summary(bag: Path, run_dir: Path, wall: float) -> dict[str, Any]:
 
 def print_summary(s: dict[str, Any]) -> None:
     loop = s["controller_loop"]
-    print(f"run: {s['sim_time_s']:.3f} s simulated in {s['wall_s']:.2f} s wall ({s['rtf']:.2f}x real time)")
+    print(f"run: {s['sim_time_s']:.3f} s simulated; loop {s['loop_wall_s']:.2f} s wall ({s['rtf']:.2f}x real time),"
+          f" {s['wall_s']:.2f} s with start-up and shutdown")
     print(f"tracking error over {s['window']}: RMS {s['rms_err_mm']:.5f} mm, max {s['max_err_mm']:.5f} mm; "
           f"max |u| {s['max_abs_u_mA']:.3f} mA")
     print(f"controller loop: {loop.get('rate_hz', math.nan):.1f} Hz, period p50 {loop.get('period_p50_ms', math.nan):.3f}"

@@ -141,3 +141,11 @@ def test_friedland_converges_to_coulomb_friction(params: dict, model: EHAParams)
             count += 1
     assert count > 1500
     assert worst < 0.01 * a
+
+
+def test_dob_tf_plot(tmp_path, model: EHAParams, gains: tuple[float, float], rows: list[dict[str, float]]) -> None:
+    from eha_control.plots import plot_dob_tf
+
+    out = tmp_path / "dob_tf.png"
+    plot_dob_tf(rows, *gains, model.m, out)
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

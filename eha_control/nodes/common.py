@@ -98,6 +98,18 @@ def write_summary(path: str, data: dict[str, Any]) -> None:
             json.dump(data, f, indent=1, default=float)
 
 
+def make_executor():
+    """rclpy's C++ EventsExecutor (far less per-callback overhead at 1 kHz); the default one otherwise."""
+    try:
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor()
+    except ImportError:  # pragma: no cover - older rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        return SingleThreadedExecutor()
+
+
 def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """rclpy main: build the node, spin until SIGINT/SIGTERM or node.done, then shut down cleanly."""
     rclpy.init(args=args if args is not None else sys.argv)
@@ -105,8 +117,10 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
     code = 0
     try:
         node = node_factory()
+        executor = make_executor()
+        executor.add_node(node)
         while rclpy.ok() and not getattr(node, "done", False):
-            rclpy.spin_once(node, timeout_sec=0.1)
+            executor.spin_once(timeout_sec=0.1)
         code = int(getattr(node, "exit_code", 0))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

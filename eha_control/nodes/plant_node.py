@@ -44,6 +44,8 @@ class PlantNode(Node):
         self.counts = {"state": 0, "clock": 0, "applied": 0, "valve_rx": 0, "valve_rejected": 0, "retries": 0,
                        "watchdog_trips": 0}
         self.fault = ""
+        self.t_wall_start = time.monotonic()
+        self.loop_wall_s = float("nan")
         self.watchdog_active = False
         self.u_cmd = 0.0
         self.t_cmd = time.monotonic()
@@ -134,6 +136,7 @@ class PlantNode(Node):
             if now - self.ready_since < START_SETTLE_S:
                 return
             self.started = True
+            self.t_wall_start = time.monotonic()
             self.get_logger().info("lockstep: graph ready, starting")
             self.waiting_since = now
             self.publish_sample()
@@ -190,6 +193,7 @@ class PlantNode(Node):
 
     def finish(self) -> None:
         if not self.done:
+            self.loop_wall_s = time.monotonic() - self.t_wall_start
             self.get_logger().info(f"plant: reached t = {self.k * self.dt:.3f} s")
             self.done = True
 
@@ -199,7 +203,7 @@ class PlantNode(Node):
         write_summary(self.p["summary_path"], {"node": "plant_node", "published": {
             "/eha/state": self.counts["state"], "/clock": self.counts["clock"], "/eha/applied_current": self.counts["applied"]},
             "counts": self.counts, "loop": self.stats.summary(lifetime=True), "fault": self.fault,
-            "sim_time_s": self.k * self.dt})
+            "sim_time_s": self.k * self.dt, "loop_wall_s": self.loop_wall_s})
 
 
 def main(args: list[str] | None = None) -> None:

@@ -1,0 +1,241 @@
+"""Figures in the layout of the paper: case traces (Figs. 5-8), DOB error Bode plot (Fig. 3), case comparison.
+
+Uses matplotlib's object API (`Figure`, rendered by Agg), never pyplot, so it needs no display and leaves
+any interactive backend alone. Errors in this simulation are micrometres: the error axes are scaled to the
+signal after the start-up transient (`settle` seconds), but shown in mm like the paper.
+"""
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Sequence
+
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+from matplotlib.ticker import ScalarFormatter
+
+from eha_control.observer import error_gain_db, error_phase_deg, error_tf, error_tf_paper
+from eha_control.simulate import CASE_TITLES, Trace
+
+DPI = 110
+SETTLE_S = 0.5  # start-up transient excluded from the error-axis scaling [s]
+_NOT_FED_BACK = ("1", "2", "pi")  # cases whose controller does not use d_hat
+_PANEL_TITLES = {
+    "pos": "Position tracking performance",
+    "err": r"Position tracking error ($x_{1d} - x_1$)",
+    "force": r"Force ($Ax_3$)",
+    "dist": r"Disturbance $d$ and estimate $\hat d$",
+    "u": r"Control input ($u$)",
+}
+
+
+def _mm_formatter() -> ScalarFormatter:
+    f = ScalarFormatter(useMathText=True)
+    f.set_powerlimits((-2, 3))
+    return f
+
+
+def _scale_after(ax: Axes, t: np.ndarray, ys: Sequence[np.ndarray], settle: float, unit: str,
+                 headroom: float = 0.0) -> None:
+    """Symmetric y-limits from the samples at t >= settle, plus `headroom` (fraction of the span) on top for
+    a legend or a text box; a right-hand panel note says when the start-up transient is clipped."""
+    late = t >= settle
+    if late.sum() < 2:
+        return
+    a = max(float(np.max(np.abs(y[late]))) for y in ys)
+    if not (a > 0 and math.isfinite(a)):
+        return
+    lo, hi = -1.08 * a, (1.08 + 2.0 * headroom) * a
+    ax.set_ylim(lo, hi)
+    early = max(float(np.max(np.abs(y[~late]))) for y in ys) if (~late).any() else 0.0
+    if early > hi:
+        ax.set_title(f"t < {settle:g} s: start-up peak {early:.3g} {unit} off scale", loc="right", fontsize=7,
+                     color="0.35")
+
+
+def _rms_max(t: np.ndarray, e: np.ndarray, t0: float) -> tuple[float, float, float]:
+    sel = t >= t0
+    if not sel.any():
+        t0 = float(t[0]) if len(t) else 0.0
+        sel = t >= t0
+    if not sel.any():
+        return math.nan, math.nan, t0
+    return float(np.sqrt(np.mean(e[sel] ** 2))), float(np.max(np.abs(e[sel]))), t0
+
+
+def plot_case(tr: Trace, case: str, path: str | os.PathLike, title: str | None = None,
+              settle: float = SETTLE_S) -> None:
+    """PNG of one run in the paper's Figs. 5-8 layout: x1d/x1, error, force, (d, d_hat), u vs time."""
+    t = np.asarray(tr.t, dtype=float)
+    x1d, x1 = 1e3 * np.asarray(tr.x1d, dtype=float), 1e3 * np.asarray(tr.x1, dtype=float)
+    err = x1d - x1
+    force, u = np.asarray(tr.force, dtype=float), np.asarray(tr.u, dtype=float)
+    d, d_hat = np.asarray(tr.d, dtype=float), np.asarray(tr.d_hat, dtype=float)
+    show_d = case in ("3", "4") or bool(np.any(d != 0.0))
+    panels = ["pos", "err", "force"] + (["dist"] if show_d else []) + ["u"]
+
+    fig = Figure(figsize=(7, 10 if show_d else 8.5), dpi=DPI)
+    axs = fig.subplots(len(panels), 1, sharex=True)
+    ax = dict(zip(panels, axs, strict=True))
+
+    a = ax["pos"]
+    a.plot(t, x1d, color="C0", lw=1.6, label=r"$x_{1d}$")
+    a.plot(t, x1, color="C3", lw=1.0, ls="--", label=r"$x_1$")
+    a.set_ylabel("Position [mm]")
+    amp = float(np.max(np.abs(np.concatenate((x1d, x1))))) if len(t) else 0.0
+    if amp > 0 and math.isfinite(amp):
+        a.set_ylim(-1.15 * amp, 1.7 * amp)
+    a.legend(loc="upper right", fontsize=8, ncol=2)
+
+    a = ax["err"]
+    a.plot(t, err, color="C0", lw=0.9)
+    a.axhline(0.0, color="0.6", lw=0.5)
+    a.set_ylabel("Position error [mm]")
+    a.yaxis.set_major_formatter(_mm_formatter())
+    _scale_after(a, t, [err], settle, "mm", headroom=0.3)
+    rms, emax, t0 = _rms_max(t, err, 2.0)
+    a.text(0.995, 0.96, f"t ≥ {t0:g} s: RMS {rms:.3g} mm, max {emax:.3g} mm", transform=a.transAxes,
+           ha="right", va="top", fontsize=8, bbox={"fc": "white", "ec": "0.8", "alpha": 0.85})
+
+    a = ax["force"]
+    a.plot(t, force, color="C2", lw=0.9)
+    a.set_ylabel("Force [N]")
+    _scale_after(a, t, [force], settle, "N")
+
+    if show_d:
+        a = ax["dist"]
+        a.plot(t, d, color="C0", lw=1.4, label=r"$d$")
+        est = r"Estimated $d$ ($\hat d$)" + (", not fed back" if case in _NOT_FED_BACK else "")
+        a.plot(t, d_hat, color="C1", lw=0.9, ls="--", label=est)
+        a.set_ylabel("Disturbance [N]")
+        a.legend(loc="upper right", fontsize=8, ncol=2)
+        _scale_after(a, t, [d, d_hat], settle, "N", headroom=0.35)
+        drms, dmax, t0 = _rms_max(t, d - d_hat, 2.0)
+        a.text(0.005, 0.96, rf"t ≥ {t0:g} s: $d-\hat d$ RMS {drms:.3g} N, max {dmax:.3g} N", transform=a.transAxes,
+               ha="left", va="top", fontsize=8, bbox={"fc": "white", "ec": "0.8", "alpha": 0.85})
+
+    a = ax["u"]
+    a.plot(t, u, color="C4", lw=0.9)
+    a.set_ylabel("Current [mA]")
+    _scale_after(a, t, [u], settle, "mA")
+    a.set_xlabel("Time [s]")
+
+    for i, (name, a) in enumerate(ax.items()):
+        a.set_title(f"({'abcde'[i]}) {_PANEL_TITLES[name]}", loc="left", fontsize=9)
+        a.grid(True, lw=0.4, alpha=0.6)
+        a.tick_params(labelbottom=True, labelsize=8)
+    if len(t):
+        axs[-1].set_xlim(float(t[0]), float(t[-1]))
+    head = title if title is not None else CASE_TITLES.get(case, f"Case {case}")
+    fig.suptitle(head, fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+def plot_dob_tf(rows: list[dict[str, float]], KP: float, KI: float, m: float, path: str | os.PathLike,
+                rows_interval: list[dict[str, float]] | None = None) -> None:
+    """Bode plot of d~/d like the paper's Fig. 3: derived H (solid), paper's (10) (dashed), measured (markers).
+
+    rows: `measure_dob_response` output (d~ against d(t_k)); rows_interval: optional second measurement with
+    reference="interval" (d~ against the hold-interval mean of d), drawn as crosses.
+    """
+    meas = [*rows, *(rows_interval or [])]
+    wm = np.array([r["w"] for r in meas], dtype=float)
+    lo = min(0.1, float(wm.min()) / 2) if len(wm) else 0.1
+    hi = max(1e3, float(wm.max()) * 2) if len(wm) else 1e3
+    w = np.logspace(math.log10(lo), math.log10(hi), 400)
+    h_der = [error_tf(KP, KI, m, x) for x in w]
+    h_pap = [error_tf_paper(KP, KI, x) for x in w]
+
+    fig = Figure(figsize=(7, 6.5), dpi=DPI)
+    am, ap = fig.subplots(2, 1, sharex=True)
+    am.semilogx(w, [error_gain_db(h) for h in h_der], "C0-", lw=1.6,
+                label=rf"derived $s^2/(s^2+\frac{{K_P}}{{m}}s+\frac{{K_I}}{{m}})$, m = {m:g} kg")
+    am.semilogx(w, [error_gain_db(h) for h in h_pap], "C1--", lw=1.4, label=r"paper (10) $s^2/(s^2+K_Ps+K_I)$")
+    ap.semilogx(w, [error_phase_deg(h) for h in h_der], "C0-", lw=1.6)
+    ap.semilogx(w, [error_phase_deg(h) for h in h_pap], "C1--", lw=1.4)
+    styles = ((rows, "ko", r"measured DOB, sampled: $d(t_k)-\hat d_k$"),
+              (rows_interval or [], "C3x", r"measured DOB vs hold-interval mean of $d$"))
+    for rr, fmt, lab in styles:
+        if rr:
+            wr = [r["w"] for r in rr]
+            kw = {"ms": 6, "mew": 1.3, "mfc": "none"}
+            am.semilogx(wr, [r["gain_db"] for r in rr], fmt, label=lab, **kw)
+            ap.semilogx(wr, [r["phase_deg"] for r in rr], fmt, **kw)
+    ph_max = max([185.0] + [r["phase_deg"] + 5 for r in meas])
+    wd, wp = math.sqrt(KI / m), math.sqrt(KI)
+    for wn, c in ((wd, "C0"), (wp, "C1")):
+        for a in (am, ap):
+            a.axvline(wn, color=c, lw=0.6, ls=":")
+    ap.text(wd * 1.08, 20, rf"$\sqrt{{K_I/m}}$ = {wd:.1f}", color="C0", fontsize=8, va="bottom")
+    ap.text(wp / 1.08, 20, rf"$\sqrt{{K_I}}$ = {wp:.1f}", color="C1", fontsize=8, ha="right", va="bottom")
+    am.set_ylabel("Magnitude [dB]")
+    am.set_ylim(-120, 10)
+    am.legend(loc="lower right", fontsize=8)
+    am.set_title(rf"DOB estimation error $\tilde d/d$:  $K_P$ = {KP:.4g},  $K_I$ = {KI:.4g}", fontsize=10)
+    ap.set_ylabel("Phase [deg]")
+    ap.set_ylim(-5, ph_max)
+    ap.set_yticks(list(range(0, int(ph_max) + 1, 45)))
+    ap.set_xlabel("Frequency [rad/s]")
+    ap.set_xlim(lo, hi)
+    for a in (am, ap):
+        a.grid(True, which="both", lw=0.4, alpha=0.6)
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+def _running_max(t: np.ndarray, y: np.ndarray, window: float) -> np.ndarray:
+    """max |y| over a centred window of `window` seconds (uniform sampling assumed)."""
+    if len(t) < 2:
+        return np.abs(y)
+    half = max(1, round(window / (2.0 * (t[1] - t[0]))))
+    pad = np.pad(np.abs(y), half, mode="edge")
+    return np.lib.stride_tricks.sliding_window_view(pad, 2 * half + 1).max(axis=1)
+
+
+def plot_comparison(traces: dict[str, Trace], path: str | os.PathLike, settle: float = SETTLE_S,
+                    window: float = 0.2) -> None:
+    """Tracking error x1d - x1 [mm] of several runs: linear (top), envelope on a log axis (bottom)."""
+    fig = Figure(figsize=(7, 7.5), dpi=DPI)
+    al, ag = fig.subplots(2, 1, sharex=True)
+    late_max: list[float] = []
+    env_min: list[float] = []
+    tmax = 0.0
+    for i, (case, tr) in enumerate(traces.items()):
+        t = np.asarray(tr.t, dtype=float)
+        e = 1e3 * (np.asarray(tr.x1d, dtype=float) - np.asarray(tr.x1, dtype=float))
+        if not len(t):
+            continue
+        tmax = max(tmax, float(t[-1]))
+        rms, emax, _ = _rms_max(t, e, 2.0)
+        name = CASE_TITLES.get(case, f"Case {case}").split(":")[0]
+        lab = f"{name}: RMS {rms:.3g} mm, max {emax:.3g} mm"
+        al.plot(t, e, color=f"C{i}", lw=0.9, label=lab)
+        env = _running_max(t, e, window)
+        ag.semilogy(t, np.maximum(env, 1e-12), color=f"C{i}", lw=1.1)
+        late = t >= settle
+        if late.any():
+            late_max.append(float(np.max(np.abs(e[late]))))
+            env_min.append(float(np.min(env[late])))
+    al.axhline(0.0, color="0.6", lw=0.5)
+    if late_max and max(late_max) > 0:
+        a = max(late_max)
+        al.set_ylim(-1.1 * a, 1.1 * a)
+        ag.set_ylim(max(min(env_min), 1e-9) / 2.0, 3.0 * a)
+    al.yaxis.set_major_formatter(_mm_formatter())
+    al.set_ylabel("Position error [mm]")
+    al.set_title(r"(a) Position tracking error $x_{1d} - x_1$", loc="left", fontsize=9)
+    ag.set_ylabel("Error envelope [mm]")
+    ag.set_title(rf"(b) $\max|x_{{1d}} - x_1|$ over a {window:g} s window, log scale", loc="left", fontsize=9)
+    ag.set_xlabel("Time [s]")
+    ag.set_xlim(0.0, tmax if tmax > 0 else 1.0)
+    for a in (al, ag):
+        a.grid(True, which="both", lw=0.4, alpha=0.6)
+        a.tick_params(labelbottom=True, labelsize=8)
+    handles, labels = al.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=1, fontsize=8, title="RMS and max for t ≥ 2 s",
+               title_fontsize=8, frameon=False)
+    fig.suptitle("Tracking error of the cases", fontsize=11)
+    fig.tight_layout(rect=(0.0, 0.015 + 0.022 * (len(labels) + 1), 1.0, 1.0))
+    fig.savefig(path)
