@@ -1,0 +1,361 @@
+"""ROS-free emulator of the EHA test rig on a CAN bus (servo-valve driver + sensors + plant).
+
+`RigEmulator` owns an `EHAPlant` and a python-can bus. Each `step(dt)` it reads the pending
+VALVE_CMD frames, applies the latest fresh command through the driver's enable, watchdog, latched
+fault and current limit, advances the plant by dt, then sends ENCODER, PRESSURES and DRIVER_STATUS
+(every step) and SUPPLY (at its DBC cycle time, 10 ms), quantized by the DBC resolution. Optional
+realism and faults: sensor noise (plant_node noise_* parameters), sensor-frame latency in steps,
+random drop of sensor frames, a stuck encoder and bus-off periods.
+
+Parameters are `load_params(params_file)['plant_node']`, overlaid by an optional `rig_emulator`
+section of that file and then by `overrides`; emulator-only keys and defaults are in `EMULATOR_DEFAULTS`.
+
+CLI: `rig_emulator [--can-interface virtual --can-channel C --duration S --bitrate B]`. The real rig
+is on SocketCAN (`--can-interface socketcan --can-channel can0`, 1 Mbit/s); the emulator takes the same
+arguments, so it can stand in for the rig on a bench CAN adapter. The default `virtual` interface is
+in-process only: it reaches nothing outside this process (a smoke test of the loop). For a
+multi-process test use udp_multicast only inside a private network namespace (see DESIGN.md).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import random
+import signal
+import sys
+import threading
+import time
+from collections import deque
+from typing import Any
+
+import can
+
+from eha_control.config import load_params
+from eha_sim.can_codec import CounterCheck, DriverStatus, FrameError, RigCodec, next_counter
+from eha_sim.plant import EHAParams, EHAPlant, SensorModel
+
+#: Emulator-only parameters (plant_node already has watchdog_timeout, current_limit, stroke_limit, noise_*).
+EMULATOR_DEFAULTS: dict[str, Any] = {
+    "watchdog_timeout": 0.01,  # no fresh VALVE_CMD for this long -> 0 mA [s]
+    "current_limit": 10.0,  # driver output clamp [mA]
+    "stroke_limit": 0.05,  # |x1| beyond this moving outward latches FAULT (0 = off) [m]
+    "substeps": 10,  # plant RK4 steps per step(dt)
+    "drop_rate": 0.0,  # fraction of sensor frames (ENCODER, PRESSURES, SUPPLY) not sent
+    "latency_steps": 0,  # sensor frames are sent this many steps after sampling
+    "supply_period": 0.0,  # SUPPLY period [s]; 0 = DBC GenMsgCycleTime (10 ms)
+    "oil_temp": 40.0,  # reported oil temperature [degC]
+    "noise_ps": 0.0,  # supply-pressure noise std [Pa]
+    "fault_seed": 7,  # RNG seed of drop_rate
+    "bus_off_report": 0.1,  # BUS_OFF status bit stays set this long after recovery [s]
+    "require_counter_progress": True,  # a VALVE_CMD repeating the previous counter is stale
+}
+
+_MAX_RX_PER_STEP = 1000
+
+
+class RigEmulator:
+    """Servo-valve driver, encoder, pressure and supply sensors of the rig, around an EHAPlant."""
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        overrides: dict[str, Any] | None = None,
+        params_file: str | os.PathLike | None = None,
+        codec: RigCodec | None = None,
+    ) -> None:
+        all_params = load_params(params_file)
+        base = {**EMULATOR_DEFAULTS, **all_params["plant_node"], **all_params.get("rig_emulator", {})}
+        overrides = dict(overrides or {})
+        unknown = set(overrides) - set(base) - set(EHAParams.__dataclass_fields__)
+        if unknown:
+            raise ValueError(f"unknown rig emulator parameters: {sorted(unknown)}")
+        self.params: dict[str, Any] = {**base, **overrides}
+        p = self.params
+        self.bus = bus
+        self.codec = codec or RigCodec()
+        self.plant = EHAPlant(EHAParams.from_dict(p), substeps=int(p["substeps"]))
+        self.sensors = SensorModel.from_dict(p)
+        self.watchdog_timeout = float(p["watchdog_timeout"])
+        self.current_limit = float(p["current_limit"])
+        self.stroke_limit = float(p["stroke_limit"])
+        self.drop_rate = float(p["drop_rate"])
+        self.latency_steps = int(p["latency_steps"])
+        self.oil_temp = float(p["oil_temp"])
+        self.noise_ps = float(p["noise_ps"])
+        self.bus_off_report = float(p["bus_off_report"])
+        self.require_counter_progress = bool(p["require_counter_progress"])
+        sp = float(p["supply_period"]) or (self.codec.cycle_time("supply") if self.codec.has("supply") else None)
+        self.supply_period = sp or 0.01
+        self._rng = random.Random(int(p["fault_seed"]))
+        self._noise_rng = random.Random(int(p.get("noise_seed", 1)) + 1)
+
+        self.t = 0.0  # emulator (simulation) time [s]
+        self.k = 0  # steps taken
+        self.cmd_mA = 0.0  # latest fresh command
+        self.cmd_enable = False
+        self.applied_mA = 0.0
+        self.status_bits = 0
+        self.fault = False
+        self.cmd_checks = CounterCheck(self.codec.counter_modulo("valve"))
+        self._t_cmd: float | None = None  # time of the last fresh command
+        self._watchdog = True
+        self._flags = 0  # CMD_ERROR / CMD_SEQ since the previous status frame
+        self._bad_cmd_frames = 0
+        self._bus_off_count = 0
+        self._bus_off_until = -math.inf
+        self._stuck: tuple[float, float] | None = None
+        self.stuck_sensor = False
+        self._next_supply_t: float | None = None  # first SUPPLY on the first step
+        self._tx_counter = {kind: 0 for kind in ("encoder", "pressures", "supply", "status")}
+        self._delay: deque[tuple[int, can.Message]] = deque()
+        self._stop = threading.Event()
+        self.sent_by_kind = {kind: 0 for kind in self._tx_counter}
+        self.dropped_by_kind = {kind: 0 for kind in ("encoder", "pressures", "supply")}
+        self.stats: dict[str, int] = {
+            "steps": 0, "sent": 0, "received": 0, "valve_cmds": 0, "dropped": 0, "malformed": 0,
+            "unknown": 0, "ignored": 0, "stale_cmds": 0, "cmd_gaps": 0, "lost_rx_bus_off": 0,
+            "lost_tx_bus_off": 0, "send_errors": 0, "watchdog_trips": 0, "faults": 0,
+            "bus_off_events": 0, "overruns": 0,
+        }
+
+    # ----- faults ---------------------------------------------------------------------------
+    @property
+    def stuck_sensor(self) -> bool:
+        """Encoder frozen: position and velocity keep the value at the time it got stuck; counter still runs."""
+        return self._stuck_flag
+
+    @stuck_sensor.setter
+    def stuck_sensor(self, value: bool) -> None:
+        self._stuck_flag = bool(value)
+        if not value:
+            self._stuck = None
+
+    def bus_off(self, duration: float) -> None:
+        """Go bus-off now for `duration` seconds: nothing sent or received; reported in status afterwards."""
+        self._bus_off_until = self.t + float(duration)
+        self._bus_off_count += 1
+        self.stats["bus_off_events"] += 1
+        self._delay.clear()
+
+    @property
+    def is_bus_off(self) -> bool:
+        return self.t < self._bus_off_until - 1e-12
+
+    # ----- one period -----------------------------------------------------------------------
+    def step(self, dt: float) -> None:
+        """One driver/sensor period: receive commands, apply, advance the plant by dt, send frames."""
+        bus_off = self.is_bus_off
+        self._receive(bus_off)
+        self._apply()
+        self.plant.advance(self.applied_mA, dt)
+        self.t += dt
+        self.k += 1
+        self.stats["steps"] += 1
+        x1, x2 = self.plant.x1, self.plant.x2
+        if self.stroke_limit > 0.0 and abs(x1) > self.stroke_limit and x1 * x2 > 0.0 and not self.fault:
+            self.fault = True
+            self.stats["faults"] += 1
+        self._transmit(dt, bus_off)
+
+    def _receive(self, bus_off: bool) -> None:
+        valve_id = self.codec.frame_id("valve")
+        for _ in range(_MAX_RX_PER_STEP):
+            msg = self.bus.recv(timeout=0)
+            if msg is None:
+                break
+            if bus_off:
+                self.stats["lost_rx_bus_off"] += 1
+                continue
+            self.stats["received"] += 1
+            try:
+                decoded = self.codec.decode(msg)
+            except FrameError:
+                self.stats["malformed"] += 1
+                if msg.arbitration_id == valve_id:
+                    self._bad_cmd_frames += 1
+                    self._flags |= DriverStatus.CMD_ERROR
+                continue
+            if decoded is None:
+                self.stats["unknown"] += 1
+                continue
+            kind, f = decoded
+            if kind != "valve":
+                self.stats["ignored"] += 1
+                continue
+            self.stats["valve_cmds"] += 1
+            c = f["counter"]
+            if c is not None:
+                stale = self.cmd_checks.last.get("valve") == c
+                gap = self.cmd_checks.update("valve", c)
+                if gap or stale:
+                    self._flags |= DriverStatus.CMD_SEQ
+                self.stats["cmd_gaps"] += gap
+                if stale and self.require_counter_progress:
+                    self.stats["stale_cmds"] += 1
+                    continue
+            enable = bool(f.get("enable", True))
+            if enable and not self.cmd_enable:
+                self.fault = False  # enable edge clears a latched fault
+            self.cmd_mA, self.cmd_enable, self._t_cmd = f["current_mA"], enable, self.t
+
+    def _apply(self) -> None:
+        """Driver logic: enable, watchdog, latched fault and current limit -> applied current and status bits."""
+        bits = 0
+        age = math.inf if self._t_cmd is None else self.t - self._t_cmd
+        watchdog = age > self.watchdog_timeout + 1e-9
+        if watchdog and not self._watchdog:
+            self.stats["watchdog_trips"] += 1
+        self._watchdog = watchdog
+        u = 0.0
+        if watchdog:
+            bits |= DriverStatus.WATCHDOG
+        elif self.cmd_enable:
+            bits |= DriverStatus.ENABLED
+            u = self.cmd_mA
+        if self.fault:
+            bits |= DriverStatus.FAULT
+            u = 0.0
+        if abs(u) > self.current_limit:
+            bits |= DriverStatus.CURRENT_LIMIT
+            u = math.copysign(self.current_limit, u)
+        if self.t < self._bus_off_until + self.bus_off_report:
+            bits |= DriverStatus.BUS_OFF
+        self.applied_mA = u
+        self.status_bits = bits
+        self._cmd_age = age
+
+    def _measure(self) -> tuple[float, float, float]:
+        x1, x2, x3 = self.sensors.measure(*self.plant.state)
+        if self._stuck_flag:
+            if self._stuck is None:
+                self._stuck = (x1, x2)
+            x1, x2 = self._stuck
+        return x1, x2, x3
+
+    def _transmit(self, dt: float, bus_off: bool) -> None:
+        codec, ctr = self.codec, self._tx_counter
+        x1, x2, x3 = self._measure()
+        ps = self.plant.p.Ps
+        sensor_frames: list[tuple[str, can.Message]] = [
+            ("encoder", codec.encode_encoder(x1, ctr["encoder"], x2)),
+            ("pressures", codec.encode_pressures(0.5 * ps + 0.5 * x3, 0.5 * ps - 0.5 * x3, ctr["pressures"])),
+        ]
+        nxt = self._next_supply_t
+        if codec.has("supply") and (nxt is None or self.t >= nxt - 1e-9):
+            nxt = self.t + self.supply_period if nxt is None else nxt + self.supply_period
+            self._next_supply_t = nxt if nxt > self.t else self.t + self.supply_period  # re-base if behind
+            meas_ps = ps + (self._noise_rng.gauss(0.0, self.noise_ps) if self.noise_ps else 0.0)
+            sensor_frames.append(("supply", codec.encode_supply(meas_ps, ctr["supply"], self.oil_temp)))
+        for kind, msg in sensor_frames:
+            ctr[kind] = next_counter(ctr[kind], codec.counter_modulo(kind))
+            if self.drop_rate > 0.0 and self._rng.random() < self.drop_rate:
+                self.stats["dropped"] += 1
+                self.dropped_by_kind[kind] += 1
+                continue
+            msg.timestamp = time.time()
+            self._delay.append((self.k + self.latency_steps, msg))
+        due: list[can.Message] = []
+        while self._delay and self._delay[0][0] <= self.k:
+            due.append(self._delay.popleft()[1])
+        if codec.has("status"):
+            age_ms = min(255.0, round(self._cmd_age * 1000.0)) if math.isfinite(self._cmd_age) else 255.0
+            due.append(codec.encode_status(self.applied_mA, self.status_bits | self._flags, ctr["status"],
+                                           age_ms, self._bad_cmd_frames, self._bus_off_count))
+            ctr["status"] = next_counter(ctr["status"], codec.counter_modulo("status"))
+            self._flags = 0
+        for msg in due:
+            if bus_off:
+                self.stats["lost_tx_bus_off"] += 1
+                continue
+            try:
+                self.bus.send(msg)
+            except can.CanError:
+                self.stats["send_errors"] += 1
+                continue
+            self.stats["sent"] += 1
+            decoded_kind = self._kind_of(msg)
+            if decoded_kind:
+                self.sent_by_kind[decoded_kind] += 1
+
+    def _kind_of(self, msg: can.Message) -> str | None:
+        for kind in self.sent_by_kind:
+            if self.codec.has(kind) and msg.arbitration_id == self.codec.frame_id(kind):
+                return kind
+        return None
+
+    # ----- loops ----------------------------------------------------------------------------
+    def stop(self) -> None:
+        """Ask `run` to return after the current step (thread/signal safe)."""
+        self._stop.set()
+
+    def run(self, duration: float | None = None, realtime: bool = True, dt: float | None = None) -> dict[str, int]:
+        """Step until `duration` [s] (None = until `stop()`), paced by absolute deadlines if realtime.
+
+        Simulation time advances by exactly dt per step; a step started more than one period late counts
+        as an overrun, and after more than 100 ms of lag the schedule is re-based instead of catching up.
+        """
+        dt = dt or 1.0 / float(self.params.get("rate_hz", 1000.0))
+        self._stop.clear()
+        t0 = time.perf_counter()
+        k = 0
+        n = None if duration is None else round(duration / dt)
+        while not self._stop.is_set() and (n is None or k < n):
+            if realtime:
+                deadline = t0 + k * dt
+                lag = time.perf_counter() - deadline
+                if lag < 0.0:
+                    time.sleep(-lag)
+                elif lag > dt:
+                    self.stats["overruns"] += 1
+                    if lag > 0.1:
+                        t0 = time.perf_counter() - k * dt
+            self.step(dt)
+            k += 1
+        return self.stats
+
+
+def main(argv: list[str] | None = None) -> int:
+    """CLI: run the rig emulator in real time on a python-can bus, print stats as JSON at exit."""
+    ap = argparse.ArgumentParser(
+        prog="rig_emulator",
+        description="Emulate the EHA rig (valve driver, encoder, pressure sensors) on a CAN bus. "
+                    "Real bench: --can-interface socketcan --can-channel can0. The default 'virtual' "
+                    "interface is in-process only.")
+    ap.add_argument("--can-interface", default="virtual", help="python-can interface (default: virtual)")
+    ap.add_argument("--can-channel", default="eha_rig", help="CAN channel (default: eha_rig)")
+    ap.add_argument("--bitrate", type=int, default=1_000_000, help="bit rate [bit/s] (default: 1000000)")
+    ap.add_argument("--duration", type=float, default=0.0, help="run time [s]; 0 = until Ctrl-C")
+    ap.add_argument("--params", default=None, help="parameter YAML overlay (plant_node / rig_emulator sections)")
+    ap.add_argument("--dbc", default=None, help="CAN database (default: config/eha_rig.dbc)")
+    ap.add_argument("--drop-rate", type=float, default=None, help="fraction of sensor frames to drop")
+    ap.add_argument("--latency-steps", type=int, default=None, help="sensor frame latency [steps]")
+    args = ap.parse_args(argv)
+
+    overrides: dict[str, Any] = {}
+    if args.drop_rate is not None:
+        overrides["drop_rate"] = args.drop_rate
+    if args.latency_steps is not None:
+        overrides["latency_steps"] = args.latency_steps
+    bus = can.Bus(interface=args.can_interface, channel=args.can_channel, bitrate=args.bitrate)
+    try:
+        emu = RigEmulator(bus, overrides, params_file=args.params, codec=RigCodec(args.dbc))
+        old = None
+        if threading.current_thread() is threading.main_thread():
+            old = signal.signal(signal.SIGTERM, lambda *_: emu.stop())
+        try:
+            emu.run(args.duration or None, realtime=True)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            if old is not None:
+                signal.signal(signal.SIGTERM, old)
+        print(json.dumps({"t": round(emu.t, 6), "x1": emu.plant.x1, **emu.stats}), file=sys.stdout, flush=True)
+    finally:
+        bus.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

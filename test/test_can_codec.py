@@ -1,0 +1,239 @@
+"""RigCodec: DBC contents, encode/decode round trips within the DBC resolution, counters, malformed frames."""
+from __future__ import annotations
+
+import math
+
+import can
+import cantools
+import pytest
+
+from eha_sim.can_codec import (
+    DEFAULT_NAMES,
+    CounterCheck,
+    DriverState,
+    DriverStatus,
+    FrameError,
+    RigCodec,
+    crc8_sae_j1850,
+    default_dbc_path,
+    driver_state,
+    next_counter,
+)
+
+
+@pytest.fixture(scope="module")
+def codec() -> RigCodec:
+    return RigCodec()
+
+
+def within_resolution(codec: RigCodec, kind: str, key: str, sent: float, got: float) -> bool:
+    """cantools encodes raw = round(value / scale), so a round trip is exact to half a step.
+
+    The 1e-9 relative slack covers float rounding of value/scale and raw*scale.
+    """
+    half = 0.5 * codec.resolution(kind, key)
+    return abs(got - sent) <= half * (1.0 + 1e-9) + 1e-12 * abs(sent)
+
+
+def test_crc_check_value() -> None:
+    # CRC-8/SAE-J1850 catalogue check value.
+    assert crc8_sae_j1850(b"123456789") == 0x4B
+
+
+def test_dbc_contents() -> None:
+    db = cantools.database.load_file(str(default_dbc_path()), strict=True)
+    assert db.dbc.attributes["Baudrate"].value == 1_000_000
+    ids = {m.name: m.frame_id for m in db.messages}
+    assert ids == {"VALVE_CMD": 0x100, "DRIVER_STATUS": 0x101, "ENCODER": 0x110, "PRESSURES": 0x120,
+                   "SUPPLY": 0x130}
+    for m in db.messages:
+        assert m.length == 8 and not m.is_extended_frame and m.comment
+        assert m.cycle_time == (10 if m.name == "SUPPLY" else 1)
+        for s in m.signals:
+            assert s.comment, f"{m.name}.{s.name} undocumented"
+    assert min(ids.values()) == ids["VALVE_CMD"]  # command wins arbitration
+
+
+def test_resolutions(codec: RigCodec) -> None:
+    assert codec.resolution("valve", "current_mA") == pytest.approx(1e-3)
+    assert codec.resolution("encoder", "x1") == pytest.approx(1e-7)
+    assert codec.resolution("encoder", "x2") == pytest.approx(1e-4)
+    assert codec.resolution("pressures", "pa") == pytest.approx(100.0)
+    assert codec.resolution("supply", "ps") == pytest.approx(100.0)
+    assert codec.limits("pressures", "pb") == (0.0, 35e6)
+    assert codec.limits("valve", "current_mA") == (-20.0, 20.0)
+
+
+@pytest.mark.parametrize("current", [-20.0, -7.34567, -0.0004, 0.0, 0.0006, 2.5, 12.3456, 20.0])
+@pytest.mark.parametrize("enable", [True, False])
+def test_valve_round_trip(codec: RigCodec, current: float, enable: bool) -> None:
+    for counter in range(16):
+        msg = codec.encode_valve(current, counter, enable)
+        assert msg.arbitration_id == 0x100 and msg.dlc == 8 and not msg.is_extended_id
+        kind, f = codec.decode(msg)
+        assert kind == "valve"
+        assert within_resolution(codec, "valve", "current_mA", current, f["current_mA"])
+        assert f["enable"] is enable and f["counter"] == counter
+
+
+@pytest.mark.parametrize("x1", [-0.5, -0.05, -1.23456789e-3, 0.0, 3.3e-8, 0.0123456789, 0.05, 0.5])
+@pytest.mark.parametrize("x2", [-3.0, -0.0268912, 0.0, 0.00005, 0.3])
+def test_encoder_round_trip(codec: RigCodec, x1: float, x2: float) -> None:
+    kind, f = codec.decode(codec.encode_encoder(x1, 9, x2))
+    assert kind == "encoder" and f["counter"] == 9
+    assert within_resolution(codec, "encoder", "x1", x1, f["x1"])
+    assert within_resolution(codec, "encoder", "x2", x2, f["x2"])
+
+
+@pytest.mark.parametrize("pa", [0.0, 49.9, 101325.4, 1.05e7 + 37.0, 2.1e7, 35e6])
+@pytest.mark.parametrize("pb", [0.0, 250.0, 9.87654e6, 35e6])
+def test_pressures_round_trip(codec: RigCodec, pa: float, pb: float) -> None:
+    kind, f = codec.decode(codec.encode_pressures(pa, pb, 4))
+    assert kind == "pressures" and f["counter"] == 4
+    assert within_resolution(codec, "pressures", "pa", pa, f["pa"])
+    assert within_resolution(codec, "pressures", "pb", pb, f["pb"])
+    # x3 = pa - pb carries both rounding errors: at most one step (100 Pa).
+    assert abs(f["x3"] - (pa - pb)) <= 100.0 * (1 + 1e-9)
+
+
+@pytest.mark.parametrize("ps", [0.0, 1.0e7 + 49.0, 2.1e7, 35e6])
+@pytest.mark.parametrize("temp", [-40.0, 21.237, 40.0, 150.0])
+def test_supply_round_trip(codec: RigCodec, ps: float, temp: float) -> None:
+    kind, f = codec.decode(codec.encode_supply(ps, 15, temp))
+    assert kind == "supply" and f["counter"] == 15
+    assert within_resolution(codec, "supply", "ps", ps, f["ps"])
+    assert within_resolution(codec, "supply", "oil_temp", temp, f["oil_temp"])
+
+
+@pytest.mark.parametrize("bits", [0, 0x01, 0x03, 0x05, 0x09, 0x11, 0x21, 0x41, 0x7F])
+def test_status_round_trip(codec: RigCodec, bits: int) -> None:
+    kind, f = codec.decode(codec.encode_status(-3.2109, bits, 7, cmd_age_ms=12, bad_frames=300, bus_off_count=2))
+    assert kind == "status"
+    assert within_resolution(codec, "status", "applied_mA", -3.2109, f["applied_mA"])
+    assert f["status_bits"] == bits and f["counter"] == 7
+    assert f["cmd_age_ms"] == 12 and f["bad_frames"] == 300 % 256 and f["bus_off_count"] == 2
+    assert f["state"] == driver_state(bits)
+
+
+def test_driver_state_priority() -> None:
+    S = DriverStatus
+    assert driver_state(S.ENABLED) == DriverState.OK
+    assert driver_state(0) == DriverState.DISABLED
+    assert driver_state(S.ENABLED | S.CURRENT_LIMIT) == DriverState.CURRENT_LIMIT
+    assert driver_state(S.WATCHDOG | S.CURRENT_LIMIT) == DriverState.WATCHDOG
+    assert driver_state(S.ENABLED | S.WATCHDOG | S.FAULT) == DriverState.FAULT
+
+
+def test_encoders_saturate_and_reject_nan(codec: RigCodec) -> None:
+    _, f = codec.decode(codec.encode_pressures(-5e3, 4e7, 0))
+    assert f["pa"] == 0.0 and f["pb"] == 35e6
+    _, f = codec.decode(codec.encode_valve(25.0, 0))
+    assert f["current_mA"] == pytest.approx(20.0)
+    _, f = codec.decode(codec.encode_encoder(1.0, 0, -10.0))
+    assert f["x1"] == pytest.approx(0.5) and f["x2"] == pytest.approx(-3.2768)
+    with pytest.raises(ValueError):
+        codec.encode_valve(math.nan, 0)
+
+
+def test_counter_wrap(codec: RigCodec) -> None:
+    assert [next_counter(c) for c in (0, 14, 15)] == [1, 15, 0]
+    assert next_counter(255, 256) == 0
+    assert codec.counter_modulo("encoder") == 16
+    _, f = codec.decode(codec.encode_encoder(0.0, 16 + 3))
+    assert f["counter"] == 3  # counter is sent modulo 16
+    cc = CounterCheck()
+    seq = [13, 14, 15, 0, 1, 2]
+    assert [cc.update("enc", c) for c in seq] == [0] * 6  # wrap 15 -> 0 is not a gap
+    assert cc.update("enc", 5) == 2  # 3 and 4 lost
+    assert cc.update("enc", 1) == 11  # 6..15, 0 lost: gaps are counted across the wrap
+    assert cc.update("enc", 1) == 0 and cc.repeats["enc"] == 1  # repeat = stale, not a gap
+    assert cc.update("prs", 7) == 0  # streams are independent
+    assert cc.lost == {"enc": 13, "prs": 0} and cc.total_lost == 13 and cc.frames["enc"] == 9
+
+
+def test_unknown_and_error_frames_are_none(codec: RigCodec) -> None:
+    assert codec.decode(can.Message(arbitration_id=0x7FF, is_extended_id=False, data=bytes(8))) is None
+    ext = codec.encode_valve(1.0, 0)
+    ext.is_extended_id = True  # 29-bit 0x100 is a different frame
+    assert codec.decode(ext) is None
+    assert codec.decode(can.Message(arbitration_id=0x100, is_error_frame=True, is_extended_id=False)) is None
+
+
+def test_malformed_frames_raise(codec: RigCodec) -> None:
+    good = codec.encode_pressures(1e7, 1e7, 3)
+    assert issubclass(FrameError, ValueError)
+    short = can.Message(arbitration_id=0x120, is_extended_id=False, data=bytes(good.data[:7]), dlc=7)
+    with pytest.raises(FrameError, match="DLC"):
+        codec.decode(short)
+    with pytest.raises(FrameError, match="DLC"):
+        codec.decode(can.Message(arbitration_id=0x110, is_extended_id=False, data=b""))
+    bad = bytearray(good.data)
+    bad[2] ^= 0x10  # single bit flip
+    with pytest.raises(FrameError, match="CRC"):
+        codec.decode(can.Message(arbitration_id=0x120, is_extended_id=False, data=bad))
+    # The CRC includes the frame ID: a valid ENCODER payload under the PRESSURES ID is rejected.
+    enc = codec.encode_encoder(0.001, 3)
+    with pytest.raises(FrameError, match="CRC"):
+        codec.decode(can.Message(arbitration_id=0x120, is_extended_id=False, data=enc.data))
+    with pytest.raises(FrameError, match="remote"):
+        codec.decode(can.Message(arbitration_id=0x100, is_extended_id=False, is_remote_frame=True, dlc=8))
+
+
+def test_implausible_value_raises(codec: RigCodec) -> None:
+    # p_a raw field covers 0..104.8575 MPa but the transducer range is 0..35 MPa.
+    msg = codec.db.get_message_by_name("PRESSURES")
+    payload = bytearray(msg.encode({"p_a": 50e6, "p_b": 0, "counter": 0, "crc": 0}, strict=False))
+    payload[7] = codec._crc(0x120, payload[:7])
+    with pytest.raises(FrameError, match="outside"):
+        codec.decode(can.Message(arbitration_id=0x120, is_extended_id=False, data=payload))
+
+
+FOREIGN_DBC = """VERSION ""
+NS_ :
+BS_:
+BU_: PLC RIG
+BO_ 1024 SV_SET: 4 PLC
+ SG_ I_set : 0|16@1- (0.01,0) [-100|100] "mA" RIG
+ SG_ alive : 16|8@1+ (1,0) [0|255] "" RIG
+BO_ 1025 POS: 4 RIG
+ SG_ pos_mm : 0|24@1- (0.001,0) [0|0] "mm" PLC
+BO_ 1026 PRESS: 6 RIG
+ SG_ pA_bar : 0|16@1+ (0.01,0) [0|400] "bar" PLC
+ SG_ pB_bar : 16|16@1+ (0.01,0) [0|400] "bar" PLC
+ SG_ spare : 32|16@1+ (1,0) [0|0] "" PLC
+"""
+
+
+def test_foreign_dbc_by_name_map(tmp_path) -> None:
+    path = tmp_path / "foreign.dbc"
+    path.write_text(FOREIGN_DBC)
+    names = {
+        "valve_cmd_msg": "SV_SET", "valve_current": "I_set", "valve_enable": None, "valve_counter": "alive",
+        "valve_crc": None, "encoder_msg": "POS", "encoder_position": "pos_mm", "encoder_velocity": None,
+        "encoder_counter": None, "encoder_crc": None, "pressures_msg": "PRESS", "pressure_a": "pA_bar",
+        "pressure_b": "pB_bar", "pressures_counter": None, "pressures_crc": None, "supply_msg": None,
+        "status_msg": None,
+    }
+    c = RigCodec(path, names)
+    assert c.counter_modulo("valve") == 256 and not c.has("supply") and not c.has("encoder", "x2")
+    kind, f = c.decode(c.encode_valve(-12.345, 300))
+    assert kind == "valve" and f["current_mA"] == pytest.approx(-12.345, abs=0.0051) and f["counter"] == 300 % 256
+    kind, f = c.decode(c.encode_encoder(0.0123456, 0))
+    assert kind == "encoder" and f["x1"] == pytest.approx(0.0123456, abs=0.5e-6) and f["counter"] is None
+    kind, f = c.decode(c.encode_pressures(1.23456e7, 2e5, 0))  # Pa in, bar on the wire
+    assert f["pa"] == pytest.approx(1.23456e7, abs=500.0) and f["pb"] == pytest.approx(2e5, abs=500.0)
+    assert c.resolution("pressures", "pa") == pytest.approx(1000.0)
+    with pytest.raises(KeyError):
+        c.encode_supply(2e7, 0)
+
+
+def test_name_map_errors(tmp_path) -> None:
+    with pytest.raises(ValueError, match="unknown name-map keys"):
+        RigCodec(names={"valve_curent": "x"})
+    with pytest.raises(ValueError, match="no signal"):
+        RigCodec(names={"encoder_position": "pos"})
+    with pytest.raises(ValueError, match="no message"):
+        RigCodec(names={"supply_msg": "HPU_STATUS"})
+    with pytest.raises(ValueError, match="required"):
+        RigCodec(names={"pressure_b": None})
+    assert set(DEFAULT_NAMES) >= {"valve_cmd_msg", "valve_current", "encoder_msg", "status_bits"}

@@ -1,0 +1,198 @@
+"""The node suite over real DDS: real processes, loopback only, this test run's own ROS_DOMAIN_ID."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import rclpy
+from geometry_msgs.msg import WrenchStamped
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import GetParameters, SetParameters
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from eha_control.bag import read_messages
+from eha_control.bag_metrics import tracking_metrics
+from eha_control.config import load_params, write_params
+from eha_control.controller import Gains, TrackingController
+from eha_control.nodes.common import EHA_QOS
+from eha_control.reference import jerk_from_points
+from eha_control.simulate import case_params, metrics, simulate
+from eha_sim.plant import EHAParams
+
+BIN = Path(sys.executable).parent
+ENV = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+
+
+def _cli(*args: str, timeout: float = 240.0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "eha_control.cli", *args], env=ENV, capture_output=True, text=True,
+                          timeout=timeout, cwd=Path(__file__).resolve().parent.parent)
+
+
+@pytest.fixture(scope="module")
+def lockstep_runs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("lockstep")
+    out = []
+    for i in range(2):
+        bag = d / f"run{i}.mcap"
+        r = _cli("run", "--case", "4", "--duration", "6", "--record", str(bag))
+        assert r.returncode == 0, r.stderr + r.stdout
+        out.append((bag, json.loads((d / f"run{i}.d" / "summary.json").read_text()), r.stdout))
+    return out
+
+
+def _numeric(bag: Path) -> list:
+    rows = []
+    for topic, _t, _log, msg in read_messages(bag, topics=["/eha/state", "/eha/disturbance_estimate", "/eha/valve_current"]):
+        if topic == "/eha/state":
+            rows.append((topic, msg.header.stamp.sec, msg.header.stamp.nanosec, msg.position[0], msg.velocity[0], msg.effort[0]))
+        elif topic == "/eha/disturbance_estimate":
+            rows.append((topic, msg.header.stamp.sec, msg.header.stamp.nanosec, msg.wrench.force.x))
+        else:
+            rows.append((topic, msg.data))
+    return sorted(rows, key=repr)
+
+
+def test_lockstep_matches_offline_case4(lockstep_runs):
+    offline = metrics(simulate(case_params("4", load_params()), 6.0))
+    for bag, summary, _ in lockstep_runs:
+        m = tracking_metrics(bag, 2.0, 6.0)
+        assert m["rms_err_mm"] == pytest.approx(offline["rms_err_mm"], rel=0.05)
+        assert summary["sim_time_s"] >= 6.0
+
+
+def test_lockstep_deterministic(lockstep_runs):
+    a, b = (_numeric(bag) for bag, _, _ in lockstep_runs)
+    assert len(a) == len(b) > 3 * 6000
+    assert a == b
+
+
+def test_recorder_lost_nothing(lockstep_runs):
+    for _bag, summary, stdout in lockstep_runs:
+        assert summary["published"], "no publisher counts"
+        for topic, n in summary["published"].items():
+            assert summary["bag_counts"].get(topic, 0) == n, topic
+        assert "RMS" in stdout and "bag:" in stdout
+
+
+# --- a single controller node, driven by this test ------------------------------------------------
+
+@pytest.fixture()
+def controller(tmp_path):
+    params = load_params()
+    params["controller_node"]["K1v"] = 90.0  # from the file, not the default
+    pfile = tmp_path / "p.yaml"
+    write_params({"controller_node": {**params["controller_node"], "lockstep": True}}, pfile)
+    summary = tmp_path / "ctl.json"
+    proc = subprocess.Popen([str(BIN / "controller_node"), "--ros-args", "--params-file", str(pfile),
+                             "-p", f"summary_path:={summary}"], env=ENV, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    rclpy.init()
+    node = rclpy.create_node("test_driver")
+    yield proc, node, summary
+    node.destroy_node()
+    rclpy.shutdown()
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
+
+
+def _call(node, cli, req, timeout=10.0):
+    assert cli.wait_for_service(timeout_sec=timeout), "service not available"
+    fut = cli.call_async(req)
+    rclpy.spin_until_future_complete(node, fut, timeout_sec=timeout)
+    assert fut.done()
+    return fut.result()
+
+
+def _dbl(name: str, v: float) -> Parameter:
+    return Parameter(name=name, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=v))
+
+
+def test_params_loaded_rejected_and_live_change(controller):
+    proc, node, _ = controller
+    get = node.create_client(GetParameters, "/controller_node/get_parameters")
+    sset = node.create_client(SetParameters, "/controller_node/set_parameters")
+    res = _call(node, get, GetParameters.Request(names=["K1v", "K3"]))
+    assert res.values[0].double_value == 90.0
+    assert res.values[1].double_value == load_params()["controller_node"]["K3"]
+    # out of range, non-finite, inconsistent (Am not Hurwitz): rejected with a reason
+    for bad in (_dbl("K3", -1.0), _dbl("K1", float("nan")), _dbl("K0", 1e11)):
+        r = _call(node, sset, SetParameters.Request(parameters=[bad])).results[0]
+        assert not r.successful and r.reason, bad.name
+    # accepted gain change takes effect on the next step
+    sub_u: list[float] = []
+    node.create_subscription(Float64, "/eha/valve_current", lambda m: sub_u.append(m.data), EHA_QOS)
+    pubs = (node.create_publisher(JointState, "/eha/state", EHA_QOS),
+            node.create_publisher(WrenchStamped, "/eha/disturbance_estimate", EHA_QOS),
+            node.create_publisher(JointTrajectory, "/eha/reference", EHA_QOS))
+    deadline = time.monotonic() + 10
+    while any(p.get_subscription_count() == 0 for p in pubs) or node.count_publishers("/eha/valve_current") == 0:
+        rclpy.spin_once(node, timeout_sec=0.05)
+        assert time.monotonic() < deadline, "controller did not connect"
+    time.sleep(0.5)
+
+    def drive(k: int) -> float:
+        n = len(sub_u)
+        s = JointState(name=["piston"], position=[1e-4], velocity=[0.01], effort=[50.0])
+        s.header.stamp.sec = k
+        d = WrenchStamped()
+        d.header.stamp.sec = k
+        d.wrench.force.x = 40.0
+        r = JointTrajectory(joint_names=["piston"])
+        r.header.stamp.sec = k
+        r.points = [JointTrajectoryPoint(positions=[0.0], velocities=[0.02], accelerations=[0.1]),
+                    JointTrajectoryPoint(positions=[0.0], velocities=[0.02], accelerations=[0.2])]
+        for p, m in zip(pubs, (s, d, r)):
+            p.publish(m)
+        t_end = time.monotonic() + 5
+        while len(sub_u) == n:
+            rclpy.spin_once(node, timeout_sec=0.05)
+            assert time.monotonic() < t_end, "no valve current"
+        return sub_u[-1]
+
+    u1 = drive(1)
+    r = _call(node, sset, SetParameters.Request(parameters=[_dbl("K3", 40.0)])).results[0]
+    assert r.successful, r.reason
+    u2 = drive(2)
+    p = {**load_params()["controller_node"], "K1v": 90.0}
+    model = EHAParams.from_dict(p)
+    ref = jerk_from_points(0.0, 0.02, 0.1, 0.2, 1e-3)
+    ctl = TrackingController(model, Gains.from_dict(p), 1e-3)
+    e1 = ctl.step(ref, 1e-4, 0.01, 50.0 / model.A, 40.0)
+    ctl.set_gains(Gains.from_dict({**p, "K3": 40.0}))
+    e2 = ctl.step(ref, 1e-4, 0.01, 50.0 / model.A, 40.0)
+    assert u1 == pytest.approx(e1, rel=1e-12)
+    assert u2 == pytest.approx(e2, rel=1e-12)
+    assert u1 != u2
+    assert proc.poll() is None
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_clean_shutdown(controller, sig):
+    proc, node, summary = controller
+    deadline = time.monotonic() + 10
+    while node.count_publishers("/eha/valve_current") == 0:
+        rclpy.spin_once(node, timeout_sec=0.05)
+        assert time.monotonic() < deadline
+    proc.send_signal(sig)
+    assert proc.wait(timeout=10) == 0
+    data = json.loads(summary.read_text())
+    assert data["node"] == "controller_node" and "/eha/valve_current" in data["published"]
+
+
+def test_bad_params_file_fails_with_reason(tmp_path):
+    p = load_params()
+    pfile = tmp_path / "bad.yaml"
+    write_params({"controller_node": {**p["controller_node"], "K3": -5.0}}, pfile)
+    r = subprocess.run([str(BIN / "controller_node"), "--ros-args", "--params-file", str(pfile)], env=ENV,
+                       capture_output=True, text=True, timeout=30)
+    assert r.returncode != 0
+    assert "K3" in r.stdout + r.stderr
