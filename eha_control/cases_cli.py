@@ -58,7 +58,8 @@ def write_trace_bag(tr: Trace, path: Path, params: dict, dt: float, ilim: float)
 
 def _md_table(rows: dict[str, dict[str, float]], rate: float) -> str:
     cols = [("rms_err_mm", "RMS err [mm]"), ("max_err_mm", "max err [mm]"), ("max_abs_u_mA", "max abs u [mA]"),
-            ("force_amp_N", "force amp [N]"), ("d_hat_err_rms_N", "d_hat err RMS [N]"), ("d_hat_err_rel", "d_hat err rel")]
+            ("force_amp_N", "force amp [N]"), ("d_hat_err_rms_N", "d_hat err RMS [N]"),
+            ("d_hat_err_rel", "d_hat err rel")]
     out = [f"Metrics over 2-6 s at {rate:g} Hz (max |u| after 0.5 s)\n",
            "| case | " + " | ".join(c[1] for c in cols) + " | case 4 better by |",
            "|---|" + "---|" * (len(cols) + 1)]

@@ -151,8 +151,9 @@ def print_summary(s: dict[str, Any]) -> None:
           f" {s['wall_s']:.2f} s with start-up and shutdown")
     print(f"tracking error over {s['window']}: RMS {s['rms_err_mm']:.5f} mm, max {s['max_err_mm']:.5f} mm; "
           f"max |u| {s['max_abs_u_mA']:.3f} mA")
-    print(f"controller loop: {loop.get('rate_hz', math.nan):.1f} Hz, period p50 {loop.get('period_p50_ms', math.nan):.3f}"
-          f" / p99 {loop.get('period_p99_ms', math.nan):.3f} / max {loop.get('period_max_ms', math.nan):.3f} ms")
+    g = {k: loop.get(k, math.nan) for k in ("rate_hz", "period_p50_ms", "period_p99_ms", "period_max_ms")}
+    print(f"controller loop: {g['rate_hz']:.1f} Hz, period p50 {g['period_p50_ms']:.3f} / p99 {g['period_p99_ms']:.3f}"
+          f" / max {g['period_max_ms']:.3f} ms")
     lost = {t: s["published"][t] - s["bag_counts"].get(t, 0) for t in s["published"]}
     print("messages published vs recorded: " + ", ".join(f"{t} {s['published'][t]}/{s['bag_counts'].get(t, 0)}"
                                                           for t in sorted(lost)))

@@ -50,9 +50,11 @@ def lockstep_runs(tmp_path_factory):
 
 def _numeric(bag: Path) -> list:
     rows = []
-    for topic, _t, _log, msg in read_messages(bag, topics=["/eha/state", "/eha/disturbance_estimate", "/eha/valve_current"]):
+    topics = ["/eha/state", "/eha/disturbance_estimate", "/eha/valve_current"]
+    for topic, _t, _log, msg in read_messages(bag, topics=topics):
         if topic == "/eha/state":
-            rows.append((topic, msg.header.stamp.sec, msg.header.stamp.nanosec, msg.position[0], msg.velocity[0], msg.effort[0]))
+            st = msg.header.stamp
+            rows.append((topic, st.sec, st.nanosec, msg.position[0], msg.velocity[0], msg.effort[0]))
         elif topic == "/eha/disturbance_estimate":
             rows.append((topic, msg.header.stamp.sec, msg.header.stamp.nanosec, msg.wrench.force.x))
         else:

@@ -18,8 +18,20 @@ from trajectory_msgs.msg import JointTrajectory
 
 from eha_control.controller import Gains, TrackingController
 from eha_control.loop_stats import LoopStats
-from eha_control.nodes.common import (EHA_QOS, TOPIC_DHAT, TOPIC_REF, TOPIC_STATE, TOPIC_VALVE, declare_params,
-                                      diagnostics, finite, make_param_callback, run, stamp_ns, write_summary)
+from eha_control.nodes.common import (
+    EHA_QOS,
+    TOPIC_DHAT,
+    TOPIC_REF,
+    TOPIC_STATE,
+    TOPIC_VALVE,
+    declare_params,
+    diagnostics,
+    finite,
+    make_param_callback,
+    run,
+    stamp_ns,
+    write_summary,
+)
 from eha_control.param_specs import CONTROLLER
 from eha_control.reference import Ref, jerk_from_points, shift
 from eha_control.rt_loop import DeadlineLoop
@@ -157,8 +169,9 @@ class ControllerNode(Node):
     def on_shutdown(self) -> None:
         if not self.lockstep:
             self.loop.stop()
-        write_summary(self.p["summary_path"], {"node": "controller_node", "published": {TOPIC_VALVE: self.counts["published"]},
-                                               "counts": self.counts, "loop": self.stats.summary(lifetime=True)})
+        write_summary(self.p["summary_path"], {
+            "node": "controller_node", "published": {TOPIC_VALVE: self.counts["published"]},
+            "counts": self.counts, "loop": self.stats.summary(lifetime=True)})
 
 
 def main(args: list[str] | None = None) -> None:

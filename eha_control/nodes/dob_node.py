@@ -9,8 +9,18 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from eha_control.loop_stats import LoopStats
-from eha_control.nodes.common import (EHA_QOS, TOPIC_DHAT, TOPIC_STATE, declare_params, diagnostics, finite,
-                                      make_param_callback, run, stamp_ns, write_summary)
+from eha_control.nodes.common import (
+    EHA_QOS,
+    TOPIC_DHAT,
+    TOPIC_STATE,
+    declare_params,
+    diagnostics,
+    finite,
+    make_param_callback,
+    run,
+    stamp_ns,
+    write_summary,
+)
 from eha_control.observer import make_estimator
 from eha_control.param_specs import DOB
 from eha_sim.plant import EHAParams

@@ -9,18 +9,30 @@ from __future__ import annotations
 import threading
 import time
 
+from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
 from eha_control.loop_stats import LoopStats
-from eha_control.nodes.common import (EHA_QOS, TOPIC_APPLIED, TOPIC_DHAT, TOPIC_REF, TOPIC_STATE, TOPIC_VALVE,
-                                      declare_params, diagnostics, finite, make_param_callback, run, set_stamp,
-                                      write_summary)
+from eha_control.nodes.common import (
+    EHA_QOS,
+    TOPIC_APPLIED,
+    TOPIC_DHAT,
+    TOPIC_REF,
+    TOPIC_STATE,
+    TOPIC_VALVE,
+    declare_params,
+    diagnostics,
+    finite,
+    make_param_callback,
+    run,
+    set_stamp,
+    write_summary,
+)
 from eha_control.param_specs import PLANT
 from eha_control.rt_loop import DeadlineLoop
 from eha_sim.plant import EHAParams, EHAPlant, SensorModel
-from rclpy.node import Node
 
 START_SETTLE_S = 0.5  # after discovery, before the first lockstep sample [s]
 LOCKSTEP_RETRY_S = 2.0  # republish the state if no command arrives for this long [s]
@@ -201,7 +213,8 @@ class PlantNode(Node):
         if not self.lockstep:
             self.loop.stop()
         write_summary(self.p["summary_path"], {"node": "plant_node", "published": {
-            "/eha/state": self.counts["state"], "/clock": self.counts["clock"], "/eha/applied_current": self.counts["applied"]},
+            "/eha/state": self.counts["state"], "/clock": self.counts["clock"],
+            "/eha/applied_current": self.counts["applied"]},
             "counts": self.counts, "loop": self.stats.summary(lifetime=True), "fault": self.fault,
             "sim_time_s": self.k * self.dt, "loop_wall_s": self.loop_wall_s})
 

@@ -21,8 +21,17 @@ from trajectory_msgs.msg import JointTrajectory
 
 from eha_control.bag import BagWriter
 from eha_control.config import load_params
-from eha_control.nodes.common import (EHA_QOS, TOPIC_APPLIED, TOPIC_DHAT, TOPIC_REF, TOPIC_STATE, TOPIC_VALVE,
-                                      declare_params, run, write_summary)
+from eha_control.nodes.common import (
+    EHA_QOS,
+    TOPIC_APPLIED,
+    TOPIC_DHAT,
+    TOPIC_REF,
+    TOPIC_STATE,
+    TOPIC_VALVE,
+    declare_params,
+    run,
+    write_summary,
+)
 from eha_control.param_specs import RECORDER
 
 TOPICS = {

@@ -6,8 +6,17 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from eha_control.nodes.common import (EHA_QOS, TOPIC_REF, TOPIC_STATE, declare_params, make_param_callback, run,
-                                      set_stamp, stamp_ns, write_summary)
+from eha_control.nodes.common import (
+    EHA_QOS,
+    TOPIC_REF,
+    TOPIC_STATE,
+    declare_params,
+    make_param_callback,
+    run,
+    set_stamp,
+    stamp_ns,
+    write_summary,
+)
 from eha_control.param_specs import REFERENCE
 from eha_control.reference import Reference
 
