@@ -4,6 +4,10 @@ from __future__ import annotations
 import math
 
 # name: (description, unit, min, max); min/max None for strings and booleans
+NODE_COMMON = {
+    "lockstep": ("lockstep with /clock (else realtime)", "bool", None, None),
+    "summary_path": ("write a JSON summary here at exit ('' = none)", "path", None, None),
+}
 MODEL = {
     "m": ("piston + load mass", "kg", 1e-3, 1e4),
     "A": ("piston pressure area", "m^2", 1e-7, 1.0),
@@ -33,10 +37,9 @@ PLANT = {
     "noise_seed": ("sensor noise seed", "-", 0, 2**31 - 1),
     "watchdog_timeout": ("no fresh valve command for this long -> 0 mA", "s", 1e-4, 10.0),
     "current_limit": ("applied |u| clamp", "mA", 0.0, 100.0),
-    "lockstep": ("lockstep with /clock (else realtime)", "bool", None, None),
+    **NODE_COMMON,
     "duration": ("simulated run length, 0 = until stopped", "s", 0.0, 1e6),
     "min_state_subscribers": ("lockstep waits for this many /eha/state subscribers", "-", 0, 100),
-    "summary_path": ("write a JSON summary here at exit ('' = none)", "path", None, None),
 }
 DOB = {
     **MODEL,
@@ -45,8 +48,7 @@ DOB = {
     "KI": ("DOB integral gain", "N/m", 0.0, 1e12),
     "Ka": ("Friedland gain", "kg/s", 0.0, 1e9),
     "mu": ("Friedland exponent", "-", 1.0, 10.0),
-    "lockstep": ("lockstep with /clock (else realtime)", "bool", None, None),
-    "summary_path": ("write a JSON summary here at exit ('' = none)", "path", None, None),
+    **NODE_COMMON,
 }
 CONTROLLER = {
     **MODEL,
@@ -69,8 +71,7 @@ CONTROLLER = {
     "pi_Kff": ("PI velocity feed-forward", "mA s/m", 0.0, 1e6),
     "u_max": ("commanded |u| limit", "mA", 1e-3, 100.0),
     "state_timeout": ("state older than this -> 0 mA", "s", 1e-4, 10.0),
-    "lockstep": ("lockstep with /clock (else realtime)", "bool", None, None),
-    "summary_path": ("write a JSON summary here at exit ('' = none)", "path", None, None),
+    **NODE_COMMON,
 }
 REFERENCE = {
     "profile": ("sine | step | chirp | multisine", "enum", None, None),
@@ -84,8 +85,7 @@ REFERENCE = {
     "multisine_freqs": ("multisine frequencies", "Hz", None, None),
     "rate_hz": ("publication rate", "Hz", 1.0, 20000.0),
     "horizon_points": ("trajectory points per message", "-", 1, 100),
-    "lockstep": ("lockstep with /clock (else realtime)", "bool", None, None),
-    "summary_path": ("write a JSON summary here at exit ('' = none)", "path", None, None),
+    **NODE_COMMON,
 }
 RECORDER = {
     "output": ("bag path ('' = runs/<time>.mcap)", "path", None, None),
