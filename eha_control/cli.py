@@ -69,6 +69,10 @@ def stop(procs: dict[str, subprocess.Popen], names: tuple[str, ...]) -> None:
             procs[n].wait()
 
 
+def _raise_interrupt(*_: object) -> None:
+    raise KeyboardInterrupt
+
+
 def tail(path: Path, n: int = 15) -> str:
     try:
         return "\n".join(path.read_text().splitlines()[-n:])
@@ -92,7 +96,7 @@ def run_graph(args: argparse.Namespace) -> int:
     write_params(params, pfile)
     lockstep = not args.realtime
     procs = start_graph(pfile, run_dir, bag, lockstep)
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    signal.signal(signal.SIGTERM, _raise_interrupt)  # SIGTERM stops the graph like Ctrl-C
     t0 = time.monotonic()
     limit = args.duration * (30.0 if lockstep else 1.0) + 30.0
     failed = ""
