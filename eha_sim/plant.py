@@ -79,12 +79,10 @@ class EHAPlant:
     x3: float = 0.0
     i_valve: float = 0.0  # effective valve current after the optional lag [mA]
     t: float = 0.0
-    _f: Any = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         if self.substeps < 1:
             raise ValueError("substeps must be >= 1")
-        self._f = derivatives
 
     @property
     def state(self) -> tuple[float, float, float]:
@@ -95,7 +93,7 @@ class EHAPlant:
 
     def advance(self, u: float, dt: float) -> None:
         """Integrate (7) over dt with u held (ZOH), `substeps` RK4 steps."""
-        p, f = self.p, self._f
+        p, f = self.p, derivatives
         h = dt / self.substeps
         x1, x2, x3 = self.x1, self.x2, self.x3
         lag = p.valve_tau > 0.0

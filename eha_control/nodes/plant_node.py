@@ -9,6 +9,7 @@ from __future__ import annotations
 import threading
 import time
 
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -65,8 +66,6 @@ class PlantNode(Node):
         self.pub_state = self.create_publisher(JointState, TOPIC_STATE, EHA_QOS)
         self.pub_applied = self.create_publisher(Float64, TOPIC_APPLIED, EHA_QOS)
         self.pub_clock = self.create_publisher(Clock, "/clock", EHA_QOS) if self.lockstep else None
-        from diagnostic_msgs.msg import DiagnosticArray
-
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_subscription(Float64, TOPIC_VALVE, self.on_valve, EHA_QOS)
         self.add_on_set_parameters_callback(make_param_callback(
