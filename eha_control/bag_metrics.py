@@ -1,13 +1,23 @@
 """Tracking metrics computed from a bag's raw messages (the run summary and the report use this)."""
 from __future__ import annotations
 
+import ast
 import bisect
 import math
+import tempfile
 from pathlib import Path
 from typing import Any
 
-from eha_control.bag import read_messages
+import yaml
+
+from eha_control.bag import read_attachments, read_bag_info, read_messages
+from eha_control.config import _read as read_params_file
+from eha_control.config import load_params
 from eha_control.reference import jerk_from_points, shift
+
+# The true disturbance d [N] of a simulated run (WrenchStamped, force.x; stamp = the state's stamp).
+TOPIC_SIM_DISTURBANCE = "/eha/sim/disturbance"
+REF_MATCH_NS = 5_000_000  # a state sample without a reference stamp this close has no error sample [ns]
 
 
 def _ns(stamp: Any) -> int:
@@ -15,22 +25,33 @@ def _ns(stamp: Any) -> int:
 
 
 def load_series(bag: str | Path) -> dict[str, list]:
-    """Time series from the bag: state (t, x1, x2, F), reference (t, Ref), u (log t, u), d_hat (t, d)."""
-    out: dict[str, list] = {"state": [], "ref": [], "u": [], "dhat": [], "applied": []}
+    """Time series from the bag (a truncated bag is read up to its last complete chunk).
+
+    state (stamp, x1, x2, F) with state_log (log time of each), ref (stamp, Ref), u and applied
+    (log time, mA), dhat and dtrue (stamp, N); malformed counts messages that lack a field.
+    """
+    out: dict[str, list] = {"state": [], "state_log": [], "ref": [], "u": [], "dhat": [], "applied": [],
+                            "dtrue": [], "malformed": []}
     for topic, _type, log_ns, msg in read_messages(bag):
-        if topic == "/eha/state":
-            out["state"].append((_ns(msg.header.stamp), msg.position[0], msg.velocity[0], msg.effort[0]))
-        elif topic == "/eha/reference" and len(msg.points) >= 2:
-            p0, p1 = msg.points[0], msg.points[1]
-            dt = (_ns(p1.time_from_start) - _ns(p0.time_from_start)) * 1e-9
-            out["ref"].append((_ns(msg.header.stamp), jerk_from_points(
-                p0.positions[0], p0.velocities[0], p0.accelerations[0], p1.accelerations[0], dt)))
-        elif topic == "/eha/valve_current":
-            out["u"].append((log_ns, msg.data))
-        elif topic == "/eha/applied_current":
-            out["applied"].append((log_ns, msg.data))
-        elif topic == "/eha/disturbance_estimate":
-            out["dhat"].append((_ns(msg.header.stamp), msg.wrench.force.x))
+        try:
+            if topic == "/eha/state":
+                out["state"].append((_ns(msg.header.stamp), msg.position[0], msg.velocity[0], msg.effort[0]))
+                out["state_log"].append(log_ns)
+            elif topic == "/eha/reference" and len(msg.points) >= 2:
+                p0, p1 = msg.points[0], msg.points[1]
+                dt = (_ns(p1.time_from_start) - _ns(p0.time_from_start)) * 1e-9
+                out["ref"].append((_ns(msg.header.stamp), jerk_from_points(
+                    p0.positions[0], p0.velocities[0], p0.accelerations[0], p1.accelerations[0], dt)))
+            elif topic == "/eha/valve_current":
+                out["u"].append((log_ns, msg.data))
+            elif topic == "/eha/applied_current":
+                out["applied"].append((log_ns, msg.data))
+            elif topic == "/eha/disturbance_estimate":
+                out["dhat"].append((_ns(msg.header.stamp), msg.wrench.force.x))
+            elif topic == TOPIC_SIM_DISTURBANCE:
+                out["dtrue"].append((_ns(msg.header.stamp), msg.wrench.force.x))
+        except (IndexError, ZeroDivisionError):
+            out["malformed"].append((topic, log_ns))
     return out
 
 
@@ -47,26 +68,79 @@ def tracking_errors(series: dict[str, list]) -> list[tuple[float, float]]:
         i = bisect.bisect_left(keys, t_ns)
         cands = [j for j in (i - 1, i) if 0 <= j < len(refs)]
         j = min(cands, key=lambda j: abs(keys[j] - t_ns))
-        if abs(keys[j] - t_ns) > 5_000_000:  # no reference within 5 ms of this sample
+        if abs(keys[j] - t_ns) > REF_MATCH_NS:  # no reference close enough to this sample
             continue
         x1d = shift(refs[j][1], (t_ns - keys[j]) * 1e-9)[0]
         out.append(((t_ns - t0) * 1e-9, x1d - x1))
     return out
 
 
+def default_window(t_end: float, t_from: float = 2.0, t_to: float | None = None) -> tuple[float, float]:
+    """The metrics window: [t_from, t_to or the end]; a run shorter than t_from + 0.5 s uses its second half."""
+    t_to = t_end if t_to is None else t_to
+    t_from = t_from if t_end > t_from + 0.5 else 0.5 * t_end
+    return t_from, t_to
+
+
+def error_stats(err: list[tuple[float, float]], t_from: float, t_to: float) -> dict[str, float]:
+    """RMS and max |x1d - x1| [mm] and the sample count over t_from <= t <= t_to."""
+    sel = [e for t, e in err if t_from <= t <= t_to]
+    return {"samples": len(sel),
+            "rms_err_mm": 1e3 * math.sqrt(sum(e * e for e in sel) / len(sel)) if sel else math.nan,
+            "max_err_mm": 1e3 * max(abs(e) for e in sel) if sel else math.nan}
+
+
 def tracking_metrics(bag: str | Path, t_from: float = 2.0, t_to: float | None = None) -> dict[str, Any]:
+    """The run summary's numbers: error over the window (see default_window), max |u| after 0.5 s."""
     s = load_series(bag)
     err = tracking_errors(s)
     t_end = err[-1][0] if err else 0.0
-    t_to = t_end if t_to is None else t_to
-    t_from = t_from if t_end > t_from + 0.5 else 0.5 * t_end
-    sel = [e for t, e in err if t_from <= t <= t_to]
+    t_from, t_to = default_window(t_end, t_from, t_to)
     us = [u for _t, u in s["u"]]
     skip = int(0.5 * len(us) / max(t_end, 1e-9)) if t_end > 0 else 0
     return {
         "window": f"{t_from:.1f}-{t_to:.1f} s",
-        "samples": len(sel),
-        "rms_err_mm": 1e3 * math.sqrt(sum(e * e for e in sel) / len(sel)) if sel else math.nan,
-        "max_err_mm": 1e3 * max(abs(e) for e in sel) if sel else math.nan,
+        **error_stats(err, t_from, t_to),
         "max_abs_u_mA": max((abs(u) for u in us[skip:]), default=math.nan),
     }
+
+
+def bag_params(bag: str | Path, info: dict[str, Any] | None = None) -> tuple[dict[str, dict[str, Any]] | None, str]:
+    """The parameters a run used and where they came from, or (None, reason).
+
+    The recorder stores the effective parameters (flattened ``node.param -> repr(value)``) as the
+    metadata record "eha_params" and the params file as the attachment "params.yaml"; the file is
+    laid over the metadata (over this machine's config/eha.yaml defaults when there is no metadata).
+    """
+    info = info if info is not None else read_bag_info(bag)
+    params: dict[str, dict[str, Any]] | None = None
+    used: list[str] = []
+    meta = info["metadata"].get("eha_params")
+    if meta:
+        params = {}
+        for key, text in meta.items():
+            node, _, name = key.partition(".")
+            try:
+                value = ast.literal_eval(text)
+            except (ValueError, SyntaxError):
+                value = text
+            params.setdefault(node, {})[name] = value
+        used.append('metadata "eha_params"')
+    if "params.yaml" in info["attachments"]:
+        _media, data = read_attachments(bag).get("params.yaml", ("", b""))
+        with tempfile.TemporaryDirectory() as tmp:
+            f = Path(tmp) / "params.yaml"
+            f.write_bytes(data)
+            try:
+                if params is None:
+                    params = load_params(f)
+                    used.append("config/eha.yaml defaults")
+                else:
+                    for node, values in read_params_file(f).items():
+                        params.setdefault(node, {}).update(values)
+                used.insert(0, 'attachment "params.yaml"')
+            except (yaml.YAMLError, ValueError, AttributeError) as exc:
+                used.append(f"(attachment params.yaml unreadable: {exc})")
+    if params is None:
+        return None, "none recorded in the bag"
+    return params, " over ".join(used)

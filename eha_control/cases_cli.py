@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +16,8 @@ from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from eha_control.bag import BagWriter
-from eha_control.config import load_params
+from eha_control.bag_metrics import TOPIC_SIM_DISTURBANCE
+from eha_control.config import load_params, write_params
 from eha_control.dob_response import measure_dob_response
 from eha_control.plots import plot_case, plot_comparison, plot_dob_tf
 from eha_control.simulate import CASE_TITLES, CASES, Trace, case_params, metrics, set_rate, simulate
@@ -27,11 +29,17 @@ def _stamp(obj: Any, ns: int) -> None:
 
 
 def write_trace_bag(tr: Trace, path: Path, params: dict, dt: float, ilim: float) -> None:
-    """The trace in the topic contract of DESIGN.md (log time = simulation time)."""
+    """The trace in the topic contract of DESIGN.md (log time = simulation time).
+
+    Besides the contract's topics it carries the true disturbance d on /eha/sim/disturbance, and the
+    parameters as the recorder stores them (metadata "eha_params", attachment "params.yaml").
+    """
     n = len(tr.t)
     dns = int(round(dt * 1e9))
-    with BagWriter(path) as bag:
+    with BagWriter(path) as bag, tempfile.TemporaryDirectory() as tmp:
         bag.add_metadata("eha_params", {f"{k}.{p}": repr(v) for k, vals in params.items() for p, v in vals.items()})
+        write_params(params, Path(tmp) / "params.yaml")
+        bag.add_attachment("params.yaml", (Path(tmp) / "params.yaml").read_bytes(), "application/yaml", 0, 0)
         for i in range(n):
             t_ns = i * dns
             c = Clock()
@@ -52,6 +60,8 @@ def write_trace_bag(tr: Trace, path: Path, params: dict, dt: float, ilim: float)
             w.header.frame_id = "piston"
             w.wrench.force.x = tr.d_hat[i]
             bag.write("/eha/disturbance_estimate", w, t_ns)
+            w.wrench.force.x = tr.d[i]
+            bag.write(TOPIC_SIM_DISTURBANCE, w, t_ns)
             bag.write("/eha/valve_current", Float64(data=tr.u[i]), t_ns)
             bag.write("/eha/applied_current", Float64(data=max(-ilim, min(ilim, tr.u[i]))), t_ns)
 

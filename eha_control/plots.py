@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import os
+import textwrap
 from collections.abc import Sequence
 
 import numpy as np
@@ -36,26 +37,29 @@ def _mm_formatter() -> ScalarFormatter:
     return f
 
 
-def _scale_after(ax: Axes, t: np.ndarray, ys: Sequence[np.ndarray], settle: float, unit: str,
-                 headroom: float = 0.0) -> None:
+Line = tuple[np.ndarray, np.ndarray]  # (t [s], y) of one plotted signal
+
+
+def _scale_after(ax: Axes, lines: Sequence[Line], settle: float, unit: str, headroom: float = 0.0) -> None:
     """Symmetric y-limits from the samples at t >= settle, plus `headroom` (fraction of the span) on top for
     a legend or a text box; a right-hand panel note says when the start-up transient is clipped."""
-    late = t >= settle
-    if late.sum() < 2:
+    late = [y[(t >= settle) & np.isfinite(y)] for t, y in lines]
+    early = [y[(t < settle) & np.isfinite(y)] for t, y in lines]
+    if sum(len(y) for y in late) < 2:
         return
-    a = max(float(np.max(np.abs(y[late]))) for y in ys)
+    a = max(float(np.max(np.abs(y))) for y in late if len(y))
     if not (a > 0 and math.isfinite(a)):
         return
     lo, hi = -1.08 * a, (1.08 + 2.0 * headroom) * a
     ax.set_ylim(lo, hi)
-    early = max(float(np.max(np.abs(y[~late]))) for y in ys) if (~late).any() else 0.0
-    if early > hi:
-        ax.set_title(f"t < {settle:g} s: start-up peak {early:.3g} {unit} off scale", loc="right", fontsize=7,
+    early_max = max((float(np.max(np.abs(y))) for y in early if len(y)), default=0.0)
+    if early_max > hi:
+        ax.set_title(f"t < {settle:g} s: start-up peak {early_max:.3g} {unit} off scale", loc="right", fontsize=7,
                      color="0.35")
 
 
-def _rms_max(t: np.ndarray, e: np.ndarray, t0: float) -> tuple[float, float, float]:
-    sel = t >= t0
+def _rms_max(t: np.ndarray, e: np.ndarray, t0: float, t1: float = math.inf) -> tuple[float, float, float]:
+    sel = (t >= t0) & (t <= t1)
     if not sel.any():
         t0 = float(t[0]) if len(t) else 0.0
         sel = t >= t0
@@ -64,71 +68,160 @@ def _rms_max(t: np.ndarray, e: np.ndarray, t0: float) -> tuple[float, float, flo
     return float(np.sqrt(np.mean(e[sel] ** 2))), float(np.max(np.abs(e[sel]))), t0
 
 
+def _window_text(t0: float, t1: float) -> str:
+    return f"t ≥ {t0:g} s" if math.isinf(t1) else f"{t0:g}-{t1:g} s"
+
+
+def _note(ax: Axes, text: str, width: int = 80) -> None:
+    """A centred red note in an empty panel (wrapped so the layout keeps the panel width)."""
+    ax.text(0.5, 0.5, textwrap.fill(text, width), transform=ax.transAxes, ha="center", va="center", fontsize=8,
+            color="C3")
+
+
 def plot_case(tr: Trace, case: str, path: str | os.PathLike, title: str | None = None,
               settle: float = SETTLE_S) -> None:
     """PNG of one run in the paper's Figs. 5-8 layout: x1d/x1, error, force, (d, d_hat), u vs time."""
     t = np.asarray(tr.t, dtype=float)
-    x1d, x1 = 1e3 * np.asarray(tr.x1d, dtype=float), 1e3 * np.asarray(tr.x1, dtype=float)
-    err = x1d - x1
-    force, u = np.asarray(tr.force, dtype=float), np.asarray(tr.u, dtype=float)
-    d, d_hat = np.asarray(tr.d, dtype=float), np.asarray(tr.d_hat, dtype=float)
+    x1d, x1 = np.asarray(tr.x1d, dtype=float), np.asarray(tr.x1, dtype=float)
+    d = np.asarray(tr.d, dtype=float)
+    lines = {"x1d": (t, x1d), "x1": (t, x1), "err": (t, x1d - x1), "force": (t, np.asarray(tr.force, dtype=float)),
+             "d": (t, d), "d_hat": (t, np.asarray(tr.d_hat, dtype=float)), "u": (t, np.asarray(tr.u, dtype=float))}
     show_d = case in ("3", "4") or bool(np.any(d != 0.0))
-    panels = ["pos", "err", "force"] + (["dist"] if show_d else []) + ["u"]
+    head = title if title is not None else CASE_TITLES.get(case, f"Case {case}")
+    plot_run(lines, path, head, show_d=show_d, d_hat_fed_back=case not in _NOT_FED_BACK, settle=settle)
 
+
+def plot_run(lines: dict[str, Line], path: str | os.PathLike, title: str, *, show_d: bool = True,
+             d_hat_fed_back: bool = True, window: tuple[float, float] = (2.0, math.inf),
+             notes: dict[str, str] | None = None, settle: float = SETTLE_S) -> None:
+    """PNG in the paper's Figs. 5-8 layout from signals that may each have their own time base.
+
+    lines: any of x1d, x1, err [m], force, d, d_hat [N], u [mA], each (t [s], y). A panel whose signals
+    are all absent shows `notes[panel]` (e.g. which topic is missing) instead of a curve; the RMS and max
+    error are printed for `window`.
+    """
+    notes = notes or {}
+    has = {k: v for k, v in lines.items() if v is not None and len(v[0])}
+    panels = ["pos", "err", "force"] + (["dist"] if show_d else []) + ["u"]
     fig = Figure(figsize=(7, 10 if show_d else 8.5), dpi=DPI)
     axs = fig.subplots(len(panels), 1, sharex=True)
     ax = dict(zip(panels, axs, strict=True))
 
     a = ax["pos"]
-    a.plot(t, x1d, color="C0", lw=1.6, label=r"$x_{1d}$")
-    a.plot(t, x1, color="C3", lw=1.0, ls="--", label=r"$x_1$")
+    pos = [(k, lab, c, lw, ls) for k, lab, c, lw, ls in (("x1d", r"$x_{1d}$", "C0", 1.6, "-"),
+                                                           ("x1", r"$x_1$", "C3", 1.0, "--")) if k in has]
+    for k, lab, c, lw, ls in pos:
+        a.plot(has[k][0], 1e3 * has[k][1], color=c, lw=lw, ls=ls, label=lab)
     a.set_ylabel("Position [mm]")
-    amp = float(np.max(np.abs(np.concatenate((x1d, x1))))) if len(t) else 0.0
+    amp = max((float(np.nanmax(np.abs(has[k][1]))) for k, *_ in pos), default=0.0) * 1e3
     if amp > 0 and math.isfinite(amp):
         a.set_ylim(-1.15 * amp, 1.7 * amp)
-    a.legend(loc="upper right", fontsize=8, ncol=2)
+    if pos:
+        a.legend(loc="upper right", fontsize=8, ncol=2)
 
     a = ax["err"]
-    a.plot(t, err, color="C0", lw=0.9)
-    a.axhline(0.0, color="0.6", lw=0.5)
+    if "err" in has:
+        t, err = has["err"][0], 1e3 * has["err"][1]
+        a.plot(t, err, color="C0", lw=0.9)
+        a.axhline(0.0, color="0.6", lw=0.5)
+        a.yaxis.set_major_formatter(_mm_formatter())
+        _scale_after(a, [(t, err)], settle, "mm", headroom=0.3)
+        rms, emax, t0 = _rms_max(t, err, *window)
+        a.text(0.995, 0.96, f"{_window_text(t0, window[1])}: RMS {rms:.3g} mm, max {emax:.3g} mm",
+               transform=a.transAxes, ha="right", va="top", fontsize=8,
+               bbox={"fc": "white", "ec": "0.8", "alpha": 0.85})
     a.set_ylabel("Position error [mm]")
-    a.yaxis.set_major_formatter(_mm_formatter())
-    _scale_after(a, t, [err], settle, "mm", headroom=0.3)
-    rms, emax, t0 = _rms_max(t, err, 2.0)
-    a.text(0.995, 0.96, f"t ≥ {t0:g} s: RMS {rms:.3g} mm, max {emax:.3g} mm", transform=a.transAxes,
-           ha="right", va="top", fontsize=8, bbox={"fc": "white", "ec": "0.8", "alpha": 0.85})
 
     a = ax["force"]
-    a.plot(t, force, color="C2", lw=0.9)
+    if "force" in has:
+        a.plot(*has["force"], color="C2", lw=0.9)
+        _scale_after(a, [has["force"]], settle, "N")
     a.set_ylabel("Force [N]")
-    _scale_after(a, t, [force], settle, "N")
 
     if show_d:
         a = ax["dist"]
-        a.plot(t, d, color="C0", lw=1.4, label=r"$d$")
-        est = r"Estimated $d$ ($\hat d$)" + (", not fed back" if case in _NOT_FED_BACK else "")
-        a.plot(t, d_hat, color="C1", lw=0.9, ls="--", label=est)
+        if "d" in has:
+            a.plot(*has["d"], color="C0", lw=1.4, label=r"$d$")
+        if "d_hat" in has:
+            est = r"Estimated $d$ ($\hat d$)" + ("" if d_hat_fed_back else ", not fed back")
+            a.plot(*has["d_hat"], color="C1", lw=0.9, ls="--", label=est)
+        dl = [has[k] for k in ("d", "d_hat") if k in has]
+        if dl:
+            a.legend(loc="upper right", fontsize=8, ncol=2)
+            _scale_after(a, dl, settle, "N", headroom=0.35)
+        if "d" in has and "d_hat" in has and np.array_equal(has["d"][0], has["d_hat"][0]):
+            t = has["d"][0]
+            drms, dmax, t0 = _rms_max(t, has["d"][1] - has["d_hat"][1], *window)
+            a.text(0.005, 0.96, rf"{_window_text(t0, window[1])}: $d-\hat d$ RMS {drms:.3g} N, max {dmax:.3g} N",
+                   transform=a.transAxes, ha="left", va="top", fontsize=8,
+                   bbox={"fc": "white", "ec": "0.8", "alpha": 0.85})
         a.set_ylabel("Disturbance [N]")
-        a.legend(loc="upper right", fontsize=8, ncol=2)
-        _scale_after(a, t, [d, d_hat], settle, "N", headroom=0.35)
-        drms, dmax, t0 = _rms_max(t, d - d_hat, 2.0)
-        a.text(0.005, 0.96, rf"t ≥ {t0:g} s: $d-\hat d$ RMS {drms:.3g} N, max {dmax:.3g} N", transform=a.transAxes,
-               ha="left", va="top", fontsize=8, bbox={"fc": "white", "ec": "0.8", "alpha": 0.85})
 
     a = ax["u"]
-    a.plot(t, u, color="C4", lw=0.9)
+    if "u" in has:
+        a.plot(*has["u"], color="C4", lw=0.9)
+        _scale_after(a, [has["u"]], settle, "mA")
     a.set_ylabel("Current [mA]")
-    _scale_after(a, t, [u], settle, "mA")
     a.set_xlabel("Time [s]")
 
+    need = {"pos": ("x1d", "x1"), "err": ("err",), "force": ("force",), "dist": ("d", "d_hat"), "u": ("u",)}
     for i, (name, a) in enumerate(ax.items()):
         a.set_title(f"({'abcde'[i]}) {_PANEL_TITLES[name]}", loc="left", fontsize=9)
         a.grid(True, lw=0.4, alpha=0.6)
         a.tick_params(labelbottom=True, labelsize=8)
-    if len(t):
-        axs[-1].set_xlim(float(t[0]), float(t[-1]))
-    head = title if title is not None else CASE_TITLES.get(case, f"Case {case}")
-    fig.suptitle(head, fontsize=11)
+        if not any(k in has for k in need[name]):
+            _note(a, notes.get(name, "no data"))
+    ts = [v[0] for v in has.values()]
+    if ts:
+        axs[-1].set_xlim(min(float(t[0]) for t in ts), max(float(t[-1]) for t in ts))
+    fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+def plot_timing(path: str | os.PathLike, title: str, periods: dict[str, Line], nominal_ms: float,
+                latency: dict[str, np.ndarray], latency_note: str = "") -> None:
+    """Loop-timing PNG: period histogram (log counts), period vs time, state-to-valve latency histogram.
+
+    periods: label -> (t [s], period [ms]); latency: label -> latencies [ms] (empty: `latency_note` instead).
+    """
+    fig = Figure(figsize=(7, 8.5), dpi=DPI)
+    ah, at, al = fig.subplots(3, 1)
+    for i, (lab, (t, p)) in enumerate(periods.items()):
+        if not len(p):
+            continue
+        lo, hi = float(np.min(p)), float(np.max(p))
+        bins = np.linspace(lo - 1e-3, hi + 1e-3, 80) if hi - lo > 1e-6 else 10
+        ah.hist(p, bins=bins, color=f"C{i}", alpha=0.6, label=f"{lab} (n = {len(p)})", log=True)
+        at.plot(t, p, ".", ms=2, color=f"C{i}", label=lab)
+    for a in (ah, at):
+        if math.isfinite(nominal_ms):
+            (a.axvline if a is ah else a.axhline)(nominal_ms, color="0.3", lw=0.8, ls=":")
+        if periods and any(len(p) for _, p in periods.values()):
+            a.legend(loc="upper right", fontsize=8)
+        else:
+            _note(a, "no state samples")
+    ah.set_title("(a) Sample period histogram", loc="left", fontsize=9)
+    ah.set_xlabel("Period [ms]")
+    ah.set_ylabel("Count")
+    at.set_title("(b) Sample period over time", loc="left", fontsize=9)
+    at.set_xlabel("Time [s]")
+    at.set_ylabel("Period [ms]")
+    al.set_title("(c) Latency, state to valve current", loc="left", fontsize=9)
+    shown = {k: v for k, v in latency.items() if len(v)}
+    for i, (lab, v) in enumerate(shown.items()):
+        al.hist(v, bins=60, color=f"C{i + 2}", alpha=0.6, label=f"{lab}: p50 {np.median(v):.3g} ms, "
+                f"p99 {np.percentile(v, 99):.3g} ms", log=True)
+    if shown:
+        al.legend(loc="upper right", fontsize=8)
+    else:
+        _note(al, latency_note or "latency not derivable from this bag")
+    al.set_xlabel("Latency [ms]")
+    al.set_ylabel("Count")
+    for a in (ah, at, al):
+        a.grid(True, lw=0.4, alpha=0.6)
+        a.tick_params(labelsize=8)
+    fig.suptitle(title, fontsize=11)
     fig.tight_layout()
     fig.savefig(path)
 

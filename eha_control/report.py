@@ -1,0 +1,426 @@
+"""./eha.sh report BAG: the figures and numbers an engineer looks at after a run.
+
+Reads any bag in the contract of DESIGN.md (simulation or rig; a truncated bag up to its last
+complete chunk) and writes, into ``--out`` (default ``<bag>-report/``):
+
+* ``paper.png``: the paper's Figs. 5-8 layout (position and reference, tracking error, force A x3,
+  d_hat with the true d when the bag has /eha/sim/disturbance, valve current);
+* ``timing.png``: state sample-period histogram and trace, state-to-valve latency where derivable;
+* ``metrics.json`` and ``metrics.md``: RMS and max error over the window, max |u|, saturation time,
+  rate and period percentiles, dropped samples, the parameters the run used.
+
+A missing topic is named (figures and numbers that need it are left out, the rest are made).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from eha_control.bag import read_bag_info, read_messages
+from eha_control.bag_metrics import (
+    TOPIC_SIM_DISTURBANCE,
+    bag_params,
+    default_window,
+    error_stats,
+    load_series,
+    tracking_errors,
+)
+from eha_control.plots import plot_run, plot_timing
+from eha_control.simulate import CASE_TITLES
+
+# Contract topics the report uses, and what is lost without each.
+NEEDED = {
+    "/eha/state": "position, error, force and timing panels; error, rate and period metrics",
+    "/eha/reference": "reference and error panels; error metrics",
+    "/eha/disturbance_estimate": "d_hat panel",
+    "/eha/valve_current": "control-input panel; max |u|, saturation time and latency",
+    "/eha/applied_current": "applied-current saturation time",
+}
+PERCENTILES = (50.0, 90.0, 99.0, 99.9)
+SAT_TOL_MA = 1e-9  # |u| within this of u_max counts as saturated [mA]
+
+
+@dataclass
+class RunData:
+    """Everything the report needs from one bag."""
+
+    path: Path
+    info: dict[str, Any]
+    series: dict[str, list]
+    params: dict[str, dict[str, Any]] | None
+    params_source: str
+    counts: dict[str, int]
+    diagnostics: dict[str, dict[str, str]] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+    missing: list[str] = field(default_factory=list)
+
+    @property
+    def lockstep(self) -> bool:
+        """Log times are simulation time: the bag has /clock (plant in lockstep, or an offline case)."""
+        return self.counts.get("/clock", 0) > 0
+
+    def param(self, node: str, name: str, default: Any = None) -> Any:
+        return (self.params or {}).get(node, {}).get(name, default)
+
+
+def load_run(path: str | Path) -> RunData:
+    """Read a bag (complete or truncated) into a RunData; raises OSError/ValueError if it is no MCAP file."""
+    p = Path(path)
+    info = read_bag_info(p)
+    series = load_series(p)
+    counts: dict[str, int] = {}
+    diags: dict[str, dict[str, str]] = {}
+    for topic, _type, _log, msg in read_messages(p, topics=["/diagnostics", "/clock"]):
+        counts[topic] = counts.get(topic, 0) + 1
+        if topic == "/diagnostics":
+            for st in msg.status:
+                diags[st.name] = {"level": str(int.from_bytes(st.level, "little") if isinstance(st.level, bytes)
+                                               else st.level), "message": st.message,
+                                  **{kv.key: kv.value for kv in st.values}}
+    counts.update({"/eha/state": len(series["state"]), "/eha/reference": len(series["ref"]),
+                   "/eha/disturbance_estimate": len(series["dhat"]), "/eha/valve_current": len(series["u"]),
+                   "/eha/applied_current": len(series["applied"]), TOPIC_SIM_DISTURBANCE: len(series["dtrue"])})
+    params, source = bag_params(p, info)
+    run = RunData(p, info, series, params, source, counts, diags)
+    if info["truncated"]:
+        run.notes.append(f"truncated bag (no footer: the recorder did not close it); read up to the last complete "
+                         f"chunk: {info['message_count']} messages in {info['chunk_count']} chunks"
+                         + (f" (stopped at: {info['error']})" if info.get("error") else ""))
+    for topic, lost in NEEDED.items():
+        if counts.get(topic, 0) == 0:
+            why = "not in the bag" if topic not in info["topics"] else "no messages"
+            run.missing.append(topic)
+            run.notes.append(f"missing {topic} ({why}): no {lost}")
+    if series["malformed"]:
+        run.notes.append(f"{len(series['malformed'])} malformed messages skipped (empty arrays)")
+    if params is None:
+        run.notes.append("no parameters recorded in the bag: u_max, current limit and rate are not known")
+    return run
+
+
+def _pct(values: np.ndarray) -> dict[str, float]:
+    if not len(values):
+        return {}
+    out = {"min": float(np.min(values)), "mean": float(np.mean(values)), "std": float(np.std(values))}
+    out.update({f"p{q:g}": float(np.percentile(values, q)) for q in PERCENTILES})
+    out["max"] = float(np.max(values))
+    return out
+
+
+def case_of(run: RunData) -> str | None:
+    """The paper case the parameters describe (1, 2, 3, 4 or pi), or None."""
+    law = run.param("controller_node", "law")
+    est = run.param("dob_node", "estimator")
+    dist = bool(run.param("plant_node", "disturbance_enabled", True))
+    if law == "pi":
+        return "pi"
+    if law == "nocomp":
+        return "2" if dist else "1"
+    if law == "comp":
+        return {"friedland": "3", "dob": "4"}.get(str(est))
+    return None
+
+
+def _arrays(run: RunData) -> dict[str, np.ndarray]:
+    """Series as numpy arrays; times in seconds from the first state stamp (or the first log time)."""
+    s = run.series
+    st = np.array(s["state"], dtype=float).reshape(-1, 4)
+    st_ns = np.array([r[0] for r in s["state"]], dtype=np.int64)
+    logs = [v[0] for k in ("u", "applied") for v in s[k]] + list(s["state_log"])
+    t0 = int(st_ns[0]) if len(st_ns) else (min(logs) if logs else 0)
+
+    def rel(ns: list[int] | np.ndarray) -> np.ndarray:
+        return (np.asarray(ns, dtype=np.int64) - t0) * 1e-9
+
+    return {
+        "t0_ns": np.array(t0), "st_ns": st_ns, "st_t": rel(st_ns), "st_log_ns": np.array(s["state_log"], np.int64),
+        "x1": st[:, 1], "x2": st[:, 2], "force": st[:, 3],
+        "ref_t": rel([r[0] for r in s["ref"]]), "x1d": np.array([r[1][0] for r in s["ref"]], dtype=float),
+        "u_log_ns": np.array([v[0] for v in s["u"]], np.int64), "u_t": rel([v[0] for v in s["u"]]),
+        "u": np.array([v[1] for v in s["u"]], dtype=float),
+        "ua_t": rel([v[0] for v in s["applied"]]), "ua": np.array([v[1] for v in s["applied"]], dtype=float),
+        "dh_ns": np.array([v[0] for v in s["dhat"]], np.int64), "dh_t": rel([v[0] for v in s["dhat"]]),
+        "dh": np.array([v[1] for v in s["dhat"]], dtype=float),
+        "dt_ns": np.array([v[0] for v in s["dtrue"]], np.int64), "dt_t": rel([v[0] for v in s["dtrue"]]),
+        "d": np.array([v[1] for v in s["dtrue"]], dtype=float),
+    }
+
+
+def _in(t: np.ndarray, w: tuple[float, float]) -> np.ndarray:
+    return (t >= w[0]) & (t <= w[1])
+
+
+def compute_metrics(run: RunData, window: tuple[float, float] | None = None) -> tuple[dict[str, Any], dict]:
+    """The metrics dict (JSON-ready apart from NaN) and the arrays the figures use."""
+    a = _arrays(run)
+    err = tracking_errors(run.series)
+    t_end = err[-1][0] if err else (float(a["st_t"][-1]) if len(a["st_t"]) else 0.0)
+    w = default_window(t_end) if window is None else (float(window[0]), float(window[1]))
+    rate = run.param("controller_node", "rate_hz") or run.param("plant_node", "rate_hz")
+    periods = np.diff(a["st_ns"]) * 1e-6  # [ms], file order
+    nominal_ms = 1e3 / float(rate) if rate else (float(np.median(periods)) if len(periods) else math.nan)
+
+    m: dict[str, Any] = {
+        "bag": str(run.path), "truncated": bool(run.info["truncated"]), "read_error": run.info.get("error"),
+        "messages_read": int(sum(v["count"] for v in run.info["topics"].values())),
+        "topics": {t: run.info["topics"][t]["count"] for t in sorted(run.info["topics"])},
+        "missing_topics": run.missing, "notes": run.notes, "case": case_of(run),
+        "log_time_base": "simulation time (lockstep)" if run.lockstep else "recorder clock",
+        "window_s": list(w),
+    }
+    m["tracking"] = error_stats(err, *w)
+
+    u, ut = a["u"], a["u_t"]
+    u_max = run.param("controller_node", "u_max")
+    ilim = run.param("plant_node", "current_limit")
+    sat = np.abs(u) >= float(u_max) - SAT_TOL_MA if u_max is not None else np.zeros(len(u), bool)
+    sat_a = np.abs(a["ua"]) >= float(ilim) - SAT_TOL_MA if ilim is not None else np.zeros(len(a["ua"]), bool)
+    per_s = nominal_ms * 1e-3
+    m["control"] = {
+        "samples": int(len(u)),
+        "max_abs_u_mA": float(np.max(np.abs(u[_in(ut, w)]))) if _in(ut, w).any() else math.nan,
+        "max_abs_u_all_mA": float(np.max(np.abs(u))) if len(u) else math.nan,
+        "rms_u_mA": float(np.sqrt(np.mean(u[_in(ut, w)] ** 2))) if _in(ut, w).any() else math.nan,
+        "u_max_mA": float(u_max) if u_max is not None else math.nan,
+        "saturated_samples": int(sat.sum()), "saturated_s": float(sat.sum() * per_s) if len(u) else math.nan,
+        "saturated_window_s": float((sat & _in(ut, w)).sum() * per_s) if len(u) else math.nan,
+        "current_limit_mA": float(ilim) if ilim is not None else math.nan,
+        "applied_at_limit_s": float(sat_a.sum() * per_s) if len(a["ua"]) else math.nan,
+    }
+    dist: dict[str, Any] = {"true_d_known": bool(len(a["d"])), "d_hat_samples": int(len(a["dh"]))}
+    sel = _in(a["dh_t"], w)
+    if sel.any():
+        dist["d_hat_rms_N"] = float(np.sqrt(np.mean(a["dh"][sel] ** 2)))
+        dist["d_hat_max_abs_N"] = float(np.max(np.abs(a["dh"][sel])))
+    d_err = _d_error(a)
+    if d_err is not None:
+        t, e, d = d_err
+        sel = _in(t, w)
+        if sel.any():
+            dist["d_err_rms_N"] = float(np.sqrt(np.mean(e[sel] ** 2)))
+            dist["d_err_max_N"] = float(np.max(np.abs(e[sel])))
+            d_rms = float(np.sqrt(np.mean(d[sel] ** 2)))
+            dist["d_err_rel"] = dist["d_err_rms_N"] / d_rms if d_rms > 0 else math.nan
+    m["disturbance"] = dist
+    m["timing"], latency = _timing(run, a, periods, nominal_ms)
+    m["diagnostics"] = run.diagnostics
+    m["params_source"] = run.params_source
+    m["params"] = run.params or {}
+    return m, {"a": a, "err": err, "periods": periods, "nominal_ms": nominal_ms, "latency": latency, "window": w}
+
+
+def _d_error(a: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """(t, d - d_hat, d) at the stamps both topics have, or None."""
+    if not len(a["d"]) or not len(a["dh"]):
+        return None
+    common, i, j = np.intersect1d(a["dt_ns"], a["dh_ns"], return_indices=True)
+    if not len(common):
+        return None
+    return a["dt_t"][i], a["d"][i] - a["dh"][j], a["d"][i]
+
+
+def _timing(run: RunData, a: dict[str, np.ndarray], periods: np.ndarray,
+            nominal_ms: float) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    st_ns = a["st_ns"]
+    out: dict[str, Any] = {"state_samples": int(len(st_ns)), "nominal_period_ms": nominal_ms}
+    latency: dict[str, np.ndarray] = {}
+    if len(st_ns) < 2:
+        out["note"] = "fewer than two state samples: no timing"
+        return out, latency
+    span = (int(st_ns.max()) - int(st_ns.min())) * 1e-9
+    uniq = np.unique(st_ns)
+    gaps = np.diff(uniq) * 1e-6
+    out["duration_s"] = span
+    out["rate_hz"] = (len(uniq) - 1) / span if span > 0 else math.nan
+    out["period_ms"] = _pct(periods)
+    out["log_period_ms"] = _pct(np.diff(a["st_log_ns"]) * 1e-6)
+    out["dropped_samples"] = int(np.sum(np.maximum(np.rint(gaps / nominal_ms) - 1, 0))) if nominal_ms > 0 else 0
+    out["duplicate_stamps"] = int(len(st_ns) - len(uniq))
+    out["out_of_order"] = int(np.sum(periods < 0))
+    out["states_without_d_hat"] = int(len(np.setdiff1d(uniq, a["dh_ns"]))) if len(a["dh_ns"]) else int(len(uniq))
+    out["valve_minus_state_count"] = int(len(a["u"]) - len(st_ns))
+    if run.lockstep:
+        out["latency_note"] = ("lockstep: log times are simulation time and the plant waits for every command, so "
+                               "the state-to-valve latency is 0 by construction; wall-clock loop timing is in "
+                               "/diagnostics")
+    elif len(a["u_log_ns"]) and len(a["st_log_ns"]):
+        order = np.argsort(a["st_log_ns"], kind="stable")
+        slog, sst = a["st_log_ns"][order], st_ns[order]
+        k = np.searchsorted(slog, a["u_log_ns"], side="right") - 1
+        ok = k >= 0
+        latency["valve receipt - state receipt"] = (a["u_log_ns"][ok] - slog[k[ok]]) * 1e-6
+        latency["valve receipt - state stamp"] = (a["u_log_ns"][ok] - sst[k[ok]]) * 1e-6
+        out["latency_ms"] = {lab: _pct(v) for lab, v in latency.items()}
+        out["latency_note"] = ("recorder receive times: each valve current against the latest state received "
+                               "before it (transport and recorder delays included)")
+    else:
+        out["latency_note"] = "no valve current or no state log times: latency not derivable"
+    return out, latency
+
+
+def write_figures(run: RunData, m: dict[str, Any], fig: dict, out: Path) -> list[Path]:
+    """paper.png and timing.png; returns the files written."""
+    a, err, w = fig["a"], fig["err"], fig["window"]
+    case = m["case"]
+    title = f"{CASE_TITLES.get(case, 'Run') if case else 'Run'}\n{run.path.name}" + (" (truncated)"
+                                                                                    if m["truncated"] else "")
+    lines: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    if len(a["ref_t"]):
+        lines["x1d"] = (a["ref_t"], a["x1d"])
+    if len(a["st_t"]):
+        lines["x1"] = (a["st_t"], a["x1"])
+        lines["force"] = (a["st_t"], a["force"])
+    if err:
+        e = np.array(err, dtype=float)
+        lines["err"] = (e[:, 0], e[:, 1])
+    if len(a["dh"]):
+        lines["d_hat"] = (a["dh_t"], a["dh"])
+    if len(a["d"]):
+        lines["d"] = (a["dt_t"], a["d"])
+    if len(a["u"]):
+        lines["u"] = (a["u_t"], a["u"])
+    need = {"pos": ["/eha/state", "/eha/reference"], "err": ["/eha/state", "/eha/reference"],
+            "force": ["/eha/state"], "dist": ["/eha/disturbance_estimate"], "u": ["/eha/valve_current"]}
+    notes = {k: "missing " + ", ".join(t for t in v if t in run.missing) for k, v in need.items()}
+    fed_back = run.param("controller_node", "law", "comp") == "comp"
+    show_d = "d_hat" in lines or "d" in lines or m["case"] in ("3", "4")
+    paper = out / "paper.png"
+    plot_run(lines, paper, title, show_d=show_d, d_hat_fed_back=fed_back, window=w, notes=notes)
+    timing = out / "timing.png"
+    per = {}
+    if len(fig["periods"]):
+        per["state stamps"] = (a["st_t"][1:], fig["periods"])
+        if not run.lockstep and len(a["st_log_ns"]) > 1:
+            per["state receipt (recorder)"] = (a["st_t"][1:], np.diff(a["st_log_ns"]) * 1e-6)
+    plot_timing(timing, f"Loop timing\n{run.path.name}", per, fig["nominal_ms"], fig["latency"],
+                m["timing"].get("latency_note", ""))
+    return [paper, timing]
+
+
+def _clean(x: Any) -> Any:
+    """NaN/inf -> None, numpy scalars -> Python, recursively (strict JSON)."""
+    if isinstance(x, dict):
+        return {str(k): _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    if isinstance(x, np.generic):
+        x = x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def _f(v: Any, fmt: str = ".5g") -> str:
+    return "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, fmt)
+
+
+def headline(m: dict[str, Any]) -> list[str]:
+    """The lines printed to the terminal and put at the top of metrics.md."""
+    tr, c, tm, d = m["tracking"], m["control"], m["timing"], m["disturbance"]
+    w = m["window_s"]
+    out = [f"report: {m['bag']} ({m['messages_read']} messages; log times: {m['log_time_base']})"]
+    out += [("WARNING: " if "truncated" in n or "missing" in n else "note: ") + n for n in m["notes"]]
+    out.append(f"tracking error over {w[0]:.2f}-{w[1]:.2f} s: RMS {_f(tr['rms_err_mm'])} mm, max "
+               f"{_f(tr['max_err_mm'])} mm ({tr['samples']} samples)")
+    out.append(f"control: max |u| {_f(c['max_abs_u_mA'], '.4g')} mA in the window ({_f(c['max_abs_u_all_mA'], '.4g')}"
+               f" mA overall); saturated at u_max {_f(c['u_max_mA'], 'g')} mA for {_f(c['saturated_s'], '.4g')} s")
+    if "d_err_rms_N" in d:
+        out.append(f"disturbance: d - d_hat RMS {_f(d['d_err_rms_N'], '.4g')} N, max {_f(d['d_err_max_N'], '.4g')} N "
+                   f"({100 * d['d_err_rel']:.1f} % of d RMS)")
+    elif "d_hat_rms_N" in d:
+        out.append(f"disturbance: d_hat RMS {_f(d['d_hat_rms_N'], '.4g')} N (true d not in the bag)")
+    if "period_ms" in tm:
+        p = tm["period_ms"]
+        out.append(f"loop: {_f(tm['rate_hz'], '.1f')} Hz from state stamps; period p50 {_f(p['p50'], '.3f')} / p99 "
+                   f"{_f(p['p99'], '.3f')} / max {_f(p['max'], '.3f')} ms; {tm['dropped_samples']} dropped, "
+                   f"{tm['duplicate_stamps']} duplicate, {tm['states_without_d_hat']} states without d_hat")
+        if "latency_ms" in tm:
+            for lab, q in tm["latency_ms"].items():
+                if q:
+                    out.append(f"latency ({lab}): p50 {_f(q['p50'], '.3f')} / p99 {_f(q['p99'], '.3f')} / max "
+                               f"{_f(q['max'], '.3f')} ms")
+        else:
+            out.append(f"latency: {tm.get('latency_note', 'n/a')}")
+    comp = [f"{name.split('/')[-1]} p50 {v['compute_p50_us']} / p99 {v['compute_p99_us']} us"
+            for name, v in sorted(m["diagnostics"].items()) if "compute_p50_us" in v]
+    if comp:
+        out.append("compute time per sample (last /diagnostics): " + "; ".join(comp))
+    out.append(f"params: {m['params_source']}")
+    return out
+
+
+def markdown(m: dict[str, Any]) -> str:
+    """metrics.md: headline, a metrics table and the parameters."""
+    rows = [("RMS error [mm]", m["tracking"]["rms_err_mm"]), ("max error [mm]", m["tracking"]["max_err_mm"]),
+            ("error samples", m["tracking"]["samples"]), ("max abs u, window [mA]", m["control"]["max_abs_u_mA"]),
+            ("max abs u, all [mA]", m["control"]["max_abs_u_all_mA"]),
+            ("saturated at u_max [s]", m["control"]["saturated_s"]),
+            ("applied at current limit [s]", m["control"]["applied_at_limit_s"])]
+    for k, lab in (("d_err_rms_N", "d - d_hat RMS [N]"), ("d_err_max_N", "d - d_hat max [N]"),
+                   ("d_hat_rms_N", "d_hat RMS [N]")):
+        if k in m["disturbance"]:
+            rows.append((lab, m["disturbance"][k]))
+    tm = m["timing"]
+    if "period_ms" in tm:
+        rows += [("rate [Hz]", tm["rate_hz"])] + [(f"period {q} [ms]", v) for q, v in tm["period_ms"].items()]
+        rows += [("dropped samples", tm["dropped_samples"]), ("duplicate stamps", tm["duplicate_stamps"]),
+                 ("states without d_hat", tm["states_without_d_hat"])]
+        for lab, q in tm.get("latency_ms", {}).items():
+            rows += [(f"latency {lab} {k} [ms]", v) for k, v in q.items() if k in ("p50", "p99", "max")]
+    w = m["window_s"]
+    lines = ["# Run report", "", "```", *headline(m), "```", "",
+             f"Window {w[0]:g}-{w[1]:g} s (from the first state stamp).", "", "| metric | value |", "|---|---|"]
+    lines += [f"| {k} | {_f(v) if isinstance(v, float) else v} |" for k, v in rows]
+    lines += ["", f"## Parameters ({m['params_source']})", "", "| parameter | value |", "|---|---|"]
+    lines += [f"| {node}.{k} | {v} |" for node, vals in sorted(m["params"].items()) for k, v in vals.items()]
+    return "\n".join(lines) + "\n"
+
+
+def make_report(bag: str | Path, out: str | Path | None = None,
+                window: tuple[float, float] | None = None) -> tuple[dict[str, Any], list[Path]]:
+    """Write figures, metrics.json and metrics.md for `bag` into `out`; return the metrics and the files."""
+    run = load_run(bag)
+    m, fig = compute_metrics(run, window)
+    out_dir = Path(out) if out else run.path.with_name(run.path.stem + "-report")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    files = write_figures(run, m, fig, out_dir)
+    (out_dir / "metrics.json").write_text(json.dumps(_clean(m), indent=1))
+    (out_dir / "metrics.md").write_text(markdown(m))
+    return m, [*files, out_dir / "metrics.json", out_dir / "metrics.md"]
+
+
+def add_arguments(ap: argparse.ArgumentParser) -> None:
+    """The report options (shared by ./eha.sh report and the `report` executable)."""
+    ap.add_argument("bag", help="MCAP bag in the eha_control contract")
+    ap.add_argument("--out", default=None, help="output directory (default: <bag>-report next to the bag)")
+    ap.add_argument("--window", nargs=2, type=float, metavar=("T0", "T1"), default=None,
+                    help="metrics window [s] from the first state sample (default: 2 s to the end)")
+
+
+def run_cli(args: argparse.Namespace) -> int:
+    """Make the report, print the headline; a bad or missing file is a clear error, not a traceback."""
+    try:
+        m, files = make_report(args.bag, args.out, tuple(args.window) if args.window else None)
+    except (OSError, ValueError) as exc:
+        print(f"eha.sh report: cannot read {args.bag}: {exc}", file=sys.stderr)
+        return 2
+    print("\n".join(headline(m)))
+    print(f"wrote {files[0].parent}/: " + ", ".join(f.name for f in files))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="report", description=__doc__.splitlines()[0])
+    add_arguments(ap)
+    return run_cli(ap.parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
