@@ -28,6 +28,8 @@ setup(
             "controller_node = eha_control.nodes.controller_node:main",
             "reference_node = eha_control.nodes.reference_node:main",
             "recorder_node = eha_control.nodes.recorder_node:main",
+            "replay_node = eha_control.nodes.replay_node:main",
+            "report = eha_control.report:main",
         ],
     },
 )

@@ -183,6 +183,22 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--rate", type=float, default=1000.0)
     c.add_argument("--duration", type=float, default=6.0)
     c.add_argument("--params", default=None)
+    rp = sub.add_parser("report", help="figures, loop timing and metrics of a recorded bag")
+    rp.add_argument("bag", help="MCAP bag in the eha_control contract (a truncated one is read to its last chunk)")
+    rp.add_argument("--out", default=None, help="output directory (default: <bag>-report next to the bag)")
+    rp.add_argument("--window", nargs=2, type=float, metavar=("T0", "T1"), default=None,
+                    help="metrics window [s] from the first state sample (default: 2 s to the end)")
+    pl = sub.add_parser("replay", help="play a bag on the ROS graph, or re-run the DOB and controller over it")
+    pl.add_argument("bag", help="MCAP bag in the eha_control contract")
+    pl.add_argument("--rate", type=float, default=1.0, help="playback speed factor")
+    pl.add_argument("--topics", default="", help="comma-separated topics to play (default: all)")
+    pl.add_argument("--no-clock", action="store_true", help="do not publish /clock from the log times")
+    pl.add_argument("--start-delay", type=float, default=0.5, help="wait this long for discovery [s]")
+    pl.add_argument("--wait-for-subscribers", type=int, default=0,
+                    help="wait until every replayed topic has this many subscribers")
+    pl.add_argument("--rerun", action="store_true", help="open-loop re-run of the DOB and controller (no ROS graph)")
+    pl.add_argument("--params", default=None, help="--rerun: parameter overlay (ROS params YAML) over the bag's")
+    pl.add_argument("--record", default="", help="--rerun: output bag (default: <bag>-rerun.mcap)")
     args = ap.parse_args(argv)
     if args.cmd == "run":
         return run_graph(args)
@@ -190,6 +206,18 @@ def main(argv: list[str] | None = None) -> int:
         from eha_control.cases_cli import run_cases
 
         return run_cases(args)
+    if args.cmd == "report":
+        from eha_control.report import run_cli
+
+        return run_cli(args)
+    if args.cmd == "replay":
+        if args.rerun:
+            from eha_control.replay import rerun_cli
+
+            return rerun_cli(args)
+        from eha_control.nodes.replay_node import play_cli
+
+        return play_cli(args)
     print(f"eha.sh: '{args.cmd}' is not implemented yet", file=sys.stderr)
     return 2
 

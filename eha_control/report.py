@@ -396,14 +396,6 @@ def make_report(bag: str | Path, out: str | Path | None = None,
     return m, [*files, out_dir / "metrics.json", out_dir / "metrics.md"]
 
 
-def add_arguments(ap: argparse.ArgumentParser) -> None:
-    """The report options (shared by ./eha.sh report and the `report` executable)."""
-    ap.add_argument("bag", help="MCAP bag in the eha_control contract")
-    ap.add_argument("--out", default=None, help="output directory (default: <bag>-report next to the bag)")
-    ap.add_argument("--window", nargs=2, type=float, metavar=("T0", "T1"), default=None,
-                    help="metrics window [s] from the first state sample (default: 2 s to the end)")
-
-
 def run_cli(args: argparse.Namespace) -> int:
     """Make the report, print the headline; a bad or missing file is a clear error, not a traceback."""
     try:
@@ -417,9 +409,10 @@ def run_cli(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="report", description=__doc__.splitlines()[0])
-    add_arguments(ap)
-    return run_cli(ap.parse_args(argv))
+    """The `report` executable: the same options as ./eha.sh report (parsed by eha_control.cli)."""
+    from eha_control.cli import main as cli_main
+
+    return cli_main(["report", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":

@@ -1,0 +1,278 @@
+"""Open-loop re-run of a recorded session (ROS-free): the DOB and the controller over recorded data.
+
+``./eha.sh replay BAG --rerun [--params FILE.yaml] --record OUT.mcap`` feeds every recorded state
+sample and its reference through the same core objects the nodes use (``make_estimator``,
+``TrackingController``), with the run's parameters (from the bag) overlaid by ``--params``, and
+writes what dob_node and controller_node would have published into a bag in the same contract.
+
+The computations mirror the nodes exactly, so an unchanged re-run of a lockstep bag reproduces
+the recorded d_hat and current bit for bit:
+
+* dob_node: states in arrival order, a stamp not newer than the last is skipped; x3 = effort / A;
+  ``update(x1, x2, x3, dt)`` with dt = 1/rate_hz in lockstep, else the stamp difference when it lies
+  in (0, 10/rate_hz);
+* controller_node: ``ref = jerk_from_points(p0.x, p0.v, p0.a, p1.a, 1/rate_hz)`` from the reference
+  with the state's stamp, ``step(ref, x1, x2, effort / A, d_hat)``.
+
+On a realtime or rig bag the controller ran on its own deadline loop with the latest samples; the
+re-run evaluates it once per state sample (the reference is the latest one not newer than the state,
+extrapolated to the state's stamp, as the realtime loop does), so it is the lockstep equivalent of
+that session, not a copy of its timing. Live parameter changes made during the run are not in the bag.
+"""
+from __future__ import annotations
+
+import argparse
+import bisect
+import copy
+import math
+import sys
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from geometry_msgs.msg import WrenchStamped
+from rclpy.serialization import deserialize_message
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+
+from eha_control.bag import BagWriter, read_bag_info, read_messages
+from eha_control.bag_metrics import TOPIC_SIM_DISTURBANCE, bag_params
+from eha_control.config import _read as read_params_file
+from eha_control.config import load_params, write_params
+from eha_control.controller import Gains, TrackingController
+from eha_control.nodes.common import TOPIC_DHAT, TOPIC_REF, TOPIC_STATE, TOPIC_VALVE
+from eha_control.observer import make_estimator
+from eha_control.param_specs import EXTRA_DEFAULTS
+from eha_control.reference import Ref, jerk_from_points, shift
+from eha_sim.plant import EHAParams
+
+RECORDED_PREFIX = "/eha/recorded"  # the source bag's d_hat and current are kept under this prefix
+COPIED = (TOPIC_STATE, TOPIC_REF, "/clock", TOPIC_SIM_DISTURBANCE)  # copied unchanged (raw CDR)
+DT_ACCEPT_FACTOR = 10.0  # dob_node: a measured period beyond this many nominal periods is not used
+
+
+def _ns(stamp: Any) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def _stamp(obj: Any, ns: int) -> None:
+    obj.sec, obj.nanosec = divmod(int(ns), 1_000_000_000)
+
+
+@dataclass
+class RerunResult:
+    """Recomputed d_hat and u per state sample, and how they compare with the recorded ones."""
+
+    params: dict[str, dict[str, Any]]
+    params_source: str
+    stamps_ns: list[int] = field(default_factory=list)  # state stamp of each d_hat
+    log_ns: list[int] = field(default_factory=list)  # log time of that state
+    d_hat: list[float] = field(default_factory=list)
+    u_stamps_ns: list[int] = field(default_factory=list)  # state stamp of each u
+    u_log_ns: list[int] = field(default_factory=list)
+    u: list[float] = field(default_factory=list)
+    saturated: int = 0
+    skipped: dict[str, int] = field(default_factory=lambda: {"duplicate": 0, "malformed": 0, "no_reference": 0})
+    compare: dict[str, Any] = field(default_factory=dict)
+
+
+def _finite(*v: float) -> bool:
+    return all(math.isfinite(x) for x in v)
+
+
+def rerun_params(bag: str | Path, overlay: str | Path | None = None) -> tuple[dict[str, dict[str, Any]], str]:
+    """The bag's parameters (config defaults if it has none) with the sections of `overlay` laid over them."""
+    params, source = bag_params(bag)
+    if params is None:
+        params, source = load_params(), "config/eha.yaml defaults (the bag records no parameters)"
+    params = copy.deepcopy(params)
+    if overlay:
+        for node, values in read_params_file(Path(overlay)).items():
+            if values:
+                params.setdefault(node, {}).update(values)
+        source = f"{overlay} over {source}"
+    return params, source
+
+
+def rerun(bag: str | Path, overlay: str | Path | None = None) -> RerunResult:
+    """Re-run the DOB and controller over the bag's states and references (see the module docstring)."""
+    params, source = rerun_params(bag, overlay)
+    res = RerunResult(params, source)
+    dp, cp = params["dob_node"], params["controller_node"]
+    dob_model = EHAParams.from_dict({**dp, "disturbance_enabled": False})
+    est = make_estimator(dob_model, dp)
+    dob_dt = 1.0 / float(dp["rate_hz"])
+    dob_lockstep = bool(dp.get("lockstep", EXTRA_DEFAULTS["lockstep"]))
+    ctl_dt = 1.0 / float(cp["rate_hz"])
+    ctl = TrackingController(EHAParams.from_dict({**cp, "disturbance_enabled": False}), Gains.from_dict(cp), ctl_dt)
+
+    states: list[tuple[int, int, float, float, float]] = []  # stamp, log, x1, x2, effort
+    refs: dict[int, Ref] = {}
+    rec_dhat: dict[int, float] = {}
+    rec_u: list[tuple[int, float]] = []
+    for topic, _t, log_ns, msg in read_messages(bag, topics=[TOPIC_STATE, TOPIC_REF, TOPIC_DHAT, TOPIC_VALVE]):
+        try:
+            if topic == TOPIC_STATE:
+                states.append((_ns(msg.header.stamp), log_ns, msg.position[0], msg.velocity[0], msg.effort[0]))
+            elif topic == TOPIC_REF:
+                p0, p1 = msg.points[0], msg.points[1]
+                vals = (p0.positions[0], p0.velocities[0], p0.accelerations[0], p1.accelerations[0])
+                if _finite(*vals):
+                    refs.setdefault(_ns(msg.header.stamp), jerk_from_points(*vals, ctl_dt))
+            elif topic == TOPIC_DHAT:
+                rec_dhat.setdefault(_ns(msg.header.stamp), msg.wrench.force.x)
+            else:
+                rec_u.append((log_ns, msg.data))
+        except IndexError:
+            res.skipped["malformed"] += 1
+    ref_keys = sorted(refs)
+
+    last_ns = -1
+    for t_ns, log_ns, x1, x2, f in states:
+        if t_ns <= last_ns:
+            res.skipped["duplicate"] += 1
+            continue
+        if not _finite(x1, x2, f):
+            res.skipped["malformed"] += 1
+            continue
+        dt = dob_dt
+        if not dob_lockstep and last_ns >= 0:
+            meas = (t_ns - last_ns) * 1e-9
+            dt = meas if 0.0 < meas < DT_ACCEPT_FACTOR * dob_dt else dob_dt
+        last_ns = t_ns
+        d_hat = est.update(x1, x2, f / dob_model.A, dt)
+        res.stamps_ns.append(t_ns)
+        res.log_ns.append(log_ns)
+        res.d_hat.append(d_hat)
+        ref = refs.get(t_ns)
+        if ref is None:
+            i = bisect.bisect_right(ref_keys, t_ns) - 1
+            if i < 0:
+                res.skipped["no_reference"] += 1
+                continue
+            ref = shift(refs[ref_keys[i]], (t_ns - ref_keys[i]) * 1e-9)
+        u = ctl.step(ref, x1, x2, f / ctl.model.A, d_hat)
+        if not _finite(u):  # controller_node never sends it
+            u = 0.0
+        res.u_stamps_ns.append(t_ns)
+        res.u_log_ns.append(log_ns)
+        res.u.append(u)
+        res.saturated += int(ctl.saturated)
+    res.compare = _compare(res, rec_dhat, rec_u, len(states))
+    return res
+
+
+def _compare(res: RerunResult, rec_dhat: dict[int, float], rec_u: list[tuple[int, float]],
+             n_states: int) -> dict[str, Any]:
+    """Max and RMS difference to the recorded d_hat (matched by stamp) and u (matched by order when
+    there is one current per state, as in lockstep; else each recorded current against the re-run
+    value of the latest state logged before it)."""
+    out: dict[str, Any] = {"states": n_states, "d_hat_samples": len(res.d_hat), "u_samples": len(res.u)}
+    dd = [res.d_hat[i] - rec_dhat[t] for i, t in enumerate(res.stamps_ns) if t in rec_dhat]
+    out["d_hat_matched"] = len(dd)
+    out["d_hat_max_abs_diff_N"] = max((abs(v) for v in dd), default=math.nan)
+    out["d_hat_rms_diff_N"] = math.sqrt(sum(v * v for v in dd) / len(dd)) if dd else math.nan
+    if rec_u and len(rec_u) == len(res.u) == n_states:
+        pairs = [(res.u[i], rec_u[i][1]) for i in range(len(rec_u))]
+        out["u_matching"] = "by order (one current per state)"
+    else:
+        pairs = []
+        for log, u_rec in rec_u:
+            i = bisect.bisect_right(res.u_log_ns, log) - 1
+            if i >= 0:
+                pairs.append((res.u[i], u_rec))
+        out["u_matching"] = "recorded current vs re-run at the latest state logged before it"
+    du = [a - b for a, b in pairs]
+    out["u_matched"] = len(du)
+    out["u_max_abs_diff_mA"] = max((abs(v) for v in du), default=math.nan)
+    out["u_rms_diff_mA"] = math.sqrt(sum(v * v for v in du) / len(du)) if du else math.nan
+    return out
+
+
+def write_rerun_bag(src: str | Path, res: RerunResult, out: str | Path, overlay: str | Path | None = None) -> dict:
+    """The re-run as a bag in the contract: recorded state, reference, /clock (and true d) copied, the
+    re-run's d_hat and current on their topics, the recorded ones under /eha/recorded/...; parameters
+    as metadata "eha_params" and attachment "params.yaml"; returns the topic counts."""
+    if Path(src).resolve() == Path(out).resolve():
+        raise ValueError("the re-run bag must not overwrite its source")
+    info = read_bag_info(src)
+    schema_of = {t: v["type"] for t, v in info["topics"].items()}
+    rerun_by_stamp = {t: i for i, t in enumerate(res.stamps_ns)}
+    u_by_stamp = {t: i for i, t in enumerate(res.u_stamps_ns)}
+    written: set[int] = set()
+    with BagWriter(out) as bag, tempfile.TemporaryDirectory() as tmp:
+        bag.add_metadata("eha_params", {f"{n}.{k}": repr(v) for n, vals in res.params.items() for k, v in vals.items()})
+        bag.add_metadata("eha_rerun", {"source": str(src), "overlay": str(overlay or ""),
+                                       "params_source": res.params_source,
+                                       **{k: v for k, v in res.compare.items()}})
+        pf = Path(tmp) / "params.yaml"
+        write_params(res.params, pf)
+        bag.add_attachment("params.yaml", pf.read_bytes(), "application/yaml")
+        bag.add_topic(TOPIC_DHAT, "geometry_msgs/msg/WrenchStamped")
+        bag.add_topic(TOPIC_VALVE, "std_msgs/msg/Float64")
+        for topic in (TOPIC_DHAT, TOPIC_VALVE):
+            if topic in schema_of:
+                bag.add_topic(RECORDED_PREFIX + topic[len("/eha"):], schema_of[topic])
+        w = WrenchStamped()
+        w.header.frame_id = "piston"
+        for topic, type_name, log_ns, data in read_messages(src, raw=True):
+            if topic in COPIED:
+                bag.add_topic(topic, type_name)
+                bag.write(topic, data, log_ns)
+            elif topic in (TOPIC_DHAT, TOPIC_VALVE):
+                bag.write(RECORDED_PREFIX + topic[len("/eha"):], data, log_ns)
+                continue
+            if topic != TOPIC_STATE:
+                continue
+            t_ns = _ns(deserialize_message(data, JointState).header.stamp)
+            i = rerun_by_stamp.get(t_ns)
+            if i is None or t_ns in written:
+                continue
+            written.add(t_ns)
+            _stamp(w.header.stamp, t_ns)
+            w.wrench.force.x = res.d_hat[i]
+            bag.write(TOPIC_DHAT, w, log_ns)
+            j = u_by_stamp.get(t_ns)
+            if j is not None:
+                bag.write(TOPIC_VALVE, Float64(data=res.u[j]), log_ns)
+        return dict(bag.counts)
+
+
+def changed_params(base: dict[str, dict[str, Any]], new: dict[str, dict[str, Any]]) -> list[str]:
+    """`node.param: old -> new` for every value the overlay changed."""
+    return [f"{n}.{k}: {base.get(n, {}).get(k)!r} -> {v!r}" for n, vals in new.items() for k, v in vals.items()
+            if base.get(n, {}).get(k) != v]
+
+
+def rerun_cli(args: argparse.Namespace) -> int:
+    """./eha.sh replay BAG --rerun [--params FILE] [--record OUT]: re-run, write the bag, print the comparison."""
+    src = Path(args.bag)
+    out = Path(args.record) if args.record else src.with_name(src.stem + "-rerun.mcap")
+    try:
+        info = read_bag_info(src)
+        res = rerun(src, args.params)
+        counts = write_rerun_bag(src, res, out, args.params)
+    except (OSError, ValueError, KeyError) as exc:
+        print(f"eha.sh replay --rerun: {exc}", file=sys.stderr)
+        return 2
+    c = res.compare
+    if info["truncated"]:
+        print(f"note: {src} is truncated; re-ran the {c['states']} states up to its last complete chunk")
+    if c["states"] == 0:
+        print(f"eha.sh replay --rerun: {src} has no /eha/state messages: nothing to re-run", file=sys.stderr)
+        return 2
+    print(f"re-run of {src}: {c['states']} states, params {res.params_source}")
+    if args.params:
+        base, _ = rerun_params(src)
+        diff = changed_params(base, res.params)
+        print("changed: " + ("; ".join(diff) if diff else "nothing (the overlay repeats the bag's values)"))
+    skipped = {k: v for k, v in res.skipped.items() if v}
+    if skipped:
+        print("skipped: " + ", ".join(f"{v} {k}" for k, v in skipped.items()))
+    print(f"d_hat vs recorded ({c['d_hat_matched']} matched): max |diff| {c['d_hat_max_abs_diff_N']:.6g} N, "
+          f"RMS {c['d_hat_rms_diff_N']:.6g} N")
+    print(f"u vs recorded ({c['u_matched']} matched, {c['u_matching']}): max |diff| {c['u_max_abs_diff_mA']:.6g} mA, "
+          f"RMS {c['u_rms_diff_mA']:.6g} mA; {res.saturated} samples at u_max")
+    print(f"wrote {out}: " + ", ".join(f"{t} {n}" for t, n in sorted(counts.items())))
+    return 0
