@@ -86,3 +86,60 @@ recorder_node:
     output: ""          # bag path; empty = runs/<timestamp>.mcap
     chunk_size: 262144  # MCAP chunk size [bytes]
     flush_period: 1.0   # chunks flushed at least this often [s]
+    lockstep: true      # log times = simulation time from the data (false: system clock at reception)
+
+can_bridge_node:
+  ros__parameters:
+    # --- the bus (the rig: socketcan / can0 at 1 Mbit/s) ---
+    interface: "socketcan"  # python-can interface; tests use virtual or udp_multicast (inside a netns)
+    channel: "can0"         # CAN channel
+    bitrate: 1000000        # [bit/s], as the DBC's Baudrate
+    dbc_file: ""            # CAN database; empty = config/eha_rig.dbc
+    # --- state estimation ---
+    encoder_period: 0.001   # encoder sample period [s] (DBC GenMsgCycleTime of ENCODER)
+    velocity_source: "estimator"  # x2 from a tracking differentiator on x1; "encoder" uses its velocity signal
+    velocity_bandwidth_hz: 100.0  # estimator fn [Hz]: error ~(1/100)^2 of v on the 1 Hz sine, noise 3e-5 m/s (README)
+    # --- supervision and recovery ---
+    sensor_timeout: 0.01    # encoder or pressures older than this: no /eha/state, 0 mA [s]
+    silence_timeout: 1.0    # no frame at all for this long: reopen the bus [s] (0 = never)
+    send_timeout: 0.0005    # bus.send timeout [s]
+    send_error_limit: 10    # consecutive send errors treated as bus-off
+    reopen_backoff: 0.1     # first wait before reopening the bus [s]; doubles per failure
+    reopen_backoff_max: 2.0 # back-off ceiling [s]
+    stamp_max_skew: 0.5     # frame timestamps further than this from the system clock are replaced [s]
+    neutral_frames: 3       # 0 mA / enable 0 frames sent at shutdown
+    # --- valve guard (the driver has its own watchdog and limit as well) ---
+    watchdog_timeout: 0.01  # no fresh valve command for this long -> 0 mA [s]
+    current_limit: 10.0     # applied |u| clamp [mA]
+    stroke_limit: 0.05      # |x1| beyond this latches a safe stop (clear: ~/clear_fault) [m]
+    lockstep: false         # the bridge runs in real time only
+    # --- signal-name map: DBC message/signal names ("" = not in this DBC); defaults = eha_rig.dbc ---
+    dbc_valve_cmd_msg: "VALVE_CMD"
+    dbc_valve_current: "current_cmd"
+    dbc_valve_enable: "enable"
+    dbc_valve_counter: "counter"
+    dbc_valve_crc: "crc"
+    dbc_encoder_msg: "ENCODER"
+    dbc_encoder_position: "position"
+    dbc_encoder_velocity: "velocity"
+    dbc_encoder_counter: "counter"
+    dbc_encoder_crc: "crc"
+    dbc_pressures_msg: "PRESSURES"
+    dbc_pressure_a: "p_a"
+    dbc_pressure_b: "p_b"
+    dbc_pressures_counter: "counter"
+    dbc_pressures_crc: "crc"
+    dbc_supply_msg: "SUPPLY"
+    dbc_supply_pressure: "p_supply"
+    dbc_supply_temp: "oil_temp"
+    dbc_supply_counter: "counter"
+    dbc_supply_crc: "crc"
+    dbc_status_msg: "DRIVER_STATUS"
+    dbc_status_current: "current_applied"
+    dbc_status_bits: "status_bits"
+    dbc_status_cmd_age: "cmd_age"
+    dbc_status_bad_frames: "bad_cmd_frames"
+    dbc_status_bus_off_count: "bus_off_count"
+    dbc_status_state: "state"
+    dbc_status_counter: "counter"
+    dbc_status_crc: "crc"

@@ -30,7 +30,7 @@ def node_command(exe: str) -> list[str]:
 
 def run_params(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     params = case_params(args.case, load_params(args.params))
-    for node in ("plant_node", "dob_node", "controller_node", "reference_node"):
+    for node in ("plant_node", "dob_node", "controller_node", "reference_node", "recorder_node"):
         params[node]["lockstep"] = not args.realtime
     params["plant_node"]["duration"] = float(args.duration)
     params["plant_node"]["min_state_subscribers"] = 4  # dob, controller, reference, recorder
@@ -46,7 +46,7 @@ def start_graph(params_file: Path, run_dir: Path, bag: Path, lockstep: bool, ext
                     "-p", f"summary_path:={run_dir / (exe + '.json')}", "--log-level", "warn"]
         if exe == "recorder_node":
             ros_args += ["-p", f"output:={bag}", "-p", f"params_file:={params_file}"]
-        if lockstep and exe != "plant_node":
+        if lockstep and exe not in ("plant_node", "recorder_node"):
             ros_args += ["-p", "use_sim_time:=true"]
         log = open(run_dir / f"{exe}.log", "w")
         procs[exe] = subprocess.Popen(node_command(exe) + ros_args, env=env, stdout=log, stderr=subprocess.STDOUT)
@@ -88,14 +88,23 @@ def run_graph(args: argparse.Namespace) -> int:
     run_dir.mkdir(parents=True, exist_ok=True)
     if bag.exists():
         bag.unlink()
+    can_mode = args.mode == "can"
+    if can_mode:
+        from eha_control import can_cli
+
+        args.realtime = True  # a rig cannot be stepped: the CAN graph always runs in real time
     params = run_params(args)
-    if args.mode == "can":
-        print("eha.sh: --mode can needs the CAN bridge (issue 5); not available yet", file=sys.stderr)
-        return 2
+    if can_mode:
+        reason = can_cli.prepare(args, params)
+        if reason:
+            print(f"eha.sh run: {reason}", file=sys.stderr)
+            return 2
+    main_node = "can_bridge_node" if can_mode else "plant_node"
     pfile = run_dir / "params.yaml"
     write_params(params, pfile)
     lockstep = not args.realtime
-    procs = start_graph(pfile, run_dir, bag, lockstep)
+    emulator = can_cli.start_emulator(args, params, pfile, run_dir) if can_mode else None
+    procs = start_graph(pfile, run_dir, bag, lockstep, nodes=can_cli.graph(GRAPH) if can_mode else GRAPH)
     signal.signal(signal.SIGTERM, _raise_interrupt)  # SIGTERM stops the graph like Ctrl-C
     t0 = time.monotonic()
     limit = args.duration * (30.0 if lockstep else 1.0) + 30.0
@@ -104,10 +113,10 @@ def run_graph(args: argparse.Namespace) -> int:
         while True:
             time.sleep(0.05)
             for n, p in procs.items():
-                if p.poll() is not None and (n != "plant_node" or p.returncode != 0):
+                if p.poll() is not None and (n != main_node or p.returncode != 0):
                     failed = f"{n} exited with code {p.returncode}"
                     break
-            if failed or procs["plant_node"].poll() is not None:
+            if failed or procs[main_node].poll() is not None:
                 break
             if time.monotonic() - t0 > limit:
                 failed = f"timed out after {limit:.0f} s wall"
@@ -115,9 +124,11 @@ def run_graph(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         failed = "interrupted"
     wall = time.monotonic() - t0
-    stop(procs, ("plant_node", "controller_node", "dob_node", "reference_node"))
+    stop(procs, (main_node, "controller_node", "dob_node", "reference_node"))
     time.sleep(0.3)  # let the recorder drain its queues
     stop(procs, ("recorder_node",))
+    if can_mode:
+        can_cli.stop_emulator(emulator)
     if failed:
         bad = failed.split()[0]
         print(f"eha.sh run: FAILED: {failed}", file=sys.stderr)
@@ -126,6 +137,9 @@ def run_graph(args: argparse.Namespace) -> int:
         return 1
     summary = run_summary(bag, run_dir, wall)
     print_summary(summary)
+    if can_mode:
+        summary["can"] = can_cli.summary(run_dir)
+        can_cli.print_summary(summary["can"])
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
     return 0
 
@@ -140,8 +154,9 @@ def run_summary(bag: Path, run_dir: Path, wall: float) -> dict[str, Any]:
     for f in run_dir.glob("*_node.json"):
         nodes[f.stem] = json.loads(f.read_text())
     ctl = nodes.get("controller_node", {}).get("loop", {})
-    sim_t = nodes.get("plant_node", {}).get("sim_time_s", math.nan)
-    loop_wall = nodes.get("plant_node", {}).get("loop_wall_s", math.nan)
+    plant = nodes.get("plant_node") or nodes.get("can_bridge_node", {})
+    sim_t = plant.get("sim_time_s", math.nan)
+    loop_wall = plant.get("loop_wall_s", math.nan)
     return {"bag": str(bag), "wall_s": wall, "sim_time_s": sim_t, "loop_wall_s": loop_wall,
             "rtf": sim_t / loop_wall if loop_wall > 0 else math.nan,
             **m, "controller_loop": ctl,
@@ -176,8 +191,10 @@ def main(argv: list[str] | None = None) -> int:
     g = r.add_mutually_exclusive_group()
     g.add_argument("--lockstep", action="store_true", default=True)
     g.add_argument("--realtime", action="store_true")
-    r.add_argument("--can-interface", default="virtual")
-    r.add_argument("--can-channel", default="eha")
+    r.add_argument("--can-interface", default=None, help="python-can interface (default: can_bridge_node params)")
+    r.add_argument("--can-channel", default=None, help="CAN channel (default: can_bridge_node params)")
+    r.add_argument("--with-emulator", action="store_true", help="--mode can: also start rig_emulator on the bus")
+    sub.add_parser("rig", help="run the rig emulator on a CAN bus (rig --help for its options)", add_help=False)
     c = sub.add_parser("cases", help="offline paper cases, bags, metrics and figures")
     c.add_argument("--out", default="out/cases")
     c.add_argument("--rate", type=float, default=1000.0)
@@ -199,6 +216,11 @@ def main(argv: list[str] | None = None) -> int:
     pl.add_argument("--rerun", action="store_true", help="open-loop re-run of the DOB and controller (no ROS graph)")
     pl.add_argument("--params", default=None, help="--rerun: parameter overlay (ROS params YAML) over the bag's")
     pl.add_argument("--record", default="", help="--rerun: output bag (default: <bag>-rerun.mcap)")
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["rig"]:
+        from eha_sim.rig_emulator import main as rig_main
+
+        return rig_main(argv[1:])
     args = ap.parse_args(argv)
     if args.cmd == "run":
         return run_graph(args)

@@ -93,6 +93,7 @@ RECORDER = {
     "flush_period": ("chunks flushed at least this often", "s", 0.01, 60.0),
     "summary_path": ("write a JSON summary here at exit ('' = none)", "path", None, None),
     "params_file": ("parameter file recorded into the bag as metadata", "path", None, None),
+    "lockstep": ("log times from the data's simulation time (else the system clock)", "bool", None, None),
 }
 EXTRA_DEFAULTS = {"duration": 0.0, "min_state_subscribers": 3, "summary_path": "", "lockstep": True,
                   "params_file": ""}
@@ -107,3 +108,41 @@ def check_value(spec: tuple, name: str, value: object) -> str | None:
         if not lo <= value <= hi:
             return f"{name}={value} outside [{lo}, {hi}] {spec[1]}"
     return None
+
+
+# can_bridge_node: bus, DBC and signal-name map (one dbc_<key> parameter per RigCodec name-map key,
+# '' = the DBC has no such signal/message), estimator, supervision and the valve guard.
+CAN_NAME_PREFIX = "dbc_"
+CAN_NAME_KEYS = (
+    "valve_cmd_msg", "valve_current", "valve_enable", "valve_counter", "valve_crc",
+    "encoder_msg", "encoder_position", "encoder_velocity", "encoder_counter", "encoder_crc",
+    "pressures_msg", "pressure_a", "pressure_b", "pressures_counter", "pressures_crc",
+    "supply_msg", "supply_pressure", "supply_temp", "supply_counter", "supply_crc",
+    "status_msg", "status_current", "status_bits", "status_cmd_age", "status_bad_frames",
+    "status_bus_off_count", "status_state", "status_counter", "status_crc",
+)
+CAN_BRIDGE = {
+    "A": MODEL["A"],
+    "rate_hz": ("VALVE_CMD rate", "Hz", 10.0, 20000.0),
+    "interface": ("python-can interface: socketcan, virtual, udp_multicast, pcan, ...", "name", None, None),
+    "channel": ("CAN channel: can0, a virtual channel name, a udp_multicast group", "name", None, None),
+    "bitrate": ("CAN bit rate", "bit/s", 10000, 8000000),
+    "dbc_file": ("CAN database ('' = config/eha_rig.dbc)", "path", None, None),
+    "encoder_period": ("nominal encoder sample period (estimator step)", "s", 1e-5, 1.0),
+    "velocity_source": ("x2 from: estimator (on x1) | encoder (its velocity signal)", "enum", None, None),
+    "velocity_bandwidth_hz": ("velocity estimator natural frequency", "Hz", 0.1, 5000.0),
+    "sensor_timeout": ("encoder/pressures older than this: no state, 0 mA", "s", 1e-4, 10.0),
+    "silence_timeout": ("no frame at all for this long: reopen the bus (0 = never)", "s", 0.0, 3600.0),
+    "send_timeout": ("bus.send timeout", "s", 0.0, 1.0),
+    "send_error_limit": ("consecutive send errors treated as bus-off", "-", 1, 100000),
+    "reopen_backoff": ("first wait before reopening the bus", "s", 1e-3, 60.0),
+    "reopen_backoff_max": ("reopen back-off doubles up to this", "s", 1e-3, 600.0),
+    "stamp_max_skew": ("frame timestamps further from the system clock are replaced", "s", 1e-3, 1e6),
+    "neutral_frames": ("0 mA / enable 0 frames sent at shutdown", "-", 0, 1000),
+    "watchdog_timeout": ("no fresh valve command for this long -> 0 mA", "s", 1e-4, 10.0),
+    "current_limit": ("applied |u| clamp", "mA", 0.0, 100.0),
+    "stroke_limit": ("|x1| beyond this latches a safe stop (0 = off)", "m", 0.0, 10.0),
+    **NODE_COMMON,
+    "duration": ("run length after the first state, 0 = until stopped", "s", 0.0, 1e6),
+    **{CAN_NAME_PREFIX + k: (f"DBC name for {k} ('' = absent)", "name", None, None) for k in CAN_NAME_KEYS},
+}

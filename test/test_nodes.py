@@ -180,10 +180,9 @@ def test_params_loaded_rejected_and_live_change(controller):
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_clean_shutdown(controller, sig):
     proc, node, summary = controller
-    deadline = time.monotonic() + 10
-    while node.count_publishers("/eha/valve_current") == 0:
-        rclpy.spin_once(node, timeout_sec=0.05)
-        assert time.monotonic() < deadline
+    # Fully up (constructed and spinning) once its parameter service answers.
+    get = node.create_client(GetParameters, "/controller_node/get_parameters")
+    _call(node, get, GetParameters.Request(names=["K3"]))
     proc.send_signal(sig)
     assert proc.wait(timeout=10) == 0
     data = json.loads(summary.read_text())

@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+import time
 from typing import Any, Callable
 
 import rclpy
@@ -93,7 +94,9 @@ def diagnostics(node: Node, name: str, values: dict[str, Any], level: int = 0, m
 
 
 def write_summary(path: str, data: dict[str, Any]) -> None:
+    """The node's end-of-run JSON, with the CPU time the process used (all threads) [s]."""
     if path:
+        data = {**data, "cpu_s": time.process_time()}
         with open(path, "w") as f:
             json.dump(data, f, indent=1, default=float)
 
@@ -127,6 +130,9 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
     except ValueError as exc:  # bad parameters: say why and fail
         print(f"error: {exc}", file=sys.stderr)
         code = 2
+    except Exception:  # a signal during start-up invalidates the context: that is a stop, not an error
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             try:

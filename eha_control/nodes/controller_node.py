@@ -51,6 +51,7 @@ class ControllerNode(Node):
         self.dhat: tuple[int, float] | None = None
         self.ref: tuple[int, Ref] | None = None
         self.last_done_ns = -1
+        self.refs: dict[int, Ref] = {}  # lockstep: reference samples by stamp, sent up to a period ahead
         self.counts = {"published": 0, "rejected_state": 0, "rejected_dhat": 0, "rejected_ref": 0,
                        "stale": 0, "gain_updates": 0, "saturated": 0}
         self.fault = ""
@@ -115,19 +116,23 @@ class ControllerNode(Node):
             return
         self.ref = (stamp_ns(msg.header.stamp), jerk_from_points(*vals, self.dt))
         if self.lockstep:
+            self.refs[self.ref[0]] = self.ref[1]
             self.lockstep_try()
 
     # --- lockstep -----------------------------------------------------------------------------
     def lockstep_try(self) -> None:
-        s, d, r = self.state, self.dhat, self.ref
-        if s is None or d is None or r is None:
+        s, d = self.state, self.dhat
+        if s is None or d is None:
             return
         t = s[0]
-        if t <= self.last_done_ns or d[0] != t or r[0] != t:
+        if t <= self.last_done_ns or d[0] != t or t not in self.refs:
             return
         self.last_done_ns = t
         t0 = time.perf_counter()
-        u = self.ctl.step(r[1], *s[1], d[1])
+        r = self.refs.pop(t)
+        for old in [k for k in self.refs if k < t]:  # never used (a restarted reference); drop
+            del self.refs[old]
+        u = self.ctl.step(r, *s[1], d[1])
         self.publish_u(u)
         self.stats.tick(t * 1e-9, time.perf_counter() - t0)
         if self.counts["published"] % int(self.p["rate_hz"]) == 0:

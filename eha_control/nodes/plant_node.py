@@ -71,6 +71,7 @@ class PlantNode(Node):
         self.add_on_set_parameters_callback(make_param_callback(
             self, PLANT, self.p, self.apply_params, fixed=("rate_hz", "substeps", "lockstep", "duration")))
         self.msg = JointState(name=["piston"], position=[0.0], velocity=[0.0], effort=[0.0])
+        self.clock_msg = Clock()
         self.lock = threading.Lock()
         if self.lockstep:
             self.started = False
@@ -113,13 +114,12 @@ class PlantNode(Node):
         m = self.msg
         set_stamp(m.header.stamp, t_ns)
         m.position[0], m.velocity[0], m.effort[0] = x1, x2, self.params.A * x3
-        if self.pub_clock is not None:
-            c = Clock()
-            set_stamp(c.clock, t_ns)
-            self.pub_clock.publish(c)
-            self.counts["clock"] += 1
-        self.pub_state.publish(m)
+        self.pub_state.publish(m)  # first: the state is what the rest of the period waits for
         self.counts["state"] += 1
+        if self.pub_clock is not None:
+            set_stamp(self.clock_msg.clock, t_ns)
+            self.pub_clock.publish(self.clock_msg)
+            self.counts["clock"] += 1
 
     def publish_applied(self, u: float) -> None:
         self.pub_applied.publish(Float64(data=u))
@@ -170,17 +170,18 @@ class PlantNode(Node):
             return
         t0 = time.perf_counter()
         ua = self.applied_current(u)
-        self.publish_applied(ua)
         self.plant.advance(ua, self.dt)
         self.k += 1
-        self.stats.tick(self.k * self.dt, time.perf_counter() - t0)
-        if self.k % int(self.p["rate_hz"]) == 0:
-            self.publish_diagnostics()
         if self.n_end is not None and self.k > self.n_end:
+            self.publish_applied(ua)
             self.finish()
             return
         self.waiting_since = time.monotonic()
-        self.publish_sample()
+        self.publish_sample()  # the next period starts before the bookkeeping of this one
+        self.publish_applied(ua)
+        self.stats.tick(self.k * self.dt, time.perf_counter() - t0)
+        if self.k % int(self.p["rate_hz"]) == 0:
+            self.publish_diagnostics()
 
     # --- realtime -----------------------------------------------------------------------------
     def realtime_step(self, now: float) -> None:

@@ -3,10 +3,16 @@
 Subscriptions are raw (CDR bytes straight into the bag, no deserialization); chunks are flushed
 at least every flush_period so a killed recorder leaves a bag readable up to its last chunk.
 The run's parameters are stored as a metadata record and the params file as an attachment.
+
+Log times: realtime, the system clock at reception. Lockstep, simulation time taken from the data
+itself (the newest header stamp or /clock value received; unstamped messages such as the valve
+current get the time of the period they belong to, which arrived before them), so the recorder needs
+no /clock subscription of its own and the bag is the same run after run.
 """
 from __future__ import annotations
 
 import os
+import struct
 import time
 from pathlib import Path
 
@@ -40,6 +46,16 @@ TOPICS = {
 }
 
 
+STAMPED = {TOPIC_STATE, TOPIC_REF, TOPIC_DHAT, "/clock", "/diagnostics"}  # CDR starts with a Time
+_TIME = {0: struct.Struct(">iI"), 1: struct.Struct("<iI")}  # by the CDR encapsulation's endianness byte
+
+
+def cdr_leading_time_ns(data: bytes) -> int:
+    """The builtin_interfaces/Time at the start of a CDR message (header.stamp, or Clock.clock) [ns]."""
+    sec, nsec = _TIME[data[1] & 1].unpack_from(data, 4)
+    return sec * 1_000_000_000 + nsec
+
+
 def type_name(cls: type) -> str:
     mod = cls.__module__.split(".")
     return f"{mod[0]}/msg/{cls.__name__}"
@@ -63,6 +79,8 @@ class RecorderNode(Node):
         if self.p["params_file"]:
             self.bag.add_attachment("params.yaml", Path(self.p["params_file"]).read_bytes(), "application/yaml")
         self.received = {t: 0 for t in TOPICS}
+        self.lockstep = bool(self.p["lockstep"])
+        self.sim_ns = 0  # newest simulation time seen in the data (lockstep) [ns]
         for topic, cls in TOPICS.items():
             self.bag.add_topic(topic, type_name(cls))
             qos = EHA_QOS if topic.startswith("/eha") or topic == "/clock" else QoSProfile(depth=100)
@@ -71,8 +89,16 @@ class RecorderNode(Node):
         self.get_logger().info(f"recording to {out}")
 
     def _writer(self, topic: str):
+        stamped = topic in STAMPED and topic != "/diagnostics"  # diagnostics carry their own clocks
+
         def cb(data: bytes) -> None:
-            self.bag.write(topic, data, self.get_clock().now().nanoseconds)
+            if self.lockstep:
+                if stamped:
+                    self.sim_ns = max(self.sim_ns, cdr_leading_time_ns(data))
+                t = self.sim_ns
+            else:
+                t = time.time_ns()
+            self.bag.write(topic, data, t)
             self.received[topic] += 1
         return cb
 

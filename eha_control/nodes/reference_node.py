@@ -27,6 +27,7 @@ class ReferenceNode(Node):
         self.p = declare_params(self, REFERENCE, "reference_node")
         self.ref = Reference.from_dict(self.p)
         self.dt = 1.0 / float(self.p["rate_hz"])
+        self.period_ns = int(round(1e9 * self.dt))
         self.n_points = max(2, int(self.p["horizon_points"]))
         self.count = 0
         self.last_ns = -1
@@ -47,10 +48,17 @@ class ReferenceNode(Node):
         return None
 
     def on_state(self, msg: JointState) -> None:
+        """Lockstep: on the state at t_k, publish the reference of t_{k+1} (and t_k if not yet sent).
+
+        The reference is known ahead, so sending it one period early keeps it off the period's
+        critical path (state -> d_hat -> current); the controller matches samples by stamp.
+        """
         t_ns = stamp_ns(msg.header.stamp)
         if t_ns > self.last_ns:
-            self.last_ns = t_ns
             self.publish(t_ns)
+        nxt = t_ns + self.period_ns
+        if nxt > self.last_ns:
+            self.publish(nxt)
 
     def on_timer(self) -> None:
         now = self.get_clock().now().nanoseconds
@@ -67,6 +75,7 @@ class ReferenceNode(Node):
             msg.points.append(JointTrajectoryPoint(positions=[x], velocities=[v], accelerations=[a],
                                                    time_from_start=Duration(sec=dns // 10**9, nanosec=dns % 10**9)))
         self.pub.publish(msg)
+        self.last_ns = stamp
         self.count += 1
 
     def on_shutdown(self) -> None:

@@ -1,0 +1,192 @@
+"""can_bridge_node: the EHA rig on a CAN bus in place of plant_node (realtime only).
+
+A thin ROS layer over `eha_control.can_bridge.CanBridge`: opens a python-can bus from parameters
+(interface, channel, bitrate), decodes the rig's sensor frames with the DBC (`dbc_file`, signal
+names remapped by the `dbc_*` parameters) into /eha/state on every ENCODER frame, and sends
+/eha/valve_current through the `ValveGuard` (watchdog, current limit, stroke-limit stop) as VALVE_CMD
+frames on a 1 kHz deadline loop; publishes /eha/applied_current, /diagnostics at 1 Hz, and a JSON
+summary at shutdown. `~/clear_fault` (std_srvs/Trigger) clears a latched stroke-limit stop.
+"""
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any
+
+import can
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+from std_srvs.srv import Trigger
+
+from eha_control.can_bridge import BridgeConfig, CanBridge, StateSample
+from eha_control.nodes.common import (
+    EHA_QOS,
+    TOPIC_APPLIED,
+    TOPIC_STATE,
+    TOPIC_VALVE,
+    declare_params,
+    diagnostics,
+    make_param_callback,
+    run,
+    set_stamp,
+    write_summary,
+)
+from eha_control.param_specs import CAN_BRIDGE, CAN_NAME_PREFIX
+from eha_control.valve_guard import GuardLimits, GuardStatus, ValveGuard
+from eha_sim.can_codec import DEFAULT_NAMES, DriverState, RigCodec
+
+LIVE = ("watchdog_timeout", "current_limit", "stroke_limit")  # parameters that may change at run time
+DIAG_PERIOD_S = 1.0
+DONE_CHECK_S = 0.05
+
+
+def signal_names(p: dict[str, Any]) -> dict[str, str | None]:
+    """RigCodec name map from the dbc_* parameters ('' = not present in this DBC)."""
+    return {k: (p[CAN_NAME_PREFIX + k] or None) for k in DEFAULT_NAMES}
+
+
+def guard_limits(p: dict[str, Any]) -> GuardLimits:
+    return GuardLimits(float(p["watchdog_timeout"]), float(p["current_limit"]), float(p["stroke_limit"]))
+
+
+def bus_factory(p: dict[str, Any]):
+    """A callable opening the configured python-can bus (called again after a bus-off)."""
+    kwargs: dict[str, Any] = {"interface": p["interface"], "channel": p["channel"], "bitrate": int(p["bitrate"])}
+
+    def open_bus() -> can.BusABC:
+        return can.Bus(**kwargs)
+
+    return open_bus
+
+
+class CanBridgeNode(Node):
+    def __init__(self) -> None:
+        super().__init__("can_bridge_node")
+        self.p = declare_params(self, CAN_BRIDGE, "can_bridge_node")
+        if bool(self.p["lockstep"]):
+            raise ValueError("can_bridge_node runs in real time only: set lockstep:=false")
+        self.A = float(self.p["A"])
+        self.done = False
+        self.exit_code = 0
+        self.counts = {"state": 0, "applied": 0, "valve_rx": 0, "valve_rejected": 0}
+        self.t_first: float | None = None
+        self.t_last: float | None = None
+        self.t_wall_first: float | None = None
+        self.msg = JointState(name=["piston"], position=[0.0], velocity=[0.0], effort=[0.0])
+        self.msg_lock = threading.Lock()
+        self.pub_state = self.create_publisher(JointState, TOPIC_STATE, EHA_QOS)
+        self.pub_applied = self.create_publisher(Float64, TOPIC_APPLIED, EHA_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.guard = ValveGuard(guard_limits(self.p))
+        codec = RigCodec(self.p["dbc_file"] or None, signal_names(self.p))
+        self.bridge = CanBridge(bus_factory(self.p), codec, self.guard, BridgeConfig.from_dict(self.p),
+                                on_state=self.publish_state, on_applied=self.publish_applied, log=self.log)
+        self.create_subscription(Float64, TOPIC_VALVE, self.on_valve, EHA_QOS)
+        self.create_service(Trigger, "~/clear_fault", self.on_clear_fault)
+        fixed = tuple(n for n in CAN_BRIDGE if n not in LIVE)
+        self.add_on_set_parameters_callback(make_param_callback(self, CAN_BRIDGE, self.p, self.apply_params, fixed))
+        self.create_timer(DIAG_PERIOD_S, self.publish_diagnostics)
+        if float(self.p["duration"]) > 0.0:
+            self.create_timer(DONE_CHECK_S, self.check_done)
+        self.bridge.start()
+        self.get_logger().info(f"CAN bridge on {self.p['interface']}:{self.p['channel']} ({codec.dbc_path.name})")
+
+    def log(self, level: str, text: str) -> None:
+        lg = self.get_logger()
+        (lg.warning if level == "warn" else lg.error if level == "error" else lg.info)(text)
+
+    def apply_params(self, new: dict) -> str | None:
+        try:
+            self.guard.configure(guard_limits(new))
+        except ValueError as exc:
+            return str(exc)
+        return None
+
+    # --- data path (called on the bridge's rx / tx threads) ----------------------------------
+    def _publish(self, pub: Any, msg: Any) -> bool:
+        """Publish from a bridge thread; after the context has shut down (SIGINT) drop silently."""
+        try:
+            pub.publish(msg)
+        except RuntimeError:  # rclpy RCLError: publisher's context is invalid
+            if self.context.ok():
+                raise
+            return False
+        return True
+
+    def publish_state(self, s: StateSample) -> None:
+        with self.msg_lock:
+            m = self.msg
+            set_stamp(m.header.stamp, s.stamp_ns)
+            m.position[0], m.velocity[0], m.effort[0] = s.x1, s.x2, self.A * s.x3
+            if not self._publish(self.pub_state, m):
+                return
+        self.counts["state"] += 1
+        now = time.monotonic()
+        if self.t_first is None:
+            self.t_first, self.t_wall_first = s.stamp_ns * 1e-9, now
+        self.t_last = s.stamp_ns * 1e-9
+
+    def publish_applied(self, u: float, status: GuardStatus) -> None:
+        if self._publish(self.pub_applied, Float64(data=u)):
+            self.counts["applied"] += 1
+
+    def on_valve(self, msg: Float64) -> None:
+        if self.guard.command(msg.data, time.monotonic()):
+            self.counts["valve_rx"] += 1
+        else:
+            self.counts["valve_rejected"] += 1
+
+    def on_clear_fault(self, _req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
+        had = self.guard.fault or "no latched fault"
+        self.bridge.clear_fault()
+        self.get_logger().warning(f"fault cleared by request ({had})")
+        resp.success, resp.message = True, f"cleared: {had}"
+        return resp
+
+    def check_done(self) -> None:
+        if self.t_wall_first is not None and time.monotonic() - self.t_wall_first >= float(self.p["duration"]):
+            self.done = True
+
+    # --- reporting ----------------------------------------------------------------------------
+    def status(self, snap: dict[str, Any]) -> tuple[int, str]:
+        """Diagnostic level and message: ERROR on a latched fault, WARN on watchdog/stale/bus down."""
+        st = self.bridge.last_status
+        if self.guard.fault:
+            return 2, self.guard.fault
+        if snap.get("driver_state") == DriverState.FAULT:
+            return 2, "valve driver reports FAULT"
+        if not snap["bus_open"]:
+            return 1, "CAN bus closed, reopening"
+        if snap["sensor_stale"]:
+            return 1, "no encoder frames"
+        if st & (GuardStatus.WATCHDOG | GuardStatus.NO_COMMAND):
+            return 1, "watchdog: no fresh valve command, 0 mA"
+        return 0, "ok"
+
+    def publish_diagnostics(self) -> None:
+        snap = {**self.bridge.snapshot(), **{f"ros_{k}": v for k, v in self.counts.items()}}
+        level, message = self.status(snap)
+        self.pub_diag.publish(diagnostics(self, "eha/can_bridge", snap, level, message))
+
+    def on_shutdown(self) -> None:
+        self.bridge.stop()
+        snap = self.bridge.snapshot()
+        span = (self.t_last - self.t_first) if self.t_first is not None and self.t_last is not None else 0.0
+        write_summary(self.p["summary_path"], {
+            "node": "can_bridge_node",
+            "published": {TOPIC_STATE: self.counts["state"], TOPIC_APPLIED: self.counts["applied"]},
+            "counts": self.counts, "can": snap, "loop": self.bridge.tx_stats.summary(lifetime=True),
+            "frames": {"valve_sent": snap["valve_sent"], "received": {k: snap[f"rx_{k}"] for k in
+                                                                      ("encoder", "pressures", "supply", "status")},
+                       "lost": {k: snap[f"lost_{k}"] for k in ("encoder", "pressures", "supply", "status")}},
+            "fault": self.guard.fault, "sim_time_s": span, "loop_wall_s": span})
+
+
+def main(args: list[str] | None = None) -> None:
+    raise SystemExit(run(CanBridgeNode, args))
+
+
+if __name__ == "__main__":
+    main()
