@@ -30,6 +30,8 @@ setup(
             "recorder_node = eha_control.nodes.recorder_node:main",
             "replay_node = eha_control.nodes.replay_node:main",
             "report = eha_control.report:main",
+            "can_bridge_node = eha_control.nodes.can_bridge_node:main",
+            "rig_emulator = eha_sim.rig_emulator:main",
         ],
     },
 )

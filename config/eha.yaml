@@ -112,6 +112,7 @@ can_bridge_node:
     watchdog_timeout: 0.01  # no fresh valve command for this long -> 0 mA [s]
     current_limit: 10.0     # applied |u| clamp [mA]
     stroke_limit: 0.05      # |x1| beyond this latches a safe stop (clear: ~/clear_fault) [m]
+    stroke_hysteresis: 0.001  # after a clear: retract only until this far back inside [m]
     lockstep: false         # the bridge runs in real time only
     # --- signal-name map: DBC message/signal names ("" = not in this DBC); defaults = eha_rig.dbc ---
     dbc_valve_cmd_msg: "VALVE_CMD"

@@ -142,6 +142,7 @@ CAN_BRIDGE = {
     "watchdog_timeout": ("no fresh valve command for this long -> 0 mA", "s", 1e-4, 10.0),
     "current_limit": ("applied |u| clamp", "mA", 0.0, 100.0),
     "stroke_limit": ("|x1| beyond this latches a safe stop (0 = off)", "m", 0.0, 10.0),
+    "stroke_hysteresis": ("after a clear, retract only until this far inside the limit", "m", 0.0, 1.0),
     **NODE_COMMON,
     "duration": ("run length after the first state, 0 = until stopped", "s", 0.0, 1e6),
     **{CAN_NAME_PREFIX + k: (f"DBC name for {k} ('' = absent)", "name", None, None) for k in CAN_NAME_KEYS},

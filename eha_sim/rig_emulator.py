@@ -117,8 +117,12 @@ class RigEmulator:
             "steps": 0, "sent": 0, "received": 0, "valve_cmds": 0, "dropped": 0, "malformed": 0,
             "unknown": 0, "ignored": 0, "stale_cmds": 0, "cmd_gaps": 0, "lost_rx_bus_off": 0,
             "lost_tx_bus_off": 0, "send_errors": 0, "watchdog_trips": 0, "faults": 0,
-            "bus_off_events": 0, "overruns": 0,
+            "bus_off_events": 0, "overruns": 0, "own_frames": 0,
         }
+        # Frames this emulator sends: a bus that echoes them (udp_multicast) hands them back; skip undecoded.
+        self._own_ids = {self.codec.frame_id(k) for k in self._tx_counter if self.codec.has(k)}
+        self._t_valve: tuple[float, float] | None = None  # wall (monotonic) time of the first / last VALVE_CMD
+        self._scheduled: list[tuple[float, str, float]] = []  # (emulator time, fault, argument)
 
     # ----- faults ---------------------------------------------------------------------------
     @property
@@ -139,6 +143,28 @@ class RigEmulator:
         self.stats["bus_off_events"] += 1
         self._delay.clear()
 
+    def schedule(self, t: float, fault: str, arg: float = 0.0) -> None:
+        """Inject `fault` at emulator time t: 'bus_off' (arg = duration [s]), 'stuck' (arg 1 on, 0 off)."""
+        if fault not in ("bus_off", "stuck"):
+            raise ValueError(f"unknown fault '{fault}' (bus_off, stuck)")
+        self._scheduled.append((float(t), fault, float(arg)))
+        self._scheduled.sort()
+
+    def _run_schedule(self) -> None:
+        while self._scheduled and self._scheduled[0][0] <= self.t + 1e-12:
+            _, fault, arg = self._scheduled.pop(0)
+            if fault == "bus_off":
+                self.bus_off(arg)
+            else:
+                self.stuck_sensor = bool(arg)
+
+    @property
+    def valve_rate_hz(self) -> float:
+        """Mean VALVE_CMD arrival rate [Hz] between the first and the last one (wall clock)."""
+        if self._t_valve is None or self._t_valve[1] <= self._t_valve[0]:
+            return math.nan
+        return (self.stats["valve_cmds"] - 1) / (self._t_valve[1] - self._t_valve[0])
+
     @property
     def is_bus_off(self) -> bool:
         return self.t < self._bus_off_until - 1e-12
@@ -146,6 +172,7 @@ class RigEmulator:
     # ----- one period -----------------------------------------------------------------------
     def step(self, dt: float) -> None:
         """One driver/sensor period: receive commands, apply, advance the plant by dt, send frames."""
+        self._run_schedule()
         bus_off = self.is_bus_off
         self._receive(bus_off)
         self._apply()
@@ -168,6 +195,9 @@ class RigEmulator:
             if bus_off:
                 self.stats["lost_rx_bus_off"] += 1
                 continue
+            if msg.arbitration_id in self._own_ids and not msg.is_error_frame:
+                self.stats["own_frames"] += 1
+                continue
             self.stats["received"] += 1
             try:
                 decoded = self.codec.decode(msg)
@@ -185,6 +215,8 @@ class RigEmulator:
                 self.stats["ignored"] += 1
                 continue
             self.stats["valve_cmds"] += 1
+            now = time.monotonic()
+            self._t_valve = (self._t_valve[0] if self._t_valve else now, now)
             c = f["counter"]
             if c is not None:
                 stale = self.cmd_checks.last.get("valve") == c
@@ -316,31 +348,59 @@ class RigEmulator:
         return self.stats
 
 
+def _bus_defaults(params_file: str | None) -> dict[str, Any]:
+    """Bus settings of the bridge (can_bridge_node section), so both ends agree by default."""
+    b = load_params(params_file).get("can_bridge_node", {})
+    return {"interface": b.get("interface", "socketcan"), "channel": b.get("channel", "can0"),
+            "bitrate": int(b.get("bitrate", 1_000_000)), "dbc": b.get("dbc_file") or None}
+
+
+def _fault_arg(text: str) -> tuple[float, float]:
+    t, _, d = text.partition(":")
+    return float(t), float(d or 0.0)
+
+
 def main(argv: list[str] | None = None) -> int:
     """CLI: run the rig emulator in real time on a python-can bus, print stats as JSON at exit."""
     ap = argparse.ArgumentParser(
         prog="rig_emulator",
-        description="Emulate the EHA rig (valve driver, encoder, pressure sensors) on a CAN bus. "
-                    "Real bench: --can-interface socketcan --can-channel can0. The default 'virtual' "
-                    "interface is in-process only.")
-    ap.add_argument("--can-interface", default="virtual", help="python-can interface (default: virtual)")
-    ap.add_argument("--can-channel", default="eha_rig", help="CAN channel (default: eha_rig)")
-    ap.add_argument("--bitrate", type=int, default=1_000_000, help="bit rate [bit/s] (default: 1000000)")
-    ap.add_argument("--duration", type=float, default=0.0, help="run time [s]; 0 = until Ctrl-C")
-    ap.add_argument("--params", default=None, help="parameter YAML overlay (plant_node / rig_emulator sections)")
+        description="Emulate the EHA rig (valve driver, encoder, pressure sensors) on a CAN bus. Bus defaults "
+                    "come from the can_bridge_node section of the parameters (socketcan can0), so the bridge "
+                    "and the emulator agree. A bench without the rig: --can-channel vcan0. The 'virtual' "
+                    "interface is in-process only; udp_multicast only inside a private network namespace.")
+    ap.add_argument("--params", default=None, help="parameter YAML overlay (plant_node / rig_emulator / "
+                                                   "can_bridge_node sections)")
+    ap.add_argument("--can-interface", default=None, help="python-can interface (default: from --params)")
+    ap.add_argument("--can-channel", default=None, help="CAN channel (default: from --params)")
+    ap.add_argument("--bitrate", type=int, default=None, help="bit rate [bit/s] (default: from --params)")
+    ap.add_argument("--duration", type=float, default=0.0, help="run time [s]; 0 = until Ctrl-C / SIGTERM")
     ap.add_argument("--dbc", default=None, help="CAN database (default: config/eha_rig.dbc)")
     ap.add_argument("--drop-rate", type=float, default=None, help="fraction of sensor frames to drop")
     ap.add_argument("--latency-steps", type=int, default=None, help="sensor frame latency [steps]")
+    ap.add_argument("--bus-off", action="append", default=[], metavar="T:D",
+                    help="go bus-off at emulator time T [s] for D [s] (repeatable)")
+    ap.add_argument("--stuck-encoder", action="append", default=[], metavar="T:D",
+                    help="freeze the encoder at time T [s] for D [s] (repeatable)")
+    ap.add_argument("--summary", default=None, help="also write the JSON stats to this file")
     args = ap.parse_args(argv)
 
+    bus_cfg = _bus_defaults(args.params)
     overrides: dict[str, Any] = {}
     if args.drop_rate is not None:
         overrides["drop_rate"] = args.drop_rate
     if args.latency_steps is not None:
         overrides["latency_steps"] = args.latency_steps
-    bus = can.Bus(interface=args.can_interface, channel=args.can_channel, bitrate=args.bitrate)
+    bus = can.Bus(interface=args.can_interface or bus_cfg["interface"], channel=args.can_channel or bus_cfg["channel"],
+                  bitrate=args.bitrate or bus_cfg["bitrate"])
     try:
-        emu = RigEmulator(bus, overrides, params_file=args.params, codec=RigCodec(args.dbc))
+        emu = RigEmulator(bus, overrides, params_file=args.params, codec=RigCodec(args.dbc or bus_cfg["dbc"]))
+        for text in args.bus_off:
+            t, d = _fault_arg(text)
+            emu.schedule(t, "bus_off", d)
+        for text in args.stuck_encoder:
+            t, d = _fault_arg(text)
+            emu.schedule(t, "stuck", 1.0)
+            emu.schedule(t + d, "stuck", 0.0)
         old = None
         if threading.current_thread() is threading.main_thread():
             old = signal.signal(signal.SIGTERM, lambda *_: emu.stop())
@@ -351,7 +411,12 @@ def main(argv: list[str] | None = None) -> int:
         finally:
             if old is not None:
                 signal.signal(signal.SIGTERM, old)
-        print(json.dumps({"t": round(emu.t, 6), "x1": emu.plant.x1, **emu.stats}), file=sys.stdout, flush=True)
+        out = {"t": round(emu.t, 6), "x1": emu.plant.x1, "valve_rate_hz": emu.valve_rate_hz, **emu.stats}
+        text = json.dumps(out)
+        print(text, file=sys.stdout, flush=True)
+        if args.summary:
+            with open(args.summary, "w") as f:
+                f.write(text + "\n")
     finally:
         bus.shutdown()
     return 0

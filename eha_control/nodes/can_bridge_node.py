@@ -37,7 +37,8 @@ from eha_control.param_specs import CAN_BRIDGE, CAN_NAME_PREFIX
 from eha_control.valve_guard import GuardLimits, GuardStatus, ValveGuard
 from eha_sim.can_codec import DEFAULT_NAMES, DriverState, RigCodec
 
-LIVE = ("watchdog_timeout", "current_limit", "stroke_limit")  # parameters that may change at run time
+# Parameters that may change at run time (the valve guard); everything else is fixed at start.
+LIVE = ("watchdog_timeout", "current_limit", "stroke_limit", "stroke_hysteresis")
 DIAG_PERIOD_S = 1.0
 DONE_CHECK_S = 0.05
 
@@ -48,7 +49,8 @@ def signal_names(p: dict[str, Any]) -> dict[str, str | None]:
 
 
 def guard_limits(p: dict[str, Any]) -> GuardLimits:
-    return GuardLimits(float(p["watchdog_timeout"]), float(p["current_limit"]), float(p["stroke_limit"]))
+    return GuardLimits(float(p["watchdog_timeout"]), float(p["current_limit"]), float(p["stroke_limit"]),
+                       float(p["stroke_hysteresis"]))
 
 
 def bus_factory(p: dict[str, Any]):

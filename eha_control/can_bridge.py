@@ -1,0 +1,473 @@
+"""ROS-free core of the CAN bridge: sensor frames -> state samples, guarded current -> VALVE_CMD frames.
+
+`CanBridge(open_bus, codec, guard, config)` owns a python-can bus (opened, and re-opened after a
+bus-off or a bus error, by the `open_bus` factory), a `RigCodec` and a `ValveGuard`:
+
+- receive side (`poll`, or the rx thread of `start`): every frame is decoded and accounted (per
+  kind, rolling-counter gaps and repeats, CRC/DLC/range errors, unknown IDs, error frames, own
+  echoes). Each ENCODER frame yields a `StateSample`: x1 from the encoder, x2 from the
+  `VelocityEstimator` on x1 (or the encoder's velocity signal), x3 = PA - PB from the latest
+  PRESSURES frame, stamped with the frame's receive time (system clock). DRIVER_STATUS and SUPPLY
+  are kept for diagnostics.
+- transmit side (`tx_step`): the guard's output goes out as one VALVE_CMD per period with a rolling
+  counter; enable = 0 while the guard has a latched fault and on shutdown (the valve to neutral).
+- `start()` runs both on ONE thread: an absolute-deadline loop (deadlines t0 + k T, missed ones
+  skipped and counted, as `rt_loop.DeadlineLoop`) that waits for frames in `bus.recv(timeout = time
+  to the next deadline)` instead of sleeping and spinning. One thread means no GIL hand-over between
+  a receive and a transmit thread and no busy-wait; TX jitter is one frame's handling (~50 us).
+- supervision: bus-off (error frame with the SocketCAN bus-off flag, `bus.state == ERROR`, or
+  `send_error_limit` consecutive send errors), receive errors and a silent bus close the bus and
+  reopen it after a back-off that doubles up to `reopen_backoff_max`; nothing else restarts.
+"""
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, fields
+from typing import Any, NamedTuple
+
+import can
+
+from eha_control.loop_stats import LoopStats
+from eha_control.valve_guard import GuardStatus, ValveGuard
+from eha_sim.can_codec import DriverStatus, FrameError, RigCodec, next_counter
+
+CAN_ERR_BUSOFF = 0x40  # SocketCAN error class bit in an error frame's arbitration ID (linux/can/error.h)
+CAN_ERR_RESTARTED = 0x100  # controller restarted after bus-off
+BUS_STATE_POLL_S = 1.0  # how often `bus.state` is read (some interfaces query the driver)
+IDLE_S = 0.01  # longest wait while the bus is closed
+SENSOR_KINDS = ("encoder", "pressures", "supply", "status")
+
+
+@dataclass
+class BridgeConfig:
+    """Bridge settings (the `can_bridge_node` parameters of config/eha.yaml, same names)."""
+
+    rate_hz: float = 1000.0  # VALVE_CMD rate [Hz]
+    encoder_period: float = 1e-3  # nominal encoder sample period [s] (estimator step)
+    velocity_source: str = "estimator"  # estimator | encoder
+    velocity_bandwidth_hz: float = 100.0  # estimator natural frequency [Hz] (critically damped)
+    sensor_timeout: float = 0.01  # encoder/pressures older than this: no state, 0 mA [s]
+    silence_timeout: float = 1.0  # no frame at all for this long: reopen the bus [s] (0 = off)
+    send_timeout: float = 0.0005  # bus.send timeout [s]
+    send_error_limit: int = 10  # consecutive send errors treated as bus-off
+    reopen_backoff: float = 0.1  # first wait before reopening a closed bus [s]
+    reopen_backoff_max: float = 2.0  # back-off doubles up to this [s]
+    stamp_max_skew: float = 0.5  # frame timestamps further than this from the system clock are replaced [s]
+    neutral_frames: int = 3  # 0 mA / enable 0 frames sent on shutdown
+
+    @classmethod
+    def from_dict(cls, p: dict[str, Any]) -> BridgeConfig:
+        """From a parameter dict (extra keys ignored)."""
+        return cls(**{f.name: type(f.default)(p[f.name]) for f in fields(cls) if f.name in p})
+
+    def __post_init__(self) -> None:
+        if self.velocity_source not in ("estimator", "encoder"):
+            raise ValueError(f"velocity_source must be estimator or encoder, got '{self.velocity_source}'")
+        if self.rate_hz <= 0.0 or self.encoder_period <= 0.0 or self.velocity_bandwidth_hz <= 0.0:
+            raise ValueError("rate_hz, encoder_period and velocity_bandwidth_hz must be > 0")
+
+
+class VelocityEstimator:
+    """Critically damped 2nd-order tracking differentiator (alpha-beta filter) on sampled position.
+
+    Continuous model: x' = v + 2 wn (x1 - x), v' = wn^2 (x1 - x); the output is x' (not the
+    integrator state v, which lags a ramp by 2 a/wn): x'/x1' = (2 wn s + wn^2)/(s + wn)^2, error
+    s^2/(s + wn)^2, so on a sine of frequency f the error is about (f/fn)^2 of the velocity.
+    Discretized with both poles at p = exp(-wn T): predict x- = x + T v, r = x1 - x-,
+    x = x- + a r, v = v + (b/T) r with a = 1 - p^2, b = (1 - p)^2; the output v + (a - b/2) r/T
+    has no steady-state error on a constant acceleration (the state v alone is off by a T (a/b - 1/2)).
+    `update(x1, steps)` handles lost samples: steps = 1 + frames lost since the previous one.
+    """
+
+    def __init__(self, bandwidth_hz: float, period: float) -> None:
+        self.period = period
+        p = math.exp(-2.0 * math.pi * bandwidth_hz * period)
+        self.alpha = 1.0 - p * p
+        self.beta = (1.0 - p) ** 2
+        self.gain_out = self.alpha - 0.5 * self.beta
+        self.x: float | None = None
+        self.v = 0.0
+
+    def reset(self) -> None:
+        """Forget the state (next sample re-initializes with v = 0)."""
+        self.x = None
+        self.v = 0.0
+
+    def update(self, x1: float, steps: int = 1) -> float:
+        """Velocity estimate [m/s] after position sample x1 [m], `steps` periods after the previous one."""
+        if self.x is None:
+            self.x, self.v = x1, 0.0
+            return 0.0
+        xp = self.x + steps * self.period * self.v
+        r = x1 - xp
+        self.x = xp + self.alpha * r
+        self.v += self.beta / self.period * r
+        return self.v + self.gain_out / self.period * r
+
+
+class StateSample(NamedTuple):
+    """One sensor sample: stamp [ns, system clock], x1 [m], x2 [m/s], x3 = PA - PB [Pa]."""
+
+    stamp_ns: int
+    x1: float
+    x2: float
+    x3: float
+
+
+def _noop(*_: Any) -> None:
+    return None
+
+
+class CanBridge:
+    """Sensor decoding, valve command output, fault accounting and bus recovery (see module doc)."""
+
+    def __init__(
+        self,
+        open_bus: Callable[[], can.BusABC],
+        codec: RigCodec,
+        guard: ValveGuard,
+        config: BridgeConfig | None = None,
+        on_state: Callable[[StateSample], None] = _noop,
+        on_applied: Callable[[float, GuardStatus], None] = _noop,
+        log: Callable[[str, str], None] = _noop,
+        clock: Callable[[], float] = time.monotonic,
+        wall: Callable[[], float] = time.time,
+    ) -> None:
+        self.cfg = config or BridgeConfig()
+        if self.cfg.velocity_source == "encoder" and not codec.has("encoder", "x2"):
+            raise ValueError("velocity_source 'encoder' but the DBC/name map has no encoder velocity signal")
+        self.open_bus, self.codec, self.guard = open_bus, codec, guard
+        self.on_state, self.on_applied, self.log = on_state, on_applied, log
+        self.clock, self.wall = clock, wall
+        self.period = 1.0 / self.cfg.rate_hz
+        self.estimator = VelocityEstimator(self.cfg.velocity_bandwidth_hz, self.cfg.encoder_period)
+        self.bus: can.BusABC | None = None
+        vmsg = codec.db.get_message_by_frame_id(codec.frame_id("valve"))
+        self._valve_key = (vmsg.frame_id, bool(vmsg.is_extended_frame))
+        self._modulo = {k: codec.counter_modulo(k) for k in ("valve", *SENSOR_KINDS) if codec.has(k)}
+        self._last_ctr: dict[str, int] = {}
+        self.rx = {k: 0 for k in SENSOR_KINDS}  # valid frames per kind
+        self.lost = {k: 0 for k in SENSOR_KINDS}  # counter gaps per kind
+        self.repeats = {k: 0 for k in SENSOR_KINDS}
+        self.counts = {
+            "frames_received": 0, "valve_sent": 0, "send_errors": 0, "tx_bus_down": 0, "crc_errors": 0,
+            "dlc_errors": 0, "range_errors": 0, "remote_frames": 0, "unknown_frames": 0, "error_frames": 0,
+            "echo_frames": 0, "bus_errors": 0, "bus_off_events": 0, "controller_restarts": 0, "reopens": 0,
+            "open_failures": 0, "silence_resets": 0, "states": 0, "state_no_pressure": 0, "sensor_timeouts": 0,
+            "stamp_fallbacks": 0, "estimator_resets": 0, "driver_watchdog": 0, "driver_faults": 0,
+            "driver_bus_off_reports": 0,
+        }
+        self.x1: float | None = None
+        self.x3: float | None = None
+        self._t_enc = -math.inf  # monotonic receive time of the last encoder / pressures frame
+        self._t_prs = -math.inf
+        self._t_rx = clock()  # last valid frame of any kind
+        self.supply: dict[str, float] = {}
+        self.driver: dict[str, Any] = {}
+        self.last_applied = 0.0
+        self.last_status = GuardStatus.NO_COMMAND
+        self.tx_stats = LoopStats(self.period)
+        self._tx_counter = 0
+        self._send_err_run = 0
+        self._enable = True
+        self._disable_pulse = 0  # frames to send with enable 0 (clears a latched driver fault)
+        self._reset_reason = ""  # set by any thread; the rx side closes and reopens the bus
+        self._reopen_at = -math.inf
+        self._backoff = self.cfg.reopen_backoff
+        self._last_state_poll = -math.inf
+        self.sensor_stale = True
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.missed_deadlines = 0
+
+    # ----- bus lifecycle ----------------------------------------------------------------------
+    def open(self) -> bool:
+        """Open the bus now; on failure count it and schedule a retry. True if open."""
+        try:
+            self.bus = self.open_bus()
+        except (can.CanError, OSError, ValueError) as exc:
+            self.counts["open_failures"] += 1
+            self._schedule_reopen(f"cannot open the bus: {exc}")
+            return False
+        self._t_rx = self.clock()
+        self._last_ctr.clear()  # counters restart their meaning after an outage
+        return True
+
+    def request_reset(self, reason: str) -> None:
+        """Ask for the bus to be closed and reopened (thread safe; done by `poll`/the rx thread)."""
+        if not self._reset_reason:
+            self._reset_reason = reason
+
+    def _schedule_reopen(self, reason: str) -> None:
+        self._reopen_at = self.clock() + self._backoff
+        self.log("warn", f"CAN: {reason}; reopening in {self._backoff:.2f} s")
+        self._backoff = min(2.0 * self._backoff, self.cfg.reopen_backoff_max)
+
+    def _close(self) -> None:
+        bus, self.bus = self.bus, None
+        if bus is not None:
+            try:
+                bus.shutdown()
+            except (can.CanError, OSError, ValueError):
+                pass
+
+    def _service_bus(self, now: float) -> bool:
+        """Do a pending reset, reopen when due; True if the bus is open."""
+        if self._reset_reason:
+            reason, self._reset_reason = self._reset_reason, ""
+            self._close()
+            self._schedule_reopen(reason)
+        if self.bus is None and now >= self._reopen_at:
+            if self.open():
+                self.counts["reopens"] += 1
+                self.log("info", "CAN: bus reopened")
+        return self.bus is not None
+
+    # ----- receive ----------------------------------------------------------------------------
+    def poll(self, timeout: float = 0.0, max_frames: int = 1000) -> int:
+        """Handle pending frames (waiting up to `timeout` for the first), then supervise. Frames handled."""
+        n = 0
+        now = self.clock()
+        if self._service_bus(now):
+            bus = self.bus
+            t = timeout
+            while n < max_frames:
+                try:
+                    msg = bus.recv(timeout=t)
+                except (can.CanError, OSError, ValueError) as exc:
+                    self.counts["bus_errors"] += 1
+                    self.request_reset(f"receive error: {exc}")
+                    break
+                if msg is None:
+                    break
+                self.handle_frame(msg, self.clock())
+                n += 1
+                t = 0.0
+        self.supervise(self.clock())
+        if self._reset_reason:
+            self._service_bus(self.clock())
+        return n
+
+    def handle_frame(self, msg: can.Message, now: float) -> None:
+        """Decode and account one received frame; ENCODER frames produce a state sample."""
+        self.counts["frames_received"] += 1
+        if (msg.arbitration_id, msg.is_extended_id) == self._valve_key and not msg.is_error_frame:
+            self.counts["echo_frames"] += 1  # our own frame echoed (udp_multicast), or a second master
+            return
+        if msg.is_error_frame:
+            self._error_frame(msg)
+            return
+        try:
+            decoded = self.codec.decode(msg)
+        except FrameError as exc:
+            self._malformed(str(exc))
+            return
+        if decoded is None:
+            self.counts["unknown_frames"] += 1
+            return
+        kind, f = decoded
+        self._t_rx = now
+        self._backoff = self.cfg.reopen_backoff
+        self.rx[kind] += 1
+        lost = self._count(kind, f["counter"])
+        if kind == "encoder":
+            self._encoder(msg, f, lost, now)
+        elif kind == "pressures":
+            self.x3, self._t_prs = f["x3"], now
+        elif kind == "status":
+            self._status(f)
+        else:
+            self.supply = {"ps": f["ps"], "oil_temp": f.get("oil_temp", math.nan)}
+
+    def _count(self, kind: str, counter: int | None) -> int:
+        if counter is None:
+            return 0
+        prev = self._last_ctr.get(kind)
+        self._last_ctr[kind] = counter
+        if prev is None:
+            return 0
+        gap = (counter - prev - 1) % self._modulo[kind]
+        if gap == self._modulo[kind] - 1:
+            self.repeats[kind] += 1
+            return 0
+        self.lost[kind] += gap
+        return gap
+
+    def _malformed(self, text: str) -> None:
+        key = ("crc_errors" if "CRC" in text else "dlc_errors" if "DLC" in text
+               else "remote_frames" if "remote" in text else "range_errors")
+        self.counts[key] += 1
+
+    def _error_frame(self, msg: can.Message) -> None:
+        self.counts["error_frames"] += 1
+        if msg.arbitration_id & CAN_ERR_RESTARTED:
+            self.counts["controller_restarts"] += 1
+        if msg.arbitration_id & CAN_ERR_BUSOFF:
+            self.counts["bus_off_events"] += 1
+            self.request_reset("bus-off (error frame)")
+
+    def _encoder(self, msg: can.Message, f: dict[str, Any], lost: int, now: float) -> None:
+        x1 = f["x1"]
+        if now - self._t_enc > self.cfg.sensor_timeout and self.estimator.x is not None:
+            self.estimator.reset()
+            self.counts["estimator_resets"] += 1
+        x2 = self.estimator.update(x1, 1 + lost)
+        if self.cfg.velocity_source == "encoder":
+            x2 = f["x2"]
+        self.x1, self._t_enc = x1, now
+        if self.x3 is None or now - self._t_prs > self.cfg.sensor_timeout:
+            self.counts["state_no_pressure"] += 1
+            return
+        wall = self.wall()
+        ts = msg.timestamp
+        if not abs(ts - wall) <= self.cfg.stamp_max_skew:
+            self.counts["stamp_fallbacks"] += 1
+            ts = wall
+        self.counts["states"] += 1
+        self.on_state(StateSample(int(round(ts * 1e9)), x1, x2, self.x3))
+
+    def _status(self, f: dict[str, Any]) -> None:
+        bits = int(f.get("status_bits", 0))
+        prev = int(self.driver.get("status_bits", 0))
+        rising = bits & ~prev
+        self.counts["driver_watchdog"] += bool(rising & DriverStatus.WATCHDOG)
+        self.counts["driver_faults"] += bool(rising & DriverStatus.FAULT)
+        boc = f.get("bus_off_count")
+        if boc is not None and "bus_off_count" in self.driver and boc != self.driver["bus_off_count"]:
+            self.counts["driver_bus_off_reports"] += 1
+        self.driver = f
+
+    def supervise(self, now: float) -> None:
+        """Sensor timeout, silent bus and bus-state checks (called after each poll)."""
+        stale = now - self._t_enc > self.cfg.sensor_timeout
+        if stale and not self.sensor_stale:
+            self.counts["sensor_timeouts"] += 1
+            self.log("warn", f"CAN: no encoder frame for {self.cfg.sensor_timeout * 1e3:.0f} ms")
+        self.sensor_stale = stale
+        bus = self.bus
+        if bus is None:
+            return
+        if self.cfg.silence_timeout > 0.0 and now - self._t_rx > self.cfg.silence_timeout:
+            self.counts["silence_resets"] += 1
+            self._t_rx = now
+            self.request_reset(f"no frame for {self.cfg.silence_timeout:.1f} s")
+        if now - self._last_state_poll >= BUS_STATE_POLL_S:
+            self._last_state_poll = now
+            if getattr(bus, "state", can.BusState.ACTIVE) == can.BusState.ERROR:
+                self.counts["bus_off_events"] += 1
+                self.request_reset("bus state ERROR (bus-off)")
+
+    # ----- transmit ---------------------------------------------------------------------------
+    def clear_fault(self) -> None:
+        """Clear the guard's latched fault and pulse enable 0 -> 1 (clears a latched driver fault)."""
+        self.guard.clear_fault()
+        self._disable_pulse = 1
+
+    def tx_step(self, now: float) -> None:
+        """One control period: guarded current -> VALVE_CMD; publish the applied current."""
+        t0 = time.perf_counter()
+        x1 = self.x1 if now - self._t_enc <= self.cfg.sensor_timeout else None  # stale position: unknown
+        u, status = self.guard.applied(now, x1)
+        enable = self._enable and not status & GuardStatus.FAULT and not self._disable_pulse
+        if not enable:
+            u = 0.0
+        self._send(u, enable)
+        self.last_applied, self.last_status = u, status
+        self.on_applied(u, status)
+        self.tx_stats.tick(now, time.perf_counter() - t0)
+
+    def _send(self, u: float, enable: bool) -> bool:
+        bus = self.bus
+        if bus is None:
+            self.counts["tx_bus_down"] += 1
+            return False
+        msg = self.codec.encode_valve(u, self._tx_counter, enable)
+        try:
+            bus.send(msg, timeout=self.cfg.send_timeout)
+        except (can.CanError, OSError, ValueError) as exc:
+            self.counts["send_errors"] += 1
+            self._send_err_run += 1
+            if self._send_err_run >= self.cfg.send_error_limit:
+                self._send_err_run = 0
+                self.counts["bus_off_events"] += 1
+                self.request_reset(f"{self.cfg.send_error_limit} send errors in a row (bus-off?): {exc}")
+            return False
+        self._send_err_run = 0
+        self._tx_counter = next_counter(self._tx_counter, self._modulo["valve"])
+        self.counts["valve_sent"] += 1
+        if self._disable_pulse:
+            self._disable_pulse -= 1
+        return True
+
+    # ----- thread -----------------------------------------------------------------------------
+    def start(self) -> None:
+        """Open the bus and start the I/O thread (receive, and VALVE_CMD at rate_hz on deadlines)."""
+        self.open()
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="can_io", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        period = self.period
+        t0 = self.clock()
+        k = 1
+        deadline = t0 + period
+        while not self._stop.is_set():
+            now = self.clock()
+            if now >= deadline:
+                self.tx_step(now)
+                self.supervise(now)
+                k += 1
+                deadline = t0 + k * period
+                late = self.clock() - deadline
+                if late > 0.0:  # overran one or more deadlines: skip them, do not bunch up
+                    skip = int(late / period) + 1
+                    self.missed_deadlines += skip
+                    k += skip
+                    deadline = t0 + k * period
+                continue
+            if not self._service_bus(now):
+                self._stop.wait(min(deadline - now, IDLE_S))
+                continue
+            try:
+                msg = self.bus.recv(timeout=deadline - now)
+            except (can.CanError, OSError, ValueError, AttributeError) as exc:  # AttributeError: closed meanwhile
+                self.counts["bus_errors"] += 1
+                self.request_reset(f"receive error: {exc}")
+                continue
+            if msg is not None:
+                self.handle_frame(msg, self.clock())
+
+    def stop(self) -> None:
+        """Stop the I/O thread, send the valve to neutral (0 mA, enable 0), close the bus."""
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=1.0)
+        self._enable = False
+        for _ in range(self.cfg.neutral_frames):
+            self._send(0.0, False)
+        self._close()
+
+    # ----- reporting --------------------------------------------------------------------------
+    def snapshot(self) -> dict[str, Any]:
+        """Counters, per-kind rx/lost, driver status and TX loop timing, flat, for diagnostics/summary."""
+        out: dict[str, Any] = dict(self.counts)
+        for k in SENSOR_KINDS:
+            out[f"rx_{k}"] = self.rx[k]
+            out[f"lost_{k}"] = self.lost[k]
+            out[f"repeat_{k}"] = self.repeats[k]
+        out["bus_open"] = self.bus is not None
+        out["sensor_stale"] = self.sensor_stale
+        out["missed_deadlines"] = self.missed_deadlines
+        out["applied_mA"] = self.last_applied
+        out["guard_status"] = self.last_status.name or str(int(self.last_status))
+        out.update({f"guard_{k}": v for k, v in self.guard.counts.items()})
+        for k in ("applied_mA", "status_bits", "state", "cmd_age_ms", "bad_frames", "bus_off_count"):
+            if k in self.driver:
+                out[f"driver_{k}"] = self.driver[k]
+        out.update({f"supply_{k}": v for k, v in self.supply.items()})
+        out.update({f"tx_{k}": v for k, v in self.tx_stats.summary().items()})
+        return out

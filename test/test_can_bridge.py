@@ -1,0 +1,470 @@
+"""CAN bridge: valve guard and velocity estimator (pure), the bridge core against the rig emulator on
+an in-process `virtual` bus (closed loop, watchdog, bad frames, bus-off recovery), and the node graph
+against the emulator in separate processes on udp_multicast inside a private network namespace."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import shutil
+import subprocess
+import sys
+import uuid
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import can
+import pytest
+
+from eha_control.can_bridge import CAN_ERR_BUSOFF, BridgeConfig, CanBridge, StateSample, VelocityEstimator
+from eha_control.config import load_params
+from eha_control.controller import Gains, TrackingController
+from eha_control.observer import make_estimator
+from eha_control.param_specs import CAN_BRIDGE, CAN_NAME_KEYS, CAN_NAME_PREFIX, EXTRA_DEFAULTS
+from eha_control.reference import Reference
+from eha_control.simulate import case_params, metrics, simulate
+from eha_control.valve_guard import GuardLimits, GuardStatus, ValveGuard
+from eha_sim.can_codec import DEFAULT_NAMES, DriverStatus, RigCodec
+from eha_sim.plant import EHAParams
+from eha_sim.rig_emulator import RigEmulator
+
+DT = 1e-3
+CODEC = RigCodec()
+LIMITS = GuardLimits(watchdog_timeout=0.01, current_limit=10.0, stroke_limit=0.05)
+G = GuardStatus
+
+
+# ----- ValveGuard (pure) ------------------------------------------------------------------------
+def test_guard_passes_clamps_and_rejects_non_finite() -> None:
+    g = ValveGuard(LIMITS)
+    assert g.applied(0.0, 0.0) == (0.0, G.NO_COMMAND)
+    assert g.command(2.5, 0.0)
+    assert g.applied(0.001, 0.0) == (2.5, G.OK)
+    g.command(-30.0, 0.002)
+    assert g.applied(0.002, 0.0) == (-10.0, G.CURRENT_LIMIT)
+    for bad in (math.nan, math.inf, -math.inf):
+        assert not g.command(bad, 0.003)
+    assert g.applied(0.003, 0.0) == (-10.0, G.CURRENT_LIMIT)  # the last finite command still holds
+    assert g.counts["rejected"] == 3 and g.counts["accepted"] == 2 and g.counts["limited"] == 2
+
+
+def test_guard_watchdog_trips_once_and_recovers() -> None:
+    g = ValveGuard(LIMITS)
+    g.command(3.0, 0.0)
+    assert g.applied(0.010, 0.0) == (3.0, G.OK)  # exactly the timeout: still fresh
+    for t in (0.0101, 0.02, 0.5):
+        assert g.applied(t, 0.0) == (0.0, G.WATCHDOG)
+    assert g.watchdog_active and g.counts["watchdog_trips"] == 1
+    g.command(math.nan, 0.6)  # a NaN does not feed the watchdog
+    assert g.applied(0.6, 0.0) == (0.0, G.WATCHDOG)
+    g.command(1.0, 0.7)
+    assert g.applied(0.7, 0.0) == (1.0, G.OK) and not g.watchdog_active
+    g.configure(GuardLimits(watchdog_timeout=1.0, current_limit=0.5))
+    assert g.applied(1.5, 0.0) == (0.5, G.CURRENT_LIMIT)
+
+
+def test_guard_stroke_limit_latches_and_clears_retract_only() -> None:
+    g = ValveGuard(LIMITS)
+    g.command(4.0, 0.0)
+    assert g.applied(0.0, 0.0499)[0] == 4.0
+    assert g.applied(0.0, 0.0501) == (0.0, G.FAULT)
+    assert "stroke limit" in g.fault and g.counts["faults"] == 1
+    assert g.applied(0.0, 0.0) == (0.0, G.FAULT)  # latched: back inside is not enough
+    g.command(4.0, 0.001)
+    g.applied(0.001, 0.06)
+    g.clear_fault()
+    assert not g.fault
+    assert g.applied(0.001, 0.06) == (0.0, G.RETRACT_ONLY)  # still outside: outward blocked
+    g.command(-4.0, 0.002)
+    assert g.applied(0.002, 0.06) == (-4.0, G.RETRACT_ONLY)  # inward passes
+    assert g.applied(0.002, 0.04) == (-4.0, G.OK)  # inside again: normal
+    assert g.applied(0.002, -0.06) == (0.0, G.FAULT)  # a new excursion latches again
+    assert g.counts["faults"] == 2
+    assert g.applied(0.002, math.nan) == (0.0, G.FAULT)
+    h = ValveGuard(GuardLimits(0.01, 10.0, 0.05, stroke_hysteresis=0.002))
+    h.command(1.0, 0.0)
+    h.applied(0.0, 0.051)
+    h.clear_fault()
+    for x1 in (0.0499, 0.0501, 0.0485):  # ringing about the limit: no re-latch, outward still blocked
+        assert h.applied(0.0, x1) == (0.0, G.RETRACT_ONLY)
+    assert h.applied(0.0, 0.0479) == (1.0, G.OK) and h.applied(0.0, 0.0501) == (0.0, G.FAULT)
+
+
+def test_guard_unknown_position_and_limits_validation() -> None:
+    g = ValveGuard(LIMITS)
+    g.command(1.0, 0.0)
+    assert g.applied(0.0, None) == (0.0, G.NO_POSITION)
+    assert ValveGuard(GuardLimits(0.01, 10.0, 0.0)).applied(0.0, None) == (0.0, G.NO_COMMAND)  # no stroke check
+    for bad in ({"watchdog_timeout": 0.0, "current_limit": 1.0}, {"watchdog_timeout": 0.01, "current_limit": -1.0},
+                {"watchdog_timeout": 0.01, "current_limit": math.nan}):
+        with pytest.raises(ValueError):
+            GuardLimits(**bad)
+
+
+# ----- VelocityEstimator (pure) -----------------------------------------------------------------
+def test_estimator_exact_on_ramp_and_parabola_with_lost_samples() -> None:
+    est = VelocityEstimator(100.0, DT)
+    a, v0 = 0.3, 0.02
+    k = 0
+    for i in range(400):
+        steps = 3 if i % 50 == 7 else 1  # now and then two samples lost
+        k += steps
+        t = k * DT
+        v = est.update(v0 * t + 0.5 * a * t * t, steps)
+    assert v == pytest.approx(v0 + a * t, abs=1e-9)  # type 2: no error on a constant acceleration
+
+
+def test_estimator_sine_error_and_quantization_noise() -> None:
+    """1 Hz, 8 mm reference: error ~ (f/fn)^2 of the 50 mm/s peak; 0.1 um quantization noise small."""
+    fn, w, amp = 100.0, 2 * math.pi, 0.008
+    est = VelocityEstimator(fn, DT)
+    err = []
+    for k in range(3000):
+        v = est.update(amp * math.sin(w * k * DT))
+        if k > 1000:
+            err.append(v - amp * w * math.cos(w * k * DT))
+    assert max(map(abs, err)) < 2.0 * (1.0 / fn) ** 2 * amp * w  # measured 5.5e-6 m/s
+    est, rng, q = VelocityEstimator(fn, DT), random.Random(3), 1e-7
+    vs = [est.update(q * round(rng.uniform(-5, 5))) for _ in range(20000)][500:]
+    assert math.sqrt(sum(v * v for v in vs) / len(vs)) < 3e-4  # noise of +-5 LSB jitter; << 50 mm/s
+
+
+def test_param_names_cover_the_codec_map() -> None:
+    assert set(CAN_NAME_KEYS) == set(DEFAULT_NAMES)
+    p = {**EXTRA_DEFAULTS, **load_params()["can_bridge_node"]}
+    assert set(CAN_BRIDGE) <= set(p)
+    from eha_control.nodes.can_bridge_node import signal_names
+
+    assert signal_names(p) == DEFAULT_NAMES
+    assert signal_names({**p, CAN_NAME_PREFIX + "supply_msg": ""})["supply_msg"] is None
+    BridgeConfig.from_dict(p)
+
+
+# ----- the bridge core against the emulator, in-process on `virtual` -------------------------------
+class Rig:
+    """Emulator + bridge on one virtual channel, stepped together on a simulated clock."""
+
+    def __init__(self, emu_overrides: dict | None = None, limits: GuardLimits = LIMITS, **cfg) -> None:
+        self.ch = f"eha_bridge_{uuid.uuid4().hex}"
+        self.t = 0.0
+        self.emu_bus = can.Bus(interface="virtual", channel=self.ch)
+        self.emu = RigEmulator(self.emu_bus, {"disturbance_enabled": False, **(emu_overrides or {})}, codec=CODEC)
+        self.states: list[StateSample] = []
+        self.applied: list[tuple[float, GuardStatus]] = []
+        self.opened: list[can.BusABC] = []
+        self.guard = ValveGuard(limits)
+        self.bridge = CanBridge(self.open, CODEC, self.guard, BridgeConfig(**cfg), on_state=self.states.append,
+                                on_applied=lambda u, s: self.applied.append((u, s)),
+                                clock=lambda: self.t, wall=lambda: 1e9 + self.t)
+        assert self.bridge.open()
+
+    def open(self) -> can.BusABC:
+        bus = can.Bus(interface="virtual", channel=self.ch)
+        self.opened.append(bus)
+        return bus
+
+    def step(self, u: float | None | Callable[[StateSample], float]) -> StateSample | None:
+        """Emulator period, bridge receive, command (a value, or computed from the new sample), transmit."""
+        n = len(self.states)
+        self.emu.step(DT)
+        self.t = self.emu.t
+        self.bridge.poll()
+        if callable(u):
+            u = u(self.states[-1]) if len(self.states) > n else None
+        if u is not None:
+            self.guard.command(u, self.t)
+        self.bridge.tx_step(self.t)
+        return self.states[-1] if len(self.states) > n else None
+
+    def close(self) -> None:
+        self.bridge.stop()
+        for b in (self.emu_bus, *self.opened):
+            b.shutdown()
+
+
+@pytest.fixture
+def rig() -> Iterator[Rig]:
+    r = Rig()
+    yield r
+    r.close()
+
+
+def test_closed_loop_case4_over_virtual_can_matches_offline() -> None:
+    """Case 4 through DBC quantization, the estimator and the 1 ms frame pipeline: offline RMS, no loss."""
+    params = case_params("4", load_params())
+    r = Rig({"disturbance_enabled": True})
+    try:
+        cp, rp = params["controller_node"], params["reference_node"]
+        model = EHAParams.from_dict({**cp, "disturbance_enabled": False})
+        est = make_estimator(model, params["dob_node"])
+        ctl = TrackingController(model, Gains.from_dict(cp), DT)
+        ref = Reference.from_dict(rp)
+        err = []
+
+        def control(s: StateSample) -> float:
+            rk = ref.sample(r.t, DT)
+            if r.t >= 1.0:
+                err.append(rk[0] - r.emu.plant.x1)
+            return ctl.step(rk, s.x1, s.x2, s.x3, est.update(s.x1, s.x2, s.x3, DT))
+
+        for _ in range(3000):
+            r.step(control)
+        rms_mm = 1e3 * math.sqrt(sum(e * e for e in err) / len(err))
+        offline = metrics(simulate(params, 3.0), 1.0, 3.0)["rms_err_mm"]
+        assert rms_mm == pytest.approx(offline, rel=0.15)  # measured 5.1e-4 vs 5.0e-4 mm
+        r.emu.step(DT)  # the emulator reads the last command (and sends one more sample set)
+        b, e = r.bridge.snapshot(), r.emu.stats
+        assert b["valve_sent"] == e["valve_cmds"] == 3000 and e["cmd_gaps"] == 0 and e["stale_cmds"] == 0
+        assert b["rx_encoder"] == r.emu.sent_by_kind["encoder"] - 1 == 3000
+        assert b["states"] == 2999  # the first encoder frame precedes the first pressures frame
+        assert all(b[f"lost_{k}"] == 0 for k in ("encoder", "pressures", "status", "supply"))
+        assert b["rx_supply"] == 300
+        assert b["crc_errors"] == b["unknown_frames"] == b["bus_off_events"] == 0
+    finally:
+        r.close()
+
+
+def test_watchdog_to_zero_when_commands_stop(rig: Rig) -> None:
+    for _ in range(50):
+        rig.step(2.0)
+    assert rig.applied[-1] == (2.0, G.OK)
+    for _ in range(30):
+        rig.step(None)
+    wd = [k for k, (u, s) in enumerate(rig.applied) if s & G.WATCHDOG]
+    assert wd and wd[0] in (59, 60)  # 10 ms after the last command (t = k*dt in floating point)
+    assert all(u == 0.0 for u, _ in rig.applied[wd[0]:])
+    assert rig.guard.counts["watchdog_trips"] == 1
+    assert rig.emu.applied_mA == 0.0  # the driver received the 0 mA frames
+    assert not rig.emu.status_bits & DriverStatus.WATCHDOG  # frames kept coming: no driver watchdog
+    rig.step(1.0)
+    assert rig.applied[-1] == (1.0, G.OK)
+
+
+def test_malformed_unknown_and_error_frames_are_counted_and_ignored(rig: Rig) -> None:
+    for _ in range(20):
+        rig.step(1.0)
+    inj = can.Bus(interface="virtual", channel=rig.ch)
+    try:
+        good = CODEC.encode_encoder(0.3, 5)
+        bad = bytearray(good.data)
+        bad[1] ^= 0x40
+        inj.send(can.Message(arbitration_id=0x110, is_extended_id=False, data=bad))  # CRC
+        inj.send(can.Message(arbitration_id=0x110, is_extended_id=False, data=bytes(good.data[:5]), dlc=5))  # DLC
+        inj.send(can.Message(arbitration_id=0x7E0, is_extended_id=False, data=bytes(8)))  # unknown ID
+        inj.send(can.Message(arbitration_id=0x004, is_error_frame=True, dlc=8))  # error frame, not bus-off
+        n = len(rig.states)
+        rig.bridge.poll()
+        b = rig.bridge.snapshot()
+        assert (b["crc_errors"], b["dlc_errors"], b["unknown_frames"], b["error_frames"]) == (1, 1, 1, 1)
+        assert len(rig.states) == n and abs(rig.bridge.x1) < 0.01  # the bad 0.3 m never became a state
+        assert b["bus_off_events"] == 0 and rig.bridge.bus is not None
+        for _ in range(5):
+            rig.step(1.0)
+        assert rig.bridge.snapshot()["lost_encoder"] == 0 and len(rig.states) == n + 5
+    finally:
+        inj.shutdown()
+
+
+def test_bridge_bus_off_is_recovered_by_reopening(rig: Rig) -> None:
+    for _ in range(20):
+        rig.step(1.0)
+    first = rig.bridge.bus
+    inj = can.Bus(interface="virtual", channel=rig.ch)
+    inj.send(can.Message(arbitration_id=CAN_ERR_BUSOFF, is_error_frame=True, dlc=8))  # SocketCAN bus-off report
+    inj.shutdown()
+    rig.step(1.0)
+    assert rig.bridge.bus is None and rig.bridge.counts["bus_off_events"] == 1
+    down = 0
+    while rig.bridge.bus is None:
+        rig.step(1.0)
+        down += 1
+    assert rig.bridge.counts["reopens"] == 1 and rig.bridge.bus is not first
+    assert down == pytest.approx(BridgeConfig().reopen_backoff / DT, abs=2)
+    n = len(rig.states)
+    for _ in range(30):
+        rig.step(1.0)
+    assert len(rig.states) >= n + 29 and rig.applied[-1] == (1.0, G.OK)
+    assert rig.emu.applied_mA == pytest.approx(1.0)
+    assert rig.bridge.snapshot()["tx_bus_down"] >= down  # frames not sent while the bus was closed
+
+
+def test_send_errors_count_as_bus_off(rig: Rig) -> None:
+    for _ in range(5):
+        rig.step(1.0)
+    bus = rig.bridge.bus
+
+    def fail(*_a, **_k):
+        raise can.CanOperationError("Transmit buffer full")
+
+    bus.send = fail
+    for _ in range(BridgeConfig().send_error_limit):
+        rig.step(1.0)
+    assert rig.bridge.counts["send_errors"] == 10 and rig.bridge.counts["bus_off_events"] == 1
+    for _ in range(150):
+        rig.step(1.0)
+    assert rig.bridge.bus is not None and rig.bridge.bus is not bus and rig.bridge.counts["reopens"] == 1
+    assert rig.emu.applied_mA == pytest.approx(1.0)
+
+
+def test_rig_bus_off_stops_state_applies_zero_and_resumes(rig: Rig) -> None:
+    for _ in range(30):
+        rig.step(1.0)
+    rig.emu.bus_off(0.05)
+    for _ in range(50):
+        rig.step(1.0)  # the controller would keep commanding: the bridge must still apply 0 mA
+    stale = rig.applied[-35:]  # from 10 ms after the last encoder frame
+    assert all(s & G.NO_POSITION for _, s in stale) and all(u == 0.0 for u, _ in stale)
+    assert rig.bridge.counts["sensor_timeouts"] == 1
+    for _ in range(20):
+        rig.step(1.0)
+    b = rig.bridge.snapshot()
+    assert rig.applied[-1] == (1.0, G.OK) and not b["sensor_stale"]
+    assert b["driver_bus_off_reports"] == 1 and b["driver_bus_off_count"] == 1
+    assert b["lost_encoder"] == 50 % 16  # the counter shows the outage modulo 16
+    assert b["estimator_resets"] == 1
+
+
+def test_silent_bus_is_reopened() -> None:
+    r = Rig(silence_timeout=0.05)
+    try:
+        for _ in range(10):
+            r.step(0.0)
+        r.emu.bus_off(0.3)
+        for _ in range(300):
+            r.step(0.0)
+        assert r.bridge.counts["silence_resets"] >= 1 and r.bridge.counts["reopens"] >= 1
+        for _ in range(150):  # reopen back-off has grown to 0.2 s meanwhile
+            r.step(0.0)
+        assert not r.bridge.sensor_stale and r.bridge.bus is not None
+    finally:
+        r.close()
+
+
+def test_stroke_limit_safe_stop_disables_the_driver() -> None:
+    # Only the bridge's guard watches the stroke here; the stopped piston rings +-19 um about the limit.
+    r = Rig(emu_overrides={"stroke_limit": 0.0}, limits=GuardLimits(0.01, 10.0, 0.05, stroke_hysteresis=1e-3))
+    try:
+        k = 0
+        while not r.guard.fault and k < 3000:
+            r.step(8.0)
+            k += 1
+        assert r.guard.fault and abs(r.bridge.x1) > LIMITS.stroke_limit
+        r.step(8.0)
+        r.step(8.0)
+        assert r.applied[-1] == (0.0, G.FAULT) and r.emu.applied_mA == 0.0
+        assert not r.emu.cmd_enable  # VALVE_CMD enable = 0 while latched
+        r.bridge.clear_fault()
+        r.step(-1.0)
+        assert not r.emu.cmd_enable  # one frame with enable 0 (the driver's reset edge) ...
+        r.step(-1.0)
+        r.step(-1.0)
+        assert r.emu.cmd_enable and r.emu.applied_mA == pytest.approx(-1.0)  # ... then retracting is allowed
+    finally:
+        r.close()
+
+
+def test_threads_run_at_rate_and_leave_the_valve_neutral() -> None:
+    """start()/stop() on the real clock: 1 kHz VALVE_CMD, all received, last frames 0 mA / enable 0."""
+    ch = f"eha_bridge_{uuid.uuid4().hex}"
+    emu_bus = can.Bus(interface="virtual", channel=ch)
+    emu = RigEmulator(emu_bus, {"disturbance_enabled": False}, codec=CODEC)
+    guard = ValveGuard(LIMITS)
+    import threading
+
+    th = threading.Thread(target=emu.run, kwargs={"duration": 1.0}, daemon=True)
+    th.start()
+    bridge = CanBridge(lambda: can.Bus(interface="virtual", channel=ch), CODEC, guard,
+                       on_state=lambda s: guard.command(0.5, bridge.clock()))
+    bridge.start()
+    threading.Event().wait(0.6)
+    bridge.stop()
+    th.join()
+    emu_bus.shutdown()
+    b = bridge.snapshot()
+    assert b["valve_sent"] == emu.stats["valve_cmds"] and emu.stats["cmd_gaps"] == 0
+    assert 400 < b["valve_sent"] < 0.65 * 1000 + 10  # loose: two threads of one process on shared cores
+    assert b["tx_rate_hz"] == pytest.approx(1000.0, rel=0.1)
+    assert b["states"] > 400 and b["lost_encoder"] == 0
+    assert emu.cmd_mA == 0.0 and not emu.cmd_enable  # neutral frames at stop
+
+
+# ----- separate processes: udp_multicast inside a private network namespace ----------------------
+ROOT = Path(__file__).resolve().parent.parent
+BIN = Path(sys.executable).parent
+
+
+def _netns_skip_reason() -> str | None:
+    if os.geteuid() != 0:
+        return "needs root to create a private network namespace (udp_multicast must not leave loopback)"
+    if shutil.which("ip") is None:
+        return "iproute2 'ip' not found"
+    try:
+        import msgpack  # noqa: F401  (python-can's udp_multicast needs it)
+    except ImportError:
+        return "msgpack not installed (python-can udp_multicast needs it)"
+    return None
+
+
+@pytest.fixture(scope="module")
+def netns() -> Iterator[str]:
+    reason = _netns_skip_reason()
+    if reason:
+        pytest.skip(reason)
+    name = f"ehatest{os.getpid()}"
+    cmds = [["ip", "netns", "add", name], ["ip", "netns", "exec", name, "ip", "link", "set", "lo", "up"],
+            ["ip", "netns", "exec", name, "ip", "route", "add", "224.0.0.0/4", "dev", "lo"]]
+    for c in cmds:
+        r = subprocess.run(c, capture_output=True, text=True)
+        if r.returncode != 0:
+            subprocess.run(["ip", "netns", "del", name], capture_output=True)
+            pytest.skip(f"'{' '.join(c)}' failed: {r.stderr.strip()}")
+    yield name
+    subprocess.run(["ip", "netns", "del", name], capture_output=True)
+
+
+def _group() -> str:
+    return f"239.74.{random.randint(0, 255)}.{random.randint(1, 254)}"
+
+
+def _env() -> dict[str, str]:
+    return {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "PATH": f"{BIN}:{os.environ['PATH']}"}
+
+
+def test_graph_over_udp_multicast_in_netns(netns: str, tmp_path: Path) -> None:
+    """./eha.sh run --mode can --with-emulator: separate processes, frame counters of both sides agree."""
+    bag = tmp_path / "can.mcap"
+    r = subprocess.run(["ip", "netns", "exec", netns, sys.executable, "-m", "eha_control.cli", "run", "--mode", "can",
+                        "--case", "4", "--duration", "3", "--with-emulator", "--can-interface", "udp_multicast",
+                        "--can-channel", _group(), "--record", str(bag)],
+                       env=_env(), cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    s = json.loads((tmp_path / "can.d" / "summary.json").read_text())
+    can_s = s["can"]
+    b, e = can_s["bridge"], can_s["emulator"]
+    assert b["valve_sent"] > 1500 and e["valve_cmds"] == b["valve_sent"] and e["cmd_gaps"] == 0, can_s
+    assert b["rx_encoder"] > 2000 and b["lost_encoder"] == 0 and b["lost_pressures"] == 0, can_s
+    assert can_s["agree"], can_s
+    assert s["published"]["/eha/state"] > 2000 and s["bag_counts"]["/eha/state"] > 2000
+    assert math.isfinite(s["rms_err_mm"])
+
+
+def test_bridge_node_rides_through_rig_bus_off_in_netns(netns: str, tmp_path: Path) -> None:
+    """Bridge node and emulator processes; the emulator goes bus-off for 0.3 s; the bridge resumes."""
+    group = _group()
+    emu_json, br_json = tmp_path / "emu.json", tmp_path / "bridge.json"
+    env = {**_env(), "ROS_DOMAIN_ID": str(100 + os.getpid() % 100)}
+    emu = subprocess.Popen(["ip", "netns", "exec", netns, str(BIN / "rig_emulator"), "--can-interface",
+                            "udp_multicast", "--can-channel", group, "--duration", "5", "--bus-off", "2.5:0.3",
+                            "--summary", str(emu_json)], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        br = subprocess.run(["ip", "netns", "exec", netns, "timeout", "-s", "INT", "4.5", str(BIN / "can_bridge_node"),
+                             "--ros-args", "-p", "interface:=udp_multicast", "-p", f"channel:={group}",
+                             "-p", f"summary_path:={br_json}"], env=env, capture_output=True, text=True, timeout=60)
+    finally:
+        emu.wait(timeout=30)
+    assert br_json.exists(), br.stdout + br.stderr
+    c = json.loads(br_json.read_text())["can"]
+    assert c["sensor_timeouts"] >= 1 and c["driver_bus_off_reports"] == 1, c
+    assert c["rx_encoder"] > 2000 and c["states"] > 2000 and c["bus_open"] is False  # closed at shutdown
+    assert c["lost_encoder"] > 0  # the outage shows in the counters (300 frames, modulo 16)
