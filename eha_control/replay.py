@@ -119,7 +119,7 @@ def rerun(bag: str | Path, overlay: str | Path | None = None) -> RerunResult:
                 p0, p1 = msg.points[0], msg.points[1]
                 vals = (p0.positions[0], p0.velocities[0], p0.accelerations[0], p1.accelerations[0])
                 if _finite(*vals):
-                    refs.setdefault(_ns(msg.header.stamp), jerk_from_points(*vals, ctl_dt))
+                    refs[_ns(msg.header.stamp)] = jerk_from_points(*vals, ctl_dt)  # the latest, as the node
             elif topic == TOPIC_DHAT:
                 rec_dhat.setdefault(_ns(msg.header.stamp), msg.wrench.force.x)
             else:

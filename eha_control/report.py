@@ -75,11 +75,10 @@ def load_run(path: str | Path) -> RunData:
     p = Path(path)
     info = read_bag_info(p)
     series = load_series(p)
-    counts: dict[str, int] = {}
+    counts = {t: int(v["count"]) for t, v in info["topics"].items()}
     diags: dict[str, dict[str, str]] = {}
-    for topic, _type, _log, msg in read_messages(p, topics=["/diagnostics", "/clock"]):
-        counts[topic] = counts.get(topic, 0) + 1
-        if topic == "/diagnostics":
+    if counts.get("/diagnostics", 0):
+        for _topic, _type, _log, msg in read_messages(p, topics=["/diagnostics"]):
             for st in msg.status:
                 diags[st.name] = {"level": str(int.from_bytes(st.level, "little") if isinstance(st.level, bytes)
                                                else st.level), "message": st.message,
@@ -161,7 +160,8 @@ def compute_metrics(run: RunData, window: tuple[float, float] | None = None) -> 
     """The metrics dict (JSON-ready apart from NaN) and the arrays the figures use."""
     a = _arrays(run)
     err = tracking_errors(run.series)
-    t_end = err[-1][0] if err else (float(a["st_t"][-1]) if len(a["st_t"]) else 0.0)
+    ends = [float(np.max(a[k])) for k in ("st_t", "u_t", "dh_t", "ref_t") if len(a[k])]
+    t_end = err[-1][0] if err else max(ends, default=0.0)
     w = default_window(t_end) if window is None else (float(window[0]), float(window[1]))
     rate = run.param("controller_node", "rate_hz") or run.param("plant_node", "rate_hz")
     periods = np.diff(a["st_ns"]) * 1e-6  # [ms], file order

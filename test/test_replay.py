@@ -1,0 +1,197 @@
+"""./eha.sh replay: the open-loop re-run (bit-exact on a lockstep bag, DOB bandwidth change as the error
+transfer function predicts) and replay_node over real DDS (loopback, this run's ROS_DOMAIN_ID)."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.serialization import deserialize_message
+from rosgraph_msgs.msg import Clock
+
+from eha_control.bag import message_class, read_attachments, read_bag_info, read_messages
+from eha_control.cases_cli import write_trace_bag
+from eha_control.config import load_params, write_params
+from eha_control.nodes.common import EHA_QOS
+from eha_control.observer import error_tf
+from eha_control.replay import rerun, write_rerun_bag
+from eha_control.report import make_report
+from eha_control.simulate import case_params, simulate
+
+ROOT = Path(__file__).resolve().parent.parent
+BIN = Path(sys.executable).parent
+ENV = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+LOCKSTEP_S = 1.0
+TF_BAG_S = 4.0
+TF_FROM_S = 1.0  # the slowest DOB pole of the 0.5x bandwidth decays by e^-7 in 1 s
+TF_FREQS_HZ = (1.0, 3.0, 5.0)  # the reference and the first odd harmonics of d (friction, pendulum)
+
+
+def _cli(*args: str, timeout: float = 180.0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "eha_control.cli", *args], env=ENV, capture_output=True, text=True,
+                          timeout=timeout, cwd=ROOT)
+
+
+@pytest.fixture(scope="module")
+def lockstep_bag(tmp_path_factory):
+    bag = tmp_path_factory.mktemp("lockstep") / "run.mcap"
+    r = _cli("run", "--case", "4", "--duration", str(LOCKSTEP_S), "--record", str(bag))
+    assert r.returncode == 0, r.stderr + r.stdout
+    return bag
+
+
+@pytest.fixture(scope="module")
+def case4(tmp_path_factory):
+    """Offline Case 4 bag with the true disturbance d, its parameters and trace."""
+    p = case_params("4", load_params())
+    tr = simulate(p, TF_BAG_S)
+    bag = tmp_path_factory.mktemp("case4") / "case-4.mcap"
+    write_trace_bag(tr, bag, p, 1.0 / float(p["controller_node"]["rate_hz"]), float(p["plant_node"]["current_limit"]))
+    return bag, p, tr
+
+
+def test_rerun_unchanged_reproduces_lockstep_bag(lockstep_bag):
+    res = rerun(lockstep_bag)
+    c = res.compare
+    n = read_bag_info(lockstep_bag)["topics"]["/eha/state"]["count"]
+    assert c["states"] == n >= LOCKSTEP_S * 1000
+    assert c["d_hat_matched"] == n and c["u_matched"] == n
+    assert c["d_hat_max_abs_diff_N"] == 0.0  # bit-exact: same core calls, same inputs, same order
+    assert c["u_max_abs_diff_mA"] == 0.0
+
+
+def test_rerun_bag_in_contract(lockstep_bag, tmp_path):
+    res = rerun(lockstep_bag)
+    out = tmp_path / "rerun.mcap"
+    counts = write_rerun_bag(lockstep_bag, res, out)
+    info = read_bag_info(out)
+    n = res.compare["states"]
+    for topic in ("/eha/state", "/eha/reference", "/eha/disturbance_estimate", "/eha/valve_current",
+                  "/eha/recorded/disturbance_estimate", "/eha/recorded/valve_current", "/clock"):
+        assert counts[topic] == info["topics"][topic]["count"] == n, topic
+    assert info["profile"] == "ros2" and "params.yaml" in read_attachments(out)
+    assert float(info["metadata"]["eha_rerun"]["u_max_abs_diff_mA"]) == 0.0
+    u_new = [m.msg.data for m in read_messages(out, topics=["/eha/valve_current"])]
+    u_rec = [m.msg.data for m in read_messages(lockstep_bag, topics=["/eha/valve_current"])]
+    assert u_new == u_rec
+    # the report reads the re-run bag like any other, with the same tracking numbers
+    a, _ = make_report(lockstep_bag, tmp_path / "a")
+    b, _ = make_report(out, tmp_path / "b")
+    assert a["tracking"] == b["tracking"] and a["control"]["max_abs_u_mA"] == b["control"]["max_abs_u_mA"]
+
+
+def _fourier(t: np.ndarray, y: np.ndarray, f_hz: float) -> complex:
+    return complex(np.sum(y * np.exp(-2j * math.pi * f_hz * t)))
+
+
+@pytest.mark.parametrize("scale", [0.5, 2.0])
+def test_rerun_dob_bandwidth_change_follows_error_tf(case4, tmp_path, scale):
+    """Scale the DOB bandwidth by `scale` (KP * s, KI * s^2: same damping). With d~ = H(s) d, the change
+    of d_hat is d_hat' - d_hat = (H - H') d: predicted from the derived error_tf and the plant's true d
+    (in the bag), measured by re-running the observer code. Non-circular: the prediction never runs it."""
+    bag, p, _tr = case4
+    dob = p["dob_node"]
+    kp, ki, m = float(dob["KP"]), float(dob["KI"]), float(dob["m"])
+    overlay = tmp_path / "dob.yaml"
+    write_params({"dob_node": {"KP": kp * scale, "KI": ki * scale**2}}, overlay)
+    base, new = rerun(bag), rerun(bag, overlay)
+    assert new.params["dob_node"]["KP"] == kp * scale and new.params["controller_node"] == base.params[
+        "controller_node"]
+    t = (np.array(base.stamps_ns) - base.stamps_ns[0]) * 1e-9
+    d = np.array([m_.msg.wrench.force.x for m_ in read_messages(bag, topics=["/eha/sim/disturbance"])])
+    change = np.array(new.d_hat) - np.array(base.d_hat)
+    sel = t >= TF_FROM_S
+    for f in TF_FREQS_HZ:
+        w = 2 * math.pi * f
+        measured = _fourier(t[sel], change[sel], f) / _fourier(t[sel], d[sel], f)
+        predicted = error_tf(kp, ki, m, w) - error_tf(kp * scale, ki * scale**2, m, w)
+        assert abs(measured) == pytest.approx(abs(predicted), rel=0.04), f
+        assert abs(math.degrees(np.angle(measured / predicted))) < 3.0, f
+    # the estimate itself: |d - d_hat| at 3 Hz is |H| d within a few per cent for each bandwidth
+    for res, k in ((base, 1.0), (new, scale)):
+        err = d - np.array(res.d_hat)
+        ratio = abs(_fourier(t[sel], err[sel], 3.0) / _fourier(t[sel], d[sel], 3.0))
+        assert ratio == pytest.approx(abs(error_tf(kp * k, ki * k * k, m, 6 * math.pi)), rel=0.05)
+
+
+def test_rerun_cli_overlay_and_truncated(lockstep_bag, tmp_path):
+    overlay = tmp_path / "vsc.yaml"
+    write_params({"controller_node": {"d_tilde_max": 10.0}}, overlay)
+    out = tmp_path / "vsc.mcap"
+    r = _cli("replay", str(lockstep_bag), "--rerun", "--params", str(overlay), "--record", str(out))
+    assert r.returncode == 0, r.stderr
+    assert "changed: controller_node.d_tilde_max: 5.0 -> 10.0" in r.stdout
+    assert "d_hat vs recorded" in r.stdout and "max |diff| 0 N" in r.stdout  # the DOB is untouched
+    assert "params.yaml" in read_attachments(out)
+    assert "d_tilde_max: 10.0" in read_attachments(out)["params.yaml"][1].decode()
+
+    cut = tmp_path / "cut.mcap"
+    data = lockstep_bag.read_bytes()
+    cut.write_bytes(data[: int(0.6 * len(data))])
+    res = rerun(cut)
+    assert 0 < res.compare["states"] < read_bag_info(lockstep_bag)["topics"]["/eha/state"]["count"]
+    assert res.compare["d_hat_max_abs_diff_N"] == 0.0 and res.compare["u_max_abs_diff_mA"] == 0.0
+    r = _cli("replay", str(cut), "--rerun", "--record", str(tmp_path / "cut-rerun.mcap"))
+    assert r.returncode == 0 and "truncated" in r.stdout and "Traceback" not in r.stderr, r.stderr
+    r = _cli("replay", str(tmp_path / "absent.mcap"))
+    assert r.returncode == 2 and "no such bag" in r.stderr
+
+
+def test_replay_node_publishes_recorded_bytes_and_clock(lockstep_bag, tmp_path):
+    rate = 2.0
+    topics = ["/eha/state", "/eha/disturbance_estimate"]
+    info = read_bag_info(lockstep_bag)
+    rclpy.init()
+    node = rclpy.create_node("replay_test")
+    got: dict[str, list] = {t: [] for t in [*topics, "/clock"]}
+
+    def sub(topic: str, cls: type) -> None:
+        node.create_subscription(cls, topic, lambda data: got[topic].append((time.monotonic(), data)), EHA_QOS,
+                                 raw=True)
+
+    for t in topics:
+        sub(t, message_class(info["topics"][t]["type"]))
+    sub("/clock", Clock)
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    summary = tmp_path / "replay.json"
+    proc = subprocess.Popen([str(BIN / "replay_node"), "--ros-args", "-p", f"bag:={lockstep_bag}",
+                             "-p", f"rate:={rate}", "-p", f"topics:={','.join(topics)}",
+                             "-p", "wait_for_subscribers:=1", "-p", f"summary_path:={summary}"],
+                            env=ENV, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 60.0
+        want = {t: info["topics"][t]["count"] for t in topics}
+        while time.monotonic() < deadline and any(len(got[t]) < n for t, n in want.items()):
+            ex.spin_once(timeout_sec=0.05)
+        drain = time.monotonic() + 0.5  # the last /clock may still be in flight
+        while time.monotonic() < drain:
+            ex.spin_once(timeout_sec=0.05)
+        assert proc.wait(timeout=10) == 0, proc.stdout.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        node.destroy_node()
+        rclpy.shutdown()
+    for t in topics:
+        recorded = [data for _tp, _ty, _log, data in read_messages(lockstep_bag, topics=[t], raw=True)]
+        assert [bytes(d) for _w, d in got[t]] == recorded, t  # the recorded CDR, unchanged, in order
+    clock = [deserialize_message(d, Clock).clock for _w, d in got["/clock"]]
+    ns = [c.sec * 10**9 + c.nanosec for c in clock]
+    assert ns == sorted(ns) and len(ns) > 0.9 * LOCKSTEP_S * 1000  # ~ one /clock per bag millisecond
+    logs = [log for _tp, _ty, log, _d in read_messages(lockstep_bag, topics=topics, raw=True)]
+    assert ns[-1] == max(logs)
+    s = json.loads(summary.read_text())
+    span = (max(logs) - min(logs)) * 1e-9
+    assert s["bag_span_s"] == pytest.approx(span)
+    assert s["wall_s"] == pytest.approx(span / rate, rel=0.1)  # recorded timing, scaled by the rate
+    recv = got["/eha/state"]
+    assert recv[-1][0] - recv[0][0] == pytest.approx(span / rate, rel=0.3)
