@@ -36,6 +36,7 @@ plant_node:
     # --- safety ---
     watchdog_timeout: 0.01  # no fresh valve command for this long -> 0 mA [s]
     current_limit: 10.0     # applied |u| clamp [mA]
+    rt_priority: 0          # realtime: SCHED_FIFO priority of the loop (0 = normal scheduling; needs CAP_SYS_NICE)
     lockstep: true      # publish /clock and advance only when the period's command arrived
 
 dob_node:
@@ -67,6 +68,8 @@ controller_node:
     pi_Kff: 74.4        # PI baseline velocity feed-forward [mA/(m/s)] = alpha/(gamma*kv*sqrt(Ps))
     u_max: 10.0         # commanded |u| limit [mA]
     state_timeout: 0.01 # state older than this -> 0 mA and a fault [s]
+    sample_delay: 3.5e-4  # realtime: the control deadline is phase-locked this long after each state sample [s]
+    rt_priority: 0      # realtime: SCHED_FIFO priority of the loop (0 = normal scheduling; needs CAP_SYS_NICE)
 
 reference_node:
   ros__parameters:
@@ -87,6 +90,8 @@ recorder_node:
     chunk_size: 262144  # MCAP chunk size [bytes]
     flush_period: 1.0   # chunks flushed at least this often [s]
     lockstep: true      # log times = simulation time from the data (false: system clock at reception)
+    drain_quiet: 0.2    # after SIGINT/SIGTERM keep recording until nothing arrived for this long [s]
+    drain_timeout: 5.0  # ... but close after this long at most [s]
 
 can_bridge_node:
   ros__parameters:
@@ -108,6 +113,8 @@ can_bridge_node:
     reopen_backoff_max: 2.0 # back-off ceiling [s]
     stamp_max_skew: 0.5     # frame timestamps further than this from the system clock are replaced [s]
     neutral_frames: 3       # 0 mA / enable 0 frames sent at shutdown
+    rx_buffer_bytes: 4194304  # socket receive buffer (socketcan, udp_multicast): ~1 s of frames, not ~50 ms [bytes]
+    rt_priority: 0          # SCHED_FIFO priority of the bridge's threads (0 = normal scheduling; needs CAP_SYS_NICE)
     # --- valve guard (the driver has its own watchdog and limit as well) ---
     watchdog_timeout: 0.01  # no fresh valve command for this long -> 0 mA [s]
     current_limit: 10.0     # applied |u| clamp [mA]

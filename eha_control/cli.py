@@ -125,7 +125,7 @@ def run_graph(args: argparse.Namespace) -> int:
         failed = "interrupted"
     wall = time.monotonic() - t0
     stop(procs, (main_node, "controller_node", "dob_node", "reference_node"))
-    time.sleep(0.3)  # let the recorder drain its queues
+    # The recorder drains what DDS still holds for it (drain_quiet) before it closes the bag.
     stop(procs, ("recorder_node",))
     if can_mode:
         can_cli.stop_emulator(emulator)

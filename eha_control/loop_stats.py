@@ -1,8 +1,16 @@
-"""Loop timing statistics (ROS-free): periods, compute times, overruns, percentiles."""
+"""Loop timing statistics (ROS-free): periods, compute times, overruns, percentiles.
+
+Diagnostics use a short rolling window (cheap to sort at 1 Hz, inside a realtime loop); lifetime
+figures for the end-of-run summary come from fixed-memory histograms, so a node can run for days.
+"""
 from __future__ import annotations
 
 import math
 from collections import deque
+
+DIAG_WINDOW = 1000  # samples in the rolling window (1 s at 1 kHz)
+HIST_BIN_S = 1.0e-6  # lifetime histogram bin width [s]
+HIST_MAX_S = 0.1  # values above this land in the last bin (the exact maximum is kept) [s]
 
 
 def percentile(sorted_vals: list[float], q: float) -> float:
@@ -15,16 +23,78 @@ def percentile(sorted_vals: list[float], q: float) -> float:
     return sorted_vals[lo] + (sorted_vals[hi] - sorted_vals[lo]) * (pos - lo)
 
 
-class LoopStats:
-    """Rolling window of loop periods and compute times [s], plus lifetime counters."""
+class Histogram:
+    """Fixed-bin histogram of non-negative durations [s]: percentiles to within one bin."""
 
-    def __init__(self, nominal_period: float, window: int = 10000) -> None:
+    def __init__(self, bin_width: float = HIST_BIN_S, max_value: float = HIST_MAX_S) -> None:
+        self.bin = bin_width
+        self.bins = [0] * (int(max_value / bin_width) + 1)
+        self.count = 0
+        self.max = -math.inf
+
+    def add(self, v: float) -> None:
+        if not math.isfinite(v):
+            return
+        i = int(v / self.bin) if v > 0.0 else 0
+        self.bins[min(i, len(self.bins) - 1)] += 1
+        self.count += 1
+        self.max = max(self.max, v)
+
+    def percentile(self, q: float) -> float:
+        """Value below which q % of the samples lie (bin centre; the maximum for q = 100)."""
+        if self.count == 0:
+            return math.nan
+        if q >= 100.0:
+            return self.max
+        target = q / 100.0 * self.count
+        acc = 0
+        for i, n in enumerate(self.bins):
+            acc += n
+            if acc > target:
+                return min((i + 0.5) * self.bin, self.max)
+        return self.max
+
+
+def summarize(window: deque[float], hist: Histogram, lifetime: bool, prefix: str, scale: float) -> dict[str, float]:
+    """p50/p99/max of a window (or the lifetime histogram), scaled (1e3: ms, 1e6: us)."""
+    if lifetime:
+        return {f"{prefix}_p50": scale * hist.percentile(50), f"{prefix}_p99": scale * hist.percentile(99),
+                f"{prefix}_max": scale * hist.max if hist.count else math.nan}
+    w = sorted(window)
+    return {f"{prefix}_p50": scale * percentile(w, 50), f"{prefix}_p99": scale * percentile(w, 99),
+            f"{prefix}_max": scale * w[-1] if w else math.nan}
+
+
+class Samples:
+    """A timing quantity (latency, sample age...): rolling window + lifetime histogram."""
+
+    def __init__(self) -> None:
+        self.window: deque[float] = deque(maxlen=DIAG_WINDOW)
+        self.hist = Histogram()
+
+    def add(self, v: float) -> None:
+        self.window.append(v)
+        self.hist.add(v)
+
+    def summary(self, name: str, lifetime: bool = False) -> dict[str, float]:
+        """`{name}_p50_ms`, `{name}_p99_ms`, `{name}_max_ms`, `{name}_count`."""
+        out = summarize(self.window, self.hist, lifetime, name, 1e3)
+        out = {f"{k}_ms": v for k, v in out.items()}
+        out[f"{name}_count"] = float(self.hist.count)
+        return out
+
+
+class LoopStats:
+    """Loop periods and compute times [s]: rolling window for diagnostics, histograms for the lifetime."""
+
+    def __init__(self, nominal_period: float, window: int = DIAG_WINDOW) -> None:
         self.nominal = nominal_period
         self.periods: deque[float] = deque(maxlen=window)
         self.computes: deque[float] = deque(maxlen=window)
-        self.all_periods: list[float] = []
+        self.period_hist = Histogram()
+        self.compute_hist = Histogram()
         self.count = 0
-        self.overruns = 0
+        self.overruns = 0  # periods longer than 1.5 nominal
         self._last: float | None = None
         self._first: float | None = None
 
@@ -33,26 +103,25 @@ class LoopStats:
         if self._last is not None:
             p = now - self._last
             self.periods.append(p)
-            self.all_periods.append(p)
+            self.period_hist.add(p)
             if p > 1.5 * self.nominal:
                 self.overruns += 1
         else:
             self._first = now
         self._last = now
         self.computes.append(compute)
+        self.compute_hist.add(compute)
         self.count += 1
 
     def summary(self, lifetime: bool = False) -> dict[str, float]:
-        per = sorted(self.all_periods if lifetime else self.periods)
-        comp = sorted(self.computes)
         span = (self._last - self._first) if (self._last is not None and self._first is not None) else 0.0
+        per = summarize(self.periods, self.period_hist, lifetime, "period", 1e3)
+        comp = summarize(self.computes, self.compute_hist, lifetime, "compute", 1e6)
         return {
             "count": float(self.count),
             "rate_hz": (self.count - 1) / span if span > 0 else math.nan,
-            "period_p50_ms": 1e3 * percentile(per, 50),
-            "period_p99_ms": 1e3 * percentile(per, 99),
-            "period_max_ms": 1e3 * per[-1] if per else math.nan,
-            "compute_p50_us": 1e6 * percentile(comp, 50),
-            "compute_p99_us": 1e6 * percentile(comp, 99),
+            "period_p50_ms": per["period_p50"], "period_p99_ms": per["period_p99"],
+            "period_max_ms": per["period_max"],
+            "compute_p50_us": comp["compute_p50"], "compute_p99_us": comp["compute_p99"],
             "overruns": float(self.overruns),
         }

@@ -4,6 +4,7 @@ from __future__ import annotations
 import math
 
 # name: (description, unit, min, max); min/max None for strings and booleans
+RT = {"rt_priority": ("SCHED_FIFO priority of the realtime loop, 0 = normal scheduling", "-", 0, 98)}
 NODE_COMMON = {
     "lockstep": ("lockstep with /clock (else realtime)", "bool", None, None),
     "summary_path": ("write a JSON summary here at exit ('' = none)", "path", None, None),
@@ -37,6 +38,7 @@ PLANT = {
     "noise_seed": ("sensor noise seed", "-", 0, 2**31 - 1),
     "watchdog_timeout": ("no fresh valve command for this long -> 0 mA", "s", 1e-4, 10.0),
     "current_limit": ("applied |u| clamp", "mA", 0.0, 100.0),
+    **RT,
     **NODE_COMMON,
     "duration": ("simulated run length, 0 = until stopped", "s", 0.0, 1e6),
     "min_state_subscribers": ("lockstep waits for this many /eha/state subscribers", "-", 0, 100),
@@ -71,6 +73,8 @@ CONTROLLER = {
     "pi_Kff": ("PI velocity feed-forward", "mA s/m", 0.0, 1e6),
     "u_max": ("commanded |u| limit", "mA", 1e-3, 100.0),
     "state_timeout": ("state older than this -> 0 mA", "s", 1e-4, 10.0),
+    "sample_delay": ("realtime: control deadline this long after each state sample", "s", 0.0, 0.01),
+    **RT,
     **NODE_COMMON,
 }
 REFERENCE = {
@@ -94,6 +98,8 @@ RECORDER = {
     "summary_path": ("write a JSON summary here at exit ('' = none)", "path", None, None),
     "params_file": ("parameter file recorded into the bag as metadata", "path", None, None),
     "lockstep": ("log times from the data's simulation time (else the system clock)", "bool", None, None),
+    "drain_quiet": ("after a stop, close once no message arrived for this long", "s", 0.01, 10.0),
+    "drain_timeout": ("after a stop, close after this long at most", "s", 0.0, 60.0),
 }
 EXTRA_DEFAULTS = {"duration": 0.0, "min_state_subscribers": 3, "summary_path": "", "lockstep": True,
                   "params_file": ""}
@@ -139,6 +145,8 @@ CAN_BRIDGE = {
     "reopen_backoff_max": ("reopen back-off doubles up to this", "s", 1e-3, 600.0),
     "stamp_max_skew": ("frame timestamps further from the system clock are replaced", "s", 1e-3, 1e6),
     "neutral_frames": ("0 mA / enable 0 frames sent at shutdown", "-", 0, 1000),
+    "rx_buffer_bytes": ("kernel receive buffer of socket buses (0 = system default)", "bytes", 0, 1 << 30),
+    "rt_priority": ("SCHED_FIFO priority of the bridge (executor and I/O thread), 0 = normal", "-", 0, 98),
     "watchdog_timeout": ("no fresh valve command for this long -> 0 mA", "s", 1e-4, 10.0),
     "current_limit": ("applied |u| clamp", "mA", 0.0, 100.0),
     "stroke_limit": ("|x1| beyond this latches a safe stop (0 = off)", "m", 0.0, 10.0),

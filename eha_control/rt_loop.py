@@ -1,52 +1,44 @@
-"""Absolute-deadline periodic loop on a thread (ROS-free): sleep most of the wait, spin the rest.
+"""Absolute-deadline periodic loop (ROS-free): serve other work, then sleep, then spin to the deadline.
 
-Deadlines are t0 + k*period, so there is no drift; after an overrun the loop skips the missed
-deadlines instead of bunching calls together, and counts them.
+Deadlines are t0 + k*period on the monotonic clock, so there is no drift. After an overrun the
+loop skips the missed deadlines instead of bunching calls together, and counts them. The loop
+runs in the thread that calls `run()`; between two steps it hands the remaining time to a
+`serve(timeout)` callable (a node passes its executor's spin_once), so subscription callbacks and
+the control step never run concurrently and never contend for the GIL. `align()` moves the
+deadline grid, e.g. to a fixed delay after the plant's sample instants (phase lock).
 """
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
+import math
+import os
 import threading
 import time
 from typing import Callable
 
-SPIN_MARGIN_S = 0.0003  # busy-wait the last 0.3 ms before a deadline (tuned on measurement, see bench)
+SPIN_MARGIN_S = 1.0e-4  # busy-wait the last 0.1 ms before a deadline (tuned on measurement: ./eha.sh bench)
+PR_SET_TIMERSLACK = 29  # prctl option (linux/prctl.h)
 
 
-class DeadlineLoop:
-    """Calls `step(now_monotonic)` every `period` seconds on its own thread."""
+def set_timer_slack(ns: int = 1) -> bool:
+    """Linux timer slack of this thread (default 50 us) to `ns`: sleeps and timed waits end on time."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        return libc.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(ns), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
 
-    def __init__(self, period: float, step: Callable[[float], None], spin_margin: float = SPIN_MARGIN_S) -> None:
-        self.period = period
-        self.step = step
-        self.spin_margin = spin_margin
-        self.missed = 0
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
 
-    def start(self) -> None:
-        self._thread.start()
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread.is_alive() and threading.current_thread() is not self._thread:
-            self._thread.join(timeout=1.0)
-
-    def _run(self) -> None:
-        next_t = time.monotonic() + self.period
-        k = 1
-        t0 = next_t - self.period
-        while not self._stop.is_set():
-            wait_until(next_t, self.spin_margin)
-            now = time.monotonic()
-            self.step(now)
-            k += 1
-            next_t = t0 + k * self.period
-            late = time.monotonic() - next_t
-            if late > 0.0:  # overran one or more deadlines: skip them, do not bunch up
-                skip = int(late / self.period) + 1
-                self.missed += skip
-                k += skip
-                next_t = t0 + k * self.period
+def set_realtime_priority(priority: int) -> str:
+    """SCHED_FIFO at `priority` for this thread (and threads it starts later); '' on success, else why not."""
+    if priority <= 0:
+        return "disabled"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return ""
+    except (OSError, AttributeError) as exc:  # not permitted (no CAP_SYS_NICE) or not Linux
+        return str(exc)
 
 
 def wait_until(deadline: float, spin_margin: float) -> None:
@@ -55,4 +47,72 @@ def wait_until(deadline: float, spin_margin: float) -> None:
     if remaining > spin_margin:
         time.sleep(remaining - spin_margin)
     while time.monotonic() < deadline:
-        time.sleep(0)  # yields the GIL so subscription callbacks on other threads still run
+        pass
+
+
+class DeadlineLoop:
+    """Calls `step(now_monotonic)` every `period` seconds at absolute deadlines."""
+
+    def __init__(self, period: float, step: Callable[[float], None], spin_margin: float = SPIN_MARGIN_S) -> None:
+        self.period = period
+        self.step = step
+        self.spin_margin = spin_margin
+        self.missed = 0  # deadlines skipped after overruns
+        self.realigned = 0  # align() calls that moved the grid
+        self.t0 = math.nan  # deadline k is t0 + k*period [s, monotonic]
+        self.k = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    # --- deadline grid ------------------------------------------------------------------------
+    def next_deadline(self) -> float:
+        return self.t0 + self.k * self.period
+
+    def align(self, t: float, gain: float = 1.0, snap: float = 0.0) -> float:
+        """Move the grid towards having a deadline at `t` (mod period); returns the phase error [s].
+
+        `gain` < 1 filters jittery phase measurements (a first-order phase-locked loop); an error
+        larger than `snap` is corrected at once.
+        """
+        if math.isnan(self.t0):
+            return 0.0
+        err = math.remainder(self.next_deadline() - t, self.period)
+        g = 1.0 if abs(err) > snap else gain
+        self.t0 -= g * err
+        self.realigned += int(abs(err) > snap)
+        return err
+
+    def _advance(self) -> None:
+        self.k += 1
+        late = time.monotonic() - self.next_deadline()
+        if late > 0.0:  # overran one or more deadlines: skip them, do not bunch up
+            skip = int(late / self.period) + 1
+            self.missed += skip
+            self.k += skip
+
+    # --- running ------------------------------------------------------------------------------
+    def run(self, serve: Callable[[float], None] | None = None, ok: Callable[[], bool] = lambda: True) -> None:
+        """Loop in this thread until stop() or not ok(); `serve(timeout)` does other work between steps."""
+        self.t0, self.k = time.monotonic(), 1
+        while not self._stop.is_set() and ok():
+            deadline = self.next_deadline()
+            if serve is not None:
+                while True:
+                    remaining = deadline - self.spin_margin - time.monotonic()
+                    if remaining <= 0.0:
+                        break
+                    serve(remaining)
+                    deadline = self.next_deadline()  # serve() may have re-aligned the grid
+            wait_until(deadline, self.spin_margin)
+            self.step(time.monotonic())
+            self._advance()
+
+    def start(self) -> None:
+        """Run on a thread of its own (no `serve`): for ROS-free use and the bare-loop benchmark."""
+        self._thread = threading.Thread(target=self.run, daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None and self._thread.is_alive() and threading.current_thread() is not self._thread:
+            self._thread.join(timeout=1.0)

@@ -91,15 +91,16 @@ class EHAPlant:
     def reset(self, x1: float = 0.0, x2: float = 0.0, x3: float = 0.0) -> None:
         self.x1, self.x2, self.x3, self.i_valve, self.t = x1, x2, x3, 0.0, 0.0
 
-    def advance(self, u: float, dt: float) -> None:
-        """Integrate (7) over dt with u held (ZOH), `substeps` RK4 steps."""
+    def advance(self, u: float, dt: float, substeps: int | None = None) -> None:
+        """Integrate (7) over dt with u held (ZOH), `substeps` RK4 steps (default: the plant's)."""
         p, f = self.p, derivatives
-        h = dt / self.substeps
+        n = self.substeps if substeps is None else substeps
+        h = dt / n
         x1, x2, x3 = self.x1, self.x2, self.x3
         lag = p.valve_tau > 0.0
         iv = self.i_valve if lag else u
         a_lag = 1.0 - math.exp(-h / p.valve_tau) if lag else 1.0
-        for _ in range(self.substeps):
+        for _ in range(n):
             if lag:
                 iv += a_lag * (u - iv)
             k1 = f(p, x1, x2, x3, iv)

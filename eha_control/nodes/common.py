@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 import sys
 import time
 from typing import Any, Callable
@@ -10,9 +11,11 @@ from typing import Any, Callable
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 
 from eha_control.config import load_params
 from eha_control.param_specs import EXTRA_DEFAULTS, check_value
@@ -20,6 +23,8 @@ from eha_control.param_specs import EXTRA_DEFAULTS, check_value
 # Reliable, deep queues: at 1 kHz nothing may be dropped between nodes or into the recorder.
 EHA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.VOLATILE)
+
+SPIN_POLL_S = 0.1  # spin_once timeout of event-driven nodes; bounds the reaction to a stop signal [s]
 
 TOPIC_STATE = "/eha/state"
 TOPIC_REF = "/eha/reference"
@@ -113,25 +118,59 @@ def make_executor():
         return SingleThreadedExecutor()
 
 
+class StopFlag:
+    """Set by SIGINT/SIGTERM; the spin loops poll it, so a stop always goes through on_shutdown()."""
+
+    def __init__(self) -> None:
+        self.signal = 0
+
+    def __call__(self, signum: int, _frame: object) -> None:
+        self.signal = signum
+
+    def __bool__(self) -> bool:
+        return self.signal != 0
+
+
 def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
-    """rclpy main: build the node, spin until SIGINT/SIGTERM or node.done, then shut down cleanly."""
-    rclpy.init(args=args if args is not None else sys.argv)
+    """rclpy main: build the node, spin until SIGINT/SIGTERM or node.done, drain, then shut down cleanly.
+
+    The node may define `loop` (a DeadlineLoop that then owns the thread and serves callbacks
+    between its steps), `drain(serve)` (called after a stop, before on_shutdown: e.g. the
+    recorder takes in what is still queued) and `on_shutdown()` (final summary).
+    """
+    stop = StopFlag()
+    rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, stop)
     node = None
     code = 0
+
+    def running() -> bool:
+        return not stop and rclpy.ok() and not getattr(node, "done", False)
+
     try:
         node = node_factory()
         executor = make_executor()
         executor.add_node(node)
-        while rclpy.ok() and not getattr(node, "done", False):
-            executor.spin_once(timeout_sec=0.1)
+
+        def serve(timeout: float) -> None:
+            executor.spin_once(timeout_sec=timeout)
+
+        loop = getattr(node, "loop", None)
+        if loop is not None:  # realtime: the deadline loop owns this thread and serves callbacks between steps
+            loop.run(serve, running)
+        while running():
+            serve(SPIN_POLL_S)
+        if hasattr(node, "drain") and rclpy.ok():
+            node.drain(serve)
         code = int(getattr(node, "exit_code", 0))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except ValueError as exc:  # bad parameters: say why and fail
+    except (ValueError, ParameterException) as exc:  # bad parameters: say why and fail
         print(f"error: {exc}", file=sys.stderr)
         code = 2
     except Exception:  # a signal during start-up invalidates the context: that is a stop, not an error
-        if rclpy.ok():
+        if rclpy.ok() and not stop:
             raise
     finally:
         if node is not None:

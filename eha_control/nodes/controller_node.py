@@ -1,9 +1,10 @@
 """controller_node: the tracking law on the latest state, d_hat and reference -> /eha/valve_current.
 
 Lockstep: one current per state sample, computed once the state, d_hat and reference of that
-sample have all arrived. Realtime: an absolute-deadline loop at rate_hz on its own thread takes
-the latest samples (handed over by reference swap, never blocking the loop); a state older than
-state_timeout, or any non-finite input, commands 0 mA and is reported.
+sample have all arrived. Realtime: an absolute-deadline loop at rate_hz, phase-locked to
+sample_delay after the plant's sample instants, takes the latest samples (subscription callbacks
+only store them, between two steps, in the same thread: nothing blocks the loop); a state older
+than state_timeout commands 0 mA and is reported; non-finite inputs are rejected and counted.
 """
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory
 
 from eha_control.controller import Gains, TrackingController
-from eha_control.loop_stats import LoopStats
+from eha_control.loop_stats import LoopStats, Samples
 from eha_control.nodes.common import (
     EHA_QOS,
     TOPIC_DHAT,
@@ -34,8 +35,11 @@ from eha_control.nodes.common import (
 )
 from eha_control.param_specs import CONTROLLER
 from eha_control.reference import Ref, jerk_from_points, shift
-from eha_control.rt_loop import DeadlineLoop
+from eha_control.rt_loop import DeadlineLoop, set_realtime_priority, set_timer_slack
 from eha_sim.plant import EHAParams
+
+PHASE_GAIN = 0.05  # phase-lock filter gain per sample (time constant 20 samples) [-]
+PHASE_SNAP = 0.25  # phase errors above this fraction of a period are corrected at once [-]
 
 
 class ControllerNode(Node):
@@ -64,9 +68,14 @@ class ControllerNode(Node):
         self.add_on_set_parameters_callback(make_param_callback(
             self, CONTROLLER, self.p, self.apply_params, fixed=("rate_hz", "lockstep")))
         if not self.lockstep:
-            self.loop = DeadlineLoop(self.dt, self.realtime_step)
+            self.loop = DeadlineLoop(self.dt, self.realtime_step)  # run() in common.run drives it
+            self.clock_offset_ns = time.time_ns() - time.monotonic_ns()  # system clock - monotonic [ns]
+            self.age = Samples()  # age of the state sample when the control step uses it [s]
+            set_timer_slack()
+            why = set_realtime_priority(int(self.p["rt_priority"]))
+            if why and why != "disabled":
+                self.get_logger().warning(f"SCHED_FIFO not available ({why}); normal scheduling")
             self.create_timer(1.0, self.publish_diagnostics)
-            self.loop.start()
 
     def apply_params(self, new: dict) -> str | None:
         """Validate the whole gain set; swap it in one assignment, between two steps."""
@@ -91,9 +100,13 @@ class ControllerNode(Node):
         if not finite(x1, x2, f):
             self.counts["rejected_state"] += 1
             return
-        self.state = (stamp_ns(msg.header.stamp), (x1, x2, f / self.ctl.model.A), time.monotonic())
+        t_ns = stamp_ns(msg.header.stamp)
+        self.state = (t_ns, (x1, x2, f / self.ctl.model.A), time.monotonic())
         if self.lockstep:
             self.lockstep_try()
+        else:  # phase lock: the next deadline sample_delay after this sample (filtered, snaps if far off)
+            t_sample = (t_ns - self.clock_offset_ns) * 1e-9
+            self.loop.align(t_sample + float(self.p["sample_delay"]), PHASE_GAIN, PHASE_SNAP * self.dt)
 
     def on_dhat(self, msg: WrenchStamped) -> None:
         d = msg.wrench.force.x
@@ -142,8 +155,11 @@ class ControllerNode(Node):
     def realtime_step(self, now: float) -> None:
         t0 = time.perf_counter()
         s, d, r = self.state, self.dhat, self.ref
-        if s is None or r is None or now - s[2] > float(self.p["state_timeout"]):
-            if s is not None and not self.fault:
+        if s is None:  # nothing to control yet (the plant's watchdog holds its valve at 0 mA)
+            return
+        self.age.add(now - (s[0] - self.clock_offset_ns) * 1e-9)
+        if r is None or now - s[2] > float(self.p["state_timeout"]):
+            if not self.fault:
                 self.fault = "state stale"
                 self.get_logger().warning(f"state older than {self.p['state_timeout']} s: commanding 0 mA")
             self.counts["stale"] += 1
@@ -168,15 +184,18 @@ class ControllerNode(Node):
     def publish_diagnostics(self) -> None:
         vals = {**self.stats.summary(), **{k: float(v) for k, v in self.counts.items()}}
         if not self.lockstep:
-            vals["missed_deadlines"] = float(self.loop.missed)
+            vals.update(self.age.summary("state_age"), missed_deadlines=float(self.loop.missed),
+                        phase_snaps=float(self.loop.realigned))
         self.pub_diag.publish(diagnostics(self, "eha/controller", vals, 1 if self.fault else 0, self.fault or "ok"))
 
     def on_shutdown(self) -> None:
+        loop = self.stats.summary(lifetime=True)
         if not self.lockstep:
-            self.loop.stop()
+            loop.update(self.age.summary("state_age", lifetime=True), missed_deadlines=float(self.loop.missed),
+                        phase_snaps=float(self.loop.realigned))
         write_summary(self.p["summary_path"], {
             "node": "controller_node", "published": {TOPIC_VALVE: self.counts["published"]},
-            "counts": self.counts, "loop": self.stats.summary(lifetime=True)})
+            "counts": self.counts, "loop": loop})
 
 
 def main(args: list[str] | None = None) -> None:

@@ -1,12 +1,13 @@
 """plant_node: the simulated EHA (eha_sim) behind /eha/state, driven by /eha/valve_current.
 
-Lockstep: publishes /clock and the state at t_k, waits for the period's valve current, integrates
-to t_{k+1}. Realtime: integrates on an absolute-deadline wall-clock loop with the latest current
-(zero-order hold) and a watchdog that applies 0 mA when commands stop.
+Lockstep: publishes the state and /clock at t_k, waits for the period's valve current, integrates
+to t_{k+1}. Realtime: an absolute-deadline loop samples the state every period; the plant is
+integrated in real time with the applied current held (zero-order hold), a new command taking
+effect when it arrives, as on a real valve; a watchdog applies 0 mA when commands stop.
 """
 from __future__ import annotations
 
-import threading
+import math
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -15,7 +16,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
-from eha_control.loop_stats import LoopStats
+from eha_control.loop_stats import LoopStats, Samples
 from eha_control.nodes.common import (
     EHA_QOS,
     TOPIC_APPLIED,
@@ -32,10 +33,11 @@ from eha_control.nodes.common import (
     write_summary,
 )
 from eha_control.param_specs import PLANT
-from eha_control.rt_loop import DeadlineLoop
+from eha_control.rt_loop import DeadlineLoop, set_realtime_priority, set_timer_slack
 from eha_sim.plant import EHAParams, EHAPlant, SensorModel
 
 START_SETTLE_S = 0.5  # after discovery, before the first lockstep sample [s]
+GRAPH_POLL_S = 0.05  # graph readiness check period before the start [s]
 LOCKSTEP_RETRY_S = 2.0  # republish the state if no command arrives for this long [s]
 
 
@@ -72,17 +74,25 @@ class PlantNode(Node):
             self, PLANT, self.p, self.apply_params, fixed=("rate_hz", "substeps", "lockstep", "duration")))
         self.msg = JointState(name=["piston"], position=[0.0], velocity=[0.0], effort=[0.0])
         self.clock_msg = Clock()
-        self.lock = threading.Lock()
+        self.started = False
+        self.ready_since: float | None = None
         if self.lockstep:
-            self.started = False
             self.waiting_since = 0.0
-            self.ready_since: float | None = None
-            self.create_timer(0.05, self.lockstep_supervise)
+            self.create_timer(GRAPH_POLL_S, self.lockstep_supervise)
             self.get_logger().info("lockstep: waiting for dob, controller, reference and subscribers")
         else:
-            self.loop = DeadlineLoop(self.dt, self.realtime_step)
+            self.h_max = self.dt / int(self.p["substeps"])  # bound on the RK4 step [s]
+            self.t_plant: float | None = None  # monotonic time the plant state refers to [s]
+            self.u_applied = 0.0  # current held on the valve [mA]
+            self.k_wait = 0  # loop steps spent waiting for the graph
+            self.t_state_pub = math.nan  # monotonic time of the last state publication [s]
+            self.latency = Samples()  # state published -> next command received [s]
+            self.loop = DeadlineLoop(self.dt, self.realtime_step)  # run() in common.run drives it
+            set_timer_slack()
+            why = set_realtime_priority(int(self.p["rt_priority"]))
+            if why and why != "disabled":
+                self.get_logger().warning(f"SCHED_FIFO not available ({why}); normal scheduling")
             self.create_timer(1.0, self.publish_diagnostics)
-            self.loop.start()
 
     # --- parameters ---------------------------------------------------------------------------
     def apply_params(self, new: dict) -> str | None:
@@ -90,11 +100,10 @@ class PlantNode(Node):
             params = EHAParams.from_dict(new)
         except (TypeError, ValueError) as exc:
             return str(exc)
-        with self.lock:
-            self.params = params
-            self.plant.p = params
-            self.ilim = float(new["current_limit"])
-            self.sensor = SensorModel.from_dict(new)
+        self.params = params  # single-threaded node: no step runs during this callback
+        self.plant.p = params
+        self.ilim = float(new["current_limit"])
+        self.sensor = SensorModel.from_dict(new)
         return None
 
     # --- common -------------------------------------------------------------------------------
@@ -109,7 +118,7 @@ class PlantNode(Node):
 
     def publish_sample(self) -> None:
         # Lockstep: simulation time k*T. Realtime: the system clock, shared with the reference.
-        t_ns = self.k * self.period_ns if self.lockstep else self.get_clock().now().nanoseconds
+        t_ns = self.k * self.period_ns if self.lockstep else time.time_ns()
         x1, x2, x3 = self.sensor.measure(*self.plant.state)
         m = self.msg
         set_stamp(m.header.stamp, t_ns)
@@ -129,26 +138,34 @@ class PlantNode(Node):
         vals = {**self.stats.summary(), **{k: float(v) for k, v in self.counts.items()},
                 "sim_time_s": self.k * self.dt, "x1_m": self.plant.x1,
                 "watchdog": "tripped" if self.watchdog_active else "ok"}
+        if not self.lockstep:
+            vals.update(self.latency.summary("latency"), missed_deadlines=float(self.loop.missed))
         level = 2 if self.fault else (1 if self.watchdog_active else 0)
         self.pub_diag.publish(diagnostics(self, "eha/plant", vals, level, self.fault or "ok"))
+
+    def graph_ready(self, now: float) -> bool:
+        """True (once, then `started`) when the graph has been complete for START_SETTLE_S."""
+        ready = (self.count_subscribers(TOPIC_STATE) >= int(self.p["min_state_subscribers"])
+                 and self.count_publishers(TOPIC_VALVE) >= 1 and self.count_publishers(TOPIC_DHAT) >= 1
+                 and self.count_publishers(TOPIC_REF) >= 1)
+        if not ready:
+            self.ready_since = None
+            return False
+        if self.ready_since is None:
+            self.ready_since = now
+        if now - self.ready_since < START_SETTLE_S:
+            return False
+        self.started = True
+        self.t_wall_start = time.monotonic()
+        self.get_logger().info("graph ready, starting")
+        return True
 
     # --- lockstep -----------------------------------------------------------------------------
     def lockstep_supervise(self) -> None:
         now = time.monotonic()
         if not self.started:
-            ready = (self.count_subscribers(TOPIC_STATE) >= int(self.p["min_state_subscribers"])
-                     and self.count_publishers(TOPIC_VALVE) >= 1 and self.count_publishers(TOPIC_DHAT) >= 1
-                     and self.count_publishers(TOPIC_REF) >= 1)
-            if not ready:
-                self.ready_since = None
+            if not self.graph_ready(now):
                 return
-            if self.ready_since is None:
-                self.ready_since = now
-            if now - self.ready_since < START_SETTLE_S:
-                return
-            self.started = True
-            self.t_wall_start = time.monotonic()
-            self.get_logger().info("lockstep: graph ready, starting")
             self.waiting_since = now
             self.publish_sample()
         elif not self.done and now - self.waiting_since > LOCKSTEP_RETRY_S:
@@ -164,7 +181,13 @@ class PlantNode(Node):
             return
         self.counts["valve_rx"] += 1
         if not self.lockstep:
-            self.u_cmd, self.t_cmd = u, time.monotonic()
+            if not self.started:
+                return
+            now = time.monotonic()
+            self.latency.add(now - self.t_state_pub)
+            self.u_cmd, self.t_cmd = u, now
+            self.advance_to(now)  # the old current up to now; the new one from now on
+            self.set_applied(self.applied_current(u))
             return
         if not self.started or self.done:
             return
@@ -184,8 +207,28 @@ class PlantNode(Node):
             self.publish_diagnostics()
 
     # --- realtime -----------------------------------------------------------------------------
+    def advance_to(self, t: float) -> None:
+        """Integrate the plant from its last instant to monotonic time t with the held current."""
+        if self.t_plant is None:
+            self.t_plant = t
+            return
+        dt = t - self.t_plant
+        if dt > 0.0:
+            self.plant.advance(self.u_applied, dt, max(1, math.ceil(dt / self.h_max)))
+            self.t_plant = t
+
+    def set_applied(self, ua: float) -> None:
+        self.u_applied = ua
+        self.publish_applied(ua)
+
     def realtime_step(self, now: float) -> None:
+        if not self.started:  # wait for the graph (polled every GRAPH_POLL_S), then start from rest
+            if self.k_wait % max(1, int(GRAPH_POLL_S / self.dt)) == 0 and self.graph_ready(now):
+                self.t_cmd = now
+            self.k_wait += 1
+            return
         t0 = time.perf_counter()
+        self.advance_to(now)
         stale = now - self.t_cmd > float(self.p["watchdog_timeout"])
         if stale and not self.watchdog_active:
             self.counts["watchdog_trips"] += 1
@@ -193,12 +236,11 @@ class PlantNode(Node):
         elif not stale and self.watchdog_active:
             self.get_logger().info("watchdog: valve commands resumed")
         self.watchdog_active = stale
-        with self.lock:
-            self.publish_sample()
-            ua = self.applied_current(0.0 if stale else self.u_cmd)
-            self.publish_applied(ua)
-            self.plant.advance(ua, self.dt)
-            self.k += 1
+        if stale or self.fault:
+            self.set_applied(self.applied_current(0.0))
+        self.publish_sample()
+        self.t_state_pub = time.monotonic()
+        self.k += 1
         self.stats.tick(now, time.perf_counter() - t0)
         if self.n_end is not None and self.k > self.n_end:
             self.finish()
@@ -210,12 +252,11 @@ class PlantNode(Node):
             self.done = True
 
     def on_shutdown(self) -> None:
-        if not self.lockstep:
-            self.loop.stop()
         write_summary(self.p["summary_path"], {"node": "plant_node", "published": {
             "/eha/state": self.counts["state"], "/clock": self.counts["clock"],
             "/eha/applied_current": self.counts["applied"]},
             "counts": self.counts, "loop": self.stats.summary(lifetime=True), "fault": self.fault,
+            "latency": {} if self.lockstep else self.latency.summary("latency", lifetime=True),
             "sim_time_s": self.k * self.dt, "loop_wall_s": self.loop_wall_s})
 
 

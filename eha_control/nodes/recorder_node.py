@@ -15,6 +15,7 @@ import os
 import struct
 import time
 from pathlib import Path
+from typing import Callable
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
@@ -101,6 +102,18 @@ class RecorderNode(Node):
             self.bag.write(topic, data, t)
             self.received[topic] += 1
         return cb
+
+    def drain(self, serve: Callable[[float], None]) -> None:
+        """After a stop: take in what DDS still holds until drain_quiet passes with no message."""
+        deadline = time.monotonic() + float(self.p["drain_timeout"])
+        quiet = float(self.p["drain_quiet"])
+        while time.monotonic() < deadline:
+            before = sum(self.received.values())
+            t_end = time.monotonic() + quiet
+            while time.monotonic() < t_end:
+                serve(quiet)
+            if sum(self.received.values()) == before:
+                return
 
     def on_shutdown(self) -> None:
         self.bag.close()

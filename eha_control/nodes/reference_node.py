@@ -34,10 +34,10 @@ class ReferenceNode(Node):
         self.pub = self.create_publisher(JointTrajectory, TOPIC_REF, EHA_QOS)
         self.add_on_set_parameters_callback(make_param_callback(
             self, REFERENCE, self.p, self.apply_params, fixed=("rate_hz", "lockstep")))
-        if bool(self.p["lockstep"]):
-            self.create_subscription(JointState, TOPIC_STATE, self.on_state, EHA_QOS)
-        else:
-            self.t0_ns = self.get_clock().now().nanoseconds  # reference time 0 [system clock]
+        self.lockstep = bool(self.p["lockstep"])
+        self.t0_ns: int | None = None  # realtime: reference time 0 = the first state sample [system clock, ns]
+        self.sub = self.create_subscription(JointState, TOPIC_STATE, self.on_state, EHA_QOS)
+        if not self.lockstep:
             self.create_timer(self.dt, self.on_timer)
 
     def apply_params(self, new: dict) -> str | None:
@@ -54,6 +54,10 @@ class ReferenceNode(Node):
         critical path (state -> d_hat -> current); the controller matches samples by stamp.
         """
         t_ns = stamp_ns(msg.header.stamp)
+        if not self.lockstep:  # realtime: only the start time is taken from the plant
+            if self.t0_ns is None:
+                self.t0_ns = t_ns
+            return
         if t_ns > self.last_ns:
             self.publish(t_ns)
         nxt = t_ns + self.period_ns
@@ -61,6 +65,11 @@ class ReferenceNode(Node):
             self.publish(nxt)
 
     def on_timer(self) -> None:
+        if self.t0_ns is None:
+            return
+        if self.sub is not None:  # realtime needs the first state only
+            self.destroy_subscription(self.sub)
+            self.sub = None
         now = self.get_clock().now().nanoseconds
         self.publish(now, now - self.t0_ns)
 
