@@ -69,7 +69,7 @@ def _rms_max(t: np.ndarray, e: np.ndarray, t0: float, t1: float = math.inf) -> t
 
 
 def _window_text(t0: float, t1: float) -> str:
-    return f"t ≥ {t0:g} s" if math.isinf(t1) else f"{t0:g}-{t1:g} s"
+    return f"t ≥ {t0:.4g} s" if math.isinf(t1) else f"{t0:.4g}-{t1:.4g} s"
 
 
 def _note(ax: Axes, text: str, width: int = 80) -> None:

@@ -159,23 +159,24 @@ def rerun(bag: str | Path, overlay: str | Path | None = None) -> RerunResult:
         res.u_log_ns.append(log_ns)
         res.u.append(u)
         res.saturated += int(ctl.saturated)
-    res.compare = _compare(res, rec_dhat, rec_u, len(states))
+    lockstep = bool(cp.get("lockstep", EXTRA_DEFAULTS["lockstep"]))
+    res.compare = _compare(res, rec_dhat, rec_u, len(states), lockstep and res.skipped["duplicate"] == 0)
     return res
 
 
 def _compare(res: RerunResult, rec_dhat: dict[int, float], rec_u: list[tuple[int, float]],
-             n_states: int) -> dict[str, Any]:
-    """Max and RMS difference to the recorded d_hat (matched by stamp) and u (matched by order when
-    there is one current per state, as in lockstep; else each recorded current against the re-run
-    value of the latest state logged before it)."""
+             n_states: int, lockstep: bool) -> dict[str, Any]:
+    """Max and RMS difference to the recorded d_hat (matched by stamp) and u: in lockstep the k-th current
+    belongs to the k-th state (matched by order, over the common prefix of a truncated bag); otherwise
+    each recorded current is compared with the re-run value of the latest state logged before it."""
     out: dict[str, Any] = {"states": n_states, "d_hat_samples": len(res.d_hat), "u_samples": len(res.u)}
     dd = [res.d_hat[i] - rec_dhat[t] for i, t in enumerate(res.stamps_ns) if t in rec_dhat]
     out["d_hat_matched"] = len(dd)
     out["d_hat_max_abs_diff_N"] = max((abs(v) for v in dd), default=math.nan)
     out["d_hat_rms_diff_N"] = math.sqrt(sum(v * v for v in dd) / len(dd)) if dd else math.nan
-    if rec_u and len(rec_u) == len(res.u) == n_states:
-        pairs = [(res.u[i], rec_u[i][1]) for i in range(len(rec_u))]
-        out["u_matching"] = "by order (one current per state)"
+    if lockstep:
+        pairs = [(a, b) for a, (_log, b) in zip(res.u, rec_u)]
+        out["u_matching"] = "by order (lockstep: one current per state)"
     else:
         pairs = []
         for log, u_rec in rec_u:

@@ -45,6 +45,7 @@ NEEDED = {
 }
 PERCENTILES = (50.0, 90.0, 99.0, 99.9)
 SAT_TOL_MA = 1e-9  # |u| within this of u_max counts as saturated [mA]
+LATE_FACTOR = 1.5  # a sample period longer than this many nominal periods is late (as LoopStats counts overruns)
 
 
 @dataclass
@@ -241,7 +242,9 @@ def _timing(run: RunData, a: dict[str, np.ndarray], periods: np.ndarray,
     out["rate_hz"] = (len(uniq) - 1) / span if span > 0 else math.nan
     out["period_ms"] = _pct(periods)
     out["log_period_ms"] = _pct(np.diff(a["st_log_ns"]) * 1e-6)
-    out["dropped_samples"] = int(np.sum(np.maximum(np.rint(gaps / nominal_ms) - 1, 0))) if nominal_ms > 0 else 0
+    # missing sample slots: samples the nominal rate would have produced over the span, minus those received
+    out["dropped_samples"] = max(0, int(round(span * 1e3 / nominal_ms)) + 1 - len(uniq)) if nominal_ms > 0 else 0
+    out["late_periods"] = int(np.sum(gaps > LATE_FACTOR * nominal_ms))
     out["duplicate_stamps"] = int(len(st_ns) - len(uniq))
     out["out_of_order"] = int(np.sum(periods < 0))
     out["states_without_d_hat"] = int(len(np.setdiff1d(uniq, a["dh_ns"]))) if len(a["dh_ns"]) else int(len(uniq))
@@ -253,13 +256,21 @@ def _timing(run: RunData, a: dict[str, np.ndarray], periods: np.ndarray,
     elif len(a["u_log_ns"]) and len(a["st_log_ns"]):
         order = np.argsort(a["st_log_ns"], kind="stable")
         slog, sst = a["st_log_ns"][order], st_ns[order]
-        k = np.searchsorted(slog, a["u_log_ns"], side="right") - 1
-        ok = k >= 0
-        latency["valve receipt - state receipt"] = (a["u_log_ns"][ok] - slog[k[ok]]) * 1e-6
-        latency["valve receipt - state stamp"] = (a["u_log_ns"][ok] - sst[k[ok]]) * 1e-6
+        ulog = np.sort(a["u_log_ns"])
+        # per state: the first valve current received after it and before the next state
+        j = np.searchsorted(ulog, slog, side="left")
+        nxt = np.append(slog[1:], np.iinfo(np.int64).max)
+        ok = (j < len(ulog)) & (ulog[np.minimum(j, len(ulog) - 1)] < nxt)
+        latency["state receipt to next valve receipt"] = (ulog[j[ok]] - slog[ok]) * 1e-6
+        # per valve current while states arrive: the age of the newest state it can have used
+        k = np.searchsorted(slog, ulog, side="right") - 1
+        used = (k >= 0) & (ulog <= slog[-1] + int(LATE_FACTOR * nominal_ms * 1e6))
+        out["valves_outside_state_span"] = int(np.sum(~used))
+        latency["sample age at valve receipt"] = (ulog[used] - sst[k[used]]) * 1e-6
         out["latency_ms"] = {lab: _pct(v) for lab, v in latency.items()}
-        out["latency_note"] = ("recorder receive times: each valve current against the latest state received "
-                               "before it (transport and recorder delays included)")
+        out["states_without_valve"] = int(np.sum(~ok))
+        out["latency_note"] = ("recorder receive times (transport and recorder delays included); the age counts "
+                               "from the state's sample stamp")
     else:
         out["latency_note"] = "no valve current or no state log times: latency not derivable"
     return out, latency
@@ -339,7 +350,8 @@ def headline(m: dict[str, Any]) -> list[str]:
     if "period_ms" in tm:
         p = tm["period_ms"]
         out.append(f"loop: {_f(tm['rate_hz'], '.1f')} Hz from state stamps; period p50 {_f(p['p50'], '.3f')} / p99 "
-                   f"{_f(p['p99'], '.3f')} / max {_f(p['max'], '.3f')} ms; {tm['dropped_samples']} dropped, "
+                   f"{_f(p['p99'], '.3f')} / max {_f(p['max'], '.3f')} ms; {tm['dropped_samples']} dropped "
+                   f"(vs the nominal rate), {tm['late_periods']} late periods, "
                    f"{tm['duplicate_stamps']} duplicate, {tm['states_without_d_hat']} states without d_hat")
         if "latency_ms" in tm:
             for lab, q in tm["latency_ms"].items():
@@ -370,7 +382,8 @@ def markdown(m: dict[str, Any]) -> str:
     tm = m["timing"]
     if "period_ms" in tm:
         rows += [("rate [Hz]", tm["rate_hz"])] + [(f"period {q} [ms]", v) for q, v in tm["period_ms"].items()]
-        rows += [("dropped samples", tm["dropped_samples"]), ("duplicate stamps", tm["duplicate_stamps"]),
+        rows += [("dropped samples (vs nominal rate)", tm["dropped_samples"]), ("late periods", tm["late_periods"]),
+                 ("duplicate stamps", tm["duplicate_stamps"]),
                  ("states without d_hat", tm["states_without_d_hat"])]
         for lab, q in tm.get("latency_ms", {}).items():
             rows += [(f"latency {lab} {k} [ms]", v) for k, v in q.items() if k in ("p50", "p99", "max")]

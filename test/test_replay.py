@@ -72,11 +72,14 @@ def test_rerun_bag_in_contract(lockstep_bag, tmp_path):
     res = rerun(lockstep_bag)
     out = tmp_path / "rerun.mcap"
     counts = write_rerun_bag(lockstep_bag, res, out)
-    info = read_bag_info(out)
+    info, src = read_bag_info(out), read_bag_info(lockstep_bag)["topics"]
     n = res.compare["states"]
-    for topic in ("/eha/state", "/eha/reference", "/eha/disturbance_estimate", "/eha/valve_current",
-                  "/eha/recorded/disturbance_estimate", "/eha/recorded/valve_current", "/clock"):
+    for topic in ("/eha/disturbance_estimate", "/eha/valve_current"):  # re-computed, one per state
         assert counts[topic] == info["topics"][topic]["count"] == n, topic
+    for topic in ("/eha/state", "/eha/reference", "/clock"):  # copied
+        assert counts[topic] == info["topics"][topic]["count"] == src[topic]["count"], topic
+    for topic in ("/eha/disturbance_estimate", "/eha/valve_current"):  # the recorded ones, kept for comparison
+        assert info["topics"]["/eha/recorded" + topic[4:]]["count"] == src[topic]["count"], topic
     assert info["profile"] == "ros2" and "params.yaml" in read_attachments(out)
     assert float(info["metadata"]["eha_rerun"]["u_max_abs_diff_mA"]) == 0.0
     u_new = [m.msg.data for m in read_messages(out, topics=["/eha/valve_current"])]

@@ -182,5 +182,6 @@ def test_report_latency_and_dropped_samples(cases, tmp_path):
     assert m["log_time_base"] == "recorder clock"
     assert tm["dropped_samples"] == 3 and tm["period_ms"]["max"] == pytest.approx(4.0)
     lat = tm["latency_ms"]
-    assert lat["valve receipt - state receipt"]["p50"] == pytest.approx(0.3)
-    assert lat["valve receipt - state stamp"]["p50"] == pytest.approx(0.4)
+    assert lat["state receipt to next valve receipt"]["p50"] == pytest.approx(0.3)
+    assert lat["sample age at valve receipt"]["p50"] == pytest.approx(0.4)
+    assert tm["states_without_valve"] == 0 and tm["late_periods"] == 1
