@@ -22,6 +22,7 @@ bus-off or a bus error, by the `open_bus` factory), a `RigCodec` and a `ValveGua
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -32,7 +33,7 @@ import can
 
 from eha_control.loop_stats import LoopStats
 from eha_control.valve_guard import GuardStatus, ValveGuard
-from eha_sim.can_codec import DriverStatus, FrameError, RigCodec, next_counter
+from eha_sim.can_codec import DriverStatus, FrameError, RigCodec, next_counter, set_rx_buffer
 
 CAN_ERR_BUSOFF = 0x40  # SocketCAN error class bit in an error frame's arbitration ID (linux/can/error.h)
 CAN_ERR_RESTARTED = 0x100  # controller restarted after bus-off
@@ -57,6 +58,7 @@ class BridgeConfig:
     reopen_backoff_max: float = 2.0  # back-off doubles up to this [s]
     stamp_max_skew: float = 0.5  # frame timestamps further than this from the system clock are replaced [s]
     neutral_frames: int = 3  # 0 mA / enable 0 frames sent on shutdown
+    rx_buffer_bytes: int = 4194304  # kernel receive buffer of socket buses [bytes] (0 = system default)
 
     @classmethod
     def from_dict(cls, p: dict[str, Any]) -> BridgeConfig:
@@ -68,6 +70,17 @@ class BridgeConfig:
             raise ValueError(f"velocity_source must be estimator or encoder, got '{self.velocity_source}'")
         if self.rate_hz <= 0.0 or self.encoder_period <= 0.0 or self.velocity_bandwidth_hz <= 0.0:
             raise ValueError("rate_hz, encoder_period and velocity_bandwidth_hz must be > 0")
+
+
+def set_fifo_priority(priority: int) -> str:
+    """SCHED_FIFO at `priority` for the calling thread (threads it starts later inherit it); '' = done."""
+    if priority <= 0:
+        return "disabled"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:  # no CAP_SYS_NICE, or not Linux
+        return str(exc)
+    return ""
 
 
 class VelocityEstimator:
@@ -145,6 +158,7 @@ class CanBridge:
         self.period = 1.0 / self.cfg.rate_hz
         self.estimator = VelocityEstimator(self.cfg.velocity_bandwidth_hz, self.cfg.encoder_period)
         self.bus: can.BusABC | None = None
+        self.rx_buffer = 0  # effective kernel receive buffer [bytes], 0 = not a socket bus / untouched
         vmsg = codec.db.get_message_by_frame_id(codec.frame_id("valve"))
         self._valve_key = (vmsg.frame_id, bool(vmsg.is_extended_frame))
         self._modulo = {k: codec.counter_modulo(k) for k in ("valve", *SENSOR_KINDS) if codec.has(k)}
@@ -192,6 +206,7 @@ class CanBridge:
             self.counts["open_failures"] += 1
             self._schedule_reopen(f"cannot open the bus: {exc}")
             return False
+        self.rx_buffer = set_rx_buffer(self.bus, self.cfg.rx_buffer_bytes)
         self._t_rx = self.clock()
         self._last_ctr.clear()  # counters restart their meaning after an outage
         return True
@@ -460,6 +475,7 @@ class CanBridge:
             out[f"lost_{k}"] = self.lost[k]
             out[f"repeat_{k}"] = self.repeats[k]
         out["bus_open"] = self.bus is not None
+        out["rx_buffer_bytes"] = self.rx_buffer
         out["sensor_stale"] = self.sensor_stale
         out["missed_deadlines"] = self.missed_deadlines
         out["applied_mA"] = self.last_applied

@@ -11,6 +11,7 @@ from __future__ import annotations
 import enum
 import math
 import os
+import socket
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
@@ -438,3 +439,24 @@ class RigCodec:
             out["x3"] = out["pa"] - out["pb"]
         out["counter"] = int(raw[m.counter]) if m.counter is not None else None
         return m.kind, out
+
+
+SO_RCVBUFFORCE = 33  # Linux: SO_RCVBUF beyond net.core.rmem_max (needs CAP_NET_ADMIN)
+
+
+def set_rx_buffer(bus: can.BusABC, nbytes: int) -> int:
+    """Enlarge the kernel receive buffer of a socket-based bus (socketcan, udp_multicast); effective size or 0.
+
+    A receiver that stalls (CPU contention) longer than the buffer holds loses frames silently; the
+    default ~200 kB holds about 50 ms of the rig's 4 frames/ms. Other interfaces are left alone.
+    """
+    sock = getattr(bus, "socket", None) or getattr(getattr(bus, "_multicast", None), "_socket", None)
+    if nbytes <= 0 or not isinstance(sock, socket.socket):
+        return 0
+    for opt in (SO_RCVBUFFORCE, socket.SO_RCVBUF):
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, opt, int(nbytes))
+            break
+        except OSError:
+            continue
+    return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)

@@ -10,11 +10,12 @@ random drop of sensor frames, a stuck encoder and bus-off periods.
 Parameters are `load_params(params_file)['plant_node']`, overlaid by an optional `rig_emulator`
 section of that file and then by `overrides`; emulator-only keys and defaults are in `EMULATOR_DEFAULTS`.
 
-CLI: `rig_emulator [--can-interface virtual --can-channel C --duration S --bitrate B]`. The real rig
-is on SocketCAN (`--can-interface socketcan --can-channel can0`, 1 Mbit/s); the emulator takes the same
-arguments, so it can stand in for the rig on a bench CAN adapter. The default `virtual` interface is
-in-process only: it reaches nothing outside this process (a smoke test of the loop). For a
-multi-process test use udp_multicast only inside a private network namespace (see DESIGN.md).
+CLI: `rig_emulator [--can-interface I --can-channel C --bitrate B --duration S --params FILE
+--bus-off T:D --stuck-encoder T:D --drop-rate F --latency-steps N --summary FILE]` (also `./eha.sh rig`).
+Bus defaults come from the can_bridge_node section of the parameters (socketcan can0, 1 Mbit/s), so
+the emulator and the bridge agree; on a bench without the rig use vcan0 or a CAN adapter. The
+`virtual` interface is in-process only (tests); udp_multicast only inside a private network
+namespace (DESIGN.md). On a bus that echoes its own frames (udp_multicast) those are skipped undecoded.
 """
 from __future__ import annotations
 
@@ -33,7 +34,7 @@ from typing import Any
 import can
 
 from eha_control.config import load_params
-from eha_sim.can_codec import CounterCheck, DriverStatus, FrameError, RigCodec, next_counter
+from eha_sim.can_codec import CounterCheck, DriverStatus, FrameError, RigCodec, next_counter, set_rx_buffer
 from eha_sim.plant import EHAParams, EHAPlant, SensorModel
 
 #: Emulator-only parameters (plant_node already has watchdog_timeout, current_limit, stroke_limit, noise_*).
@@ -352,7 +353,8 @@ def _bus_defaults(params_file: str | None) -> dict[str, Any]:
     """Bus settings of the bridge (can_bridge_node section), so both ends agree by default."""
     b = load_params(params_file).get("can_bridge_node", {})
     return {"interface": b.get("interface", "socketcan"), "channel": b.get("channel", "can0"),
-            "bitrate": int(b.get("bitrate", 1_000_000)), "dbc": b.get("dbc_file") or None}
+            "bitrate": int(b.get("bitrate", 1_000_000)), "dbc": b.get("dbc_file") or None,
+            "rx_buffer": int(b.get("rx_buffer_bytes", 0)), "rt_priority": int(b.get("rt_priority", 0))}
 
 
 def _fault_arg(text: str) -> tuple[float, float]:
@@ -382,6 +384,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--stuck-encoder", action="append", default=[], metavar="T:D",
                     help="freeze the encoder at time T [s] for D [s] (repeatable)")
     ap.add_argument("--summary", default=None, help="also write the JSON stats to this file")
+    ap.add_argument("--rt-priority", type=int, default=None,
+                    help="SCHED_FIFO priority of the emulator loop (default: can_bridge_node rt_priority; 0 = normal)")
     args = ap.parse_args(argv)
 
     bus_cfg = _bus_defaults(args.params)
@@ -392,6 +396,13 @@ def main(argv: list[str] | None = None) -> int:
         overrides["latency_steps"] = args.latency_steps
     bus = can.Bus(interface=args.can_interface or bus_cfg["interface"], channel=args.can_channel or bus_cfg["channel"],
                   bitrate=args.bitrate or bus_cfg["bitrate"])
+    set_rx_buffer(bus, bus_cfg["rx_buffer"])
+    prio = bus_cfg["rt_priority"] if args.rt_priority is None else args.rt_priority
+    if prio > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+        except (OSError, AttributeError) as exc:
+            print(f"rig_emulator: rt priority {prio} not applied: {exc}", file=sys.stderr)
     try:
         emu = RigEmulator(bus, overrides, params_file=args.params, codec=RigCodec(args.dbc or bus_cfg["dbc"]))
         for text in args.bus_off:

@@ -8,8 +8,10 @@ import math
 import os
 import random
 import shutil
+import signal
 import subprocess
 import sys
+import time
 import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -442,29 +444,38 @@ def test_graph_over_udp_multicast_in_netns(netns: str, tmp_path: Path) -> None:
     s = json.loads((tmp_path / "can.d" / "summary.json").read_text())
     can_s = s["can"]
     b, e = can_s["bridge"], can_s["emulator"]
-    assert b["valve_sent"] > 1500 and e["valve_cmds"] == b["valve_sent"] and e["cmd_gaps"] == 0, can_s
-    assert b["rx_encoder"] > 2000 and b["lost_encoder"] == 0 and b["lost_pressures"] == 0, can_s
+    # Counts are loose (a loaded machine slows the 1 kHz loops); the counters must agree exactly.
+    assert b["valve_sent"] > 1000 and e["valve_cmds"] == b["valve_sent"] and e["cmd_gaps"] == 0, can_s
+    assert b["rx_encoder"] > 1000 and b["lost_encoder"] == 0 and b["lost_pressures"] == 0, can_s
     assert can_s["agree"], can_s
-    assert s["published"]["/eha/state"] > 2000 and s["bag_counts"]["/eha/state"] > 2000
+    assert s["published"]["/eha/state"] > 1000 and s["bag_counts"]["/eha/state"] > 1000
     assert math.isfinite(s["rms_err_mm"])
 
 
 def test_bridge_node_rides_through_rig_bus_off_in_netns(netns: str, tmp_path: Path) -> None:
     """Bridge node and emulator processes; the emulator goes bus-off for 0.3 s; the bridge resumes."""
     group = _group()
-    emu_json, br_json = tmp_path / "emu.json", tmp_path / "bridge.json"
+    emu_json, br_json, br_log = tmp_path / "emu.json", tmp_path / "bridge.json", tmp_path / "bridge.log"
     env = {**_env(), "ROS_DOMAIN_ID": str(100 + os.getpid() % 100)}
-    emu = subprocess.Popen(["ip", "netns", "exec", netns, str(BIN / "rig_emulator"), "--can-interface",
-                            "udp_multicast", "--can-channel", group, "--duration", "5", "--bus-off", "2.5:0.3",
-                            "--summary", str(emu_json)], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    with open(br_log, "w") as log:
+        br = subprocess.Popen(["ip", "netns", "exec", netns, str(BIN / "can_bridge_node"), "--ros-args",
+                               "-p", "interface:=udp_multicast", "-p", f"channel:={group}",
+                               "-p", f"summary_path:={br_json}"], env=env, stdout=log, stderr=subprocess.STDOUT)
     try:
-        br = subprocess.run(["ip", "netns", "exec", netns, "timeout", "-s", "INT", "4.5", str(BIN / "can_bridge_node"),
-                             "--ros-args", "-p", "interface:=udp_multicast", "-p", f"channel:={group}",
-                             "-p", f"summary_path:={br_json}"], env=env, capture_output=True, text=True, timeout=60)
+        deadline = time.monotonic() + 60.0
+        while "CAN bridge on" not in br_log.read_text():  # started (bus open, I/O thread running)
+            assert br.poll() is None and time.monotonic() < deadline, br_log.read_text()
+            time.sleep(0.1)
+        emu = subprocess.run(["ip", "netns", "exec", netns, str(BIN / "rig_emulator"), "--can-interface",
+                              "udp_multicast", "--can-channel", group, "--duration", "3", "--bus-off", "1.0:0.3",
+                              "--summary", str(emu_json)], env=env, capture_output=True, text=True, timeout=60)
+        assert emu.returncode == 0, emu.stderr
     finally:
-        emu.wait(timeout=30)
-    assert br_json.exists(), br.stdout + br.stderr
+        br.send_signal(signal.SIGINT)
+        br.wait(timeout=30)
     c = json.loads(br_json.read_text())["can"]
     assert c["sensor_timeouts"] >= 1 and c["driver_bus_off_reports"] == 1, c
-    assert c["rx_encoder"] > 2000 and c["states"] > 2000 and c["bus_open"] is False  # closed at shutdown
+    assert c["rx_encoder"] > 1000 and c["states"] > 1000 and c["bus_open"] is False  # closed at shutdown
     assert c["lost_encoder"] > 0  # the outage shows in the counters (300 frames, modulo 16)
+    e = json.loads(emu_json.read_text())
+    assert e["bus_off_events"] == 1 and e["valve_cmds"] > 1000 and e["lost_rx_bus_off"] > 200
