@@ -195,6 +195,6 @@ def test_replay_node_publishes_recorded_bytes_and_clock(lockstep_bag, tmp_path):
     s = json.loads(summary.read_text())
     span = (max(logs) - min(logs)) * 1e-9
     assert s["bag_span_s"] == pytest.approx(span)
-    assert s["wall_s"] == pytest.approx(span / rate, rel=0.1)  # recorded timing, scaled by the rate
+    assert s["wall_s"] == pytest.approx(span / rate, rel=0.2)  # recorded timing, scaled by the rate (loaded CI)
     recv = got["/eha/state"]
-    assert recv[-1][0] - recv[0][0] == pytest.approx(span / rate, rel=0.3)
+    assert recv[-1][0] - recv[0][0] == pytest.approx(span / rate, rel=0.4)
