@@ -14,7 +14,7 @@ the recorded d_hat and current bit for bit:
 * controller_node: ``ref = jerk_from_points(p0.x, p0.v, p0.a, p1.a, 1/rate_hz)`` from the reference
   with the state's stamp, ``step(ref, x1, x2, effort / A, d_hat)``.
 
-On a realtime or rig bag the controller ran on its own deadline loop with the latest samples; the
+On a realtime or rig bag the controller ran on its own loop with the latest samples it had; the
 re-run evaluates it once per state sample (the reference is the latest one not newer than the state,
 extrapolated to the state's stamp, as the realtime loop does), so it is the lockstep equivalent of
 that session, not a copy of its timing. Live parameter changes made during the run are not in the bag.

@@ -146,6 +146,9 @@ class ReplayNode(Node):
 
 def play_cli(args: argparse.Namespace) -> int:
     """./eha.sh replay BAG [--rate X] ...: this node in-process, with the options as ROS parameters."""
+    if args.params or args.record:
+        print("eha.sh replay: --params and --record belong to --rerun", file=sys.stderr)
+        return 2
     if not Path(args.bag).is_file():
         print(f"eha.sh replay: no such bag: {args.bag}", file=sys.stderr)
         return 2
