@@ -34,7 +34,7 @@ plant_node:
     quant_x3: 0.0       # pressure quantization step [Pa] (0 = none)
     noise_seed: 1       # RNG seed for sensor noise
     # --- safety ---
-    watchdog_timeout: 0.01  # no fresh valve command for this long -> 0 mA [s]
+    watchdog_timeout: 0.008 # no fresh valve command for this long -> 0 mA [s] (+1 period: 0 mA within 9 ms)
     current_limit: 10.0     # applied |u| clamp [mA]
     rt_priority: 0          # realtime: SCHED_FIFO priority of the loop (0 = normal scheduling; needs CAP_SYS_NICE)
     lockstep: true      # publish /clock and advance only when the period's command arrived
@@ -67,7 +67,7 @@ controller_node:
     pi_Ki: 74400.0      # PI baseline integral gain [mA/(m s)]
     pi_Kff: 74.4        # PI baseline velocity feed-forward [mA/(m/s)] = alpha/(gamma*kv*sqrt(Ps))
     u_max: 10.0         # commanded |u| limit [mA]
-    state_timeout: 0.01 # state older than this -> 0 mA and a fault [s]
+    state_timeout: 0.008 # state, d_hat or reference older than this -> 0 mA and a fault [s]
     sample_delay: 3.5e-4  # realtime: the control deadline is phase-locked this long after each state sample [s]
     rt_priority: 0      # realtime: SCHED_FIFO priority of the loop (0 = normal scheduling; needs CAP_SYS_NICE)
 
@@ -116,7 +116,7 @@ can_bridge_node:
     rx_buffer_bytes: 4194304  # socket receive buffer (socketcan, udp_multicast): ~1 s of frames, not ~50 ms [bytes]
     rt_priority: 0          # SCHED_FIFO priority of the bridge's threads (0 = normal scheduling; needs CAP_SYS_NICE)
     # --- valve guard (the driver has its own watchdog and limit as well) ---
-    watchdog_timeout: 0.01  # no fresh valve command for this long -> 0 mA [s]
+    watchdog_timeout: 0.008 # no fresh valve command for this long -> 0 mA [s] (+1 period: 0 mA within 9 ms)
     current_limit: 10.0     # applied |u| clamp [mA]
     stroke_limit: 0.05      # |x1| beyond this latches a safe stop (clear: ~/clear_fault) [m]
     stroke_hysteresis: 0.001  # after a clear: retract only until this far back inside [m]

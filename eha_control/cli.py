@@ -159,7 +159,9 @@ def run_summary(bag: Path, run_dir: Path, wall: float) -> dict[str, Any]:
     loop_wall = plant.get("loop_wall_s", math.nan)
     return {"bag": str(bag), "wall_s": wall, "sim_time_s": sim_t, "loop_wall_s": loop_wall,
             "rtf": sim_t / loop_wall if loop_wall > 0 else math.nan,
-            **m, "controller_loop": ctl,
+            **m, "controller_loop": ctl, "latency": plant.get("latency", {}),
+            "plant_rate_hz": plant.get("loop", {}).get("rate_hz", math.nan),
+            "cpu_s": sum(n.get("cpu_s", 0.0) for n in nodes.values()),
             "bag_counts": {t: v["count"] for t, v in info["topics"].items()},
             "published": {t: c for n in nodes.values() for t, c in n.get("published", {}).items()}}
 
@@ -172,7 +174,11 @@ def print_summary(s: dict[str, Any]) -> None:
           f"max |u| {s['max_abs_u_mA']:.3f} mA")
     g = {k: loop.get(k, math.nan) for k in ("rate_hz", "period_p50_ms", "period_p99_ms", "period_max_ms")}
     print(f"controller loop: {g['rate_hz']:.1f} Hz, period p50 {g['period_p50_ms']:.3f} / p99 {g['period_p99_ms']:.3f}"
-          f" / max {g['period_max_ms']:.3f} ms")
+          f" / max {g['period_max_ms']:.3f} ms; missed deadlines {loop.get('missed_deadlines', 0):.0f}")
+    lat = s.get("latency") or {}
+    if lat:
+        print(f"latency state published -> valve current received: p50 {lat['latency_p50_ms']:.3f} / p99 "
+              f"{lat['latency_p99_ms']:.3f} / max {lat['latency_max_ms']:.3f} ms ({lat['latency_count']:.0f} samples)")
     lost = {t: s["published"][t] - s["bag_counts"].get(t, 0) for t in s["published"]}
     print("messages published vs recorded: " + ", ".join(f"{t} {s['published'][t]}/{s['bag_counts'].get(t, 0)}"
                                                           for t in sorted(lost)))
@@ -216,6 +222,9 @@ def main(argv: list[str] | None = None) -> int:
     pl.add_argument("--rerun", action="store_true", help="open-loop re-run of the DOB and controller (no ROS graph)")
     pl.add_argument("--params", default=None, help="--rerun: parameter overlay (ROS params YAML) over the bag's")
     pl.add_argument("--record", default="", help="--rerun: output bag (default: <bag>-rerun.mcap)")
+    from eha_control.bench import add_parser as add_bench_parser
+
+    add_bench_parser(sub)
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["rig"]:
         from eha_sim.rig_emulator import main as rig_main
@@ -240,6 +249,10 @@ def main(argv: list[str] | None = None) -> int:
         from eha_control.nodes.replay_node import play_cli
 
         return play_cli(args)
+    if args.cmd == "bench":
+        from eha_control.bench import run_bench
+
+        return run_bench(args)
     print(f"eha.sh: '{args.cmd}' is not implemented yet", file=sys.stderr)
     return 2
 

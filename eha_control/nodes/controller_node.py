@@ -8,6 +8,7 @@ than state_timeout commands 0 mA and is reported; non-finite inputs are rejected
 """
 from __future__ import annotations
 
+import math
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -71,6 +72,7 @@ class ControllerNode(Node):
             self.loop = DeadlineLoop(self.dt, self.realtime_step)  # run() in common.run drives it
             self.clock_offset_ns = time.time_ns() - time.monotonic_ns()  # system clock - monotonic [ns]
             self.age = Samples()  # age of the state sample when the control step uses it [s]
+            self.stale_reaction_s = math.nan  # last usable input -> 0 mA, at the last stale fault [s]
             set_timer_slack()
             why = set_realtime_priority(int(self.p["rt_priority"]))
             if why and why != "disabled":
@@ -158,20 +160,39 @@ class ControllerNode(Node):
         if s is None:  # nothing to control yet (the plant's watchdog holds its valve at 0 mA)
             return
         self.age.add(now - (s[0] - self.clock_offset_ns) * 1e-9)
-        if r is None or now - s[2] > float(self.p["state_timeout"]):
-            if not self.fault:
-                self.fault = "state stale"
-                self.get_logger().warning(f"state older than {self.p['state_timeout']} s: commanding 0 mA")
+        reason = self.stale_inputs(now, s, d, r)
+        if reason != self.fault:
+            if reason:
+                self.stale_reaction_s = now - self.input_time(s, d, r)
+                self.get_logger().warning(f"{reason}: commanding 0 mA "
+                                          f"({1e3 * self.stale_reaction_s:.1f} ms after the last usable input)")
+            else:
+                self.get_logger().info(f"inputs fresh again ({self.fault} cleared): control resumed")
+            self.fault = reason
+        if reason:
             self.counts["stale"] += 1
             u = 0.0
         else:
-            if self.fault == "state stale":
-                self.get_logger().info("state fresh again: control resumed")
-                self.fault = ""
             # The reference sample, extrapolated to the state's sample time (shared system clock).
             u = self.ctl.step(shift(r[1], (s[0] - r[0]) * 1e-9), *s[1], d[1] if d is not None else 0.0)
         self.publish_u(u)
         self.stats.tick(now, time.perf_counter() - t0)
+
+    def input_time(self, s: tuple, d: tuple | None, r: tuple | None) -> float:
+        """Monotonic sample time of the oldest input the law needs [s]."""
+        stamps = [s[0]] + [x[0] for x in (d, r) if x is not None]
+        return min(s[2], (min(stamps) - self.clock_offset_ns) * 1e-9)
+
+    def stale_inputs(self, now: float, s: tuple, d: tuple | None, r: tuple | None) -> str:
+        """Why the latest inputs cannot be used ('' when they can): older than state_timeout."""
+        timeout = float(self.p["state_timeout"])
+        if now - s[2] > timeout:
+            return "state stale"
+        if self.ctl.gains.law == "comp" and (d is None or (s[0] - d[0]) * 1e-9 > timeout):
+            return "d_hat stale"
+        if r is None or abs(s[0] - r[0]) * 1e-9 > timeout:
+            return "reference stale"
+        return ""
 
     def publish_u(self, u: float) -> None:
         if not finite(u):  # never reaches the valve
@@ -185,6 +206,7 @@ class ControllerNode(Node):
         vals = {**self.stats.summary(), **{k: float(v) for k, v in self.counts.items()}}
         if not self.lockstep:
             vals.update(self.age.summary("state_age"), missed_deadlines=float(self.loop.missed),
+                        stale_reaction_ms=1e3 * self.stale_reaction_s,
                         phase_snaps=float(self.loop.realigned))
         self.pub_diag.publish(diagnostics(self, "eha/controller", vals, 1 if self.fault else 0, self.fault or "ok"))
 

@@ -85,6 +85,7 @@ class PlantNode(Node):
             self.t_plant: float | None = None  # monotonic time the plant state refers to [s]
             self.u_applied = 0.0  # current held on the valve [mA]
             self.k_wait = 0  # loop steps spent waiting for the graph
+            self.watchdog_reaction_s = math.nan  # last command -> watchdog trip, at the last trip [s]
             self.t_state_pub = math.nan  # monotonic time of the last state publication [s]
             self.latency = Samples()  # state published -> next command received [s]
             self.loop = DeadlineLoop(self.dt, self.realtime_step)  # run() in common.run drives it
@@ -112,6 +113,7 @@ class PlantNode(Node):
         if abs(self.plant.x1) > float(self.p["stroke_limit"]) and not self.fault:
             self.fault = f"stroke limit: |x1| = {abs(self.plant.x1):.4g} m"
             self.get_logger().error(f"safe stop: {self.fault}; valve to 0 mA")
+            self.publish_diagnostics()
         if self.fault:
             return 0.0
         return max(-self.ilim, min(self.ilim, u_cmd))
@@ -139,7 +141,8 @@ class PlantNode(Node):
                 "sim_time_s": self.k * self.dt, "x1_m": self.plant.x1,
                 "watchdog": "tripped" if self.watchdog_active else "ok"}
         if not self.lockstep:
-            vals.update(self.latency.summary("latency"), missed_deadlines=float(self.loop.missed))
+            vals.update(self.latency.summary("latency"), missed_deadlines=float(self.loop.missed),
+                        watchdog_reaction_ms=1e3 * self.watchdog_reaction_s)
         level = 2 if self.fault else (1 if self.watchdog_active else 0)
         self.pub_diag.publish(diagnostics(self, "eha/plant", vals, level, self.fault or "ok"))
 
@@ -232,12 +235,15 @@ class PlantNode(Node):
         stale = now - self.t_cmd > float(self.p["watchdog_timeout"])
         if stale and not self.watchdog_active:
             self.counts["watchdog_trips"] += 1
-            self.get_logger().warning("watchdog: no fresh valve command; applying 0 mA")
+            self.watchdog_reaction_s = now - self.t_cmd
+            self.get_logger().warning(f"watchdog: no valve command for {1e3 * self.watchdog_reaction_s:.1f} ms;"
+                                      " applying 0 mA")
         elif not stale and self.watchdog_active:
             self.get_logger().info("watchdog: valve commands resumed")
         self.watchdog_active = stale
-        if stale or self.fault:
-            self.set_applied(self.applied_current(0.0))
+        ua = self.applied_current(self.u_applied)  # checks the stroke limit every period
+        if stale or ua != self.u_applied:
+            self.set_applied(0.0 if stale else ua)
         self.publish_sample()
         self.t_state_pub = time.monotonic()
         self.k += 1
@@ -257,6 +263,7 @@ class PlantNode(Node):
             "/eha/applied_current": self.counts["applied"]},
             "counts": self.counts, "loop": self.stats.summary(lifetime=True), "fault": self.fault,
             "latency": {} if self.lockstep else self.latency.summary("latency", lifetime=True),
+            "watchdog_reaction_ms": math.nan if self.lockstep else 1e3 * self.watchdog_reaction_s,
             "sim_time_s": self.k * self.dt, "loop_wall_s": self.loop_wall_s})
 
 

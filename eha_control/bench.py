@@ -1,0 +1,218 @@
+"""./eha.sh bench: loop quality and cost, each figure against a baseline measured in the same run.
+
+Figures (JSON keys; each has a `<key>_n` sample count):
+- step_us_median: one controller + DOB step in CPython, on Case 4's recorded inputs [us]
+- plant_rtf: simulated seconds per wall second of the plant integrator (substeps from config)
+- bare_period_p99_ms: a bare Python DeadlineLoop, same wait strategy, no ROS [ms]
+- naive_timer_period_p99_ms: an rclpy node with create_timer(period), rclpy.spin [ms]
+- period_p99_ms: the controller's period, realtime, whole graph running [ms]
+- latency_p99_ms: state published -> valve current received (plant side, across processes) [ms]
+- lockstep_rtf: simulated / wall seconds of the lockstep graph
+- recorder_lost: messages published but not in the bag, realtime and lockstep runs summed
+The baselines run alone, right before the graph, for the same duration, and again concurrently
+with the realtime graph (`*_loaded` keys), so the ratio can be read both ways.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from eha_control.config import load_params
+from eha_control.controller import Gains, TrackingController
+from eha_control.loop_stats import LoopStats, percentile
+from eha_control.observer import make_estimator
+from eha_control.rt_loop import DeadlineLoop, set_timer_slack
+from eha_control.simulate import case_params, simulate
+from eha_sim.plant import EHAParams, EHAPlant
+
+
+def bench_step(params: dict[str, dict[str, Any]], n_sim_s: float = 4.0) -> dict[str, float]:
+    """Median/p99 time of est.update + ctl.step on the inputs of an offline Case 4 run."""
+    p = case_params("4", params)
+    tr = simulate(p, n_sim_s)
+    dp, cp = p["dob_node"], p["controller_node"]
+    dt = 1.0 / float(cp["rate_hz"])
+    model = EHAParams.from_dict({**cp, "disturbance_enabled": False})
+    est = make_estimator(model, dp)
+    ctl = TrackingController(model, Gains.from_dict(cp), dt)
+    refs = [(tr.x1d[i], tr.v1d[i], tr.a1d[i], 0.0) for i in range(len(tr.t))]
+    clock = time.perf_counter_ns
+    times = []
+    for i in range(len(tr.t)):
+        t0 = clock()
+        d_hat = est.update(tr.x1[i], tr.x2[i], tr.x3[i], dt)
+        ctl.step(refs[i], tr.x1[i], tr.x2[i], tr.x3[i], d_hat)
+        times.append(clock() - t0)
+    times.sort()
+    return {"step_us_median": statistics.median(times) * 1e-3, "step_us_p99": percentile(times, 99) * 1e-3,
+            "step_us_median_n": len(times)}
+
+
+def bench_plant(params: dict[str, dict[str, Any]], sim_s: float = 2.0) -> dict[str, float]:
+    """Plant integrator speed at the configured substeps (Case 4 plant, a 3 mA sine current)."""
+    pp = case_params("4", params)["plant_node"]
+    dt = 1.0 / float(pp["rate_hz"])
+    plant = EHAPlant(EHAParams.from_dict(pp), int(pp["substeps"]))
+    n = int(sim_s / dt)
+    us = [3.0 * math.sin(2 * math.pi * k * dt) for k in range(n)]
+    t0 = time.perf_counter()
+    for u in us:
+        plant.advance(u, dt)
+    wall = time.perf_counter() - t0
+    return {"plant_rtf": n * dt / wall, "plant_rtf_n": n, "plant_step_us": 1e6 * wall / n,
+            "plant_substeps": int(pp["substeps"])}
+
+
+def bare_loop(period: float, duration: float) -> LoopStats:
+    """The nodes' DeadlineLoop with nothing to serve: what the wait strategy alone achieves."""
+    set_timer_slack()
+    stats = LoopStats(period)
+    t_end = time.monotonic() + duration
+    loop = DeadlineLoop(period, lambda now: stats.tick(now))
+    loop.run(None, lambda: time.monotonic() < t_end)
+    return stats
+
+
+def naive_timer(period: float, duration: float) -> LoopStats:
+    """An rclpy node with create_timer(period), spun by rclpy's default executor."""
+    import rclpy
+
+    stats = LoopStats(period)
+    rclpy.init()
+    try:
+        node = rclpy.create_node("eha_bench_naive_timer")
+        node.create_timer(period, lambda: stats.tick(time.monotonic()))
+        t_end = time.monotonic() + duration
+        while time.monotonic() < t_end:
+            rclpy.spin_once(node, timeout_sec=0.1)
+        node.destroy_node()
+    finally:
+        rclpy.shutdown()
+    return stats
+
+
+def loop_figures(prefix: str, stats: LoopStats) -> dict[str, float]:
+    s = stats.summary(lifetime=True)
+    return {f"{prefix}_period_p50_ms": s["period_p50_ms"], f"{prefix}_period_p99_ms": s["period_p99_ms"],
+            f"{prefix}_period_max_ms": s["period_max_ms"], f"{prefix}_rate_hz": s["rate_hz"],
+            f"{prefix}_period_p99_ms_n": s["count"] - 1}
+
+
+def graph_run(out: Path, realtime: bool, duration: float, params: str | None) -> dict[str, Any]:
+    """`./eha.sh run` (Case 4) into out/; returns its summary (the same dict the run prints)."""
+    from eha_control.cli import run_graph
+
+    bag = out / ("realtime.mcap" if realtime else "lockstep.mcap")
+    args = argparse.Namespace(case="4", duration=duration, record=str(bag), params=params, mode="sim",
+                              realtime=realtime, lockstep=not realtime, can_interface="virtual", can_channel="eha")
+    code = run_graph(args)
+    if code != 0:
+        raise RuntimeError(f"graph run failed ({'realtime' if realtime else 'lockstep'}), exit {code}")
+    return json.loads((bag.parent / (bag.stem + ".d") / "summary.json").read_text())
+
+
+def lost(summary: dict[str, Any]) -> int:
+    return sum(n - summary["bag_counts"].get(t, 0) for t, n in summary["published"].items())
+
+
+def run_bench(args: argparse.Namespace) -> int:
+    params = load_params(args.params)
+    period = 1.0 / float(params["controller_node"]["rate_hz"])
+    res: dict[str, Any] = {"machine": machine()}
+    res.update(bench_step(params))
+    res.update(bench_plant(params))
+    res.update(loop_figures("bare", bare_loop(period, args.duration)))
+    res.update(loop_figures("naive_timer", naive_timer(period, args.duration)))
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(args.keep) if args.keep else Path(tmp)
+        out.mkdir(parents=True, exist_ok=True)
+        loaded: dict[str, LoopStats] = {}
+        th = threading.Thread(target=lambda: loaded.update(bare=bare_loop(period, args.duration)), daemon=True)
+        rt_holder: dict[str, Any] = {}
+        th_start = threading.Timer(3.0, th.start)  # the graph's start-up takes a few seconds
+        th_start.start()
+        rt_holder["rt"] = graph_run(out, True, args.duration, args.params)
+        th_start.cancel()
+        th.join(timeout=args.duration + 5.0)
+        rt = rt_holder["rt"]
+        ls = graph_run(out, False, args.lockstep_duration, args.params)
+    ctl = rt["controller_loop"]
+    res.update({
+        "period_p99_ms": ctl["period_p99_ms"], "period_p50_ms": ctl["period_p50_ms"],
+        "period_max_ms": ctl["period_max_ms"], "controller_rate_hz": ctl["rate_hz"],
+        "period_p99_ms_n": ctl["count"] - 1, "missed_deadlines": ctl.get("missed_deadlines", math.nan),
+        "latency_p99_ms": rt["latency"].get("latency_p99_ms", math.nan),
+        "latency_p50_ms": rt["latency"].get("latency_p50_ms", math.nan),
+        "latency_p99_ms_n": rt["latency"].get("latency_count", 0),
+        "realtime_rms_err_mm": rt["rms_err_mm"], "plant_rate_hz": rt.get("plant_rate_hz", math.nan),
+        "lockstep_rtf": ls["rtf"], "lockstep_rtf_n": ls["sim_time_s"] / period,
+        "lockstep_rms_err_mm": ls["rms_err_mm"],
+        "recorder_lost": lost(rt) + lost(ls), "recorder_lost_n": sum(rt["published"].values())
+        + sum(ls["published"].values()),
+        "cpu_s_per_sim_s_realtime": rt.get("cpu_s", math.nan) / max(rt["sim_time_s"], 1e-9),
+        "cpu_s_per_sim_s_lockstep": ls.get("cpu_s", math.nan) / max(ls["sim_time_s"], 1e-9),
+    })
+    if "bare" in loaded:
+        res.update(loop_figures("bare_loaded", loaded["bare"]))
+    res["ratio_period_vs_bare"] = res["period_p99_ms"] / res["bare_period_p99_ms"]
+    res["ratio_period_vs_naive_timer"] = res["period_p99_ms"] / res["naive_timer_period_p99_ms"]
+    if "bare_loaded_period_p99_ms" in res:
+        res["ratio_period_vs_bare_loaded"] = res["period_p99_ms"] / res["bare_loaded_period_p99_ms"]
+    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.json).write_text(json.dumps(res, indent=1))
+    md = markdown(res)
+    Path(args.json).with_suffix(".md").write_text(md)
+    print(md)
+    print(f"bench: {args.json} and {Path(args.json).with_suffix('.md')}")
+    return 0
+
+
+TARGETS = [  # key, target text, check
+    ("step_us_median", "<= 20", lambda r: r["step_us_median"] <= 20.0),
+    ("plant_rtf", ">= 10", lambda r: r["plant_rtf"] >= 10.0),
+    ("period_p99_ms", "<= 1.25 x bare_period_p99_ms", lambda r: r["ratio_period_vs_bare"] <= 1.25),
+    ("period_p99_ms", "<= 0.5 x naive_timer_period_p99_ms", lambda r: r["ratio_period_vs_naive_timer"] <= 0.5),
+    ("latency_p99_ms", "<= 0.5", lambda r: r["latency_p99_ms"] <= 0.5),
+    ("lockstep_rtf", ">= 1", lambda r: r["lockstep_rtf"] >= 1.0),
+    ("recorder_lost", "= 0", lambda r: r["recorder_lost"] == 0),
+]
+
+
+def markdown(r: dict[str, Any]) -> str:
+    lines = [f"Benchmark on {r['machine']}", "", "| figure | value | samples | target | met |", "|---|---|---|---|---|"]
+    for key, text, ok in TARGETS:
+        lines.append(f"| {key} | {r[key]:.4g} | {r.get(key + '_n', '')} | {text} | {'yes' if ok(r) else 'NO'} |")
+    lines += ["", "| more | value |", "|---|---|"]
+    for key in ("bare_period_p99_ms", "naive_timer_period_p99_ms", "bare_loaded_period_p99_ms",
+                "ratio_period_vs_bare", "ratio_period_vs_bare_loaded", "ratio_period_vs_naive_timer",
+                "period_p50_ms", "period_max_ms", "controller_rate_hz", "plant_rate_hz", "missed_deadlines",
+                "latency_p50_ms", "realtime_rms_err_mm", "lockstep_rms_err_mm", "step_us_p99", "plant_step_us",
+                "cpu_s_per_sim_s_realtime", "cpu_s_per_sim_s_lockstep"):
+        if key in r:
+            lines.append(f"| {key} | {r[key]:.4g} |")
+    return "\n".join(lines) + "\n"
+
+
+def machine() -> str:
+    import os
+    import platform
+
+    return f"{platform.node()} {platform.machine()} {os.cpu_count()} cpus, Python {sys.version.split()[0]}, " \
+           f"load {os.getloadavg()[0]:.2f} at start"
+
+
+def add_parser(sub: Any) -> None:
+    b = sub.add_parser("bench", help="loop quality and cost against same-run baselines")
+    b.add_argument("--json", default="out/bench/bench.json")
+    b.add_argument("--duration", type=float, default=10.0, help="realtime graph and baseline loops [s]")
+    b.add_argument("--lockstep-duration", type=float, default=6.0)
+    b.add_argument("--params", default=None)
+    b.add_argument("--keep", default="", help="keep the runs' bags and logs in this directory")

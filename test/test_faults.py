@@ -1,0 +1,337 @@
+"""Faults injected into real node processes over real DDS (loopback, this run's own domain).
+
+Each test injects one fault and asserts the outcome: watchdog to 0 mA, stale inputs, NaN/inf
+rejection, stroke-limit safe stop, a killed or signalled recorder, a node that fails to start.
+"""
+from __future__ import annotations
+
+import json
+import math
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import WrenchStamped
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from eha_control.bag import read_bag_info, read_messages
+from eha_control.cli import start_graph, stop
+from eha_control.config import load_params, write_params
+from eha_control.nodes.common import EHA_QOS, make_executor
+from eha_control.simulate import case_params
+
+REPO = Path(__file__).resolve().parent.parent
+BIN = Path(sys.executable).parent
+P = load_params()
+WATCHDOG_S = float(P["plant_node"]["watchdog_timeout"])  # plant: no command for this long -> 0 mA
+STATE_TIMEOUT_S = float(P["controller_node"]["state_timeout"])  # controller: stale inputs -> 0 mA
+PERIOD_S = 1.0 / float(P["plant_node"]["rate_hz"])
+# What a test process sees lags what the plant does by two DDS hops plus scheduling on a shared
+# 2-core machine; the plant's own measurement is the one held to the 10 ms requirement.
+OBSERVE_SLACK_S = 0.05
+REQUIRED_REACTION_MS = 10.0  # issue 6: 0 mA within 10 ms of the commands stopping
+
+
+class Probe:
+    """A test-side node: records valve/applied currents and the latest diagnostics per status name."""
+
+    def __init__(self) -> None:
+        rclpy.init()
+        self.node = rclpy.create_node("fault_probe")
+        self.applied: list[tuple[float, float]] = []  # (monotonic receive time, mA)
+        self.valve: list[tuple[float, float]] = []
+        self.diag: dict[str, dict[str, str]] = {}
+        self.level: dict[str, int] = {}
+        self.message: dict[str, str] = {}
+        n = self.node
+        n.create_subscription(Float64, "/eha/applied_current",
+                              lambda m: self.applied.append((time.monotonic(), m.data)), EHA_QOS)
+        n.create_subscription(Float64, "/eha/valve_current",
+                              lambda m: self.valve.append((time.monotonic(), m.data)), EHA_QOS)
+        n.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 100)
+        self.executor = make_executor()  # the C++ events executor keeps up with 2 kHz of callbacks
+        self.executor.add_node(n)
+
+    def _on_diag(self, msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            self.diag[st.name] = {kv.key: kv.value for kv in st.values}
+            self.level[st.name] = st.level[0] if isinstance(st.level, bytes) else int(st.level)
+            self.message[st.name] = st.message
+
+    def spin_once(self, timeout: float) -> None:
+        self.executor.spin_once(timeout_sec=timeout)
+
+    def spin_until(self, cond, timeout: float, what: str) -> None:
+        t_end = time.monotonic() + timeout
+        while not cond():
+            self.executor.spin_once(timeout_sec=0.01)
+            assert time.monotonic() < t_end, f"timed out waiting for {what}"
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        rclpy.shutdown()
+
+
+@pytest.fixture()
+def probe():
+    pr = Probe()
+    yield pr
+    pr.close()
+
+
+def realtime_params(tmp: Path, **plant: object) -> Path:
+    params = case_params("4", load_params())
+    for n in ("plant_node", "dob_node", "controller_node", "reference_node", "recorder_node"):
+        params[n]["lockstep"] = False
+    params["plant_node"].update({"duration": 0.0, "min_state_subscribers": 3, **plant})
+    pfile = tmp / "params.yaml"
+    write_params(params, pfile)
+    return pfile
+
+
+GRAPH = ("dob_node", "controller_node", "reference_node", "plant_node")
+
+
+@pytest.fixture()
+def graph(tmp_path):
+    pfile = realtime_params(tmp_path)
+    procs = start_graph(pfile, tmp_path, tmp_path / "none.mcap", False, nodes=GRAPH)
+    yield procs, pfile, tmp_path
+    stop(procs, tuple(procs))
+
+
+def _running(probe: Probe, settle: float = 1.5) -> None:
+    """Control is closed and past its start-up transient: non-zero currents for `settle` seconds."""
+    probe.spin_until(lambda: any(u != 0.0 for _, u in probe.applied), 30.0, "closed loop")
+    t_end = time.monotonic() + settle
+    probe.spin_until(lambda: time.monotonic() > t_end, settle + 5.0, "settling")
+
+
+@pytest.mark.parametrize("victim", ["controller_node", "dob_node"])
+def test_killed_node_valve_to_zero_then_resume(graph, probe, victim):
+    procs, pfile, run_dir = graph
+    _running(probe)
+    procs[victim].kill()
+    t_kill = time.monotonic()
+    procs[victim].wait()
+    probe.spin_until(lambda: probe.applied and probe.applied[-1][1] == 0.0 and probe.applied[-1][0] > t_kill,
+                     5.0, "0 mA applied")
+    t_zero = next(t for t, u in probe.applied if t > t_kill and u == 0.0)
+    bound = (WATCHDOG_S if victim == "controller_node" else STATE_TIMEOUT_S) + PERIOD_S
+    assert 1e3 * bound < REQUIRED_REACTION_MS, "the configured timeouts cannot meet the 10 ms requirement"
+    assert t_zero - t_kill <= bound + OBSERVE_SLACK_S
+    # ... and the applied current stays at 0 while the node is gone
+    t_hold = time.monotonic() + 0.3
+    probe.spin_until(lambda: time.monotonic() > t_hold, 2.0, "hold")
+    assert all(u == 0.0 for t, u in probe.applied if t > t_zero + 0.005)
+    if victim == "controller_node":  # the plant's watchdog tripped, measured by the plant itself
+        probe.spin_until(lambda: probe.diag.get("eha/plant", {}).get("watchdog") == "tripped", 3.0, "plant diag")
+        assert probe.level["eha/plant"] == 1
+        # timeout + one period nominally; the requirement (10 ms) leaves 1 ms for a late loop step
+        assert float(probe.diag["eha/plant"]["watchdog_reaction_ms"]) <= REQUIRED_REACTION_MS
+    else:  # the controller saw d_hat go stale and commanded 0 mA itself
+        probe.spin_until(lambda: probe.message.get("eha/controller") == "d_hat stale", 3.0, "controller diag")
+        assert float(probe.diag["eha/controller"]["stale_reaction_ms"]) <= REQUIRED_REACTION_MS
+    # the node comes back: control resumes
+    procs[victim] = start_graph(pfile, run_dir, run_dir / "none.mcap", False, nodes=(victim,))[victim]
+    n0 = len(probe.applied)
+    probe.spin_until(lambda: sum(1 for _, u in probe.applied[n0:] if u != 0.0) > 200, 30.0, "resumed control")
+    if victim == "controller_node":
+        probe.spin_until(lambda: probe.diag.get("eha/plant", {}).get("watchdog") == "ok", 3.0, "watchdog ok")
+
+
+def test_stale_state_commands_zero(graph, probe):
+    procs, _, _ = graph
+    _running(probe)
+    procs["plant_node"].send_signal(signal.SIGSTOP)  # the state stops; the process is still there
+    t_stop = time.monotonic()
+    try:
+        probe.spin_until(lambda: probe.valve and probe.valve[-1][1] == 0.0 and probe.valve[-1][0] > t_stop,
+                         5.0, "0 mA commanded")
+        t_zero = next(t for t, u in probe.valve if t > t_stop and u == 0.0)
+        assert t_zero - t_stop <= STATE_TIMEOUT_S + PERIOD_S + OBSERVE_SLACK_S
+        probe.spin_until(lambda: probe.message.get("eha/controller") == "state stale", 3.0, "controller diag")
+        assert probe.level["eha/controller"] == 1
+    finally:
+        procs["plant_node"].send_signal(signal.SIGCONT)
+    n0 = len(probe.valve)
+    probe.spin_until(lambda: sum(1 for _, u in probe.valve[n0:] if u != 0.0) > 200, 20.0, "resumed control")
+
+
+def _node(exe: str, pfile: Path, summary: Path) -> subprocess.Popen:
+    return subprocess.Popen([str(BIN / exe), "--ros-args", "--params-file", str(pfile),
+                             "-p", f"summary_path:={summary}"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+
+
+def _stop_and_summary(proc: subprocess.Popen, summary: Path) -> dict:
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=15) == 0, proc.stdout.read() if proc.stdout else ""
+    return json.loads(summary.read_text())
+
+
+def _state(x1: float, stamp_ns: int) -> JointState:
+    m = JointState(name=["piston"], position=[x1], velocity=[0.0], effort=[0.0])
+    m.header.stamp.sec, m.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+    return m
+
+
+def test_nan_inputs_rejected_never_reach_valve(tmp_path, probe):
+    """NaN/inf in state, d_hat, reference (controller) and valve current (plant): counted, dropped."""
+    pfile = realtime_params(tmp_path, min_state_subscribers=1)
+    sc, sp = tmp_path / "ctl.json", tmp_path / "plant.json"
+    ctl, plant = _node("controller_node", pfile, sc), _node("plant_node", pfile, sp)
+    n = probe.node
+    pub_s = n.create_publisher(JointState, "/eha/state", EHA_QOS)
+    pub_d = n.create_publisher(WrenchStamped, "/eha/disturbance_estimate", EHA_QOS)
+    pub_r = n.create_publisher(JointTrajectory, "/eha/reference", EHA_QOS)
+    pub_u = n.create_publisher(Float64, "/eha/valve_current", EHA_QOS)
+    try:
+        probe.spin_until(lambda: pub_s.get_subscription_count() >= 1 and pub_u.get_subscription_count() >= 1
+                         and n.count_publishers("/eha/valve_current") >= 2, 20.0, "nodes up")
+        time.sleep(0.5)
+        bad = [math.nan, math.inf, -math.inf]
+        for i, v in enumerate(bad * 3):
+            t = time.time_ns()
+            pub_s.publish(_state(v, t))
+            d = WrenchStamped()
+            d.header.stamp = _state(0.0, t).header.stamp
+            d.wrench.force.x = v
+            pub_d.publish(d)
+            r = JointTrajectory(joint_names=["piston"])
+            r.header.stamp = d.header.stamp
+            r.points = [JointTrajectoryPoint(positions=[v], velocities=[0.0], accelerations=[0.0])] * 2
+            pub_r.publish(r)
+            pub_u.publish(Float64(data=v))
+            probe.spin_once(0.002 * (i + 1))
+        t_end = time.monotonic() + 0.5
+        probe.spin_until(lambda: time.monotonic() > t_end, 2.0, "drain")
+    finally:
+        cs, ps = _stop_and_summary(ctl, sc), _stop_and_summary(plant, sp)
+    assert cs["counts"]["rejected_state"] == 9 and cs["counts"]["rejected_dhat"] == 9
+    assert cs["counts"]["rejected_ref"] == 9
+    assert ps["counts"]["valve_rejected"] >= 9  # ours, plus any the controller sent (it sends only finite)
+    # the only non-finite valve currents on the bus are the 9 this test sent; none was ever applied
+    assert sum(1 for _, u in probe.valve if not math.isfinite(u)) == 9
+    assert all(math.isfinite(u) for _, u in probe.applied)
+
+
+def test_nan_parameter_rejected(tmp_path, probe):
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+
+    pfile = realtime_params(tmp_path, min_state_subscribers=1)
+    sp = tmp_path / "plant.json"
+    plant = _node("plant_node", pfile, sp)
+    try:
+        cli = probe.node.create_client(SetParameters, "/plant_node/set_parameters")
+        assert cli.wait_for_service(timeout_sec=20)
+        for name, v in (("current_limit", math.nan), ("watchdog_timeout", math.inf), ("m", -math.inf)):
+            req = SetParameters.Request(parameters=[Parameter(name=name, value=ParameterValue(
+                type=ParameterType.PARAMETER_DOUBLE, double_value=v))])
+            fut = cli.call_async(req)
+            rclpy.spin_until_future_complete(probe.node, fut, timeout_sec=10)
+            res = fut.result().results[0]
+            assert not res.successful and res.reason, name
+    finally:
+        _stop_and_summary(plant, sp)
+
+
+def test_stroke_limit_safe_stop(tmp_path, probe):
+    """A controller gone mad (constant +5 mA): the piston reaches the stroke limit, the plant stops it."""
+    limit = float(P["plant_node"]["stroke_limit"])
+    pfile = realtime_params(tmp_path, min_state_subscribers=1, disturbance_enabled=False)
+    sp = tmp_path / "plant.json"
+    plant = _node("plant_node", pfile, sp)
+    n = probe.node
+    x1: list[float] = []
+    n.create_subscription(JointState, "/eha/state", lambda m: x1.append(m.position[0]), EHA_QOS)
+    pub_u = n.create_publisher(Float64, "/eha/valve_current", EHA_QOS)
+    others = (n.create_publisher(WrenchStamped, "/eha/disturbance_estimate", EHA_QOS),
+              n.create_publisher(JointTrajectory, "/eha/reference", EHA_QOS))
+    try:
+        probe.spin_until(lambda: len(x1) > 0, 20.0, "plant started")
+        t_end = time.monotonic() + 10.0
+        while probe.level.get("eha/plant", 0) < 2:
+            pub_u.publish(Float64(data=5.0))
+            probe.spin_once(0.002)
+            assert time.monotonic() < t_end, "no safe stop"
+        assert "stroke limit" in probe.message["eha/plant"]
+        t_hold = time.monotonic() + 0.3
+        while time.monotonic() < t_hold:  # commands keep coming: the stop is latched
+            pub_u.publish(Float64(data=5.0))
+            probe.spin_once(0.002)
+        assert probe.applied[-1][1] == 0.0
+        assert max(x1) > limit
+    finally:
+        summary = _stop_and_summary(plant, sp)
+    assert "stroke limit" in summary["fault"]
+    del others
+
+
+def _recorder(tmp: Path) -> tuple[subprocess.Popen, Path, Path]:
+    bag, summary = tmp / "rec.mcap", tmp / "rec.json"
+    pfile = tmp / "rec.yaml"
+    write_params({"recorder_node": {**load_params()["recorder_node"], "lockstep": False}}, pfile)
+    proc = subprocess.Popen([str(BIN / "recorder_node"), "--ros-args", "--params-file", str(pfile),
+                             "-p", f"output:={bag}", "-p", f"summary_path:={summary}"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    return proc, bag, summary
+
+
+def _feed(probe: Probe, duration: float) -> int:
+    pub = probe.node.create_publisher(JointState, "/eha/state", EHA_QOS)
+    probe.spin_until(lambda: pub.get_subscription_count() >= 1, 20.0, "recorder subscribed")
+    time.sleep(0.3)
+    n, t_end = 0, time.monotonic() + duration
+    while time.monotonic() < t_end:
+        pub.publish(_state(1e-3, time.time_ns()))
+        n += 1
+        time.sleep(0.002)
+    return n
+
+
+def test_recorder_sigkill_leaves_bag_readable_to_last_chunk(tmp_path, probe):
+    flush = float(P["recorder_node"]["flush_period"])
+    proc, bag, _ = _recorder(tmp_path)
+    sent = _feed(probe, 3.0)
+    t_kill_ns = time.time_ns()
+    proc.kill()
+    proc.wait()
+    info = read_bag_info(bag)
+    assert info["truncated"]
+    got = [log for _t, _ty, log, _m in read_messages(bag, topics=["/eha/state"])]
+    assert 0 < len(got) < sent
+    # chunks are flushed at least every flush_period: at most that much (plus a scheduling margin) is lost
+    assert (t_kill_ns - max(got)) * 1e-9 <= flush + 0.3
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_recorder_signal_closes_bag_with_everything(tmp_path, probe, sig):
+    proc, bag, summary = _recorder(tmp_path)
+    sent = _feed(probe, 1.0)
+    proc.send_signal(sig)
+    assert proc.wait(timeout=15) == 0
+    info = read_bag_info(bag)
+    assert not info["truncated"]
+    assert info["topics"]["/eha/state"]["count"] == sent
+    assert json.loads(summary.read_text())["received"]["/eha/state"] == sent
+
+
+def test_node_failing_to_start_stops_the_graph(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    write_params({"controller_node": {"K3": -5.0}}, bad)
+    bag = tmp_path / "run.mcap"
+    r = subprocess.run([sys.executable, "-m", "eha_control.cli", "run", "--params", str(bad), "--record", str(bag)],
+                       capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert r.returncode != 0
+    assert "controller_node exited" in r.stderr and "K3" in r.stderr
+    left = subprocess.run(["pgrep", "-f", str(tmp_path)], capture_output=True, text=True)
+    assert left.stdout.strip() == "", f"nodes left running: {left.stdout}"
