@@ -13,6 +13,8 @@ import subprocess
 from pathlib import Path
 from typing import Any
 
+import can
+
 from eha_control.cli import node_command
 
 BRIDGE = "can_bridge_node"
@@ -38,6 +40,10 @@ def prepare(args: argparse.Namespace, params: dict[str, dict[str, Any]]) -> str 
     if b["interface"] in IN_PROCESS:
         return (f"--can-interface {b['interface']} is in-process only and cannot reach the rig or the emulator; "
                 "use socketcan (can0, vcan0) or udp_multicast inside a private network namespace")
+    try:  # fail fast with the reason instead of a bridge retrying to open a bus that is not there
+        can.Bus(interface=b["interface"], channel=b["channel"], bitrate=int(b["bitrate"])).shutdown()
+    except (can.CanError, OSError, ValueError, ImportError) as exc:
+        return f"cannot open CAN bus {b['interface']}:{b['channel']}: {exc}"
     return None
 
 

@@ -51,6 +51,7 @@ EMULATOR_DEFAULTS: dict[str, Any] = {
     "fault_seed": 7,  # RNG seed of drop_rate
     "bus_off_report": 0.1,  # BUS_OFF status bit stays set this long after recovery [s]
     "require_counter_progress": True,  # a VALVE_CMD repeating the previous counter is stale
+    "rt_priority": 0,  # SCHED_FIFO priority of the CLI's loop (0 = normal); no DDS here, so it only keeps real time
 }
 
 _MAX_RX_PER_STEP = 1000
@@ -354,7 +355,7 @@ def _bus_defaults(params_file: str | None) -> dict[str, Any]:
     b = load_params(params_file).get("can_bridge_node", {})
     return {"interface": b.get("interface", "socketcan"), "channel": b.get("channel", "can0"),
             "bitrate": int(b.get("bitrate", 1_000_000)), "dbc": b.get("dbc_file") or None,
-            "rx_buffer": int(b.get("rx_buffer_bytes", 0)), "rt_priority": int(b.get("rt_priority", 0))}
+            "rx_buffer": int(b.get("rx_buffer_bytes", 0))}
 
 
 def _fault_arg(text: str) -> tuple[float, float]:
@@ -385,7 +386,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="freeze the encoder at time T [s] for D [s] (repeatable)")
     ap.add_argument("--summary", default=None, help="also write the JSON stats to this file")
     ap.add_argument("--rt-priority", type=int, default=None,
-                    help="SCHED_FIFO priority of the emulator loop (default: can_bridge_node rt_priority; 0 = normal)")
+                    help="SCHED_FIFO priority of the loop (default: the rt_priority parameter; 0 = normal)")
     args = ap.parse_args(argv)
 
     bus_cfg = _bus_defaults(args.params)
@@ -397,14 +398,14 @@ def main(argv: list[str] | None = None) -> int:
     bus = can.Bus(interface=args.can_interface or bus_cfg["interface"], channel=args.can_channel or bus_cfg["channel"],
                   bitrate=args.bitrate or bus_cfg["bitrate"])
     set_rx_buffer(bus, bus_cfg["rx_buffer"])
-    prio = bus_cfg["rt_priority"] if args.rt_priority is None else args.rt_priority
-    if prio > 0:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
-        except (OSError, AttributeError) as exc:
-            print(f"rig_emulator: rt priority {prio} not applied: {exc}", file=sys.stderr)
     try:
         emu = RigEmulator(bus, overrides, params_file=args.params, codec=RigCodec(args.dbc or bus_cfg["dbc"]))
+        prio = int(emu.params["rt_priority"]) if args.rt_priority is None else args.rt_priority
+        if prio > 0:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+            except (OSError, AttributeError) as exc:
+                print(f"rig_emulator: rt priority {prio} not applied: {exc}", file=sys.stderr)
         for text in args.bus_off:
             t, d = _fault_arg(text)
             emu.schedule(t, "bus_off", d)
@@ -422,7 +423,9 @@ def main(argv: list[str] | None = None) -> int:
         finally:
             if old is not None:
                 signal.signal(signal.SIGTERM, old)
-        out = {"t": round(emu.t, 6), "x1": emu.plant.x1, "valve_rate_hz": emu.valve_rate_hz, **emu.stats}
+        rate = emu.valve_rate_hz
+        out = {"t": round(emu.t, 6), "x1": emu.plant.x1, "valve_rate_hz": None if math.isnan(rate) else rate,
+               **emu.stats}
         text = json.dumps(out)
         print(text, file=sys.stdout, flush=True)
         if args.summary:

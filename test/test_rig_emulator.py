@@ -124,9 +124,9 @@ def test_watchdog_zeroes_current_when_commands_stop(buses) -> None:
     run(emu, ctl, 60, None)
     statuses = [(k, f) for k, f in ctl.of("status") if k > k_last_cmd]
     tripped = [k for k, f in statuses if f["status_bits"] & DriverStatus.WATCHDOG]
-    # timeout 10 ms: the last command was read at the start of step k_last_cmd; the driver holds it
-    # while its age is <= 10 ms, so the first 0 mA step is 11 steps later.
-    assert tripped[0] - k_last_cmd == 11
+    # The last command was read at the start of step k_last_cmd; the driver holds it while its age is
+    # <= watchdog_timeout (config: 8 ms), so the first 0 mA step is timeout/dt + 1 steps later.
+    assert tripped[0] - k_last_cmd == round(emu.watchdog_timeout / DT) + 1
     for k, f in statuses:
         if k < tripped[0]:
             assert f["applied_mA"] == pytest.approx(2.0) and f["cmd_age_ms"] == k - k_last_cmd
