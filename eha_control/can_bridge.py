@@ -15,6 +15,9 @@ bus-off or a bus error, by the `open_bus` factory), a `RigCodec` and a `ValveGua
   skipped and counted, as `rt_loop.DeadlineLoop`) that waits for frames in `bus.recv(timeout = time
   to the next deadline)` instead of sleeping and spinning. One thread means no GIL hand-over between
   a receive and a transmit thread and no busy-wait; TX jitter is one frame's handling (~50 us).
+  With `tx_phase_lock` the deadline grid is pulled (by `tx_phase_gain` per frame) to `tx_offset`
+  after each ENCODER frame, so the command computed from sample k leaves before the driver's next
+  period: a constant one-sample delay instead of one or two depending on the two clocks' phase.
 - supervision: bus-off (error frame with the SocketCAN bus-off flag, `bus.state == ERROR`, or
   `send_error_limit` consecutive send errors), receive errors and a silent bus close the bus and
   reopen it after a back-off that doubles up to `reopen_backoff_max`; nothing else restarts.
@@ -39,6 +42,7 @@ CAN_ERR_BUSOFF = 0x40  # SocketCAN error class bit in an error frame's arbitrati
 CAN_ERR_RESTARTED = 0x100  # controller restarted after bus-off
 BUS_STATE_POLL_S = 1.0  # how often `bus.state` is read (some interfaces query the driver)
 IDLE_S = 0.01  # longest wait while the bus is closed
+PHASE_AVG = 0.01  # running-mean weight of the reported |TX phase error| (~100 frames)
 SENSOR_KINDS = ("encoder", "pressures", "supply", "status")
 
 
@@ -59,11 +63,19 @@ class BridgeConfig:
     stamp_max_skew: float = 0.5  # frame timestamps further than this from the system clock are replaced [s]
     neutral_frames: int = 3  # 0 mA / enable 0 frames sent on shutdown
     rx_buffer_bytes: int = 4194304  # kernel receive buffer of socket buses [bytes] (0 = system default)
+    tx_phase_lock: bool = True  # VALVE_CMD deadlines follow the ENCODER frames (else a free-running grid)
+    tx_offset: float = 0.0008  # locked: deadline this long after each encoder frame's arrival [s]
+    tx_phase_gain: float = 0.05  # locked: fraction of the phase error corrected per encoder frame
 
     @classmethod
     def from_dict(cls, p: dict[str, Any]) -> BridgeConfig:
         """From a parameter dict (extra keys ignored)."""
         return cls(**{f.name: type(f.default)(p[f.name]) for f in fields(cls) if f.name in p})
+
+
+def phase_error(target: float, deadline: float, period: float) -> float:
+    """Signed shift [s] that moves the deadline grid (deadline + k T) onto `target`, in [-T/2, T/2)."""
+    return (target - deadline + 0.5 * period) % period - 0.5 * period
 
     def __post_init__(self) -> None:
         if self.velocity_source not in ("estimator", "encoder"):
@@ -193,6 +205,9 @@ class CanBridge:
         self._backoff = self.cfg.reopen_backoff
         self._last_state_poll = -math.inf
         self.sensor_stale = True
+        self.t_sample = -math.inf  # monotonic arrival time of the last ENCODER frame
+        self.n_samples = 0
+        self.phase_error_us = math.nan  # running mean |TX phase error| vs tx_offset after the encoder frame [us]
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.missed_deadlines = 0
@@ -333,14 +348,16 @@ class CanBridge:
         if self.cfg.velocity_source == "encoder":
             x2 = f["x2"]
         self.x1, self._t_enc = x1, now
-        if self.x3 is None or now - self._t_prs > self.cfg.sensor_timeout:
-            self.counts["state_no_pressure"] += 1
-            return
         wall = self.wall()
         ts = msg.timestamp
         if not abs(ts - wall) <= self.cfg.stamp_max_skew:
             self.counts["stamp_fallbacks"] += 1
             ts = wall
+        self.t_sample = now - (wall - ts)  # the frame's arrival on the monotonic clock
+        self.n_samples += 1
+        if self.x3 is None or now - self._t_prs > self.cfg.sensor_timeout:
+            self.counts["state_no_pressure"] += 1
+            return
         self.counts["states"] += 1
         self.on_state(StateSample(int(round(ts * 1e9)), x1, x2, self.x3))
 
@@ -453,8 +470,18 @@ class CanBridge:
                 self.counts["bus_errors"] += 1
                 self.request_reset(f"receive error: {exc}")
                 continue
-            if msg is not None:
-                self.handle_frame(msg, self.clock())
+            if msg is None:
+                continue
+            n = self.n_samples
+            self.handle_frame(msg, self.clock())
+            if self.cfg.tx_phase_lock and self.n_samples != n:
+                e = phase_error(self.t_sample + self.cfg.tx_offset, deadline, period)
+                err_us = 1e6 * abs(e)
+                self.phase_error_us = err_us if math.isnan(self.phase_error_us) else (
+                    self.phase_error_us + PHASE_AVG * (err_us - self.phase_error_us))
+                shift = self.cfg.tx_phase_gain * e
+                t0 += shift
+                deadline += shift
 
     def stop(self) -> None:
         """Stop the I/O thread, send the valve to neutral (0 mA, enable 0), close the bus."""
@@ -478,6 +505,7 @@ class CanBridge:
         out["rx_buffer_bytes"] = self.rx_buffer
         out["sensor_stale"] = self.sensor_stale
         out["missed_deadlines"] = self.missed_deadlines
+        out["tx_phase_error_us"] = self.phase_error_us
         out["applied_mA"] = self.last_applied
         out["guard_status"] = self.last_status.name or str(int(self.last_status))
         out.update({f"guard_{k}": v for k, v in self.guard.counts.items()})

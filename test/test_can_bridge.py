@@ -19,7 +19,14 @@ from pathlib import Path
 import can
 import pytest
 
-from eha_control.can_bridge import CAN_ERR_BUSOFF, BridgeConfig, CanBridge, StateSample, VelocityEstimator
+from eha_control.can_bridge import (
+    CAN_ERR_BUSOFF,
+    BridgeConfig,
+    CanBridge,
+    StateSample,
+    VelocityEstimator,
+    phase_error,
+)
 from eha_control.config import load_params
 from eha_control.controller import Gains, TrackingController
 from eha_control.observer import make_estimator
@@ -130,6 +137,14 @@ def test_estimator_sine_error_and_quantization_noise() -> None:
     est, rng, q = VelocityEstimator(fn, DT), random.Random(3), 1e-7
     vs = [est.update(q * round(rng.uniform(-5, 5))) for _ in range(20000)][500:]
     assert math.sqrt(sum(v * v for v in vs) / len(vs)) < 3e-4  # noise of +-5 LSB jitter; << 50 mm/s
+
+
+def test_phase_error_wraps_to_the_nearest_grid_point() -> None:
+    T = 1e-3
+    assert phase_error(10.0003, 10.0, T) == pytest.approx(3e-4)
+    assert phase_error(10.0007, 10.0, T) == pytest.approx(-3e-4)  # nearer the previous grid point
+    assert phase_error(12.0002, 10.0, T) == pytest.approx(2e-4)  # whole periods do not matter
+    assert phase_error(9.9999, 10.0, T) == pytest.approx(-1e-4)
 
 
 def test_param_names_cover_the_codec_map() -> None:
@@ -389,6 +404,8 @@ def test_threads_run_at_rate_and_leave_the_valve_neutral() -> None:
     assert b["tx_rate_hz"] == pytest.approx(1000.0, rel=0.1)
     assert b["states"] > 400 and b["lost_encoder"] == 0
     assert emu.cmd_mA == 0.0 and not emu.cmd_enable  # neutral frames at stop
+    # Locked 0.8 ms after the encoder frames: mean |phase error| measured 26-81 us (random phase: 250 us).
+    assert b["tx_phase_error_us"] < 175.0
 
 
 # ----- separate processes: udp_multicast inside a private network namespace ----------------------
