@@ -342,6 +342,22 @@ def test_rig_bus_off_stops_state_applies_zero_and_resumes(rig: Rig) -> None:
     assert b["estimator_resets"] == 1
 
 
+def test_dropped_sensor_frames_are_counted_exactly() -> None:
+    r = Rig({"drop_rate": 0.1})
+    try:
+        for _ in range(1000):
+            r.step(1.0)
+        b, dropped = r.bridge.snapshot(), r.emu.dropped_by_kind
+        assert dropped["encoder"] > 50
+        for kind in ("encoder", "pressures", "supply"):
+            assert b[f"lost_{kind}"] == dropped[kind] and b[f"rx_{kind}"] == r.emu.sent_by_kind[kind]
+        assert b["lost_status"] == 0  # the driver's own status is never dropped
+        # The estimator steps over lost samples: x2 stays on the true velocity (1 mA: 13.4 mm/s).
+        assert r.states[-1].x2 == pytest.approx(r.emu.plant.x2, rel=0.02)
+    finally:
+        r.close()
+
+
 def test_silent_bus_is_reopened() -> None:
     r = Rig(silence_timeout=0.05)
     try:
