@@ -424,6 +424,77 @@ def test_threads_run_at_rate_and_leave_the_valve_neutral() -> None:
     assert b["tx_phase_error_us"] < 175.0
 
 
+# ----- the ROS node in-process (virtual bus): topics, live guard parameters, summary ---------------
+def test_node_in_process_topics_params_and_summary(tmp_path: Path) -> None:
+    import threading
+
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+
+    from eha_control.nodes.can_bridge_node import CanBridgeNode
+    from eha_control.nodes.common import EHA_QOS
+
+    ch = f"eha_node_{uuid.uuid4().hex}"
+    summary = tmp_path / "bridge.json"
+    emu_bus = can.Bus(interface="virtual", channel=ch)
+    emu = RigEmulator(emu_bus, {"disturbance_enabled": False}, codec=CODEC)
+    emu_thread = threading.Thread(target=emu.run, kwargs={"duration": 30.0}, daemon=True)
+    emu_thread.start()
+    rclpy.init(args=["--ros-args", "-p", "interface:=virtual", "-p", f"channel:={ch}",
+                     "-p", f"summary_path:={summary}"])
+    got: dict[str, list] = {"state": [], "applied": [], "diag": []}
+    try:
+        node = CanBridgeNode()
+        test = rclpy.create_node("bridge_test")
+        pub = test.create_publisher(Float64, "/eha/valve_current", EHA_QOS)
+        test.create_subscription(JointState, "/eha/state", lambda m: (got["state"].append(m),
+                                 pub.publish(Float64(data=1.0))), EHA_QOS)
+        test.create_subscription(Float64, "/eha/applied_current", lambda m: got["applied"].append(m.data), EHA_QOS)
+        test.create_subscription(DiagnosticArray, "/diagnostics", lambda m: got["diag"].append(m), 10)
+        ex = SingleThreadedExecutor()
+        ex.add_node(node)
+        ex.add_node(test)
+        spin = threading.Thread(target=ex.spin, daemon=True)
+        spin.start()
+
+        def wait_for(cond: Callable[[], bool], timeout: float = 15.0) -> bool:
+            end = time.monotonic() + timeout
+            while not cond() and time.monotonic() < end:
+                time.sleep(0.02)
+            return cond()
+
+        assert wait_for(lambda: len(got["state"]) > 300 and 1.0 in got["applied"][-50:])
+        m = got["state"][-1]
+        assert m.name == ["piston"] and abs(m.header.stamp.sec - time.time()) < 5  # system-clock stamps
+        assert abs(m.effort[0]) < node.A * 21e6 and m.velocity[0] == pytest.approx(0.0134, rel=0.1)  # 1 mA
+        assert wait_for(lambda: any(st.name == "eha/can_bridge" for d in got["diag"] for st in d.status))
+        res = node.set_parameters([Parameter("current_limit", value=0.5)])
+        assert res[0].successful
+        assert wait_for(lambda: got["applied"][-1] == pytest.approx(0.5))
+        assert not node.set_parameters([Parameter("interface", value="socketcan")])[0].successful
+        ex.shutdown()
+        spin.join(timeout=5)
+        node.on_shutdown()
+        node.destroy_node()
+        test.destroy_node()
+    finally:
+        if rclpy.ok():
+            rclpy.shutdown()
+        emu.stop()
+        emu_thread.join(timeout=5)
+        emu_bus.shutdown()
+    out = json.loads(summary.read_text())
+    assert out["node"] == "can_bridge_node" and out["frames"]["valve_sent"] > 300
+    assert out["frames"]["lost"] == {"encoder": 0, "pressures": 0, "supply": 0, "status": 0}
+    assert out["published"]["/eha/state"] == out["can"]["states"] > 300
+    assert emu.stats["valve_cmds"] == out["frames"]["valve_sent"] and emu.stats["cmd_gaps"] == 0
+    assert not emu.cmd_enable  # neutral frames at shutdown
+
+
 # ----- separate processes: udp_multicast inside a private network namespace ----------------------
 ROOT = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
