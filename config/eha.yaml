@@ -38,6 +38,8 @@ plant_node:
     current_limit: 10.0     # applied |u| clamp [mA]
     rt_priority: 0          # realtime: SCHED_FIFO priority of the loop (0 = normal scheduling; needs CAP_SYS_NICE)
     lockstep: true      # publish /clock and advance only when the period's command arrived
+    clock_every: 10     # lockstep: /clock every 10 periods (100 Hz, like gazebo_ros's publish_rate); the
+                        # data carry exact sample stamps, nodes on sim time only need /clock for timers
 
 dob_node:
   ros__parameters:

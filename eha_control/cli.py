@@ -34,6 +34,7 @@ def run_params(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
         params[node]["lockstep"] = not args.realtime
     params["plant_node"]["duration"] = float(args.duration)
     params["plant_node"]["min_state_subscribers"] = 4  # dob, controller, reference, recorder
+    params["plant_node"]["wait_for_recorder"] = True
     return params
 
 

@@ -41,7 +41,9 @@ PLANT = {
     **RT,
     **NODE_COMMON,
     "duration": ("simulated run length, 0 = until stopped", "s", 0.0, 1e6),
-    "min_state_subscribers": ("lockstep waits for this many /eha/state subscribers", "-", 0, 100),
+    "min_state_subscribers": ("the start waits for this many /eha/state subscribers", "-", 0, 100),
+    "wait_for_recorder": ("the start waits for the recorder's ready flag (/eha/recorder/ready)", "bool", None, None),
+    "clock_every": ("lockstep: publish /clock every this many periods (the data carry exact stamps)", "-", 1, 1000),
 }
 DOB = {
     **MODEL,
@@ -101,8 +103,8 @@ RECORDER = {
     "drain_quiet": ("after a stop, close once no message arrived for this long", "s", 0.01, 10.0),
     "drain_timeout": ("after a stop, close after this long at most", "s", 0.0, 60.0),
 }
-EXTRA_DEFAULTS = {"duration": 0.0, "min_state_subscribers": 3, "summary_path": "", "lockstep": True,
-                  "params_file": ""}
+EXTRA_DEFAULTS = {"duration": 0.0, "min_state_subscribers": 3, "wait_for_recorder": False, "summary_path": "",
+                  "lockstep": True, "params_file": ""}
 
 
 def check_value(spec: tuple, name: str, value: object) -> str | None:

@@ -21,8 +21,14 @@ from eha_control.config import load_params
 from eha_control.param_specs import EXTRA_DEFAULTS, check_value
 
 # Reliable, deep queues: at 1 kHz nothing may be dropped between nodes or into the recorder.
+# VOLATILE: a restarted controller must act on fresh samples only, never on history; the
+# recorder instead gates the start of a run (see recorder_node: /eha/recorder/ready).
 EHA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.VOLATILE)
+# Latched status topics (the recorder's ready flag): late subscribers get the last value.
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+TOPIC_RECORDER_READY = "/eha/recorder/ready"
 
 SPIN_POLL_S = 0.1  # spin_once timeout of event-driven nodes; bounds the reaction to a stop signal [s]
 

@@ -14,13 +14,15 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64
+from std_msgs.msg import Bool, Float64
 
 from eha_control.loop_stats import LoopStats, Samples
 from eha_control.nodes.common import (
     EHA_QOS,
+    LATCHED_QOS,
     TOPIC_APPLIED,
     TOPIC_DHAT,
+    TOPIC_RECORDER_READY,
     TOPIC_REF,
     TOPIC_STATE,
     TOPIC_VALVE,
@@ -53,6 +55,7 @@ class PlantNode(Node):
         self.k = 0
         self.n_end = int(round(float(self.p["duration"]) / self.dt)) if self.p["duration"] > 0 else None
         self.lockstep = bool(self.p["lockstep"])
+        self.clock_every = int(self.p["clock_every"])  # lockstep: /clock every this many periods
         self.ilim = float(self.p["current_limit"])
         self.done = False
         self.exit_code = 0
@@ -70,8 +73,11 @@ class PlantNode(Node):
         self.pub_clock = self.create_publisher(Clock, "/clock", EHA_QOS) if self.lockstep else None
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_subscription(Float64, TOPIC_VALVE, self.on_valve, EHA_QOS)
+        self.recorder_ready = False
+        self.create_subscription(Bool, TOPIC_RECORDER_READY, self.on_recorder_ready, LATCHED_QOS)
         self.add_on_set_parameters_callback(make_param_callback(
-            self, PLANT, self.p, self.apply_params, fixed=("rate_hz", "substeps", "lockstep", "duration")))
+            self, PLANT, self.p, self.apply_params,
+            fixed=("rate_hz", "substeps", "lockstep", "duration", "clock_every")))
         self.msg = JointState(name=["piston"], position=[0.0], velocity=[0.0], effort=[0.0])
         self.clock_msg = Clock()
         self.started = False
@@ -127,7 +133,7 @@ class PlantNode(Node):
         m.position[0], m.velocity[0], m.effort[0] = x1, x2, self.params.A * x3
         self.pub_state.publish(m)  # first: the state is what the rest of the period waits for
         self.counts["state"] += 1
-        if self.pub_clock is not None:
+        if self.pub_clock is not None and self.k % self.clock_every == 0:
             set_stamp(self.clock_msg.clock, t_ns)
             self.pub_clock.publish(self.clock_msg)
             self.counts["clock"] += 1
@@ -146,9 +152,13 @@ class PlantNode(Node):
         level = 2 if self.fault else (1 if self.watchdog_active else 0)
         self.pub_diag.publish(diagnostics(self, "eha/plant", vals, level, self.fault or "ok"))
 
+    def on_recorder_ready(self, msg: Bool) -> None:
+        self.recorder_ready = bool(msg.data)
+
     def graph_ready(self, now: float) -> bool:
         """True (once, then `started`) when the graph has been complete for START_SETTLE_S."""
-        ready = (self.count_subscribers(TOPIC_STATE) >= int(self.p["min_state_subscribers"])
+        ready = ((self.recorder_ready or not self.p["wait_for_recorder"])
+                 and self.count_subscribers(TOPIC_STATE) >= int(self.p["min_state_subscribers"])
                  and self.count_publishers(TOPIC_VALVE) >= 1 and self.count_publishers(TOPIC_DHAT) >= 1
                  and self.count_publishers(TOPIC_REF) >= 1)
         if not ready:

@@ -23,15 +23,17 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64
+from std_msgs.msg import Bool, Float64
 from trajectory_msgs.msg import JointTrajectory
 
 from eha_control.bag import BagWriter
 from eha_control.config import load_params
 from eha_control.nodes.common import (
     EHA_QOS,
+    LATCHED_QOS,
     TOPIC_APPLIED,
     TOPIC_DHAT,
+    TOPIC_RECORDER_READY,
     TOPIC_REF,
     TOPIC_STATE,
     TOPIC_VALVE,
@@ -47,6 +49,7 @@ TOPICS = {
 }
 
 
+READY_POLL_S = 0.05  # matched-publisher check period until ready [s]
 STAMPED = {TOPIC_STATE, TOPIC_REF, TOPIC_DHAT, "/clock", "/diagnostics"}  # CDR starts with a Time
 _TIME = {0: struct.Struct(">iI"), 1: struct.Struct("<iI")}  # by the CDR encapsulation's endianness byte
 
@@ -82,12 +85,24 @@ class RecorderNode(Node):
         self.received = {t: 0 for t in TOPICS}
         self.lockstep = bool(self.p["lockstep"])
         self.sim_ns = 0  # newest simulation time seen in the data (lockstep) [ns]
+        self.subs = {}
         for topic, cls in TOPICS.items():
             self.bag.add_topic(topic, type_name(cls))
             qos = EHA_QOS if topic.startswith("/eha") or topic == "/clock" else QoSProfile(depth=100)
-            self.create_subscription(cls, topic, self._writer(topic), qos, raw=True)
+            self.subs[topic] = self.create_subscription(cls, topic, self._writer(topic), qos, raw=True)
         self.create_timer(float(self.p["flush_period"]), self.bag.flush)
+        # Ready (latched) once every data topic has a matched publisher: the plant waits for it, so
+        # no sample of the run is published before the recorder can receive it.
+        self.expected = [t for t in TOPICS if t != "/diagnostics" and (t != "/clock" or self.lockstep)]
+        self.pub_ready = self.create_publisher(Bool, TOPIC_RECORDER_READY, LATCHED_QOS)
+        self.ready_timer = self.create_timer(READY_POLL_S, self.check_ready)
         self.get_logger().info(f"recording to {out}")
+
+    def check_ready(self) -> None:
+        if all(self.subs[t].get_publisher_count() > 0 for t in self.expected):
+            self.pub_ready.publish(Bool(data=True))
+            self.ready_timer.cancel()
+            self.get_logger().info("all topics matched: ready")
 
     def _writer(self, topic: str):
         stamped = topic in STAMPED and topic != "/diagnostics"  # diagnostics carry their own clocks
