@@ -34,7 +34,7 @@ plant_node:
     quant_x3: 0.0       # pressure quantization step [Pa] (0 = none)
     noise_seed: 1       # RNG seed for sensor noise
     # --- safety ---
-    watchdog_timeout: 0.008 # no fresh valve command for this long -> 0 mA [s] (+1 period: 0 mA within 9 ms)
+    watchdog_timeout: 0.006 # no fresh valve command for this long -> 0 mA [s] (checked each period: 0 mA within 7 ms)
     current_limit: 10.0     # applied |u| clamp [mA]
     rt_priority: 0          # realtime: SCHED_FIFO priority of the loop (0 = normal scheduling; needs CAP_SYS_NICE)
     lockstep: true      # publish /clock and advance only when the period's command arrived
@@ -69,7 +69,7 @@ controller_node:
     pi_Ki: 74400.0      # PI baseline integral gain [mA/(m s)]
     pi_Kff: 74.4        # PI baseline velocity feed-forward [mA/(m/s)] = alpha/(gamma*kv*sqrt(Ps))
     u_max: 10.0         # commanded |u| limit [mA]
-    state_timeout: 0.008 # state, d_hat or reference older than this -> 0 mA and a fault [s]
+    state_timeout: 0.006 # state, d_hat or reference older than this -> 0 mA and a fault [s]
     sample_delay: 3.5e-4  # realtime: the control deadline is phase-locked this long after each state sample [s]
     rt_priority: 0      # realtime: SCHED_FIFO priority of the loop (0 = normal scheduling; needs CAP_SYS_NICE)
 
@@ -121,7 +121,7 @@ can_bridge_node:
     tx_offset: 0.0008       # locked: VALVE_CMD 0.8 ms after each encoder frame (controller answers at ~0.4-0.6 ms) [s]
     tx_phase_gain: 0.05     # locked: phase error corrected per frame (time constant ~20 frames)
     # --- valve guard (the driver has its own watchdog and limit as well) ---
-    watchdog_timeout: 0.008 # no fresh valve command for this long -> 0 mA [s] (+1 period: 0 mA within 9 ms)
+    watchdog_timeout: 0.006 # no fresh valve command for this long -> 0 mA [s] (checked each period: 0 mA within 7 ms)
     current_limit: 10.0     # applied |u| clamp [mA]
     stroke_limit: 0.05      # |x1| beyond this latches a safe stop (clear: ~/clear_fault) [m]
     stroke_hysteresis: 0.001  # after a clear: retract only until this far back inside [m]

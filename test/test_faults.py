@@ -130,7 +130,8 @@ def test_killed_node_valve_to_zero_then_resume(graph, probe, victim):
     # ... and the applied current stays at 0 while the node is gone
     t_hold = time.monotonic() + 0.3
     probe.spin_until(lambda: time.monotonic() > t_hold, 2.0, "hold")
-    assert all(u == 0.0 for t, u in probe.applied if t > t_zero + 0.005)
+    late = [(round(1e3 * (t - t_zero), 1), u) for t, u in probe.applied if t > t_zero + 0.005 and u != 0.0]
+    assert not late, late[:10]
     if victim == "controller_node":  # the plant's watchdog tripped, measured by the plant itself
         probe.spin_until(lambda: probe.diag.get("eha/plant", {}).get("watchdog") == "tripped", 3.0, "plant diag")
         assert probe.level["eha/plant"] == 1

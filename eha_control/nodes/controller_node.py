@@ -162,10 +162,12 @@ class ControllerNode(Node):
         self.age.add(now - (s[0] - self.clock_offset_ns) * 1e-9)
         reason = self.stale_inputs(now, s, d, r)
         if reason != self.fault:
-            if reason:
-                self.stale_reaction_s = now - self.input_time(s, d, r)
+            if reason and not self.fault:  # ok -> fault: how long after the input stopped did 0 mA follow
+                self.stale_reaction_s = now - self.input_time(reason, s, d, r)
                 self.get_logger().warning(f"{reason}: commanding 0 mA "
-                                          f"({1e3 * self.stale_reaction_s:.1f} ms after the last usable input)")
+                                          f"({1e3 * self.stale_reaction_s:.1f} ms after its last sample)")
+            elif reason:
+                self.get_logger().warning(f"{reason}: commanding 0 mA")
             else:
                 self.get_logger().info(f"inputs fresh again ({self.fault} cleared): control resumed")
             self.fault = reason
@@ -178,19 +180,22 @@ class ControllerNode(Node):
         self.publish_u(u)
         self.stats.tick(now, time.perf_counter() - t0)
 
-    def input_time(self, s: tuple, d: tuple | None, r: tuple | None) -> float:
-        """Monotonic sample time of the oldest input the law needs [s]."""
-        stamps = [s[0]] + [x[0] for x in (d, r) if x is not None]
-        return min(s[2], (min(stamps) - self.clock_offset_ns) * 1e-9)
+    def input_time(self, reason: str, s: tuple, d: tuple | None, r: tuple | None) -> float:
+        """Monotonic time of the last sample of the input that `reason` names [s]."""
+        if reason == "state stale":
+            return s[2]
+        x = d if reason == "d_hat stale" else r
+        return math.nan if x is None else (x[0] - self.clock_offset_ns) * 1e-9
 
     def stale_inputs(self, now: float, s: tuple, d: tuple | None, r: tuple | None) -> str:
         """Why the latest inputs cannot be used ('' when they can): older than state_timeout."""
         timeout = float(self.p["state_timeout"])
         if now - s[2] > timeout:
             return "state stale"
-        if self.ctl.gains.law == "comp" and (d is None or (s[0] - d[0]) * 1e-9 > timeout):
+        t_ns = (now * 1e9) + self.clock_offset_ns  # now on the system clock the stamps use [ns]
+        if self.ctl.gains.law == "comp" and (d is None or (t_ns - d[0]) * 1e-9 > timeout):
             return "d_hat stale"
-        if r is None or abs(s[0] - r[0]) * 1e-9 > timeout:
+        if r is None or (t_ns - r[0]) * 1e-9 > timeout:
             return "reference stale"
         return ""
 
