@@ -13,11 +13,10 @@ import yaml
 from eha_control.bag import read_attachments, read_bag_info, read_messages
 from eha_control.config import _read as read_params_file
 from eha_control.config import load_params
-from eha_control.reference import jerk_from_points, shift
+from eha_control.reference import Trajectory
 
 # The true disturbance d [N] of a simulated run (WrenchStamped, force.x; stamp = the state's stamp).
 TOPIC_SIM_DISTURBANCE = "/eha/sim/disturbance"
-REF_MATCH_NS = 5_000_000  # a state sample without a reference stamp this close has no error sample [ns]
 
 
 def _ns(stamp: Any) -> int:
@@ -30,7 +29,7 @@ def load_series(bag: str | Path) -> dict[str, list]:
     state (stamp, x1, x2, F) with state_log (log time of each), ref (stamp, Ref), u and applied
     (log time, mA), dhat and dtrue (stamp, N); malformed counts messages that lack a field.
     """
-    out: dict[str, list] = {"state": [], "state_log": [], "ref": [], "u": [], "dhat": [], "applied": [],
+    out: dict[str, list] = {"state": [], "state_log": [], "ref": [], "traj": [], "u": [], "dhat": [], "applied": [],
                             "dtrue": [], "malformed": []}
     for topic, _type, log_ns, msg in read_messages(bag):
         try:
@@ -38,10 +37,9 @@ def load_series(bag: str | Path) -> dict[str, list]:
                 out["state"].append((_ns(msg.header.stamp), msg.position[0], msg.velocity[0], msg.effort[0]))
                 out["state_log"].append(log_ns)
             elif topic == "/eha/reference" and len(msg.points) >= 2:
-                p0, p1 = msg.points[0], msg.points[1]
-                dt = (_ns(p1.time_from_start) - _ns(p0.time_from_start)) * 1e-9
-                out["ref"].append((_ns(msg.header.stamp), jerk_from_points(
-                    p0.positions[0], p0.velocities[0], p0.accelerations[0], p1.accelerations[0], dt)))
+                traj = Trajectory.from_msg(msg)
+                out["traj"].append(traj)
+                out["ref"].append((traj.t0_ns, traj.sample(traj.t0_ns)))
             elif topic == "/eha/valve_current":
                 out["u"].append((log_ns, msg.data))
             elif topic == "/eha/applied_current":
@@ -50,28 +48,26 @@ def load_series(bag: str | Path) -> dict[str, list]:
                 out["dhat"].append((_ns(msg.header.stamp), msg.wrench.force.x))
             elif topic == TOPIC_SIM_DISTURBANCE:
                 out["dtrue"].append((_ns(msg.header.stamp), msg.wrench.force.x))
-        except (IndexError, ZeroDivisionError):
+        except (IndexError, ZeroDivisionError, ValueError):
             out["malformed"].append((topic, log_ns))
     return out
 
 
 def tracking_errors(series: dict[str, list]) -> list[tuple[float, float]]:
-    """(t [s] from the first state, x1d - x1 [m]) with x1d from the reference nearest in stamp."""
-    refs = sorted(series["ref"], key=lambda r: r[0])
-    keys = [r[0] for r in refs]
+    """(t [s] from the first state, x1d - x1 [m]), x1d from the newest trajectory that reaches the sample."""
+    trajs = sorted(series["traj"], key=lambda r: r.t0_ns)
+    keys = [r.t0_ns for r in trajs]
     st = series["state"]
-    if not st or not refs:
+    if not st or not trajs:
         return []
     t0 = st[0][0]
     out = []
     for t_ns, x1, _x2, _f in st:
-        i = bisect.bisect_left(keys, t_ns)
-        cands = [j for j in (i - 1, i) if 0 <= j < len(refs)]
-        j = min(cands, key=lambda j: abs(keys[j] - t_ns))
-        if abs(keys[j] - t_ns) > REF_MATCH_NS:  # no reference close enough to this sample
+        i = bisect.bisect_right(keys, t_ns) - 1
+        r = trajs[i].sample(t_ns) if i >= 0 else None
+        if r is None:  # no reference reaches this sample
             continue
-        x1d = shift(refs[j][1], (t_ns - keys[j]) * 1e-9)[0]
-        out.append(((t_ns - t0) * 1e-9, x1d - x1))
+        out.append(((t_ns - t0) * 1e-9, r[0] - x1))
     return out
 
 

@@ -33,6 +33,9 @@ from eha_control.rt_loop import DeadlineLoop, set_timer_slack
 from eha_control.simulate import case_params, simulate
 from eha_sim.plant import EHAParams, EHAPlant
 
+PROFILE_RATE_HZ = 500  # py-spy sampling rate [Hz]
+PROFILED = ("plant_node", "controller_node", "dob_node", "recorder_node")
+
 
 def bench_step(params: dict[str, dict[str, Any]], n_sim_s: float = 4.0) -> dict[str, float]:
     """Median/p99 time of est.update + ctl.step on the inputs of an offline Case 4 run."""
@@ -119,6 +122,47 @@ def graph_run(out: Path, realtime: bool, duration: float, params: str | None) ->
     return json.loads((bag.parent / (bag.stem + ".d") / "summary.json").read_text())
 
 
+def profile_nodes(out: Path, nodes: tuple[str, ...], duration: float, rate: int = PROFILE_RATE_HZ) -> dict[str, str]:
+    """py-spy flame graphs (SVG) and leaf-function tables of running node processes; {node: table}."""
+    import shutil
+    import subprocess
+
+    spy = shutil.which("py-spy") or str(Path(sys.executable).parent / "py-spy")
+    procs = {}
+    for n in nodes:
+        pid = subprocess.run(["pgrep", "-f", f"bin/{n} "], capture_output=True, text=True).stdout.split()
+        if not pid:
+            continue
+        procs[n] = subprocess.Popen(
+            [spy, "record", "-p", pid[0], "-d", str(int(duration)), "-r", str(rate), "--nonblocking", "-f", "raw",
+             "-o", str(out / f"profile-{n}.txt")], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    tables = {}
+    for n, p in procs.items():
+        p.wait(timeout=duration + 30)
+        tables[n] = profile_table(out / f"profile-{n}.txt")
+        (out / f"profile-{n}.md").write_text(tables[n])
+    return tables
+
+
+def profile_table(raw: Path, top: int = 12) -> str:
+    """Share of samples per innermost project/rclpy function of a py-spy raw (collapsed) profile."""
+    from collections import Counter
+
+    if not raw.exists():
+        return "(no profile)\n"
+    leaf: Counter[str] = Counter()
+    total = 0
+    for line in raw.read_text().splitlines():
+        stack, _, count = line.rpartition(" ")
+        frames = [f.split(" (")[0] + " (" + f.split(" (")[1].split(":")[0].split("/")[-1] + ")"
+                  for f in stack.split(";") if " (" in f]
+        total += int(count)
+        leaf[frames[-1] if frames else "?"] += int(count)
+    rows = [f"| {name} | {100.0 * n / total:.1f} % |" for name, n in leaf.most_common(top)]
+    return f"{total} samples (Python frames, GIL-idle time excluded)\n\n| innermost function | share |\n" \
+           "|---|---|\n" + "\n".join(rows) + "\n"
+
+
 def lost(summary: dict[str, Any]) -> int:
     return sum(n - summary["bag_counts"].get(t, 0) for t, n in summary["published"].items())
 
@@ -139,9 +183,19 @@ def run_bench(args: argparse.Namespace) -> int:
         rt_holder: dict[str, Any] = {}
         th_start = threading.Timer(3.0, th.start)  # the graph's start-up takes a few seconds
         th_start.start()
+        prof: dict[str, str] = {}
+        if args.profile:
+            th_prof = threading.Timer(4.0, lambda: prof.update(profile_nodes(out, PROFILED, args.duration / 2)))
+            th_prof.start()
         rt_holder["rt"] = graph_run(out, True, args.duration, args.params)
         th_start.cancel()
         th.join(timeout=args.duration + 5.0)
+        if args.profile:
+            th_prof.join(timeout=args.duration + 30.0)
+            for n, table in prof.items():
+                print(f"## profile: {n} (realtime graph)\n{table}")
+                Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+                (Path(args.json).parent / f"profile-{n}.md").write_text(table)
         rt = rt_holder["rt"]
         ls = graph_run(out, False, args.lockstep_duration, args.params)
     ctl = rt["controller_loop"]
@@ -216,3 +270,4 @@ def add_parser(sub: Any) -> None:
     b.add_argument("--lockstep-duration", type=float, default=6.0)
     b.add_argument("--params", default=None)
     b.add_argument("--keep", default="", help="keep the runs' bags and logs in this directory")
+    b.add_argument("--profile", action="store_true", help="py-spy profiles of the nodes during the realtime run")

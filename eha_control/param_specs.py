@@ -5,6 +5,8 @@ import math
 
 # name: (description, unit, min, max); min/max None for strings and booleans
 RT = {"rt_priority": ("SCHED_FIFO priority of the realtime loop, 0 = normal scheduling", "-", 0, 98)}
+NICE = {"nice": ("realtime: nice value of the node's threads (< 0 needs CAP_SYS_NICE; failure is logged)", "-",
+                 -20, 19)}
 NODE_COMMON = {
     "lockstep": ("lockstep with /clock (else realtime)", "bool", None, None),
     "summary_path": ("write a JSON summary here at exit ('' = none)", "path", None, None),
@@ -39,6 +41,7 @@ PLANT = {
     "watchdog_timeout": ("no fresh valve command for this long -> 0 mA", "s", 1e-4, 10.0),
     "current_limit": ("applied |u| clamp", "mA", 0.0, 100.0),
     **RT,
+    **NICE,
     **NODE_COMMON,
     "duration": ("simulated run length, 0 = until stopped", "s", 0.0, 1e6),
     "min_state_subscribers": ("the start waits for this many /eha/state subscribers", "-", 0, 100),
@@ -52,6 +55,7 @@ DOB = {
     "KI": ("DOB integral gain", "N/m", 0.0, 1e12),
     "Ka": ("Friedland gain", "kg/s", 0.0, 1e9),
     "mu": ("Friedland exponent", "-", 1.0, 10.0),
+    **NICE,
     **NODE_COMMON,
 }
 CONTROLLER = {
@@ -77,6 +81,7 @@ CONTROLLER = {
     "state_timeout": ("state older than this -> 0 mA", "s", 1e-4, 10.0),
     "sample_delay": ("realtime: control deadline this long after each state sample", "s", 0.0, 0.01),
     **RT,
+    **NICE,
     **NODE_COMMON,
 }
 REFERENCE = {
@@ -90,7 +95,9 @@ REFERENCE = {
     "chirp_T": ("chirp duration", "s", 1e-3, 1e6),
     "multisine_freqs": ("multisine frequencies", "Hz", None, None),
     "rate_hz": ("publication rate", "Hz", 1.0, 20000.0),
-    "horizon_points": ("trajectory points per message", "-", 1, 100),
+    "publish_period": ("realtime: trajectory message period", "s", 1e-4, 1.0),
+    "horizon_margin": ("realtime: points beyond the next message (tolerated lateness)", "s", 0.0, 1.0),
+    **NICE,
     **NODE_COMMON,
 }
 RECORDER = {
@@ -102,9 +109,10 @@ RECORDER = {
     "lockstep": ("log times from the data's simulation time (else the system clock)", "bool", None, None),
     "drain_quiet": ("after a stop, close once no message arrived for this long", "s", 0.01, 10.0),
     "drain_timeout": ("after a stop, close after this long at most", "s", 0.0, 60.0),
+    **NICE,
 }
-EXTRA_DEFAULTS = {"duration": 0.0, "min_state_subscribers": 3, "wait_for_recorder": False, "summary_path": "",
-                  "lockstep": True, "params_file": ""}
+EXTRA_DEFAULTS = {"nice": 0, "duration": 0.0, "min_state_subscribers": 3, "wait_for_recorder": False,
+                  "summary_path": "", "lockstep": True, "params_file": ""}
 
 
 def check_value(spec: tuple, name: str, value: object) -> str | None:

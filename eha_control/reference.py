@@ -104,3 +104,50 @@ def _chirp(r: Reference, t: float) -> Ref:
     wd = TWO_PI * k if t < r.chirp_T else 0.0
     s, c, a = math.sin(ph), math.cos(ph), r.amplitude
     return a * s, a * c * w, a * (-s * w * w + c * wd), a * (-c * w**3 - 3.0 * s * w * wd)
+
+
+SPACING_TOL_S = 1e-6  # trajectory points must be evenly spaced to within this [s]
+
+
+class Trajectory:
+    """Reference points at t0 + i*dt (one JointTrajectory message), sampled at any time inside them."""
+
+    def __init__(self, t0_ns: int, dt: float, x: list[float], v: list[float], a: list[float]) -> None:
+        if not len(x) == len(v) == len(a) >= 2:
+            raise ValueError("a trajectory needs >= 2 points with position, velocity and acceleration")
+        self.t0_ns, self.dt, self.x, self.v, self.a = t0_ns, dt, x, v, a
+        self.t_end_ns = t0_ns + int(round((len(x) - 1) * dt * 1e9))  # last point [ns]
+
+    @classmethod
+    def from_msg(cls, msg: Any, dt: float | None = None, tol: float = SPACING_TOL_S) -> Trajectory:
+        """From a trajectory_msgs/JointTrajectory (duck-typed: no ROS import here).
+
+        Points must be evenly spaced, `dt` apart if given (else the spacing of the first two);
+        raises ValueError (or IndexError for missing fields) otherwise.
+        """
+        pts = msg.points
+        if len(pts) < 2:
+            raise ValueError("a trajectory needs >= 2 points")
+        step = _sec(pts[1].time_from_start) - _sec(pts[0].time_from_start) if dt is None else dt
+        if step <= 0.0 or abs(_sec(pts[-1].time_from_start) - _sec(pts[0].time_from_start)
+                                  - (len(pts) - 1) * step) > tol:
+            raise ValueError("trajectory points are not evenly spaced at the loop period")
+        t0 = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec + int(round(
+            _sec(pts[0].time_from_start) * 1e9))
+        return cls(t0, step, [p.positions[0] for p in pts], [p.velocities[0] for p in pts],
+                   [p.accelerations[0] for p in pts])
+
+    def sample(self, t_ns: int) -> Ref | None:
+        """x1d and derivatives at t_ns (jerk from the next point's acceleration); None outside the points."""
+        if t_ns < self.t0_ns or t_ns > self.t_end_ns:
+            return None
+        tau = (t_ns - self.t0_ns) * 1e-9
+        i = min(int(tau / self.dt + 1e-9), len(self.x) - 2)
+        r = jerk_from_points(self.x[i], self.v[i], self.a[i], self.a[i + 1], self.dt)
+        rest = tau - i * self.dt
+        return r if rest < 1e-12 else shift(r, rest)
+
+
+def _sec(d: Any) -> float:
+    """builtin_interfaces/Duration -> seconds."""
+    return d.sec + 1e-9 * d.nanosec

@@ -11,7 +11,7 @@ the recorded d_hat and current bit for bit:
 * dob_node: states in arrival order, a stamp not newer than the last is skipped; x3 = effort / A;
   ``update(x1, x2, x3, dt)`` with dt = 1/rate_hz in lockstep, else the stamp difference when it lies
   in (0, 10/rate_hz);
-* controller_node: ``ref = jerk_from_points(p0.x, p0.v, p0.a, p1.a, 1/rate_hz)`` from the reference
+* controller_node: ``ref = Trajectory.from_msg(msg, 1/rate_hz).sample(state stamp)`` from the reference
   with the state's stamp, ``step(ref, x1, x2, effort / A, d_hat)``.
 
 On a realtime or rig bag the controller ran on its own loop with the latest samples it had; the
@@ -44,7 +44,7 @@ from eha_control.controller import Gains, TrackingController
 from eha_control.nodes.common import TOPIC_DHAT, TOPIC_REF, TOPIC_STATE, TOPIC_VALVE
 from eha_control.observer import make_estimator
 from eha_control.param_specs import EXTRA_DEFAULTS
-from eha_control.reference import Ref, jerk_from_points, shift
+from eha_control.reference import Trajectory
 from eha_sim.plant import EHAParams
 
 RECORDED_PREFIX = "/eha/recorded"  # the source bag's d_hat and current are kept under this prefix
@@ -108,7 +108,7 @@ def rerun(bag: str | Path, overlay: str | Path | None = None) -> RerunResult:
     ctl = TrackingController(EHAParams.from_dict({**cp, "disturbance_enabled": False}), Gains.from_dict(cp), ctl_dt)
 
     states: list[tuple[int, int, float, float, float]] = []  # stamp, log, x1, x2, effort
-    refs: dict[int, Ref] = {}
+    refs: dict[int, Trajectory] = {}
     rec_dhat: dict[int, float] = {}
     rec_u: list[tuple[int, float]] = []
     for topic, _t, log_ns, msg in read_messages(bag, topics=[TOPIC_STATE, TOPIC_REF, TOPIC_DHAT, TOPIC_VALVE]):
@@ -116,15 +116,14 @@ def rerun(bag: str | Path, overlay: str | Path | None = None) -> RerunResult:
             if topic == TOPIC_STATE:
                 states.append((_ns(msg.header.stamp), log_ns, msg.position[0], msg.velocity[0], msg.effort[0]))
             elif topic == TOPIC_REF:
-                p0, p1 = msg.points[0], msg.points[1]
-                vals = (p0.positions[0], p0.velocities[0], p0.accelerations[0], p1.accelerations[0])
-                if _finite(*vals):
-                    refs[_ns(msg.header.stamp)] = jerk_from_points(*vals, ctl_dt)  # the latest, as the node
+                traj = Trajectory.from_msg(msg, ctl_dt)  # as controller_node parses it
+                if _finite(*traj.x, *traj.v, *traj.a):
+                    refs[traj.t0_ns] = traj
             elif topic == TOPIC_DHAT:
                 rec_dhat.setdefault(_ns(msg.header.stamp), msg.wrench.force.x)
             else:
                 rec_u.append((log_ns, msg.data))
-        except IndexError:
+        except (IndexError, ValueError):
             res.skipped["malformed"] += 1
     ref_keys = sorted(refs)
 
@@ -145,13 +144,11 @@ def rerun(bag: str | Path, overlay: str | Path | None = None) -> RerunResult:
         res.stamps_ns.append(t_ns)
         res.log_ns.append(log_ns)
         res.d_hat.append(d_hat)
-        ref = refs.get(t_ns)
+        i = bisect.bisect_right(ref_keys, t_ns) - 1  # the newest trajectory starting at or before the state
+        ref = refs[ref_keys[i]].sample(t_ns) if i >= 0 else None
         if ref is None:
-            i = bisect.bisect_right(ref_keys, t_ns) - 1
-            if i < 0:
-                res.skipped["no_reference"] += 1
-                continue
-            ref = shift(refs[ref_keys[i]], (t_ns - ref_keys[i]) * 1e-9)
+            res.skipped["no_reference"] += 1
+            continue
         u = ctl.step(ref, x1, x2, f / ctl.model.A, d_hat)
         if not _finite(u):  # controller_node never sends it
             u = 0.0

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import gc
 import math
 import os
 import threading
@@ -41,6 +42,21 @@ def set_realtime_priority(priority: int) -> str:
         return str(exc)
 
 
+def set_nice(nice: int) -> str:
+    """Nice value of every thread of this process (Linux sets it per thread; new threads inherit it).
+
+    '' on success, else why not (raising priority, nice < 0, needs CAP_SYS_NICE).
+    """
+    if nice == 0:
+        return ""
+    try:
+        for tid in os.listdir("/proc/self/task"):
+            os.setpriority(os.PRIO_PROCESS, int(tid), nice)
+        return ""
+    except (OSError, AttributeError) as exc:
+        return str(exc)
+
+
 def wait_until(deadline: float, spin_margin: float) -> None:
     """Sleep until spin_margin before `deadline`, then busy-wait to it."""
     remaining = deadline - time.monotonic()
@@ -61,6 +77,7 @@ class DeadlineLoop:
         self.realigned = 0  # align() calls that moved the grid
         self.t0 = math.nan  # deadline k is t0 + k*period [s, monotonic]
         self.k = 0
+        self._far = 0  # consecutive align() errors above `snap`
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -68,18 +85,25 @@ class DeadlineLoop:
     def next_deadline(self) -> float:
         return self.t0 + self.k * self.period
 
-    def align(self, t: float, gain: float = 1.0, snap: float = 0.0) -> float:
+    def align(self, t: float, gain: float = 1.0, snap: float = math.inf, persist: int = 1) -> float:
         """Move the grid towards having a deadline at `t` (mod period); returns the phase error [s].
 
-        `gain` < 1 filters jittery phase measurements (a first-order phase-locked loop); an error
-        larger than `snap` is corrected at once.
+        `gain` < 1 filters jittery phase measurements (a first-order phase-locked loop). An error
+        larger than `snap` for `persist` calls in a row (the reference grid really moved, e.g. a
+        restarted plant, not one late sample) is corrected at once. The next deadline never moves
+        into the past, so aligning never costs a step.
         """
         if math.isnan(self.t0):
             return 0.0
         err = math.remainder(self.next_deadline() - t, self.period)
-        g = 1.0 if abs(err) > snap else gain
-        self.t0 -= g * err
-        self.realigned += int(abs(err) > snap)
+        self._far = self._far + 1 if abs(err) > snap else 0
+        g = gain
+        if self._far >= persist:
+            g, self._far = 1.0, 0
+            self.realigned += 1
+        new_t0 = self.t0 - g * err
+        if new_t0 + self.k * self.period > time.monotonic():
+            self.t0 = new_t0
         return err
 
     def _advance(self) -> None:
@@ -92,7 +116,23 @@ class DeadlineLoop:
 
     # --- running ------------------------------------------------------------------------------
     def run(self, serve: Callable[[float], None] | None = None, ok: Callable[[], bool] = lambda: True) -> None:
-        """Loop in this thread until stop() or not ok(); `serve(timeout)` does other work between steps."""
+        """Loop in this thread until stop() or not ok(); `serve(timeout)` does other work between steps.
+
+        The cyclic garbage collector is off while the loop runs (its pauses grow with the heap and
+        land at random steps; the loop allocates no reference cycles), and collects once at exit.
+        """
+        gc.collect()
+        gc.freeze()  # everything built at start-up is never scanned again
+        was_enabled = gc.isenabled()
+        gc.disable()
+        try:
+            self._loop(serve, ok)
+        finally:
+            if was_enabled:
+                gc.enable()
+            gc.unfreeze()
+
+    def _loop(self, serve: Callable[[float], None] | None, ok: Callable[[], bool]) -> None:
         self.t0, self.k = time.monotonic(), 1
         while not self._stop.is_set() and ok():
             deadline = self.next_deadline()

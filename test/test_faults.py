@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 import rclpy
+from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
@@ -208,7 +209,9 @@ def test_nan_inputs_rejected_never_reach_valve(tmp_path, probe):
             pub_d.publish(d)
             r = JointTrajectory(joint_names=["piston"])
             r.header.stamp = d.header.stamp
-            r.points = [JointTrajectoryPoint(positions=[v], velocities=[0.0], accelerations=[0.0])] * 2
+            r.points = [JointTrajectoryPoint(positions=[v], velocities=[0.0], accelerations=[0.0]),
+                        JointTrajectoryPoint(positions=[v], velocities=[0.0], accelerations=[0.0],
+                                             time_from_start=Duration(nanosec=int(PERIOD_S * 1e9)))]
             pub_r.publish(r)
             pub_u.publish(Float64(data=v))
             probe.spin_once(0.002 * (i + 1))

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 import rclpy
+from builtin_interfaces.msg import Duration
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import GetParameters, SetParameters
@@ -151,7 +152,8 @@ def test_params_loaded_rejected_and_live_change(controller):
         r = JointTrajectory(joint_names=["piston"])
         r.header.stamp.sec = k
         r.points = [JointTrajectoryPoint(positions=[0.0], velocities=[0.02], accelerations=[0.1]),
-                    JointTrajectoryPoint(positions=[0.0], velocities=[0.02], accelerations=[0.2])]
+                    JointTrajectoryPoint(positions=[0.0], velocities=[0.02], accelerations=[0.2],
+                                         time_from_start=Duration(nanosec=1_000_000))]  # one period later
         for p, m in zip(pubs, (s, d, r)):
             p.publish(m)
         t_end = time.monotonic() + 5

@@ -19,6 +19,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from eha_control.config import load_params
 from eha_control.param_specs import EXTRA_DEFAULTS, check_value
+from eha_control.rt_loop import set_nice
 
 # Reliable, deep queues: at 1 kHz nothing may be dropped between nodes or into the recorder.
 # VOLATILE: a restarted controller must act on fresh samples only, never on history; the
@@ -30,6 +31,7 @@ LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=R
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 TOPIC_RECORDER_READY = "/eha/recorder/ready"
 
+EVENT_LOG_INTERVAL_S = 1.0  # fault transitions inside realtime loops: at most one log line per second [s]
 SPIN_POLL_S = 0.1  # spin_once timeout of event-driven nodes; bounds the reaction to a stop signal [s]
 
 TOPIC_STATE = "/eha/state"
@@ -95,6 +97,27 @@ def make_param_callback(node: Node, specs: dict[str, tuple], current: dict[str, 
     return cb
 
 
+class EventLog:
+    """At most one log line per `min_interval` (rclpy logging costs ~100 us: too much inside a 1 kHz
+    loop when a fault flaps); suppressed lines are counted and the count is given with the next one."""
+
+    def __init__(self, node: Node, min_interval: float = EVENT_LOG_INTERVAL_S) -> None:
+        self.logger = node.get_logger()
+        self.min_interval = min_interval
+        self.last = -math.inf
+        self.suppressed = 0
+
+    def __call__(self, level: str, text: str) -> None:
+        now = time.monotonic()
+        if now - self.last < self.min_interval:
+            self.suppressed += 1
+            return
+        if self.suppressed:
+            text += f" ({self.suppressed} similar events not logged)"
+        getattr(self.logger, level)(text)
+        self.last, self.suppressed = now, 0
+
+
 def diagnostics(node: Node, name: str, values: dict[str, Any], level: int = 0, message: str = "ok") -> DiagnosticArray:
     msg = DiagnosticArray()
     msg.header.stamp = node.get_clock().now().to_msg()
@@ -156,6 +179,11 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
 
     try:
         node = node_factory()
+        nice = int(getattr(node, "p", {}).get("nice", 0))
+        if nice and not getattr(node, "p", {}).get("lockstep", True):  # realtime only: lockstep keeps time itself
+            why = set_nice(nice)
+            if why:
+                node.get_logger().warning(f"nice {nice} not applied ({why})")
         executor = make_executor()
         executor.add_node(node)
 

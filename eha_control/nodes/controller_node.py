@@ -26,6 +26,7 @@ from eha_control.nodes.common import (
     TOPIC_REF,
     TOPIC_STATE,
     TOPIC_VALVE,
+    EventLog,
     declare_params,
     diagnostics,
     finite,
@@ -35,12 +36,13 @@ from eha_control.nodes.common import (
     write_summary,
 )
 from eha_control.param_specs import CONTROLLER
-from eha_control.reference import Ref, jerk_from_points, shift
+from eha_control.reference import Ref, Trajectory
 from eha_control.rt_loop import DeadlineLoop, set_realtime_priority, set_timer_slack
 from eha_sim.plant import EHAParams
 
 PHASE_GAIN = 0.05  # phase-lock filter gain per sample (time constant 20 samples) [-]
-PHASE_SNAP = 0.25  # phase errors above this fraction of a period are corrected at once [-]
+PHASE_SNAP = 0.25  # phase errors above this fraction of a period ... [-]
+PHASE_PERSIST = 20  # ... for this many samples in a row are corrected at once (the plant's grid moved) [-]
 
 
 class ControllerNode(Node):
@@ -54,9 +56,10 @@ class ControllerNode(Node):
         # Latest samples: (stamp_ns, values, monotonic receive time), swapped whole.
         self.state: tuple[int, tuple[float, float, float], float] | None = None
         self.dhat: tuple[int, float] | None = None
-        self.ref: tuple[int, Ref] | None = None
+        self.ref: Trajectory | None = None  # the latest reference trajectory
+        self.ref_prev: Trajectory | None = None  # the one before: covers states sampled just before `ref` starts
         self.last_done_ns = -1
-        self.refs: dict[int, Ref] = {}  # lockstep: reference samples by stamp, sent up to a period ahead
+        self.refs: dict[int, Trajectory] = {}  # lockstep: reference messages by stamp, sent a period ahead
         self.counts = {"published": 0, "rejected_state": 0, "rejected_dhat": 0, "rejected_ref": 0,
                        "stale": 0, "gain_updates": 0, "saturated": 0}
         self.fault = ""
@@ -72,6 +75,7 @@ class ControllerNode(Node):
             self.loop = DeadlineLoop(self.dt, self.realtime_step)  # run() in common.run drives it
             self.clock_offset_ns = time.time_ns() - time.monotonic_ns()  # system clock - monotonic [ns]
             self.age = Samples()  # age of the state sample when the control step uses it [s]
+            self.event = EventLog(self)
             self.stale_reaction_s = math.nan  # last usable input -> 0 mA, at the last stale fault [s]
             set_timer_slack()
             why = set_realtime_priority(int(self.p["rt_priority"]))
@@ -108,7 +112,7 @@ class ControllerNode(Node):
             self.lockstep_try()
         else:  # phase lock: the next deadline sample_delay after this sample (filtered, snaps if far off)
             t_sample = (t_ns - self.clock_offset_ns) * 1e-9
-            self.loop.align(t_sample + float(self.p["sample_delay"]), PHASE_GAIN, PHASE_SNAP * self.dt)
+            self.loop.align(t_sample + float(self.p["sample_delay"]), PHASE_GAIN, PHASE_SNAP * self.dt, PHASE_PERSIST)
 
     def on_dhat(self, msg: WrenchStamped) -> None:
         d = msg.wrench.force.x
@@ -121,17 +125,15 @@ class ControllerNode(Node):
 
     def on_ref(self, msg: JointTrajectory) -> None:
         try:
-            p0, p1 = msg.points[0], msg.points[1]
-            vals = (p0.positions[0], p0.velocities[0], p0.accelerations[0], p1.accelerations[0])
-        except IndexError:
+            traj = Trajectory.from_msg(msg, self.dt)
+        except (IndexError, ValueError):
+            traj = None
+        if traj is None or not finite(*traj.x, *traj.v, *traj.a):
             self.counts["rejected_ref"] += 1
             return
-        if not finite(*vals):
-            self.counts["rejected_ref"] += 1
-            return
-        self.ref = (stamp_ns(msg.header.stamp), jerk_from_points(*vals, self.dt))
+        self.ref_prev, self.ref = self.ref, traj
         if self.lockstep:
-            self.refs[self.ref[0]] = self.ref[1]
+            self.refs[traj.t0_ns] = traj
             self.lockstep_try()
 
     # --- lockstep -----------------------------------------------------------------------------
@@ -144,7 +146,7 @@ class ControllerNode(Node):
             return
         self.last_done_ns = t
         t0 = time.perf_counter()
-        r = self.refs.pop(t)
+        r = self.refs.pop(t).sample(t)
         for old in [k for k in self.refs if k < t]:  # never used (a restarted reference); drop
             del self.refs[old]
         u = self.ctl.step(r, *s[1], d[1])
@@ -164,30 +166,39 @@ class ControllerNode(Node):
         if reason != self.fault:
             if reason and not self.fault:  # ok -> fault: how long after the input stopped did 0 mA follow
                 self.stale_reaction_s = now - self.input_time(reason, s, d, r)
-                self.get_logger().warning(f"{reason}: commanding 0 mA "
+                self.event("warning", f"{reason}: commanding 0 mA "
                                           f"({1e3 * self.stale_reaction_s:.1f} ms after its last sample)")
             elif reason:
-                self.get_logger().warning(f"{reason}: commanding 0 mA")
+                self.event("warning", f"{reason}: commanding 0 mA")
             else:
-                self.get_logger().info(f"inputs fresh again ({self.fault} cleared): control resumed")
+                self.event("info", f"inputs fresh again ({self.fault} cleared): control resumed")
             self.fault = reason
         if reason:
             self.counts["stale"] += 1
             u = 0.0
         else:
-            # The reference sample, extrapolated to the state's sample time (shared system clock).
-            u = self.ctl.step(shift(r[1], (s[0] - r[0]) * 1e-9), *s[1], d[1] if d is not None else 0.0)
+            # The reference at the state's sample time (shared system clock).
+            u = self.ctl.step(self.ref_at(s[0]), *s[1], d[1] if d is not None else 0.0)
         self.publish_u(u)
         self.stats.tick(now, time.perf_counter() - t0)
 
-    def input_time(self, reason: str, s: tuple, d: tuple | None, r: tuple | None) -> float:
+    def ref_at(self, t_ns: int) -> Ref | None:
+        """The reference at t_ns from the latest trajectory, or the one before it (None if neither reaches)."""
+        for traj in (self.ref, self.ref_prev):
+            r = traj.sample(t_ns) if traj is not None else None
+            if r is not None:
+                return r
+        return None
+
+    def input_time(self, reason: str, s: tuple, d: tuple | None, r: Trajectory | None) -> float:
         """Monotonic time of the last sample of the input that `reason` names [s]."""
         if reason == "state stale":
             return s[2]
-        x = d if reason == "d_hat stale" else r
-        return math.nan if x is None else (x[0] - self.clock_offset_ns) * 1e-9
+        if reason == "d_hat stale":
+            return math.nan if d is None else (d[0] - self.clock_offset_ns) * 1e-9
+        return math.nan if r is None else (r.t_end_ns - self.clock_offset_ns) * 1e-9
 
-    def stale_inputs(self, now: float, s: tuple, d: tuple | None, r: tuple | None) -> str:
+    def stale_inputs(self, now: float, s: tuple, d: tuple | None, r: Trajectory | None) -> str:
         """Why the latest inputs cannot be used ('' when they can): older than state_timeout."""
         timeout = float(self.p["state_timeout"])
         if now - s[2] > timeout:
@@ -195,7 +206,7 @@ class ControllerNode(Node):
         t_ns = (now * 1e9) + self.clock_offset_ns  # now on the system clock the stamps use [ns]
         if self.ctl.gains.law == "comp" and (d is None or (t_ns - d[0]) * 1e-9 > timeout):
             return "d_hat stale"
-        if r is None or (t_ns - r[0]) * 1e-9 > timeout:
+        if self.ref_at(s[0]) is None:  # no trajectory reaches the state's time
             return "reference stale"
         return ""
 

@@ -26,6 +26,7 @@ from eha_control.nodes.common import (
     TOPIC_REF,
     TOPIC_STATE,
     TOPIC_VALVE,
+    EventLog,
     declare_params,
     diagnostics,
     finite,
@@ -91,6 +92,7 @@ class PlantNode(Node):
             self.t_plant: float | None = None  # monotonic time the plant state refers to [s]
             self.u_applied = 0.0  # current held on the valve [mA]
             self.k_wait = 0  # loop steps spent waiting for the graph
+            self.event = EventLog(self)
             self.watchdog_reaction_s = math.nan  # last command -> watchdog trip, at the last trip [s]
             self.t_state_pub = math.nan  # monotonic time of the last state publication [s]
             self.latency = Samples()  # state published -> next command received [s]
@@ -246,10 +248,10 @@ class PlantNode(Node):
         if stale and not self.watchdog_active:
             self.counts["watchdog_trips"] += 1
             self.watchdog_reaction_s = now - self.t_cmd
-            self.get_logger().warning(f"watchdog: no valve command for {1e3 * self.watchdog_reaction_s:.1f} ms;"
+            self.event("warning", f"watchdog: no valve command for {1e3 * self.watchdog_reaction_s:.1f} ms;"
                                       " applying 0 mA")
         elif not stale and self.watchdog_active:
-            self.get_logger().info("watchdog: valve commands resumed")
+            self.event("info", "watchdog: valve commands resumed")
         self.watchdog_active = stale
         ua = self.applied_current(self.u_applied)  # checks the stroke limit every period
         if stale or ua != self.u_applied:

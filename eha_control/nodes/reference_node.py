@@ -1,5 +1,12 @@
-"""reference_node: /eha/reference, two trajectory points (t and t + dt) so the controller gets the jerk."""
+"""reference_node: /eha/reference as trajectory points at dt spacing (the controller takes the jerk from them).
+
+Lockstep: per state sample, a 2-point message one period ahead (see on_state). Realtime: every
+publish_period, the points from now to the next message plus horizon_margin, so the controller
+can sample them at any state time and sees a late reference as stale.
+"""
 from __future__ import annotations
+
+import math
 
 from builtin_interfaces.msg import Duration
 from rclpy.node import Node
@@ -28,17 +35,20 @@ class ReferenceNode(Node):
         self.ref = Reference.from_dict(self.p)
         self.dt = 1.0 / float(self.p["rate_hz"])
         self.period_ns = int(round(1e9 * self.dt))
-        self.n_points = max(2, int(self.p["horizon_points"]))
+        # lockstep: t_k and t_k + dt (the jerk); realtime: the points up to the next message + margin
+        self.n_points = 2 if self.p["lockstep"] else 1 + math.ceil(
+            (float(self.p["publish_period"]) + float(self.p["horizon_margin"])) / self.dt - 1e-9)
         self.count = 0
         self.last_ns = -1
         self.pub = self.create_publisher(JointTrajectory, TOPIC_REF, EHA_QOS)
         self.add_on_set_parameters_callback(make_param_callback(
-            self, REFERENCE, self.p, self.apply_params, fixed=("rate_hz", "lockstep")))
+            self, REFERENCE, self.p, self.apply_params,
+            fixed=("rate_hz", "lockstep", "publish_period", "horizon_margin")))
         self.lockstep = bool(self.p["lockstep"])
         self.t0_ns: int | None = None  # realtime: reference time 0 = the first state sample [system clock, ns]
         self.sub = self.create_subscription(JointState, TOPIC_STATE, self.on_state, EHA_QOS)
         if not self.lockstep:
-            self.create_timer(self.dt, self.on_timer)
+            self.create_timer(float(self.p["publish_period"]), self.on_timer)
 
     def apply_params(self, new: dict) -> str | None:
         try:
