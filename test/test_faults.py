@@ -19,13 +19,13 @@ from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64
+from std_msgs.msg import Bool, Float64
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from eha_control.bag import read_bag_info, read_messages
 from eha_control.cli import start_graph, stop
 from eha_control.config import load_params, write_params
-from eha_control.nodes.common import EHA_QOS, make_executor
+from eha_control.nodes.common import EHA_QOS, LATCHED_QOS, TOPIC_RECORDER_READY, make_executor
 from eha_control.simulate import case_params
 
 REPO = Path(__file__).resolve().parent.parent
@@ -291,9 +291,16 @@ def _recorder(tmp: Path) -> tuple[subprocess.Popen, Path, Path]:
 
 
 def _feed(probe: Probe, duration: float) -> int:
-    pub = probe.node.create_publisher(JointState, "/eha/state", EHA_QOS)
-    probe.spin_until(lambda: pub.get_subscription_count() >= 1, 20.0, "recorder subscribed")
-    time.sleep(0.3)
+    """Publish states for `duration` once the recorder says it is ready (every topic it records matched)."""
+    node = probe.node
+    pub = node.create_publisher(JointState, "/eha/state", EHA_QOS)
+    others = [node.create_publisher(cls, topic, EHA_QOS) for cls, topic in (
+        (JointTrajectory, "/eha/reference"), (WrenchStamped, "/eha/disturbance_estimate"),
+        (Float64, "/eha/valve_current"), (Float64, "/eha/applied_current"))]
+    ready: list[bool] = []
+    node.create_subscription(Bool, TOPIC_RECORDER_READY, lambda m: ready.append(m.data), LATCHED_QOS)
+    probe.spin_until(lambda: bool(ready), 20.0, "recorder ready")
+    del others  # the node keeps them; they only had to exist
     n, t_end = 0, time.monotonic() + duration
     while time.monotonic() < t_end:
         pub.publish(_state(1e-3, time.time_ns()))
