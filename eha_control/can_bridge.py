@@ -3,12 +3,14 @@
 `CanBridge(open_bus, codec, guard, config)` owns a python-can bus (opened, and re-opened after a
 bus-off or a bus error, by the `open_bus` factory), a `RigCodec` and a `ValveGuard`:
 
-- receive side (`poll`, or the rx thread of `start`): every frame is decoded and accounted (per
-  kind, rolling-counter gaps and repeats, CRC/DLC/range errors, unknown IDs, error frames, own
-  echoes). Each ENCODER frame yields a `StateSample`: x1 from the encoder, x2 from the
-  `VelocityEstimator` on x1 (or the encoder's velocity signal), x3 = PA - PB from the latest
-  PRESSURES frame, stamped with the frame's receive time (system clock). DRIVER_STATUS and SUPPLY
-  are kept for diagnostics.
+- receive side (`poll`): every frame is decoded and accounted (per kind, rolling-counter gaps and
+  repeats, CRC/DLC/range errors, unknown IDs, error frames, own echoes). Each ENCODER frame gives a
+  sample: x1 from the encoder, x2 from the `VelocityEstimator` on x1 (or the encoder's velocity
+  signal), stamped with the frame's receive time (system clock). `poll` drains what is queued and
+  then emits the newest sample as a `StateSample` with x3 = PA - PB from the latest PRESSURES frame
+  (so the pressures sent right after the encoder frame are used); samples superseded within one
+  drain are counted, not published: after a stall the bridge catches up instead of publishing a
+  backlog of old states. DRIVER_STATUS and SUPPLY are kept for diagnostics.
 - transmit side (`tx_step`): the guard's output goes out as one VALVE_CMD per period with a rolling
   counter; enable = 0 while the guard has a latched fault and on shutdown (the valve to neutral).
 - `start()` runs both on ONE thread: an absolute-deadline loop (deadlines t0 + k T, missed ones
@@ -42,6 +44,7 @@ CAN_ERR_BUSOFF = 0x40  # SocketCAN error class bit in an error frame's arbitrati
 CAN_ERR_RESTARTED = 0x100  # controller restarted after bus-off
 BUS_STATE_POLL_S = 1.0  # how often `bus.state` is read (some interfaces query the driver)
 IDLE_S = 0.01  # longest wait while the bus is closed
+RX_BATCH = 32  # frames handled per wake-up before the deadline is checked again
 PHASE_AVG = 0.01  # running-mean weight of the reported |TX phase error| (~100 frames)
 SENSOR_KINDS = ("encoder", "pressures", "supply", "status")
 
@@ -183,8 +186,8 @@ class CanBridge:
             "dlc_errors": 0, "range_errors": 0, "remote_frames": 0, "unknown_frames": 0, "error_frames": 0,
             "echo_frames": 0, "bus_errors": 0, "bus_off_events": 0, "controller_restarts": 0, "reopens": 0,
             "open_failures": 0, "silence_resets": 0, "states": 0, "state_no_pressure": 0, "sensor_timeouts": 0,
-            "stamp_fallbacks": 0, "estimator_resets": 0, "driver_watchdog": 0, "driver_faults": 0,
-            "driver_bus_off_reports": 0,
+            "stamp_fallbacks": 0, "estimator_resets": 0, "states_superseded": 0, "driver_watchdog": 0,
+            "driver_faults": 0, "driver_bus_off_reports": 0,
         }
         self.x1: float | None = None
         self.x3: float | None = None
@@ -205,6 +208,7 @@ class CanBridge:
         self._backoff = self.cfg.reopen_backoff
         self._last_state_poll = -math.inf
         self.sensor_stale = True
+        self._pending: tuple[int, float, float] | None = None  # newest (stamp_ns, x1, x2) not yet emitted
         self.t_sample = -math.inf  # monotonic arrival time of the last ENCODER frame
         self.n_samples = 0
         self.phase_error_us = math.nan  # running mean |TX phase error| vs tx_offset after the encoder frame [us]
@@ -258,7 +262,10 @@ class CanBridge:
 
     # ----- receive ----------------------------------------------------------------------------
     def poll(self, timeout: float = 0.0, max_frames: int = 1000) -> int:
-        """Handle pending frames (waiting up to `timeout` for the first), then supervise. Frames handled."""
+        """Handle queued frames (waiting up to `timeout` for the first), emit the newest state, supervise.
+
+        Returns the number of frames handled.
+        """
         n = 0
         now = self.clock()
         if self._service_bus(now):
@@ -267,7 +274,7 @@ class CanBridge:
             while n < max_frames:
                 try:
                     msg = bus.recv(timeout=t)
-                except (can.CanError, OSError, ValueError) as exc:
+                except (can.CanError, OSError, ValueError, AttributeError) as exc:  # Attribute: closed meanwhile
                     self.counts["bus_errors"] += 1
                     self.request_reset(f"receive error: {exc}")
                     break
@@ -276,6 +283,7 @@ class CanBridge:
                 self.handle_frame(msg, self.clock())
                 n += 1
                 t = 0.0
+        self._flush_state()
         self.supervise(self.clock())
         if self._reset_reason:
             self._service_bus(self.clock())
@@ -355,11 +363,20 @@ class CanBridge:
             ts = wall
         self.t_sample = now - (wall - ts)  # the frame's arrival on the monotonic clock
         self.n_samples += 1
-        if self.x3 is None or now - self._t_prs > self.cfg.sensor_timeout:
+        if self._pending is not None:
+            self.counts["states_superseded"] += 1
+        self._pending = (int(round(ts * 1e9)), x1, x2)
+
+    def _flush_state(self) -> None:
+        """Emit the newest encoder sample with the latest pressures (if they are fresh)."""
+        p, self._pending = self._pending, None
+        if p is None:
+            return
+        if self.x3 is None or self.clock() - self._t_prs > self.cfg.sensor_timeout:
             self.counts["state_no_pressure"] += 1
             return
         self.counts["states"] += 1
-        self.on_state(StateSample(int(round(ts * 1e9)), x1, x2, self.x3))
+        self.on_state(StateSample(p[0], p[1], p[2], self.x3))
 
     def _status(self, f: dict[str, Any]) -> None:
         bits = int(f.get("status_bits", 0))
@@ -461,19 +478,11 @@ class CanBridge:
                     k += skip
                     deadline = t0 + k * period
                 continue
-            if not self._service_bus(now):
+            if self.bus is None and not self._reset_reason and now < self._reopen_at:
                 self._stop.wait(min(deadline - now, IDLE_S))
                 continue
-            try:
-                msg = self.bus.recv(timeout=deadline - now)
-            except (can.CanError, OSError, ValueError, AttributeError) as exc:  # AttributeError: closed meanwhile
-                self.counts["bus_errors"] += 1
-                self.request_reset(f"receive error: {exc}")
-                continue
-            if msg is None:
-                continue
             n = self.n_samples
-            self.handle_frame(msg, self.clock())
+            self.poll(timeout=deadline - now, max_frames=RX_BATCH)
             if self.cfg.tx_phase_lock and self.n_samples != n:
                 e = phase_error(self.t_sample + self.cfg.tx_offset, deadline, period)
                 err_us = 1e6 * abs(e)

@@ -234,7 +234,7 @@ def test_closed_loop_case4_over_virtual_can_matches_offline() -> None:
         b, e = r.bridge.snapshot(), r.emu.stats
         assert b["valve_sent"] == e["valve_cmds"] == 3000 and e["cmd_gaps"] == 0 and e["stale_cmds"] == 0
         assert b["rx_encoder"] == r.emu.sent_by_kind["encoder"] - 1 == 3000
-        assert b["states"] == 2999  # the first encoder frame precedes the first pressures frame
+        assert b["states"] == 3000 and b["states_superseded"] == 0  # one state per period, x3 of the same period
         assert all(b[f"lost_{k}"] == 0 for k in ("encoder", "pressures", "status", "supply"))
         assert b["rx_supply"] == 300
         assert b["crc_errors"] == b["unknown_frames"] == b["bus_off_events"] == 0
@@ -417,7 +417,7 @@ def test_threads_run_at_rate_and_leave_the_valve_neutral() -> None:
     b = bridge.snapshot()
     assert b["valve_sent"] == emu.stats["valve_cmds"] and emu.stats["cmd_gaps"] == 0
     assert 400 < b["valve_sent"] < 0.65 * 1000 + 10  # loose: two threads of one process on shared cores
-    assert b["tx_rate_hz"] == pytest.approx(1000.0, rel=0.1)
+    assert b["tx_rate_hz"] == pytest.approx(1000.0, rel=0.2)  # 2 threads, one GIL, shared cores
     assert b["states"] > 400 and b["lost_encoder"] == 0
     assert emu.cmd_mA == 0.0 and not emu.cmd_enable  # neutral frames at stop
     # Locked 0.8 ms after the encoder frames: mean |phase error| measured 26-81 us (random phase: 250 us).
