@@ -9,8 +9,9 @@ Figures (JSON keys; each has a `<key>_n` sample count):
 - latency_p99_ms: state published -> valve current received (plant side, across processes) [ms]
 - lockstep_rtf: simulated / wall seconds of the lockstep graph
 - recorder_lost: messages published but not in the bag, realtime and lockstep runs summed
-The baselines run alone, right before the graph, for the same duration, and again concurrently
-with the realtime graph (`*_loaded` keys), so the ratio can be read both ways.
+The baselines run in processes of their own at the controller's nice, concurrently with the
+realtime graph (same run, same machine noise: these are the ratios' reference), and alone on the
+idle machine before it (`*_idle_*` keys).
 """
 from __future__ import annotations
 
@@ -29,11 +30,12 @@ from eha_control.config import load_params
 from eha_control.controller import Gains, TrackingController
 from eha_control.loop_stats import LoopStats, percentile
 from eha_control.observer import make_estimator
-from eha_control.rt_loop import DeadlineLoop, set_timer_slack
+from eha_control.rt_loop import DeadlineLoop, set_nice, set_timer_slack
 from eha_control.simulate import case_params, simulate
 from eha_sim.plant import EHAParams, EHAPlant
 
 PROFILE_RATE_HZ = 500  # py-spy sampling rate [Hz]
+BASELINE_START_S = 4.0  # concurrent baselines start this long after the graph (its start-up) [s]
 PROFILED = ("plant_node", "controller_node", "dob_node", "recorder_node")
 
 
@@ -102,6 +104,25 @@ def naive_timer(period: float, duration: float) -> LoopStats:
     return stats
 
 
+def baseline_process(kind: str, period: float, duration: float, nice: int, out: Path) -> dict[str, float]:
+    """Run a baseline loop in a process of its own (as a node would be) and return its figures."""
+    import subprocess
+
+    path = out / f"baseline-{kind}.json"
+    subprocess.run([sys.executable, "-m", "eha_control.bench", kind, str(period), str(duration), str(nice),
+                    str(path)], check=True, timeout=duration + 60.0)
+    return json.loads(path.read_text())
+
+
+def baseline_main(argv: list[str]) -> int:
+    """`python -m eha_control.bench bare|naive_timer PERIOD DURATION NICE OUT.json`."""
+    kind, period, duration, nice, path = argv[0], float(argv[1]), float(argv[2]), int(argv[3]), argv[4]
+    set_nice(nice)
+    stats = bare_loop(period, duration) if kind == "bare" else naive_timer(period, duration)
+    Path(path).write_text(json.dumps(loop_figures(kind, stats)))
+    return 0
+
+
 def loop_figures(prefix: str, stats: LoopStats) -> dict[str, float]:
     s = stats.summary(lifetime=True)
     return {f"{prefix}_period_p50_ms": s["period_p50_ms"], f"{prefix}_period_p99_ms": s["period_p99_ms"],
@@ -154,6 +175,8 @@ def profile_table(raw: Path, top: int = 12) -> str:
     total = 0
     for line in raw.read_text().splitlines():
         stack, _, count = line.rpartition(" ")
+        if not count.isdigit():  # not a sample line
+            continue
         frames = [f.split(" (")[0] + " (" + f.split(" (")[1].split(":")[0].split("/")[-1] + ")"
                   for f in stack.split(";") if " (" in f]
         total += int(count)
@@ -173,23 +196,28 @@ def run_bench(args: argparse.Namespace) -> int:
     res: dict[str, Any] = {"machine": machine()}
     res.update(bench_step(params))
     res.update(bench_plant(params))
-    res.update(loop_figures("bare", bare_loop(period, args.duration)))
-    res.update(loop_figures("naive_timer", naive_timer(period, args.duration)))
+    # Baselines alone (idle machine), then again as separate processes during the realtime graph run,
+    # at the controller's nice: the same run, the same machine noise. The concurrent ones are the
+    # reference for the ratios.
+    res.update(loop_figures("bare_idle", bare_loop(period, args.duration)))
+    res.update(loop_figures("naive_timer_idle", naive_timer(period, args.duration)))
+    nice = int(params["controller_node"].get("nice", 0))
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(args.keep) if args.keep else Path(tmp)
         out.mkdir(parents=True, exist_ok=True)
-        loaded: dict[str, LoopStats] = {}
-        th = threading.Thread(target=lambda: loaded.update(bare=bare_loop(period, args.duration)), daemon=True)
-        rt_holder: dict[str, Any] = {}
-        th_start = threading.Timer(3.0, th.start)  # the graph's start-up takes a few seconds
-        th_start.start()
+        span = args.duration - BASELINE_START_S
+        baselines = {kind: threading.Timer(BASELINE_START_S, lambda k=kind: res.update(
+            baseline_process(k, period, span, nice, out))) for kind in ("bare", "naive_timer")}
+        for t in baselines.values():
+            t.start()
         prof: dict[str, str] = {}
         if args.profile:
-            th_prof = threading.Timer(4.0, lambda: prof.update(profile_nodes(out, PROFILED, args.duration / 2)))
+            th_prof = threading.Timer(BASELINE_START_S + 1.0, lambda: prof.update(
+                profile_nodes(out, PROFILED, args.duration / 2)))
             th_prof.start()
-        rt_holder["rt"] = graph_run(out, True, args.duration, args.params)
-        th_start.cancel()
-        th.join(timeout=args.duration + 5.0)
+        rt_holder: dict[str, Any] = {"rt": graph_run(out, True, args.duration, args.params)}
+        for t in baselines.values():
+            t.join(timeout=args.duration + 30.0)
         if args.profile:
             th_prof.join(timeout=args.duration + 30.0)
             for n, table in prof.items():
@@ -214,12 +242,10 @@ def run_bench(args: argparse.Namespace) -> int:
         "cpu_s_per_sim_s_realtime": rt.get("cpu_s", math.nan) / max(rt["sim_time_s"], 1e-9),
         "cpu_s_per_sim_s_lockstep": ls.get("cpu_s", math.nan) / max(ls["sim_time_s"], 1e-9),
     })
-    if "bare" in loaded:
-        res.update(loop_figures("bare_loaded", loaded["bare"]))
-    res["ratio_period_vs_bare"] = res["period_p99_ms"] / res["bare_period_p99_ms"]
-    res["ratio_period_vs_naive_timer"] = res["period_p99_ms"] / res["naive_timer_period_p99_ms"]
-    if "bare_loaded_period_p99_ms" in res:
-        res["ratio_period_vs_bare_loaded"] = res["period_p99_ms"] / res["bare_loaded_period_p99_ms"]
+    res["ratio_period_vs_bare"] = res["period_p99_ms"] / res.get("bare_period_p99_ms", math.nan)
+    res["ratio_period_vs_naive_timer"] = res["period_p99_ms"] / res.get("naive_timer_period_p99_ms", math.nan)
+    res["ratio_period_vs_bare_idle"] = res["period_p99_ms"] / res["bare_idle_period_p99_ms"]
+    res["ratio_period_vs_naive_timer_idle"] = res["period_p99_ms"] / res["naive_timer_idle_period_p99_ms"]
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(res, indent=1))
     md = markdown(res)
@@ -245,8 +271,10 @@ def markdown(r: dict[str, Any]) -> str:
     for key, text, ok in TARGETS:
         lines.append(f"| {key} | {r[key]:.4g} | {r.get(key + '_n', '')} | {text} | {'yes' if ok(r) else 'NO'} |")
     lines += ["", "| more | value |", "|---|---|"]
-    for key in ("bare_period_p99_ms", "naive_timer_period_p99_ms", "bare_loaded_period_p99_ms",
-                "ratio_period_vs_bare", "ratio_period_vs_bare_loaded", "ratio_period_vs_naive_timer",
+    for key in ("bare_period_p99_ms", "naive_timer_period_p99_ms", "bare_idle_period_p99_ms",
+                "naive_timer_idle_period_p99_ms", "ratio_period_vs_bare", "ratio_period_vs_naive_timer",
+                "ratio_period_vs_bare_idle", "ratio_period_vs_naive_timer_idle",
+                "bare_rate_hz", "naive_timer_rate_hz",
                 "period_p50_ms", "period_max_ms", "controller_rate_hz", "plant_rate_hz", "missed_deadlines",
                 "latency_p50_ms", "realtime_rms_err_mm", "lockstep_rms_err_mm", "step_us_p99", "plant_step_us",
                 "cpu_s_per_sim_s_realtime", "cpu_s_per_sim_s_lockstep"):
@@ -271,3 +299,7 @@ def add_parser(sub: Any) -> None:
     b.add_argument("--params", default=None)
     b.add_argument("--keep", default="", help="keep the runs' bags and logs in this directory")
     b.add_argument("--profile", action="store_true", help="py-spy profiles of the nodes during the realtime run")
+
+
+if __name__ == "__main__":
+    raise SystemExit(baseline_main(sys.argv[1:]))
