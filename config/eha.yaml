@@ -122,6 +122,7 @@ can_bridge_node:
     neutral_frames: 3       # 0 mA / enable 0 frames sent at shutdown
     rx_buffer_bytes: 4194304  # socket receive buffer (socketcan, udp_multicast): ~1 s of frames, not ~50 ms [bytes]
     rt_priority: 0          # SCHED_FIFO priority of the bridge's threads (0 = normal scheduling; needs CAP_SYS_NICE)
+    io_process: true        # CAN I/O (rx, guard, 1 kHz VALVE_CMD) in a child process: never waits for rclpy's GIL
     tx_phase_lock: true     # VALVE_CMD deadlines follow the ENCODER frames: a constant one-sample command delay
     tx_offset: 0.0008       # locked: VALVE_CMD 0.8 ms after each encoder frame (controller answers at ~0.4-0.6 ms) [s]
     tx_phase_gain: 0.05     # locked: phase error corrected per frame (time constant ~20 frames)

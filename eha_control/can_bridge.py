@@ -215,6 +215,7 @@ class CanBridge:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.missed_deadlines = 0
+        self.before_tx: Callable[[float], None] | None = None  # hook run right before each VALVE_CMD
 
     # ----- bus lifecycle ----------------------------------------------------------------------
     def open(self) -> bool:
@@ -456,10 +457,15 @@ class CanBridge:
         """Open the bus and start the I/O thread (receive, and VALVE_CMD at rate_hz on deadlines)."""
         self.open()
         self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="can_io", daemon=True)
+        self._thread = threading.Thread(target=self.run_loop, name="can_io", daemon=True)
         self._thread.start()
 
-    def _run(self) -> None:
+    def request_stop(self) -> None:
+        """Make `run_loop` return after the current iteration (thread safe)."""
+        self._stop.set()
+
+    def run_loop(self) -> None:
+        """The I/O loop in the calling thread until `request_stop()` (the bus should be open)."""
         period = self.period
         t0 = self.clock()
         k = 1
@@ -467,6 +473,8 @@ class CanBridge:
         while not self._stop.is_set():
             now = self.clock()
             if now >= deadline:
+                if self.before_tx is not None:
+                    self.before_tx(now)
                 self.tx_step(now)
                 self.supervise(now)
                 k += 1
@@ -503,8 +511,11 @@ class CanBridge:
         self._close()
 
     # ----- reporting --------------------------------------------------------------------------
-    def snapshot(self) -> dict[str, Any]:
-        """Counters, per-kind rx/lost, driver status and TX loop timing, flat, for diagnostics/summary."""
+    def snapshot(self, lifetime: bool = False) -> dict[str, Any]:
+        """Counters, per-kind rx/lost, driver status and TX loop timing, flat, for diagnostics/summary.
+
+        `lifetime` adds "loop": the TX loop's whole-run timing summary (for the end-of-run summary).
+        """
         out: dict[str, Any] = dict(self.counts)
         for k in SENSOR_KINDS:
             out[f"rx_{k}"] = self.rx[k]
@@ -517,10 +528,13 @@ class CanBridge:
         out["tx_phase_error_us"] = self.phase_error_us
         out["applied_mA"] = self.last_applied
         out["guard_status"] = self.last_status.name or str(int(self.last_status))
+        out["guard_fault"] = self.guard.fault
         out.update({f"guard_{k}": v for k, v in self.guard.counts.items()})
         for k in ("applied_mA", "status_bits", "state", "cmd_age_ms", "bad_frames", "bus_off_count"):
             if k in self.driver:
                 out[f"driver_{k}"] = self.driver[k]
         out.update({f"supply_{k}": v for k, v in self.supply.items()})
         out.update({f"tx_{k}": v for k, v in self.tx_stats.summary().items()})
+        if lifetime:
+            out["loop"] = self.tx_stats.summary(lifetime=True)
         return out

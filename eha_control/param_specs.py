@@ -157,6 +157,7 @@ CAN_BRIDGE = {
     "neutral_frames": ("0 mA / enable 0 frames sent at shutdown", "-", 0, 1000),
     "rx_buffer_bytes": ("kernel receive buffer of socket buses (0 = system default)", "bytes", 0, 1 << 30),
     "rt_priority": ("SCHED_FIFO priority of the bridge (executor and I/O thread), 0 = normal", "-", 0, 98),
+    "io_process": ("CAN I/O in a child process (not for the in-process virtual bus)", "bool", None, None),
     "tx_phase_lock": ("VALVE_CMD deadlines follow the ENCODER frames", "bool", None, None),
     "tx_offset": ("locked: VALVE_CMD this long after each encoder frame", "s", 0.0, 1.0),
     "tx_phase_gain": ("locked: fraction of the phase error corrected per frame", "-", 0.0, 1.0),

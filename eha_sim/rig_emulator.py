@@ -425,7 +425,7 @@ def main(argv: list[str] | None = None) -> int:
                 signal.signal(signal.SIGTERM, old)
         rate = emu.valve_rate_hz
         out = {"t": round(emu.t, 6), "x1": emu.plant.x1, "valve_rate_hz": None if math.isnan(rate) else rate,
-               **emu.stats}
+               "cpu_s": time.process_time(), **emu.stats}
         text = json.dumps(out)
         print(text, file=sys.stdout, flush=True)
         if args.summary:

@@ -1,11 +1,12 @@
 """can_bridge_node: the EHA rig on a CAN bus in place of plant_node (realtime only).
 
-A thin ROS layer over `eha_control.can_bridge.CanBridge`: opens a python-can bus from parameters
-(interface, channel, bitrate), decodes the rig's sensor frames with the DBC (`dbc_file`, signal
-names remapped by the `dbc_*` parameters) into /eha/state on every ENCODER frame, and sends
-/eha/valve_current through the `ValveGuard` (watchdog, current limit, stroke-limit stop) as VALVE_CMD
-frames on a 1 kHz deadline loop; publishes /eha/applied_current, /diagnostics at 1 Hz, and a JSON
-summary at shutdown. `~/clear_fault` (std_srvs/Trigger) clears a latched stroke-limit stop.
+A thin ROS layer over `eha_control.can_bridge.CanBridge`, which runs in a child process of its own
+(`io_process`, see `eha_control.can_io`; in this process for the in-process `virtual` bus): opens a
+python-can bus from parameters (interface, channel, bitrate), decodes the rig's sensor frames with
+the DBC (`dbc_file`, signal names remapped by the `dbc_*` parameters) into /eha/state per ENCODER
+frame, and sends /eha/valve_current through the `ValveGuard` (watchdog, current limit, stroke-limit
+stop) as VALVE_CMD frames on a 1 kHz deadline loop; publishes /eha/applied_current, /diagnostics at
+1 Hz, and a JSON summary at shutdown. `~/clear_fault` (std_srvs/Trigger) clears a latched stop.
 """
 from __future__ import annotations
 
@@ -13,14 +14,14 @@ import threading
 import time
 from typing import Any
 
-import can
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
-from eha_control.can_bridge import BridgeConfig, CanBridge, StateSample, set_fifo_priority
+from eha_control.can_bridge import BridgeConfig, StateSample, set_fifo_priority
+from eha_control.can_io import ChildProcessIo, InProcessIo
 from eha_control.nodes.common import (
     EHA_QOS,
     TOPIC_APPLIED,
@@ -34,7 +35,7 @@ from eha_control.nodes.common import (
     write_summary,
 )
 from eha_control.param_specs import CAN_BRIDGE, CAN_NAME_PREFIX
-from eha_control.valve_guard import GuardLimits, GuardStatus, ValveGuard
+from eha_control.valve_guard import GuardLimits, GuardStatus
 from eha_sim.can_codec import DEFAULT_NAMES, DriverState, RigCodec
 
 # Parameters that may change at run time (the valve guard); everything else is fixed at start.
@@ -53,14 +54,9 @@ def guard_limits(p: dict[str, Any]) -> GuardLimits:
                        float(p["stroke_hysteresis"]))
 
 
-def bus_factory(p: dict[str, Any]):
-    """A callable opening the configured python-can bus (called again after a bus-off)."""
-    kwargs: dict[str, Any] = {"interface": p["interface"], "channel": p["channel"], "bitrate": int(p["bitrate"])}
-
-    def open_bus() -> can.BusABC:
-        return can.Bus(**kwargs)
-
-    return open_bus
+def bus_kwargs(p: dict[str, Any]) -> dict[str, Any]:
+    """can.Bus(**kwargs) of the configured bus (opened again after a bus-off)."""
+    return {"interface": p["interface"], "channel": p["channel"], "bitrate": int(p["bitrate"])}
 
 
 class CanBridgeNode(Node):
@@ -81,10 +77,16 @@ class CanBridgeNode(Node):
         self.pub_state = self.create_publisher(JointState, TOPIC_STATE, EHA_QOS)
         self.pub_applied = self.create_publisher(Float64, TOPIC_APPLIED, EHA_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.guard = ValveGuard(guard_limits(self.p))
-        codec = RigCodec(self.p["dbc_file"] or None, signal_names(self.p))
-        self.bridge = CanBridge(bus_factory(self.p), codec, self.guard, BridgeConfig.from_dict(self.p),
-                                on_state=self.publish_state, on_applied=self.publish_applied, log=self.log)
+        codec = RigCodec(self.p["dbc_file"] or None, signal_names(self.p))  # checks the DBC and the map here
+        cfg, limits, cb = BridgeConfig.from_dict(self.p), guard_limits(self.p), {
+            "on_state": self.publish_state, "on_applied": self.publish_applied, "log": self.log}
+        self.last_status = GuardStatus.NO_COMMAND
+        if bool(self.p["io_process"]) and self.p["interface"] != "virtual":
+            self.io: InProcessIo | ChildProcessIo = ChildProcessIo(
+                bus_kwargs(self.p), self.p["dbc_file"] or None, signal_names(self.p), limits, cfg,
+                int(self.p["rt_priority"]), **cb)
+        else:  # python-can's virtual bus exists only inside this process
+            self.io = InProcessIo(bus_kwargs(self.p), codec, limits, cfg, **cb)
         self.create_subscription(Float64, TOPIC_VALVE, self.on_valve, EHA_QOS)
         self.create_service(Trigger, "~/clear_fault", self.on_clear_fault)
         fixed = tuple(n for n in CAN_BRIDGE if n not in LIVE)
@@ -92,12 +94,14 @@ class CanBridgeNode(Node):
         self.create_timer(DIAG_PERIOD_S, self.publish_diagnostics)
         if float(self.p["duration"]) > 0.0:
             self.create_timer(DONE_CHECK_S, self.check_done)
-        if int(self.p["rt_priority"]) > 0:  # before start(): the I/O thread inherits it
+        if int(self.p["rt_priority"]) > 0 and isinstance(self.io, InProcessIo):  # the I/O thread inherits it
             why = set_fifo_priority(int(self.p["rt_priority"]))
             if why:
                 self.get_logger().warning(f"rt_priority {self.p['rt_priority']} not applied: {why}")
-        self.bridge.start()
-        self.get_logger().info(f"CAN bridge on {self.p['interface']}:{self.p['channel']} ({codec.dbc_path.name})")
+        self.io.start()
+        where = "child process" if isinstance(self.io, ChildProcessIo) else "thread"
+        self.get_logger().info(f"CAN bridge on {self.p['interface']}:{self.p['channel']} "
+                               f"({codec.dbc_path.name}, I/O in a {where})")
 
     def log(self, level: str, text: str) -> None:
         lg = self.get_logger()
@@ -105,7 +109,7 @@ class CanBridgeNode(Node):
 
     def apply_params(self, new: dict) -> str | None:
         try:
-            self.guard.configure(guard_limits(new))
+            self.io.configure(guard_limits(new))
         except ValueError as exc:
             return str(exc)
         return None
@@ -135,18 +139,19 @@ class CanBridgeNode(Node):
         self.t_last = s.stamp_ns * 1e-9
 
     def publish_applied(self, u: float, status: GuardStatus) -> None:
+        self.last_status = status
         if self._publish(self.pub_applied, Float64(data=u)):
             self.counts["applied"] += 1
 
     def on_valve(self, msg: Float64) -> None:
-        if self.guard.command(msg.data, time.monotonic()):
+        if self.io.command(msg.data, time.monotonic()):
             self.counts["valve_rx"] += 1
         else:
             self.counts["valve_rejected"] += 1
 
     def on_clear_fault(self, _req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
-        had = self.guard.fault or "no latched fault"
-        self.bridge.clear_fault()
+        had = self.io.snapshot().get("guard_fault") or "no latched fault"
+        self.io.clear_fault()
         self.get_logger().warning(f"fault cleared by request ({had})")
         resp.success, resp.message = True, f"cleared: {had}"
         return resp
@@ -158,36 +163,38 @@ class CanBridgeNode(Node):
     # --- reporting ----------------------------------------------------------------------------
     def status(self, snap: dict[str, Any]) -> tuple[int, str]:
         """Diagnostic level and message: ERROR on a latched fault, WARN on watchdog/stale/bus down."""
-        st = self.bridge.last_status
-        if self.guard.fault:
-            return 2, self.guard.fault
+        st = self.last_status
+        if snap.get("guard_fault"):
+            return 2, snap["guard_fault"]
+        if snap.get("io_process_alive") is False:
+            return 2, "CAN I/O process exited"
         if snap.get("driver_state") == DriverState.FAULT:
             return 2, "valve driver reports FAULT"
-        if not snap["bus_open"]:
+        if not snap.get("bus_open", False):
             return 1, "CAN bus closed, reopening"
-        if snap["sensor_stale"]:
+        if snap.get("sensor_stale", True):
             return 1, "no encoder frames"
         if st & (GuardStatus.WATCHDOG | GuardStatus.NO_COMMAND):
             return 1, "watchdog: no fresh valve command, 0 mA"
         return 0, "ok"
 
     def publish_diagnostics(self) -> None:
-        snap = {**self.bridge.snapshot(), **{f"ros_{k}": v for k, v in self.counts.items()}}
+        snap = {**self.io.snapshot(), **{f"ros_{k}": v for k, v in self.counts.items()}}
         level, message = self.status(snap)
         self.pub_diag.publish(diagnostics(self, "eha/can_bridge", snap, level, message))
 
     def on_shutdown(self) -> None:
-        self.bridge.stop()
-        snap = self.bridge.snapshot()
+        snap = self.io.stop()
+        loop = snap.pop("loop", {})
         span = (self.t_last - self.t_first) if self.t_first is not None and self.t_last is not None else 0.0
         write_summary(self.p["summary_path"], {
             "node": "can_bridge_node",
             "published": {TOPIC_STATE: self.counts["state"], TOPIC_APPLIED: self.counts["applied"]},
-            "counts": self.counts, "can": snap, "loop": self.bridge.tx_stats.summary(lifetime=True),
-            "frames": {"valve_sent": snap["valve_sent"], "received": {k: snap[f"rx_{k}"] for k in
-                                                                      ("encoder", "pressures", "supply", "status")},
-                       "lost": {k: snap[f"lost_{k}"] for k in ("encoder", "pressures", "supply", "status")}},
-            "fault": self.guard.fault, "sim_time_s": span, "loop_wall_s": span})
+            "counts": self.counts, "can": snap, "loop": loop,
+            "frames": {"valve_sent": snap.get("valve_sent"),
+                       "received": {k: snap.get(f"rx_{k}") for k in ("encoder", "pressures", "supply", "status")},
+                       "lost": {k: snap.get(f"lost_{k}") for k in ("encoder", "pressures", "supply", "status")}},
+            "fault": snap.get("guard_fault", ""), "sim_time_s": span, "loop_wall_s": span})
 
 
 def main(args: list[str] | None = None) -> None:
