@@ -121,7 +121,7 @@ can_bridge_node:
     stamp_max_skew: 0.5     # frame timestamps further than this from the system clock are replaced [s]
     neutral_frames: 3       # 0 mA / enable 0 frames sent at shutdown
     rx_buffer_bytes: 4194304  # socket receive buffer (socketcan, udp_multicast): ~1 s of frames, not ~50 ms [bytes]
-    rt_priority: 0          # SCHED_FIFO priority of the bridge's threads (0 = normal scheduling; needs CAP_SYS_NICE)
+    rt_priority: 50         # SCHED_FIFO priority of the CAN I/O process (no DDS threads in it; 0 = normal; needs CAP_SYS_NICE)
     io_process: true        # CAN I/O (rx, guard, 1 kHz VALVE_CMD) in a child process: never waits for rclpy's GIL
     tx_phase_lock: true     # VALVE_CMD deadlines follow the ENCODER frames: a constant one-sample command delay
     tx_offset: 0.0008       # locked: VALVE_CMD 0.8 ms after each encoder frame (controller answers at ~0.4-0.6 ms) [s]
@@ -162,3 +162,8 @@ can_bridge_node:
     dbc_status_state: "state"
     dbc_status_counter: "counter"
     dbc_status_crc: "crc"
+
+rig_emulator:
+  ros__parameters:
+    # not a ROS node: eha_sim/rig_emulator.py reads plant_node, then this section (EMULATOR_DEFAULTS lists the keys)
+    rt_priority: 40         # the emulator stands in for hardware: SCHED_FIFO keeps its physics on time (0 = normal)

@@ -20,7 +20,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
-from eha_control.can_bridge import BridgeConfig, StateSample, set_fifo_priority
+from eha_control.can_bridge import BridgeConfig, StateSample
 from eha_control.can_io import ChildProcessIo, InProcessIo
 from eha_control.nodes.common import (
     EHA_QOS,
@@ -94,11 +94,7 @@ class CanBridgeNode(Node):
         self.create_timer(DIAG_PERIOD_S, self.publish_diagnostics)
         if float(self.p["duration"]) > 0.0:
             self.create_timer(DONE_CHECK_S, self.check_done)
-        if int(self.p["rt_priority"]) > 0 and isinstance(self.io, InProcessIo):  # the I/O thread inherits it
-            why = set_fifo_priority(int(self.p["rt_priority"]))
-            if why:
-                self.get_logger().warning(f"rt_priority {self.p['rt_priority']} not applied: {why}")
-        self.io.start()
+        self.io.start()  # rt_priority applies to the I/O child only: FIFO here would starve this process' DDS threads
         where = "child process" if isinstance(self.io, ChildProcessIo) else "thread"
         self.get_logger().info(f"CAN bridge on {self.p['interface']}:{self.p['channel']} "
                                f"({codec.dbc_path.name}, I/O in a {where})")
