@@ -166,4 +166,5 @@ can_bridge_node:
 rig_emulator:
   ros__parameters:
     # not a ROS node: eha_sim/rig_emulator.py reads plant_node, then this section (EMULATOR_DEFAULTS lists the keys)
-    rt_priority: 40         # the emulator stands in for hardware: SCHED_FIFO keeps its physics on time (0 = normal)
+    rt_priority: 0          # SCHED_FIFO priority of the emulator loop (0 = normal). FIFO keeps the emulated physics on
+                            # time, but on 2 cores FIFO emulator + FIFO CAN I/O starve the ROS nodes (README)
