@@ -163,6 +163,16 @@ def test_params_loaded_rejected_and_live_change(controller):
         return sub_u[-1]
 
     u1 = drive(1)
+    # the plant's lockstep retry (same state again): the same current is sent again, not recomputed
+    n = len(sub_u)
+    retry = JointState(name=["piston"], position=[1e-4], velocity=[0.01], effort=[50.0])
+    retry.header.stamp.sec = 1
+    pubs[0].publish(retry)
+    t_end = time.monotonic() + 5
+    while len(sub_u) == n:
+        rclpy.spin_once(node, timeout_sec=0.05)
+        assert time.monotonic() < t_end, "no current for the retried sample"
+    assert sub_u[-1] == u1
     r = _call(node, sset, SetParameters.Request(parameters=[_dbl("K3", 40.0)])).results[0]
     assert r.successful, r.reason
     u2 = drive(2)

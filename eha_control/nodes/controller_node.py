@@ -59,9 +59,10 @@ class ControllerNode(Node):
         self.ref: Trajectory | None = None  # the latest reference trajectory
         self.ref_prev: Trajectory | None = None  # the one before: covers states sampled just before `ref` starts
         self.last_done_ns = -1
+        self.last_u: Float64 | None = None  # the last current sent (lockstep retries resend it)
         self.refs: dict[int, Trajectory] = {}  # lockstep: reference messages by stamp, sent a period ahead
         self.counts = {"published": 0, "rejected_state": 0, "rejected_dhat": 0, "rejected_ref": 0,
-                       "stale": 0, "gain_updates": 0, "saturated": 0}
+                       "stale": 0, "gain_updates": 0, "saturated": 0, "republished": 0}
         self.fault = ""
         self.stats = LoopStats(self.dt)
         self.pub = self.create_publisher(Float64, TOPIC_VALVE, EHA_QOS)
@@ -109,6 +110,12 @@ class ControllerNode(Node):
         t_ns = stamp_ns(msg.header.stamp)
         self.state = (t_ns, (x1, x2, f / self.ctl.model.A), time.monotonic())
         if self.lockstep:
+            if t_ns == self.last_done_ns and self.last_u is not None:
+                # The plant's retry of a sample already answered (it resends after 2 s without a
+                # current): the current was lost, send the same one again; never recompute a step.
+                self.pub.publish(self.last_u)
+                self.counts["republished"] += 1
+                return
             self.lockstep_try()
         else:  # phase lock: the next deadline sample_delay after this sample (filtered, snaps if far off)
             t_sample = (t_ns - self.clock_offset_ns) * 1e-9
@@ -214,7 +221,8 @@ class ControllerNode(Node):
         if not finite(u):  # never reaches the valve
             self.counts["rejected_state"] += 1
             u = 0.0
-        self.pub.publish(Float64(data=u))
+        self.last_u = Float64(data=u)
+        self.pub.publish(self.last_u)
         self.counts["published"] += 1
         self.counts["saturated"] += int(self.ctl.saturated)
 
@@ -232,7 +240,8 @@ class ControllerNode(Node):
             loop.update(self.age.summary("state_age", lifetime=True), missed_deadlines=float(self.loop.missed),
                         phase_snaps=float(self.loop.realigned))
         write_summary(self.p["summary_path"], {
-            "node": "controller_node", "published": {TOPIC_VALVE: self.counts["published"]},
+            "node": "controller_node",
+            "published": {TOPIC_VALVE: self.counts["published"] + self.counts["republished"]},
             "counts": self.counts, "loop": loop})
 
 

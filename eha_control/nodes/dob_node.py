@@ -63,6 +63,9 @@ class DobNode(Node):
         t_ns = stamp_ns(msg.header.stamp)
         if t_ns <= self.last_ns:
             self.counts["duplicates"] += 1
+            if t_ns == self.last_ns and self.lockstep:  # the plant's retry: a d_hat may have been lost
+                self.pub.publish(self.msg)
+                self.counts["published"] += 1
             return
         try:
             x1, x2, f = msg.position[0], msg.velocity[0], msg.effort[0]

@@ -68,11 +68,12 @@ class ReferenceNode(Node):
             if self.t0_ns is None:
                 self.t0_ns = t_ns
             return
-        if t_ns > self.last_ns:
-            self.publish(t_ns)
         nxt = t_ns + self.period_ns
-        if nxt > self.last_ns:
-            self.publish(nxt)
+        if nxt <= self.last_ns:  # the plant's retry of a sample already answered: a message may have been lost
+            self.publish(t_ns)
+        elif t_ns > self.last_ns:
+            self.publish(t_ns)
+        self.publish(nxt)
 
     def on_timer(self) -> None:
         if self.t0_ns is None:
