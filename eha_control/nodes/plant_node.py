@@ -41,7 +41,7 @@ from eha_sim.plant import EHAParams, EHAPlant, SensorModel
 
 START_SETTLE_S = 0.5  # after discovery, before the first lockstep sample [s]
 GRAPH_POLL_S = 0.05  # graph readiness check period before the start [s]
-LOCKSTEP_RETRY_S = 2.0  # republish the state if no command arrives for this long [s]
+LOCKSTEP_RETRY_S = 0.5  # resend the state if no command arrives for this long (answers are resent, not recomputed) [s]
 
 
 class PlantNode(Node):
