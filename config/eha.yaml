@@ -37,7 +37,7 @@ plant_node:
     watchdog_timeout: 0.006 # no fresh valve command for this long -> 0 mA [s] (checked each period: 0 mA within 7 ms)
     current_limit: 10.0     # applied |u| clamp [mA]
     rt_priority: 0          # realtime: SCHED_FIFO priority of the loop (0 = normal scheduling; needs CAP_SYS_NICE)
-    nice: -10               # realtime: nice of the node's threads (the 1 kHz chain first; needs CAP_SYS_NICE)
+    nice: -10               # nice of the node's threads: the 1 kHz chain first (needs CAP_SYS_NICE; logged if refused)
     lockstep: true      # publish /clock and advance only when the period's command arrived
     clock_every: 10     # lockstep: /clock every 10 periods (100 Hz, like gazebo_ros's publish_rate); the
                         # data carry exact sample stamps, nodes on sim time only need /clock for timers
@@ -49,7 +49,7 @@ dob_node:
     KI: 355.3057584392169    # DOB integral gain (6*pi)^2 [N/m]
     Ka: 100.0           # Friedland gain [N s^mu / m^mu] (not given in the paper; chosen, see README)
     mu: 2.0             # Friedland exponent (> 1 so z stops at x2 = 0, as the paper notes)
-    nice: -10           # realtime: nice of the node's threads (on the 1 kHz chain; needs CAP_SYS_NICE)
+    nice: -10           # nice of the node's threads: on the 1 kHz chain (needs CAP_SYS_NICE; logged if refused)
 
 controller_node:
   ros__parameters:
@@ -74,7 +74,7 @@ controller_node:
     state_timeout: 0.006 # state, d_hat or reference older than this -> 0 mA and a fault [s]
     sample_delay: 3.5e-4  # realtime: the control deadline is phase-locked this long after each state sample [s]
     rt_priority: 0      # realtime: SCHED_FIFO priority of the loop (0 = normal scheduling; needs CAP_SYS_NICE)
-    nice: -10           # realtime: nice of the node's threads (the 1 kHz chain first; needs CAP_SYS_NICE)
+    nice: -10           # nice of the node's threads: the 1 kHz chain first (needs CAP_SYS_NICE; logged if refused)
 
 reference_node:
   ros__parameters:

@@ -5,7 +5,7 @@ import math
 
 # name: (description, unit, min, max); min/max None for strings and booleans
 RT = {"rt_priority": ("SCHED_FIFO priority of the realtime loop, 0 = normal scheduling", "-", 0, 98)}
-NICE = {"nice": ("realtime: nice value of the node's threads (< 0 needs CAP_SYS_NICE; failure is logged)", "-",
+NICE = {"nice": ("nice value of the node's threads (< 0 needs CAP_SYS_NICE; failure is logged)", "-",
                  -20, 19)}
 NODE_COMMON = {
     "lockstep": ("lockstep with /clock (else realtime)", "bool", None, None),

@@ -32,6 +32,7 @@ LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=R
 TOPIC_RECORDER_READY = "/eha/recorder/ready"
 
 EVENT_LOG_INTERVAL_S = 1.0  # fault transitions inside realtime loops: at most one log line per second [s]
+EXECUTOR_SHUTDOWN_S = 1.0  # wait at most this long for the executor to stop at exit [s]
 SPIN_POLL_S = 0.1  # spin_once timeout of event-driven nodes; bounds the reaction to a stop signal [s]
 
 TOPIC_STATE = "/eha/state"
@@ -172,6 +173,7 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, stop)
     node = None
+    executor = None
     code = 0
 
     def running() -> bool:
@@ -180,7 +182,7 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
     try:
         node = node_factory()
         nice = int(getattr(node, "p", {}).get("nice", 0))
-        if nice and not getattr(node, "p", {}).get("lockstep", True):  # realtime only: lockstep keeps time itself
+        if nice:
             why = set_nice(nice)
             if why:
                 node.get_logger().warning(f"nice {nice} not applied ({why})")
@@ -213,6 +215,8 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
             except Exception as exc:  # noqa: BLE001 - report, never hide a failing shutdown
                 print(f"error during shutdown: {exc}", file=sys.stderr)
                 code = code or 1
+            if executor is not None:  # stop the executor before its node goes (rclpy teardown order)
+                executor.shutdown(timeout_sec=EXECUTOR_SHUTDOWN_S)
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
