@@ -9,9 +9,9 @@ Figures (JSON keys; each has a `<key>_n` sample count):
 - latency_p99_ms: state published -> valve current received (plant side, across processes) [ms]
 - lockstep_rtf: simulated / wall seconds of the lockstep graph
 - recorder_lost: messages published but not in the bag, realtime and lockstep runs summed
-The baselines run in processes of their own at the controller's nice, concurrently with the
-realtime graph (same run, same machine noise: these are the ratios' reference), and alone on the
-idle machine before it (`*_idle_*` keys).
+The baselines run alone right before the graph (the ratios' reference). `--loaded-baselines` adds
+a realtime run with both baselines beside the graph, each in a process at the controller's nice
+(`*_loaded_*` keys: the same machine noise for all three); `--profile` adds a run under py-spy.
 """
 from __future__ import annotations
 
@@ -196,36 +196,39 @@ def run_bench(args: argparse.Namespace) -> int:
     res: dict[str, Any] = {"machine": machine()}
     res.update(bench_step(params))
     res.update(bench_plant(params))
-    # Baselines alone (idle machine), then again as separate processes during the realtime graph run,
-    # at the controller's nice: the same run, the same machine noise. The concurrent ones are the
-    # reference for the ratios.
-    res.update(loop_figures("bare_idle", bare_loop(period, args.duration)))
-    res.update(loop_figures("naive_timer_idle", naive_timer(period, args.duration)))
+    # The baselines run alone, in this run, right before the graph: the reference for the ratios.
+    res.update(loop_figures("bare", bare_loop(period, args.duration)))
+    res.update(loop_figures("naive_timer", naive_timer(period, args.duration)))
     nice = int(params["controller_node"].get("nice", 0))
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(args.keep) if args.keep else Path(tmp)
         out.mkdir(parents=True, exist_ok=True)
-        span = args.duration - BASELINE_START_S
-        baselines = {kind: threading.Timer(BASELINE_START_S, lambda k=kind: res.update(
-            baseline_process(k, period, span, nice, out))) for kind in ("bare", "naive_timer")}
-        for t in baselines.values():
-            t.start()
-        prof: dict[str, str] = {}
-        if args.profile:
-            th_prof = threading.Timer(BASELINE_START_S + 1.0, lambda: prof.update(
+        rt = graph_run(out / "measured", True, args.duration, args.params)
+        ls = graph_run(out / "measured", False, args.lockstep_duration, args.params)
+        if args.loaded_baselines:  # again, each in a process of its own at the controller's nice, beside a graph
+            span = args.duration - BASELINE_START_S
+            loaded: dict[str, Any] = {}
+            timers = [threading.Timer(BASELINE_START_S, lambda k=kind: loaded.update(
+                baseline_process(k, period, span, nice, out))) for kind in ("bare", "naive_timer")]
+            for t in timers:
+                t.start()
+            rt_loaded = graph_run(out / "loaded", True, args.duration, args.params)
+            for t in timers:
+                t.join(timeout=args.duration + 30.0)
+            res.update({k.replace("_period", "_loaded_period", 1).replace("_rate", "_loaded_rate", 1): v
+                        for k, v in loaded.items()})
+            res["period_p99_ms_beside_baselines"] = rt_loaded["controller_loop"]["period_p99_ms"]
+        if args.profile:  # a run of its own: py-spy's sampling costs CPU the measured runs must not lose
+            prof: dict[str, str] = {}
+            th = threading.Timer(BASELINE_START_S, lambda: prof.update(
                 profile_nodes(out, PROFILED, args.duration / 2)))
-            th_prof.start()
-        rt_holder: dict[str, Any] = {"rt": graph_run(out, True, args.duration, args.params)}
-        for t in baselines.values():
-            t.join(timeout=args.duration + 30.0)
-        if args.profile:
-            th_prof.join(timeout=args.duration + 30.0)
+            th.start()
+            graph_run(out / "profiled", True, args.duration, args.params)
+            th.join(timeout=args.duration + 30.0)
+            Path(args.json).parent.mkdir(parents=True, exist_ok=True)
             for n, table in prof.items():
                 print(f"## profile: {n} (realtime graph)\n{table}")
-                Path(args.json).parent.mkdir(parents=True, exist_ok=True)
                 (Path(args.json).parent / f"profile-{n}.md").write_text(table)
-        rt = rt_holder["rt"]
-        ls = graph_run(out, False, args.lockstep_duration, args.params)
     ctl = rt["controller_loop"]
     res.update({
         "period_p99_ms": ctl["period_p99_ms"], "period_p50_ms": ctl["period_p50_ms"],
@@ -242,10 +245,12 @@ def run_bench(args: argparse.Namespace) -> int:
         "cpu_s_per_sim_s_realtime": rt.get("cpu_s", math.nan) / max(rt["sim_time_s"], 1e-9),
         "cpu_s_per_sim_s_lockstep": ls.get("cpu_s", math.nan) / max(ls["sim_time_s"], 1e-9),
     })
-    res["ratio_period_vs_bare"] = res["period_p99_ms"] / res.get("bare_period_p99_ms", math.nan)
-    res["ratio_period_vs_naive_timer"] = res["period_p99_ms"] / res.get("naive_timer_period_p99_ms", math.nan)
-    res["ratio_period_vs_bare_idle"] = res["period_p99_ms"] / res["bare_idle_period_p99_ms"]
-    res["ratio_period_vs_naive_timer_idle"] = res["period_p99_ms"] / res["naive_timer_idle_period_p99_ms"]
+    res["ratio_period_vs_bare"] = res["period_p99_ms"] / res["bare_period_p99_ms"]
+    res["ratio_period_vs_naive_timer"] = res["period_p99_ms"] / res["naive_timer_period_p99_ms"]
+    if "bare_loaded_period_p99_ms" in res:
+        p = res["period_p99_ms_beside_baselines"]
+        res["ratio_period_vs_bare_loaded"] = p / res["bare_loaded_period_p99_ms"]
+        res["ratio_period_vs_naive_timer_loaded"] = p / res["naive_timer_loaded_period_p99_ms"]
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(res, indent=1))
     md = markdown(res)
@@ -271,10 +276,10 @@ def markdown(r: dict[str, Any]) -> str:
     for key, text, ok in TARGETS:
         lines.append(f"| {key} | {r[key]:.4g} | {r.get(key + '_n', '')} | {text} | {'yes' if ok(r) else 'NO'} |")
     lines += ["", "| more | value |", "|---|---|"]
-    for key in ("bare_period_p99_ms", "naive_timer_period_p99_ms", "bare_idle_period_p99_ms",
-                "naive_timer_idle_period_p99_ms", "ratio_period_vs_bare", "ratio_period_vs_naive_timer",
-                "ratio_period_vs_bare_idle", "ratio_period_vs_naive_timer_idle",
-                "bare_rate_hz", "naive_timer_rate_hz",
+    for key in ("bare_period_p99_ms", "naive_timer_period_p99_ms", "ratio_period_vs_bare",
+                "ratio_period_vs_naive_timer", "bare_rate_hz", "naive_timer_rate_hz",
+                "period_p99_ms_beside_baselines", "bare_loaded_period_p99_ms", "naive_timer_loaded_period_p99_ms",
+                "ratio_period_vs_bare_loaded", "ratio_period_vs_naive_timer_loaded",
                 "period_p50_ms", "period_max_ms", "controller_rate_hz", "plant_rate_hz", "missed_deadlines",
                 "latency_p50_ms", "realtime_rms_err_mm", "lockstep_rms_err_mm", "step_us_p99", "plant_step_us",
                 "cpu_s_per_sim_s_realtime", "cpu_s_per_sim_s_lockstep"):
@@ -298,7 +303,9 @@ def add_parser(sub: Any) -> None:
     b.add_argument("--lockstep-duration", type=float, default=6.0)
     b.add_argument("--params", default=None)
     b.add_argument("--keep", default="", help="keep the runs' bags and logs in this directory")
-    b.add_argument("--profile", action="store_true", help="py-spy profiles of the nodes during the realtime run")
+    b.add_argument("--profile", action="store_true", help="an extra realtime run with py-spy profiles of the nodes")
+    b.add_argument("--loaded-baselines", action="store_true",
+                   help="an extra realtime run with both baselines running beside the graph (same noise)")
 
 
 if __name__ == "__main__":
