@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import math
 import multiprocessing as mp
+import signal
 import struct
 import threading
 import time
@@ -81,8 +82,23 @@ class InProcessIo:
 
 def _child_main(conn: Any, bus_kwargs: dict[str, Any], dbc: str | None, names: dict[str, str | None],
                 limits: tuple[float, ...], cfg: dict[str, Any], rt_priority: int) -> None:
-    """Child process: run the bridge loop in this (main) thread until told to quit."""
-    send = conn.send_bytes
+    """Child process: run the bridge loop in this (main) thread until told to quit or the node is gone.
+
+    SIGINT/SIGTERM are ignored: the node stops the child (Ctrl-C reaches the whole process group),
+    and if the node dies the pipe ends, which also stops the loop; either way the valve goes to
+    neutral before the bus is closed.
+    """
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
+
+    running: list[CanBridge] = []
+
+    def send(rec: bytes) -> None:
+        try:
+            conn.send_bytes(rec)
+        except (OSError, ValueError):  # the node is gone
+            for b in running:
+                b.request_stop()
 
     def on_state(s: StateSample) -> None:
         send(T_STATE + _STATE.pack(*s))
@@ -100,11 +116,18 @@ def _child_main(conn: Any, bus_kwargs: dict[str, Any], dbc: str | None, names: d
     guard = ValveGuard(GuardLimits(*limits))
     bridge = CanBridge(lambda: can.Bus(**bus_kwargs), RigCodec(dbc, names), guard, BridgeConfig(**cfg),
                        on_state=on_state, on_applied=on_applied, log=log)
+    running.append(bridge)
     last_snap = [time.monotonic()]
 
     def before_tx(now: float) -> None:
-        while conn.poll(0):
-            rec = conn.recv_bytes()
+        while True:
+            try:
+                if not conn.poll(0):
+                    break
+                rec = conn.recv_bytes()
+            except (EOFError, OSError):  # the node is gone: stop, valve to neutral
+                bridge.request_stop()
+                return
             tag, body = rec[:1], rec[1:]
             if tag == T_CMD:
                 guard.command(*_CMD.unpack(body))
@@ -216,6 +239,11 @@ class ChildProcessIo:
             level, text = json.loads(body)
             self.log(level, text)
         return False
+
+    @property
+    def got_final(self) -> bool:
+        """Whether the child's final counters arrived (after `stop`)."""
+        return self._final is not None
 
     def snapshot(self) -> dict[str, Any]:
         snap = dict(self._snap)

@@ -470,7 +470,8 @@ def test_node_in_process_topics_params_and_summary(tmp_path: Path) -> None:
         assert wait_for(lambda: len(got["state"]) > 300 and 1.0 in got["applied"][-50:])
         m = got["state"][-1]
         assert m.name == ["piston"] and abs(m.header.stamp.sec - time.time()) < 5  # system-clock stamps
-        assert abs(m.effort[0]) < node.A * 21e6 and m.velocity[0] == pytest.approx(0.0134, rel=0.1)  # 1 mA
+        v_mean = sum(x.velocity[0] for x in got["state"][-200:]) / 200  # averages the undamped hydraulic ringing
+        assert abs(m.effort[0]) < node.A * 21e6 and v_mean == pytest.approx(0.0134, rel=0.15)  # 1 mA
         assert wait_for(lambda: any(st.name == "eha/can_bridge" for d in got["diag"] for st in d.status))
         res = node.set_parameters([Parameter("current_limit", value=0.5)])
         assert res[0].successful
@@ -549,6 +550,7 @@ def test_graph_over_udp_multicast_in_netns(netns: str, tmp_path: Path) -> None:
     can_s = s["can"]
     b, e = can_s["bridge"], can_s["emulator"]
     # Counts are loose (a loaded machine slows the 1 kHz loops); the counters must agree exactly.
+    assert json.loads((tmp_path / "can.d" / "can_bridge_node.json").read_text())["can"]["final_counters"]
     assert b["valve_sent"] > 1000 and e["valve_cmds"] == b["valve_sent"] and e["cmd_gaps"] == 0, can_s
     assert b["rx_encoder"] > 1000 and b["lost_encoder"] == 0 and b["lost_pressures"] == 0, can_s
     assert can_s["agree"], can_s

@@ -182,6 +182,10 @@ class CanBridgeNode(Node):
     def on_shutdown(self) -> None:
         snap = self.io.stop()
         loop = snap.pop("loop", {})
+        final = not isinstance(self.io, ChildProcessIo) or self.io.got_final
+        if not final:
+            self.get_logger().error("CAN I/O process sent no final counters; the summary has its last 1 Hz ones")
+        snap["final_counters"] = final
         span = (self.t_last - self.t_first) if self.t_first is not None and self.t_last is not None else 0.0
         write_summary(self.p["summary_path"], {
             "node": "can_bridge_node",
