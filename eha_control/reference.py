@@ -138,8 +138,10 @@ class Trajectory:
                    [p.accelerations[0] for p in pts])
 
     def sample(self, t_ns: int) -> Ref | None:
-        """x1d and derivatives at t_ns (jerk from the next point's acceleration); None outside the points."""
-        if t_ns < self.t0_ns or t_ns > self.t_end_ns:
+        """x1d and derivatives at t_ns in [first point, last point): from the point at or before t_ns,
+        with the jerk from its successor's acceleration; None outside (the last point only gives a jerk,
+        so one sample is never taken from two different messages)."""
+        if t_ns < self.t0_ns or t_ns >= self.t_end_ns:
             return None
         tau = (t_ns - self.t0_ns) * 1e-9
         i = min(int(tau / self.dt + 1e-9), len(self.x) - 2)

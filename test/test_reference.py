@@ -29,3 +29,33 @@ def test_paper_sine_and_shift():
 def test_unknown_profile_rejected():
     with pytest.raises(ValueError):
         Reference(profile="square", amplitude=0.01)
+
+
+def test_trajectory_samples_grid_points_exactly_and_refuses_outside():
+    from types import SimpleNamespace as NS
+
+    from eha_control.reference import Trajectory, jerk_from_points
+
+    dt = 1e-3
+    ref = Reference.from_dict({**load_params()["reference_node"]})
+    t0_ns = 2_000_000_000
+    pts = [ref(t0_ns * 1e-9 + i * dt) for i in range(17)]
+
+    def dur(i):
+        return NS(sec=0, nanosec=i * 1_000_000)
+
+    msg = NS(header=NS(stamp=NS(sec=2, nanosec=0)),
+             points=[NS(positions=[p[0]], velocities=[p[1]], accelerations=[p[2]], time_from_start=dur(i))
+                     for i, p in enumerate(pts)])
+    tr = Trajectory.from_msg(msg, dt)
+    for i in (0, 7, 15):  # grid points: exactly what a 2-point message (t_i, t_i + dt) gives
+        assert tr.sample(t0_ns + i * 1_000_000) == jerk_from_points(*pts[i][:3], pts[i + 1][2], dt)
+    assert tr.sample(t0_ns - 1) is None and tr.sample(t0_ns + 16 * 1_000_000) is None  # last point: jerk only
+    # half a period after point 3: Taylor from point 3 with the difference jerk, whose O(w dt) error
+    # (w dt = 6e-3 at 1 Hz) is seen in a and j at the 1e-5 level
+    between = tr.sample(t0_ns + 3_500_000)
+    assert between == pytest.approx(ref(t0_ns * 1e-9 + 3.5e-3), rel=1e-5, abs=1e-9)
+    msg.points[5].time_from_start = dur(6)
+    msg.points[-1].time_from_start = NS(sec=0, nanosec=17_000_000)  # not evenly spaced at dt
+    with pytest.raises(ValueError):
+        Trajectory.from_msg(msg, dt)

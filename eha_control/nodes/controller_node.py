@@ -60,7 +60,6 @@ class ControllerNode(Node):
         self.ref_prev: Trajectory | None = None  # the one before: covers states sampled just before `ref` starts
         self.last_done_ns = -1
         self.last_u: Float64 | None = None  # the last current sent (lockstep retries resend it)
-        self.refs: dict[int, Trajectory] = {}  # lockstep: reference messages by stamp, sent a period ahead
         self.counts = {"published": 0, "rejected_state": 0, "rejected_dhat": 0, "rejected_ref": 0,
                        "stale": 0, "gain_updates": 0, "saturated": 0, "republished": 0}
         self.fault = ""
@@ -138,9 +137,10 @@ class ControllerNode(Node):
         if traj is None or not finite(*traj.x, *traj.v, *traj.a):
             self.counts["rejected_ref"] += 1
             return
-        self.ref_prev, self.ref = self.ref, traj
+        if self.ref is None or traj.t0_ns != self.ref.t0_ns:  # a resent message replaces, not shifts
+            self.ref_prev = self.ref
+        self.ref = traj
         if self.lockstep:
-            self.refs[traj.t0_ns] = traj
             self.lockstep_try()
 
     # --- lockstep -----------------------------------------------------------------------------
@@ -149,13 +149,13 @@ class ControllerNode(Node):
         if s is None or d is None:
             return
         t = s[0]
-        if t <= self.last_done_ns or d[0] != t or t not in self.refs:
+        if t <= self.last_done_ns or d[0] != t:
+            return
+        r = self.ref_at(t)
+        if r is None:  # the reference of this sample has not arrived yet
             return
         self.last_done_ns = t
         t0 = time.perf_counter()
-        r = self.refs.pop(t).sample(t)
-        for old in [k for k in self.refs if k < t]:  # never used (a restarted reference); drop
-            del self.refs[old]
         u = self.ctl.step(r, *s[1], d[1])
         self.publish_u(u)
         self.stats.tick(t * 1e-9, time.perf_counter() - t0)

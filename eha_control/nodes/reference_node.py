@@ -1,8 +1,9 @@
 """reference_node: /eha/reference as trajectory points at dt spacing (the controller takes the jerk from them).
 
-Lockstep: per state sample, a 2-point message one period ahead (see on_state). Realtime: every
-publish_period, the points from now to the next message plus horizon_margin, so the controller
-can sample them at any state time and sees a late reference as stale.
+Each message holds the points (one period apart) up to the next message plus horizon_margin.
+Lockstep: a message goes out one period before the previous one runs out (see on_state).
+Realtime: one every publish_period; the controller samples them at any state time and sees a
+late reference as stale.
 """
 from __future__ import annotations
 
@@ -35,11 +36,12 @@ class ReferenceNode(Node):
         self.ref = Reference.from_dict(self.p)
         self.dt = 1.0 / float(self.p["rate_hz"])
         self.period_ns = int(round(1e9 * self.dt))
-        # lockstep: t_k and t_k + dt (the jerk); realtime: the points up to the next message + margin
-        self.n_points = 2 if self.p["lockstep"] else 1 + math.ceil(
-            (float(self.p["publish_period"]) + float(self.p["horizon_margin"])) / self.dt - 1e-9)
+        # points per message: up to the next message plus the margin (>= 2: the last one gives the jerk)
+        self.n_points = max(2, 1 + math.ceil(
+            (float(self.p["publish_period"]) + float(self.p["horizon_margin"])) / self.dt - 1e-9))
         self.count = 0
-        self.last_ns = -1
+        self.last_ns = -1  # start of the last trajectory sent [ns]
+        self.last_state_ns = -1  # newest state sample seen (lockstep) [ns]
         self.pub = self.create_publisher(JointTrajectory, TOPIC_REF, EHA_QOS)
         self.add_on_set_parameters_callback(make_param_callback(
             self, REFERENCE, self.p, self.apply_params,
@@ -58,22 +60,24 @@ class ReferenceNode(Node):
         return None
 
     def on_state(self, msg: JointState) -> None:
-        """Lockstep: on the state at t_k, publish the reference of t_{k+1} (and t_k if not yet sent).
+        """Lockstep: keep a trajectory ahead of the samples; realtime: take the start time only.
 
-        The reference is known ahead, so sending it one period early keeps it off the period's
-        critical path (state -> d_hat -> current); the controller matches samples by stamp.
+        The reference is known in advance, so a message of n_points is sent one period before the
+        previous one runs out (every n_points - 2 samples): it stays off the period's critical path
+        (state -> d_hat -> current), and the controller samples it at each state's stamp.
         """
         t_ns = stamp_ns(msg.header.stamp)
         if not self.lockstep:  # realtime: only the start time is taken from the plant
             if self.t0_ns is None:
                 self.t0_ns = t_ns
             return
-        nxt = t_ns + self.period_ns
-        if nxt <= self.last_ns:  # the plant's retry of a sample already answered: a message may have been lost
+        if self.last_ns < 0:  # first sample: from t_0
             self.publish(t_ns)
-        elif t_ns > self.last_ns:
-            self.publish(t_ns)
-        self.publish(nxt)
+        elif t_ns <= self.last_state_ns:  # the plant's retry of an answered sample: a message may be lost
+            self.publish(self.last_ns)
+        elif t_ns + self.period_ns > self.last_ns + (self.n_points - 2) * self.period_ns:
+            self.publish(t_ns + self.period_ns)  # the next sample would need the last point's successor
+        self.last_state_ns = max(self.last_state_ns, t_ns)
 
     def on_timer(self) -> None:
         if self.t0_ns is None:
