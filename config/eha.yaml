@@ -113,7 +113,7 @@ can_bridge_node:
     velocity_bandwidth_hz: 100.0  # estimator fn [Hz]: error ~(1/100)^2 of v on the 1 Hz sine, noise 3e-5 m/s (README)
     # --- supervision and recovery ---
     sensor_timeout: 0.01    # encoder or pressures older than this: no /eha/state, 0 mA [s]
-    silence_timeout: 1.0    # no frame at all for this long: reopen the bus [s] (0 = never)
+    silence_timeout: 5.0    # no frame at all for this long: reopen the bus (a wedged adapter) [s] (0 = never)
     send_timeout: 0.0005    # bus.send timeout [s]
     send_error_limit: 10    # consecutive send errors treated as bus-off
     reopen_backoff: 0.1     # first wait before reopening the bus [s]; doubles per failure

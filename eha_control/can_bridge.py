@@ -58,7 +58,7 @@ class BridgeConfig:
     velocity_source: str = "estimator"  # estimator | encoder
     velocity_bandwidth_hz: float = 100.0  # estimator natural frequency [Hz] (critically damped)
     sensor_timeout: float = 0.01  # encoder/pressures older than this: no state, 0 mA [s]
-    silence_timeout: float = 1.0  # no frame at all for this long: reopen the bus [s] (0 = off)
+    silence_timeout: float = 5.0  # no frame at all for this long: reopen the bus [s] (0 = off)
     send_timeout: float = 0.0005  # bus.send timeout [s]
     send_error_limit: int = 10  # consecutive send errors treated as bus-off
     reopen_backoff: float = 0.1  # first wait before reopening a closed bus [s]

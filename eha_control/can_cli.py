@@ -84,7 +84,8 @@ def summary(run_dir: Path) -> dict[str, Any]:
     keys = ("valve_sent", "send_errors", "rx_encoder", "lost_encoder", "rx_pressures", "lost_pressures",
             "rx_status", "lost_status", "rx_supply", "lost_supply", "crc_errors", "dlc_errors", "range_errors",
             "unknown_frames", "error_frames", "bus_off_events", "reopens", "tx_rate_hz", "tx_period_p99_ms",
-            "missed_deadlines")
+            "missed_deadlines", "silence_resets", "tx_bus_down", "open_failures", "states", "states_superseded",
+            "node_superseded", "final_counters", "io_cpu_s")
     out["bridge"] = {k: can.get(k) for k in keys}
     if ef.exists():
         emu = json.loads(ef.read_text())

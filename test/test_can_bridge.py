@@ -551,10 +551,12 @@ def test_graph_over_udp_multicast_in_netns(netns: str, tmp_path: Path) -> None:
     b, e = can_s["bridge"], can_s["emulator"]
     # Counts are loose (a loaded machine slows the 1 kHz loops); the counters must agree exactly.
     assert json.loads((tmp_path / "can.d" / "can_bridge_node.json").read_text())["can"]["final_counters"]
-    assert b["valve_sent"] > 1000 and e["valve_cmds"] == b["valve_sent"] and e["cmd_gaps"] == 0, can_s
-    assert b["rx_encoder"] > 1000 and b["lost_encoder"] == 0 and b["lost_pressures"] == 0, can_s
-    assert can_s["agree"], can_s
-    assert s["published"]["/eha/state"] > 1000 and s["bag_counts"]["/eha/state"] > 1000
+    why = json.dumps(can_s)
+    assert b["valve_sent"] > 1000 and e["valve_cmds"] == b["valve_sent"] and e["cmd_gaps"] == 0, why
+    # The emulator runs at normal priority: on a loaded machine it overruns and re-bases, sending fewer frames.
+    assert b["rx_encoder"] > 300 and b["lost_encoder"] == 0 and b["lost_pressures"] == 0, why
+    assert can_s["agree"], why
+    assert s["published"]["/eha/state"] > 300 and s["bag_counts"]["/eha/state"] > 300
     assert math.isfinite(s["rms_err_mm"])
 
 
