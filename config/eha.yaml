@@ -132,6 +132,8 @@ can_bridge_node:
     stroke_limit: 0.05      # |x1| beyond this latches a safe stop (clear: ~/clear_fault) [m]
     stroke_hysteresis: 0.001  # after a clear: retract only until this far back inside [m]
     lockstep: false         # the bridge runs in real time only
+    min_state_subscribers: 0  # start gate: publish /eha/state once it has this many subscribers (eha.sh run: 4)
+    wait_for_recorder: false  # start gate: ... and the recorder is ready (eha.sh run: true)
     # --- signal-name map: DBC message/signal names ("" = not in this DBC); defaults = eha_rig.dbc ---
     dbc_valve_cmd_msg: "VALVE_CMD"
     dbc_valve_current: "current_cmd"

@@ -37,6 +37,8 @@ def prepare(args: argparse.Namespace, params: dict[str, dict[str, Any]]) -> str 
         b["channel"] = args.can_channel
     b["duration"] = float(args.duration)
     b["lockstep"] = False
+    for gate in ("min_state_subscribers", "wait_for_recorder"):  # the same start gate as plant_node's
+        b[gate] = params["plant_node"][gate]
     if b["interface"] in IN_PROCESS:
         return (f"--can-interface {b['interface']} is in-process only and cannot reach the rig or the emulator; "
                 "use socketcan (can0, vcan0) or udp_multicast inside a private network namespace")

@@ -167,5 +167,7 @@ CAN_BRIDGE = {
     "stroke_hysteresis": ("after a clear, retract only until this far inside the limit", "m", 0.0, 1.0),
     **NODE_COMMON,
     "duration": ("run length after the first state, 0 = until stopped", "s", 0.0, 1e6),
+    "min_state_subscribers": ("/eha/state is published once it has this many subscribers", "-", 0, 100),
+    "wait_for_recorder": ("... and the recorder's ready flag (/eha/recorder/ready)", "bool", None, None),
     **{CAN_NAME_PREFIX + k: (f"DBC name for {k} ('' = absent)", "name", None, None) for k in CAN_NAME_KEYS},
 }

@@ -17,14 +17,18 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64
+from std_msgs.msg import Bool, Float64
 from std_srvs.srv import Trigger
 
 from eha_control.can_bridge import BridgeConfig, StateSample
 from eha_control.can_io import ChildProcessIo, InProcessIo
 from eha_control.nodes.common import (
     EHA_QOS,
+    LATCHED_QOS,
     TOPIC_APPLIED,
+    TOPIC_DHAT,
+    TOPIC_RECORDER_READY,
+    TOPIC_REF,
     TOPIC_STATE,
     TOPIC_VALVE,
     declare_params,
@@ -42,6 +46,8 @@ from eha_sim.can_codec import DEFAULT_NAMES, DriverState, RigCodec
 LIVE = ("watchdog_timeout", "current_limit", "stroke_limit", "stroke_hysteresis")
 DIAG_PERIOD_S = 1.0
 DONE_CHECK_S = 0.05
+GATE_POLL_S = 0.05  # start-gate check period [s]
+START_SETTLE_S = 0.5  # the graph complete this long before the first /eha/state (as plant_node) [s]
 
 
 def signal_names(p: dict[str, Any]) -> dict[str, str | None]:
@@ -68,7 +74,7 @@ class CanBridgeNode(Node):
         self.A = float(self.p["A"])
         self.done = False
         self.exit_code = 0
-        self.counts = {"state": 0, "applied": 0, "valve_rx": 0, "valve_rejected": 0}
+        self.counts = {"state": 0, "applied": 0, "valve_rx": 0, "valve_rejected": 0, "state_before_start": 0}
         self.t_first: float | None = None
         self.t_last: float | None = None
         self.t_wall_first: float | None = None
@@ -94,6 +100,13 @@ class CanBridgeNode(Node):
         self.create_timer(DIAG_PERIOD_S, self.publish_diagnostics)
         if float(self.p["duration"]) > 0.0:
             self.create_timer(DONE_CHECK_S, self.check_done)
+        # Start gate (as plant_node): /eha/state only once the graph and the recorder are up, so the
+        # reference starts with the first recorded sample; the valve gets 0 mA frames meanwhile.
+        self.started = False
+        self.recorder_ready = False
+        self.ready_since: float | None = None
+        self.create_subscription(Bool, TOPIC_RECORDER_READY, self.on_recorder_ready, LATCHED_QOS)
+        self.gate_timer = self.create_timer(GATE_POLL_S, self.check_gate)
         self.io.start()  # rt_priority applies to the I/O child only: FIFO here would starve this process' DDS threads
         where = "child process" if isinstance(self.io, ChildProcessIo) else "thread"
         self.get_logger().info(f"CAN bridge on {self.p['interface']}:{self.p['channel']} "
@@ -121,7 +134,29 @@ class CanBridgeNode(Node):
             return False
         return True
 
+    def on_recorder_ready(self, msg: Bool) -> None:
+        self.recorder_ready = bool(msg.data)
+
+    def check_gate(self) -> None:
+        now = time.monotonic()
+        ready = ((self.recorder_ready or not self.p["wait_for_recorder"])
+                 and self.count_subscribers(TOPIC_STATE) >= int(self.p["min_state_subscribers"])
+                 and (int(self.p["min_state_subscribers"]) == 0 or (
+                     self.count_publishers(TOPIC_VALVE) >= 1 and self.count_publishers(TOPIC_DHAT) >= 1
+                     and self.count_publishers(TOPIC_REF) >= 1)))
+        if not ready:
+            self.ready_since = None
+            return
+        self.ready_since = self.ready_since or now
+        if now - self.ready_since >= START_SETTLE_S:
+            self.started = True
+            self.gate_timer.cancel()
+            self.get_logger().info("graph ready: publishing /eha/state")
+
     def publish_state(self, s: StateSample) -> None:
+        if not self.started:
+            self.counts["state_before_start"] += 1
+            return
         with self.msg_lock:
             m = self.msg
             set_stamp(m.header.stamp, s.stamp_ns)
