@@ -196,7 +196,8 @@ def test_nan_inputs_rejected_never_reach_valve(tmp_path, probe):
     pub_r = n.create_publisher(JointTrajectory, "/eha/reference", EHA_QOS)
     pub_u = n.create_publisher(Float64, "/eha/valve_current", EHA_QOS)
     try:
-        probe.spin_until(lambda: pub_s.get_subscription_count() >= 1 and pub_u.get_subscription_count() >= 1
+        # valve current: the plant and this probe itself subscribe
+        probe.spin_until(lambda: pub_s.get_subscription_count() >= 1 and pub_u.get_subscription_count() >= 2
                          and n.count_publishers("/eha/valve_current") >= 2, 20.0, "nodes up")
         time.sleep(0.5)
         bad = [math.nan, math.inf, -math.inf]
