@@ -18,7 +18,7 @@ import threading
 import time
 from typing import Callable
 
-SPIN_MARGIN_S = 1.0e-4  # busy-wait the last 0.1 ms before a deadline (tuned on measurement: ./eha.sh bench)
+SPIN_MARGIN_S = 1.0e-4  # busy-wait the last 0.1 ms before a deadline (tuned on measurement: see README)
 PR_SET_TIMERSLACK = 29  # prctl option (linux/prctl.h)
 
 
