@@ -149,7 +149,9 @@ def test_rerun_cli_overlay_and_truncated(lockstep_bag, tmp_path):
 
 
 def test_replay_node_publishes_recorded_bytes_and_clock(lockstep_bag, tmp_path):
-    rate = 2.0
+    # Slower than recorded: at 1 kHz x 3 topics a faster replay is CPU-bound on 2 cores (measured
+    # 0.70 s for 0.5 s at rate 2 under CI load), which would test the machine, not the timing.
+    rate = 0.5
     topics = ["/eha/state", "/eha/disturbance_estimate"]
     info = read_bag_info(lockstep_bag)
     rclpy.init()
