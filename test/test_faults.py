@@ -91,7 +91,7 @@ def realtime_params(tmp: Path, **plant: object) -> Path:
     params = case_params("4", load_params())
     for n in ("plant_node", "dob_node", "controller_node", "reference_node", "recorder_node"):
         params[n]["lockstep"] = False
-    params["plant_node"].update({"duration": 0.0, "min_state_subscribers": 3, **plant})
+    params["plant_node"].update({"duration": 0.0, "min_state_subscribers": 2, **plant})  # dob, controller
     pfile = tmp / "params.yaml"
     write_params(params, pfile)
     return pfile
@@ -150,21 +150,28 @@ def test_killed_node_valve_to_zero_then_resume(graph, probe, victim):
 
 
 def test_stale_state_commands_zero(graph, probe):
-    procs, _, _ = graph
+    """The state stops (plant killed): the controller itself commands 0 mA after state_timeout.
+
+    (SIGSTOP is not used: a process stopped inside a DDS write holds its shared-memory port, and
+    the readers then stall until Fast DDS's port watchdog frees it, measured 0.7 s.)
+    """
+    procs, pfile, run_dir = graph
     _running(probe)
-    procs["plant_node"].send_signal(signal.SIGSTOP)  # the state stops; the process is still there
+    procs["plant_node"].kill()
     t_stop = time.monotonic()
-    try:
-        probe.spin_until(lambda: probe.valve and probe.valve[-1][1] == 0.0 and probe.valve[-1][0] > t_stop,
-                         5.0, "0 mA commanded")
-        t_zero = next(t for t, u in probe.valve if t > t_stop and u == 0.0)
-        assert t_zero - t_stop <= STATE_TIMEOUT_S + PERIOD_S + OBSERVE_SLACK_S
-        probe.spin_until(lambda: probe.message.get("eha/controller") == "state stale", 3.0, "controller diag")
-        assert probe.level["eha/controller"] == 1
-    finally:
-        procs["plant_node"].send_signal(signal.SIGCONT)
+    procs["plant_node"].wait()
+    probe.spin_until(lambda: probe.valve and probe.valve[-1][1] == 0.0 and probe.valve[-1][0] > t_stop,
+                     5.0, "0 mA commanded")
+    t_zero = next(t for t, u in probe.valve if t > t_stop and u == 0.0)
+    assert t_zero - t_stop <= STATE_TIMEOUT_S + PERIOD_S + OBSERVE_SLACK_S
+    probe.spin_until(lambda: probe.message.get("eha/controller") == "state stale", 3.0, "controller diag")
+    assert probe.level["eha/controller"] == 1
+    assert float(probe.diag["eha/controller"]["stale_reaction_ms"]) <= REQUIRED_REACTION_MS
+    # a plant comes back (from rest): control resumes
+    procs["plant_node"] = start_graph(pfile, run_dir, run_dir / "none.mcap", False, nodes=("plant_node",))[
+        "plant_node"]
     n0 = len(probe.valve)
-    probe.spin_until(lambda: sum(1 for _, u in probe.valve[n0:] if u != 0.0) > 200, 20.0, "resumed control")
+    probe.spin_until(lambda: sum(1 for _, u in probe.valve[n0:] if u != 0.0) > 200, 30.0, "resumed control")
 
 
 def _node(exe: str, pfile: Path, summary: Path) -> subprocess.Popen:

@@ -19,7 +19,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from eha_control.config import load_params
 from eha_control.param_specs import EXTRA_DEFAULTS, check_value
-from eha_control.rt_loop import set_nice
+from eha_control.rt_loop import set_nice, set_realtime_priority, set_timer_slack
 
 # Reliable, deep queues: at 1 kHz nothing may be dropped between nodes or into the recorder.
 # VOLATILE: a restarted controller must act on fresh samples only, never on history; the
@@ -52,6 +52,23 @@ def set_stamp(stamp: Any, ns: int) -> None:
 
 def finite(*vals: float) -> bool:
     return all(math.isfinite(v) for v in vals)
+
+
+def state_values(msg: Any) -> tuple[float, float, float] | None:
+    """(x1, x2, effort) of a /eha/state JointState, or None when a field is missing or non-finite."""
+    try:
+        vals = (msg.position[0], msg.velocity[0], msg.effort[0])
+    except IndexError:
+        return None
+    return vals if finite(*vals) else None
+
+
+def prepare_realtime(node: Node, priority: int) -> None:
+    """For a node whose thread runs a realtime loop: 1 ns timer slack, SCHED_FIFO if asked (logged if refused)."""
+    set_timer_slack()
+    why = set_realtime_priority(priority)
+    if why and why != "disabled":
+        node.get_logger().warning(f"SCHED_FIFO not available ({why}); normal scheduling")
 
 
 def declare_params(node: Node, specs: dict[str, tuple], node_name: str) -> dict[str, Any]:

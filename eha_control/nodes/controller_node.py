@@ -31,13 +31,15 @@ from eha_control.nodes.common import (
     diagnostics,
     finite,
     make_param_callback,
+    prepare_realtime,
     run,
     stamp_ns,
+    state_values,
     write_summary,
 )
 from eha_control.param_specs import CONTROLLER
 from eha_control.reference import Ref, Trajectory
-from eha_control.rt_loop import DeadlineLoop, set_realtime_priority, set_timer_slack
+from eha_control.rt_loop import DeadlineLoop
 from eha_sim.plant import EHAParams
 
 PHASE_GAIN = 0.05  # phase-lock filter gain per sample (time constant 20 samples) [-]
@@ -77,10 +79,7 @@ class ControllerNode(Node):
             self.age = Samples()  # age of the state sample when the control step uses it [s]
             self.event = EventLog(self)
             self.stale_reaction_s = math.nan  # last usable input -> 0 mA, at the last stale fault [s]
-            set_timer_slack()
-            why = set_realtime_priority(int(self.p["rt_priority"]))
-            if why and why != "disabled":
-                self.get_logger().warning(f"SCHED_FIFO not available ({why}); normal scheduling")
+            prepare_realtime(self, int(self.p["rt_priority"]))
             self.create_timer(1.0, self.publish_diagnostics)
 
     def apply_params(self, new: dict) -> str | None:
@@ -98,14 +97,11 @@ class ControllerNode(Node):
 
     # --- inputs -------------------------------------------------------------------------------
     def on_state(self, msg: JointState) -> None:
-        try:
-            x1, x2, f = msg.position[0], msg.velocity[0], msg.effort[0]
-        except IndexError:
+        vals = state_values(msg)
+        if vals is None:
             self.counts["rejected_state"] += 1
             return
-        if not finite(x1, x2, f):
-            self.counts["rejected_state"] += 1
-            return
+        x1, x2, f = vals
         t_ns = stamp_ns(msg.header.stamp)
         self.state = (t_ns, (x1, x2, f / self.ctl.model.A), time.monotonic())
         if self.lockstep:

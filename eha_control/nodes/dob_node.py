@@ -15,10 +15,10 @@ from eha_control.nodes.common import (
     TOPIC_STATE,
     declare_params,
     diagnostics,
-    finite,
     make_param_callback,
     run,
     stamp_ns,
+    state_values,
     write_summary,
 )
 from eha_control.observer import make_estimator
@@ -67,14 +67,11 @@ class DobNode(Node):
                 self.pub.publish(self.msg)
                 self.counts["published"] += 1
             return
-        try:
-            x1, x2, f = msg.position[0], msg.velocity[0], msg.effort[0]
-        except IndexError:
+        vals = state_values(msg)
+        if vals is None:
             self.counts["rejected"] += 1
             return
-        if not finite(x1, x2, f):
-            self.counts["rejected"] += 1
-            return
+        x1, x2, f = vals
         t0 = time.perf_counter()
         dt = self.dt
         if not self.lockstep and self.last_ns >= 0:

@@ -31,12 +31,13 @@ from eha_control.nodes.common import (
     diagnostics,
     finite,
     make_param_callback,
+    prepare_realtime,
     run,
     set_stamp,
     write_summary,
 )
 from eha_control.param_specs import PLANT
-from eha_control.rt_loop import DeadlineLoop, set_realtime_priority, set_timer_slack
+from eha_control.rt_loop import DeadlineLoop
 from eha_sim.plant import EHAParams, EHAPlant, SensorModel
 
 START_SETTLE_S = 0.5  # after discovery, before the first lockstep sample [s]
@@ -97,10 +98,7 @@ class PlantNode(Node):
             self.t_state_pub = math.nan  # monotonic time of the last state publication [s]
             self.latency = Samples()  # state published -> next command received [s]
             self.loop = DeadlineLoop(self.dt, self.realtime_step)  # run() in common.run drives it
-            set_timer_slack()
-            why = set_realtime_priority(int(self.p["rt_priority"]))
-            if why and why != "disabled":
-                self.get_logger().warning(f"SCHED_FIFO not available ({why}); normal scheduling")
+            prepare_realtime(self, int(self.p["rt_priority"]))
             self.create_timer(1.0, self.publish_diagnostics)
 
     # --- parameters ---------------------------------------------------------------------------
