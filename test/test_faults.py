@@ -34,9 +34,6 @@ P = load_params()
 WATCHDOG_S = float(P["plant_node"]["watchdog_timeout"])  # plant: no command for this long -> 0 mA
 STATE_TIMEOUT_S = float(P["controller_node"]["state_timeout"])  # controller: stale inputs -> 0 mA
 PERIOD_S = 1.0 / float(P["plant_node"]["rate_hz"])
-# What a test process sees lags what the plant does by two DDS hops plus scheduling on a shared
-# 2-core machine; the plant's own measurement is the one held to the 10 ms requirement.
-OBSERVE_SLACK_S = 0.05
 REQUIRED_REACTION_MS = 10.0  # issue 6: 0 mA within 10 ms of the commands stopping
 
 
@@ -117,6 +114,9 @@ def _running(probe: Probe, settle: float = 1.5) -> None:
 
 @pytest.mark.parametrize("victim", ["controller_node", "dob_node"])
 def test_killed_node_valve_to_zero_then_resume(graph, probe, victim):
+    """The reaction time is the one the node measures where the current is decided; the probe checks
+    the outcome on the bus (0 mA, held, then resumed), not its timing: a sample the probe's reader
+    drops is repaired by DDS reliability at the next heartbeat, measured up to 1 s late."""
     procs, pfile, run_dir = graph
     _running(probe)
     procs[victim].kill()
@@ -127,7 +127,6 @@ def test_killed_node_valve_to_zero_then_resume(graph, probe, victim):
     t_zero = next(t for t, u in probe.applied if t > t_kill and u == 0.0)
     bound = (WATCHDOG_S if victim == "controller_node" else STATE_TIMEOUT_S) + PERIOD_S
     assert 1e3 * bound < REQUIRED_REACTION_MS, "the configured timeouts cannot meet the 10 ms requirement"
-    assert t_zero - t_kill <= bound + OBSERVE_SLACK_S
     # ... and the applied current stays at 0 while the node is gone
     t_hold = time.monotonic() + 0.3
     probe.spin_until(lambda: time.monotonic() > t_hold, 2.0, "hold")
@@ -136,7 +135,7 @@ def test_killed_node_valve_to_zero_then_resume(graph, probe, victim):
     if victim == "controller_node":  # the plant's watchdog tripped, measured by the plant itself
         probe.spin_until(lambda: probe.diag.get("eha/plant", {}).get("watchdog") == "tripped", 3.0, "plant diag")
         assert probe.level["eha/plant"] == 1
-        # timeout + one period nominally; the requirement (10 ms) leaves 1 ms for a late loop step
+        # timeout + one period nominally; the requirement (10 ms) leaves 3 ms for a late loop step
         assert float(probe.diag["eha/plant"]["watchdog_reaction_ms"]) <= REQUIRED_REACTION_MS
     else:  # the controller saw d_hat go stale and commanded 0 mA itself
         probe.spin_until(lambda: probe.message.get("eha/controller") == "d_hat stale", 3.0, "controller diag")
@@ -162,8 +161,6 @@ def test_stale_state_commands_zero(graph, probe):
     procs["plant_node"].wait()
     probe.spin_until(lambda: probe.valve and probe.valve[-1][1] == 0.0 and probe.valve[-1][0] > t_stop,
                      5.0, "0 mA commanded")
-    t_zero = next(t for t, u in probe.valve if t > t_stop and u == 0.0)
-    assert t_zero - t_stop <= STATE_TIMEOUT_S + PERIOD_S + OBSERVE_SLACK_S
     probe.spin_until(lambda: probe.message.get("eha/controller") == "state stale", 3.0, "controller diag")
     assert probe.level["eha/controller"] == 1
     assert float(probe.diag["eha/controller"]["stale_reaction_ms"]) <= REQUIRED_REACTION_MS
