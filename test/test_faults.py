@@ -149,11 +149,7 @@ def test_killed_node_valve_to_zero_then_resume(graph, probe, victim):
 
 
 def test_stale_state_commands_zero(graph, probe):
-    """The state stops (plant killed): the controller itself commands 0 mA after state_timeout.
-
-    (SIGSTOP is not used: a process stopped inside a DDS write holds its shared-memory port, and
-    the readers then stall until Fast DDS's port watchdog frees it, measured 0.7 s.)
-    """
+    """The state stops (plant killed): the controller itself commands 0 mA after state_timeout."""
     procs, pfile, run_dir = graph
     _running(probe)
     procs["plant_node"].kill()
