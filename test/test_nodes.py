@@ -49,18 +49,22 @@ def lockstep_runs(tmp_path_factory):
     return out
 
 
-def _numeric(bag: Path) -> list:
-    rows = []
-    topics = ["/eha/state", "/eha/disturbance_estimate", "/eha/valve_current"]
-    for topic, _t, _log, msg in read_messages(bag, topics=topics):
+def _numeric(bag: Path) -> dict[str, list]:
+    """Per topic, the numbers in the order the topic's one publisher sent them (stamps included for
+    stamped topics; the current's log time can differ by a period between runs, as its arrival at the
+    recorder races the next state's), with consecutive repeats (a lockstep retry's resent answers) once."""
+    rows: dict[str, list] = {"/eha/state": [], "/eha/disturbance_estimate": [], "/eha/valve_current": []}
+    for topic, _t, _log, msg in read_messages(bag, topics=list(rows)):
         if topic == "/eha/state":
             st = msg.header.stamp
-            rows.append((topic, st.sec, st.nanosec, msg.position[0], msg.velocity[0], msg.effort[0]))
+            row = (st.sec, st.nanosec, msg.position[0], msg.velocity[0], msg.effort[0])
         elif topic == "/eha/disturbance_estimate":
-            rows.append((topic, msg.header.stamp.sec, msg.header.stamp.nanosec, msg.wrench.force.x))
+            row = (msg.header.stamp.sec, msg.header.stamp.nanosec, msg.wrench.force.x)
         else:
-            rows.append((topic, msg.data))
-    return sorted(rows, key=repr)
+            row = (msg.data,)
+        if not rows[topic] or rows[topic][-1] != row:
+            rows[topic].append(row)
+    return rows
 
 
 def test_lockstep_matches_offline_case4(lockstep_runs):
@@ -72,8 +76,9 @@ def test_lockstep_matches_offline_case4(lockstep_runs):
 
 
 def test_lockstep_deterministic(lockstep_runs):
+    """Same numbers, run after run (a lockstep retry resends identical answers: counted once)."""
     a, b = (_numeric(bag) for bag, _, _ in lockstep_runs)
-    assert len(a) == len(b) > 3 * 6000
+    assert all(len(v) > 6000 for v in a.values())
     assert a == b
 
 

@@ -5,9 +5,9 @@ at least every flush_period so a killed recorder leaves a bag readable up to its
 The run's parameters are stored as a metadata record and the params file as an attachment.
 
 Log times: realtime, the system clock at reception. Lockstep, simulation time taken from the data
-itself (the newest header stamp or /clock value received; unstamped messages such as the valve
-current get the time of the period they belong to, which arrived before them), so the recorder needs
-no /clock subscription of its own and the bag is the same run after run.
+itself (the newest header stamp or /clock value received), so the recorder needs no /clock
+subscription of its own. Unstamped messages (the currents) get the newest sample time seen, which
+is their period's or, when the next state overtakes them on the way in, the next one's.
 """
 from __future__ import annotations
 
