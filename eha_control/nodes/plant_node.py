@@ -29,7 +29,6 @@ from eha_control.nodes.common import (
     EventLog,
     declare_params,
     diagnostics,
-    finite,
     make_param_callback,
     prepare_realtime,
     run,
@@ -38,6 +37,7 @@ from eha_control.nodes.common import (
 )
 from eha_control.param_specs import PLANT
 from eha_control.rt_loop import DeadlineLoop
+from eha_control.valve_guard import GuardLimits, GuardStatus, ValveGuard
 from eha_sim.plant import EHAParams, EHAPlant, SensorModel
 
 START_SETTLE_S = 0.5  # after discovery, before the first lockstep sample [s]
@@ -58,17 +58,13 @@ class PlantNode(Node):
         self.n_end = int(round(float(self.p["duration"]) / self.dt)) if self.p["duration"] > 0 else None
         self.lockstep = bool(self.p["lockstep"])
         self.clock_every = int(self.p["clock_every"])  # lockstep: /clock every this many periods
-        self.ilim = float(self.p["current_limit"])
+        self.guard = ValveGuard(guard_limits(self.p))  # watchdog, clamp, stroke-limit stop, NaN rejection
         self.done = False
         self.exit_code = 0
-        self.counts = {"state": 0, "clock": 0, "applied": 0, "valve_rx": 0, "valve_rejected": 0, "retries": 0,
-                       "watchdog_trips": 0}
-        self.fault = ""
+        self.counts = {"state": 0, "clock": 0, "applied": 0, "valve_rx": 0, "valve_rejected": 0, "retries": 0}
         self.t_wall_start = time.monotonic()
         self.loop_wall_s = float("nan")
-        self.watchdog_active = False
-        self.u_cmd = 0.0
-        self.t_cmd = time.monotonic()
+        self.t_cmd = math.nan  # monotonic time of the last accepted command (realtime) [s]
         self.stats = LoopStats(self.dt)
         self.pub_state = self.create_publisher(JointState, TOPIC_STATE, EHA_QOS)
         self.pub_applied = self.create_publisher(Float64, TOPIC_APPLIED, EHA_QOS)
@@ -109,20 +105,23 @@ class PlantNode(Node):
             return str(exc)
         self.params = params  # single-threaded node: no step runs during this callback
         self.plant.p = params
-        self.ilim = float(new["current_limit"])
+        self.guard.configure(guard_limits(new))
         self.sensor = SensorModel.from_dict(new)
         return None
 
     # --- common -------------------------------------------------------------------------------
-    def applied_current(self, u_cmd: float) -> float:
-        """Current limit, and the stroke-limit safe stop (latched)."""
-        if abs(self.plant.x1) > float(self.p["stroke_limit"]) and not self.fault:
-            self.fault = f"stroke limit: |x1| = {abs(self.plant.x1):.4g} m"
+    @property
+    def fault(self) -> str:
+        return self.guard.fault
+
+    def guarded(self, now: float) -> float:
+        """The ValveGuard's current for now [mA]; the first time the stroke limit latches, say so."""
+        had_fault = self.fault
+        ua, status = self.guard.applied(now, self.plant.x1)
+        if status & GuardStatus.FAULT and not had_fault:
             self.get_logger().error(f"safe stop: {self.fault}; valve to 0 mA")
             self.publish_diagnostics()
-        if self.fault:
-            return 0.0
-        return max(-self.ilim, min(self.ilim, u_cmd))
+        return ua
 
     def publish_sample(self) -> None:
         # Lockstep: simulation time k*T. Realtime: the system clock, shared with the reference.
@@ -145,11 +144,12 @@ class PlantNode(Node):
     def publish_diagnostics(self) -> None:
         vals = {**self.stats.summary(), **{k: float(v) for k, v in self.counts.items()},
                 "sim_time_s": self.k * self.dt, "x1_m": self.plant.x1,
-                "watchdog": "tripped" if self.watchdog_active else "ok"}
+                "watchdog_trips": float(self.guard.counts["watchdog_trips"]),
+                "watchdog": "tripped" if self.guard.watchdog_active else "ok"}
         if not self.lockstep:
             vals.update(self.latency.summary("latency"), missed_deadlines=float(self.loop.missed),
                         watchdog_reaction_ms=1e3 * self.watchdog_reaction_s)
-        level = 2 if self.fault else (1 if self.watchdog_active else 0)
+        level = 2 if self.fault else (1 if self.guard.watchdog_active else 0)
         self.pub_diag.publish(diagnostics(self, "eha/plant", vals, level, self.fault or "ok"))
 
     def on_recorder_ready(self, msg: Bool) -> None:
@@ -188,24 +188,23 @@ class PlantNode(Node):
             self.publish_sample()
 
     def on_valve(self, msg: Float64) -> None:
-        u = float(msg.data)
-        if not finite(u):
+        now = time.monotonic() if not self.lockstep else self.k * self.dt  # the guard's clock [s]
+        if not self.guard.command(msg.data, now):
             self.counts["valve_rejected"] += 1
             return
         self.counts["valve_rx"] += 1
         if not self.lockstep:
             if not self.started:
                 return
-            now = time.monotonic()
             self.latency.add(now - self.t_state_pub)
-            self.u_cmd, self.t_cmd = u, now
+            self.t_cmd = now
             self.advance_to(now)  # the old current up to now; the new one from now on
-            self.set_applied(self.applied_current(u))
+            self.set_applied(self.guarded(now))
             return
         if not self.started or self.done:
             return
         t0 = time.perf_counter()
-        ua = self.applied_current(u)
+        ua = self.guarded(now)  # lockstep: one command per period, never stale
         self.plant.advance(ua, self.dt)
         self.k += 1
         if self.n_end is not None and self.k > self.n_end:
@@ -236,24 +235,22 @@ class PlantNode(Node):
 
     def realtime_step(self, now: float) -> None:
         if not self.started:  # wait for the graph (polled every GRAPH_POLL_S), then start from rest
-            if self.k_wait % max(1, int(GRAPH_POLL_S / self.dt)) == 0 and self.graph_ready(now):
-                self.t_cmd = now
+            if self.k_wait % max(1, int(GRAPH_POLL_S / self.dt)) == 0:
+                self.graph_ready(now)
             self.k_wait += 1
             return
         t0 = time.perf_counter()
         self.advance_to(now)
-        stale = now - self.t_cmd > float(self.p["watchdog_timeout"])
-        if stale and not self.watchdog_active:
-            self.counts["watchdog_trips"] += 1
+        was_tripped = self.guard.watchdog_active
+        ua = self.guarded(now)  # watchdog and stroke limit, every period
+        if self.guard.watchdog_active and not was_tripped:
             self.watchdog_reaction_s = now - self.t_cmd
             self.event("warning", f"watchdog: no valve command for {1e3 * self.watchdog_reaction_s:.1f} ms;"
-                                      " applying 0 mA")
-        elif not stale and self.watchdog_active:
+                                  " applying 0 mA")
+        elif was_tripped and not self.guard.watchdog_active:
             self.event("info", "watchdog: valve commands resumed")
-        self.watchdog_active = stale
-        ua = self.applied_current(self.u_applied)  # checks the stroke limit every period
-        if stale or ua != self.u_applied:
-            self.set_applied(0.0 if stale else ua)
+        if self.guard.watchdog_active or ua != self.u_applied:
+            self.set_applied(ua)
         self.publish_sample()
         self.t_state_pub = time.monotonic()
         self.k += 1
@@ -271,10 +268,16 @@ class PlantNode(Node):
         write_summary(self.p["summary_path"], {"node": "plant_node", "published": {
             "/eha/state": self.counts["state"], "/clock": self.counts["clock"],
             "/eha/applied_current": self.counts["applied"]},
-            "counts": self.counts, "loop": self.stats.summary(lifetime=True), "fault": self.fault,
+            "counts": {**self.counts, "watchdog_trips": self.guard.counts["watchdog_trips"]},
+            "loop": self.stats.summary(lifetime=True), "fault": self.fault,
             "latency": {} if self.lockstep else self.latency.summary("latency", lifetime=True),
             "watchdog_reaction_ms": math.nan if self.lockstep else 1e3 * self.watchdog_reaction_s,
             "sim_time_s": self.k * self.dt, "loop_wall_s": self.loop_wall_s})
+
+
+def guard_limits(p: dict) -> GuardLimits:
+    return GuardLimits(watchdog_timeout=float(p["watchdog_timeout"]), current_limit=float(p["current_limit"]),
+                       stroke_limit=float(p["stroke_limit"]))
 
 
 def main(args: list[str] | None = None) -> None:
