@@ -14,7 +14,6 @@ import ctypes.util
 import gc
 import math
 import os
-import threading
 import time
 from typing import Callable
 
@@ -78,8 +77,6 @@ class DeadlineLoop:
         self.t0 = math.nan  # deadline k is t0 + k*period [s, monotonic]
         self.k = 0
         self._far = 0  # consecutive align() errors above `snap`
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
 
     # --- deadline grid ------------------------------------------------------------------------
     def next_deadline(self) -> float:
@@ -116,7 +113,7 @@ class DeadlineLoop:
 
     # --- running ------------------------------------------------------------------------------
     def run(self, serve: Callable[[float], None] | None = None, ok: Callable[[], bool] = lambda: True) -> None:
-        """Loop in this thread until stop() or not ok(); `serve(timeout)` does other work between steps.
+        """Loop in this thread while ok(); `serve(timeout)` does other work between steps.
 
         The cyclic garbage collector is off while the loop runs (its pauses grow with the heap and
         land at random steps; the loop allocates no reference cycles), and collects once at exit.
@@ -134,7 +131,7 @@ class DeadlineLoop:
 
     def _loop(self, serve: Callable[[float], None] | None, ok: Callable[[], bool]) -> None:
         self.t0, self.k = time.monotonic(), 1
-        while not self._stop.is_set() and ok():
+        while ok():
             deadline = self.next_deadline()
             if serve is not None:
                 while True:
@@ -146,13 +143,3 @@ class DeadlineLoop:
             wait_until(deadline, self.spin_margin)
             self.step(time.monotonic())
             self._advance()
-
-    def start(self) -> None:
-        """Run on a thread of its own (no `serve`): for ROS-free use and the bare-loop benchmark."""
-        self._thread = threading.Thread(target=self.run, daemon=True)
-        self._thread.start()
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None and self._thread.is_alive() and threading.current_thread() is not self._thread:
-            self._thread.join(timeout=1.0)

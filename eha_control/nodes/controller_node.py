@@ -106,7 +106,7 @@ class ControllerNode(Node):
         self.state = (t_ns, (x1, x2, f / self.ctl.model.A), time.monotonic())
         if self.lockstep:
             if t_ns == self.last_done_ns and self.last_u is not None:
-                # The plant's retry of a sample already answered (it resends after 2 s without a
+                # The plant's retry of a sample already answered (it resends after 0.5 s without a
                 # current): the current was lost, send the same one again; never recompute a step.
                 self.pub.publish(self.last_u)
                 self.counts["republished"] += 1
@@ -165,7 +165,8 @@ class ControllerNode(Node):
         if s is None:  # nothing to control yet (the plant's watchdog holds its valve at 0 mA)
             return
         self.age.add(now - (s[0] - self.clock_offset_ns) * 1e-9)
-        reason = self.stale_inputs(now, s, d, r)
+        ref = self.ref_at(s[0])  # the reference at the state's sample time (shared system clock)
+        reason = self.stale_inputs(now, s, d, ref)
         if reason != self.fault:
             if reason and not self.fault:  # ok -> fault: how long after the input stopped did 0 mA follow
                 self.stale_reaction_s = now - self.input_time(reason, s, d, r)
@@ -180,8 +181,7 @@ class ControllerNode(Node):
             self.counts["stale"] += 1
             u = 0.0
         else:
-            # The reference at the state's sample time (shared system clock).
-            u = self.ctl.step(self.ref_at(s[0]), *s[1], d[1] if d is not None else 0.0)
+            u = self.ctl.step(ref, *s[1], d[1] if d is not None else 0.0)
         self.publish_u(u)
         self.stats.tick(now, time.perf_counter() - t0)
 
@@ -201,7 +201,7 @@ class ControllerNode(Node):
             return math.nan if d is None else (d[0] - self.clock_offset_ns) * 1e-9
         return math.nan if r is None else (r.t_end_ns - self.clock_offset_ns) * 1e-9
 
-    def stale_inputs(self, now: float, s: tuple, d: tuple | None, r: Trajectory | None) -> str:
+    def stale_inputs(self, now: float, s: tuple, d: tuple | None, ref: Ref | None) -> str:
         """Why the latest inputs cannot be used ('' when they can): older than state_timeout."""
         timeout = float(self.p["state_timeout"])
         if now - s[2] > timeout:
@@ -209,7 +209,7 @@ class ControllerNode(Node):
         t_ns = (now * 1e9) + self.clock_offset_ns  # now on the system clock the stamps use [ns]
         if self.ctl.gains.law == "comp" and (d is None or (t_ns - d[0]) * 1e-9 > timeout):
             return "d_hat stale"
-        if self.ref_at(s[0]) is None:  # no trajectory reaches the state's time
+        if ref is None:  # no trajectory reaches the state's time
             return "reference stale"
         return ""
 
