@@ -14,6 +14,9 @@
     gamma: 7.169e+9      # 4*beta_e*Cd*w/(Vt*sqrt(rho)); the flow gain per mA is gamma*kv
     kv: 1.333e-5        # torque-motor gain [m/mA]
     rate_hz: 1000.0     # loop rate: state samples, DOB, control and reference [Hz]
+    clock_every: 10     # lockstep: the plant publishes /clock every 10 periods (100 Hz, like gazebo_ros's
+                        # publish_rate; the data carry exact sample stamps) and the reference node sends one
+                        # trajectory per /clock; shared so the two agree
 
 plant_node:
   ros__parameters:
@@ -39,8 +42,6 @@ plant_node:
     rt_priority: 0          # realtime: SCHED_FIFO priority of the loop (0 = normal scheduling; needs CAP_SYS_NICE)
     nice: -10               # nice of the node's threads: the 1 kHz chain first (needs CAP_SYS_NICE; logged if refused)
     lockstep: true      # publish /clock and advance only when the period's command arrived
-    clock_every: 10     # lockstep: /clock every 10 periods (100 Hz, like gazebo_ros's publish_rate); the
-                        # data carry exact sample stamps, nodes on sim time only need /clock for timers
 
 dob_node:
   ros__parameters:
@@ -89,7 +90,7 @@ reference_node:
     multisine_freqs: [0.5, 1.0, 2.0, 3.5]   # [Hz]
     publish_period: 0.01  # realtime: one trajectory message per 10 ms ... [s]
     horizon_margin: 0.006 # ... with points reaching this far beyond the next message (= a stale bound) [s]
-                          # (lockstep: one 2-point message per state sample, sent a period ahead)
+                          # (lockstep: one message per /clock, clock_every periods plus this margin long)
 
 recorder_node:
   ros__parameters:

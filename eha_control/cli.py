@@ -33,9 +33,11 @@ def run_params(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     for node in ("plant_node", "dob_node", "controller_node", "reference_node", "recorder_node"):
         params[node]["lockstep"] = not args.realtime
     params["plant_node"]["duration"] = float(args.duration)
-    # dob, controller, recorder, and in lockstep the reference (in realtime it takes only the
-    # first state, so a restarted plant must not wait for it)
-    params["plant_node"]["min_state_subscribers"] = 3 if args.realtime else 4
+    # dob, controller, recorder; the reference takes the first state only in realtime (a restarted
+    # plant must not wait for it) and hears /clock in lockstep: recorder, reference, and the
+    # use_sim_time clocks of dob, controller and reference
+    params["plant_node"]["min_state_subscribers"] = 3
+    params["plant_node"]["min_clock_subscribers"] = 0 if args.realtime else 5
     params["plant_node"]["wait_for_recorder"] = True
     return params
 

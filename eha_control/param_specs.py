@@ -46,6 +46,7 @@ PLANT = {
     "duration": ("simulated run length, 0 = until stopped", "s", 0.0, 1e6),
     "min_state_subscribers": ("the start waits for this many /eha/state subscribers", "-", 0, 100),
     "wait_for_recorder": ("the start waits for the recorder's ready flag (/eha/recorder/ready)", "bool", None, None),
+    "min_clock_subscribers": ("lockstep: the start also waits for this many /clock subscribers", "-", 0, 100),
     "clock_every": ("lockstep: publish /clock every this many periods (the data carry exact stamps)", "-", 1, 1000),
 }
 DOB = {
@@ -96,7 +97,8 @@ REFERENCE = {
     "multisine_freqs": ("multisine frequencies", "Hz", None, None),
     "rate_hz": ("publication rate", "Hz", 1.0, 20000.0),
     "publish_period": ("realtime: trajectory message period", "s", 1e-4, 1.0),
-    "horizon_margin": ("realtime: points beyond the next message (tolerated lateness)", "s", 0.0, 1.0),
+    "horizon_margin": ("points beyond the next message (tolerated lateness)", "s", 0.0, 1.0),
+    "clock_every": ("lockstep: one trajectory per /clock, which comes every this many periods", "-", 1, 1000),
     **NICE,
     **NODE_COMMON,
 }
@@ -111,7 +113,8 @@ RECORDER = {
     "drain_timeout": ("after a stop, close after this long at most", "s", 0.0, 60.0),
     **NICE,
 }
-EXTRA_DEFAULTS = {"nice": 0, "duration": 0.0, "min_state_subscribers": 3, "wait_for_recorder": False,
+EXTRA_DEFAULTS = {"nice": 0, "duration": 0.0, "min_state_subscribers": 3, "min_clock_subscribers": 0,
+                  "wait_for_recorder": False,
                   "summary_path": "", "lockstep": True, "params_file": ""}
 
 

@@ -123,7 +123,12 @@ class PlantNode(Node):
             self.publish_diagnostics()
         return ua
 
-    def publish_sample(self) -> None:
+    def publish_sample(self, retry: bool = False) -> None:
+        """The state at t_k; in lockstep also /clock every clock_every periods and on a retry.
+
+        A retry resends /clock at t_k too: the reference node answers /clock, and its lost
+        trajectory is sent again only if it hears something.
+        """
         # Lockstep: simulation time k*T. Realtime: the system clock, shared with the reference.
         t_ns = self.k * self.period_ns if self.lockstep else time.time_ns()
         x1, x2, x3 = self.sensor.measure(*self.plant.state)
@@ -132,7 +137,7 @@ class PlantNode(Node):
         m.position[0], m.velocity[0], m.effort[0] = x1, x2, self.params.A * x3
         self.pub_state.publish(m)  # first: the state is what the rest of the period waits for
         self.counts["state"] += 1
-        if self.pub_clock is not None and self.k % self.clock_every == 0:
+        if self.pub_clock is not None and (retry or self.k % self.clock_every == 0):
             set_stamp(self.clock_msg.clock, t_ns)
             self.pub_clock.publish(self.clock_msg)
             self.counts["clock"] += 1
@@ -159,6 +164,7 @@ class PlantNode(Node):
         """True (once, then `started`) when the graph has been complete for START_SETTLE_S."""
         ready = ((self.recorder_ready or not self.p["wait_for_recorder"])
                  and self.count_subscribers(TOPIC_STATE) >= int(self.p["min_state_subscribers"])
+                 and (not self.lockstep or self.count_subscribers("/clock") >= int(self.p["min_clock_subscribers"]))
                  and self.count_publishers(TOPIC_VALVE) >= 1 and self.count_publishers(TOPIC_DHAT) >= 1
                  and self.count_publishers(TOPIC_REF) >= 1)
         if not ready:
@@ -185,7 +191,7 @@ class PlantNode(Node):
             self.counts["retries"] += 1
             self.get_logger().warning(f"lockstep: no valve current for t = {self.k * self.dt:.3f} s; resending state")
             self.waiting_since = now
-            self.publish_sample()
+            self.publish_sample(retry=True)
 
     def on_valve(self, msg: Float64) -> None:
         now = time.monotonic() if not self.lockstep else self.k * self.dt  # the guard's clock [s]

@@ -1,9 +1,9 @@
 """reference_node: /eha/reference as trajectory points at dt spacing (the controller takes the jerk from them).
 
 Each message holds the points (one period apart) up to the next message plus horizon_margin.
-Lockstep: a message goes out one period before the previous one runs out (see on_state).
-Realtime: one every publish_period; the controller samples them at any state time and sees a
-late reference as stale.
+Lockstep: one message per /clock (every clock_every periods), starting at the clock's time (see
+on_clock); it hears no state at all. Realtime: one every publish_period from the first state's
+time; the controller samples them at any state time and sees a late reference as stale.
 """
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ import math
 
 from builtin_interfaces.msg import Duration
 from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
@@ -36,20 +37,24 @@ class ReferenceNode(Node):
         self.ref = Reference.from_dict(self.p)
         self.dt = 1.0 / float(self.p["rate_hz"])
         self.period_ns = int(round(1e9 * self.dt))
+        self.lockstep = bool(self.p["lockstep"])
+        # time from one message to the next: a /clock period in lockstep, publish_period in realtime [s]
+        spacing = int(self.p["clock_every"]) * self.dt if self.lockstep else float(self.p["publish_period"])
         # points per message: up to the next message plus the margin (>= 2: the last one gives the jerk)
-        self.n_points = max(2, 1 + math.ceil(
-            (float(self.p["publish_period"]) + float(self.p["horizon_margin"])) / self.dt - 1e-9))
+        self.n_points = max(2, 1 + math.ceil((spacing + float(self.p["horizon_margin"])) / self.dt - 1e-9))
         self.count = 0
         self.last_ns = -1  # start of the last trajectory sent [ns]
-        self.last_state_ns = -1  # newest state sample seen (lockstep) [ns]
+        self.last_clock_ns = -1  # newest /clock seen (lockstep) [ns]
         self.pub = self.create_publisher(JointTrajectory, TOPIC_REF, EHA_QOS)
         self.add_on_set_parameters_callback(make_param_callback(
             self, REFERENCE, self.p, self.apply_params,
-            fixed=("rate_hz", "lockstep", "publish_period", "horizon_margin")))
-        self.lockstep = bool(self.p["lockstep"])
+            fixed=("rate_hz", "lockstep", "publish_period", "horizon_margin", "clock_every")))
         self.t0_ns: int | None = None  # realtime: reference time 0 = the first state sample [system clock, ns]
-        self.sub = self.create_subscription(JointState, TOPIC_STATE, self.on_state, EHA_QOS)
-        if not self.lockstep:
+        self.sub = None
+        if self.lockstep:
+            self.create_subscription(Clock, "/clock", self.on_clock, EHA_QOS)
+        else:
+            self.sub = self.create_subscription(JointState, TOPIC_STATE, self.on_state, EHA_QOS)
             self.create_timer(float(self.p["publish_period"]), self.on_timer)
 
     def apply_params(self, new: dict) -> str | None:
@@ -59,25 +64,25 @@ class ReferenceNode(Node):
             return str(exc)
         return None
 
-    def on_state(self, msg: JointState) -> None:
-        """Lockstep: keep a trajectory ahead of the samples; realtime: take the start time only.
+    def on_clock(self, msg: Clock) -> None:
+        """Lockstep: a trajectory from each new /clock time, reaching horizon_margin past the next one.
 
-        The reference is known in advance, so a message of n_points is sent one period before the
-        previous one runs out (every n_points - 2 samples): it stays off the period's critical path
-        (state -> d_hat -> current), and the controller samples it at each state's stamp.
+        The reference is known in advance: the controller samples the previous message until this
+        one is due (horizon_margin later), so the reference stays off the period's critical path
+        (state -> d_hat -> current) and the state goes to one subscriber fewer. A /clock at or
+        before the newest one seen is the plant's retry: the last message may have been lost.
         """
-        t_ns = stamp_ns(msg.header.stamp)
-        if not self.lockstep:  # realtime: only the start time is taken from the plant
-            if self.t0_ns is None:
-                self.t0_ns = t_ns
-            return
-        if self.last_ns < 0:  # first sample: from t_0
-            self.publish(t_ns)
-        elif t_ns <= self.last_state_ns:  # the plant's retry of an answered sample: a message may be lost
+        t_ns = stamp_ns(msg.clock)
+        if t_ns <= self.last_clock_ns:
             self.publish(self.last_ns)
-        elif t_ns + self.period_ns > self.last_ns + (self.n_points - 2) * self.period_ns:
-            self.publish(t_ns + self.period_ns)  # the next sample would need the last point's successor
-        self.last_state_ns = max(self.last_state_ns, t_ns)
+            return
+        self.last_clock_ns = t_ns
+        self.publish(t_ns)
+
+    def on_state(self, msg: JointState) -> None:
+        """Realtime: reference time 0 is the first state sample."""
+        if self.t0_ns is None:
+            self.t0_ns = stamp_ns(msg.header.stamp)
 
     def on_timer(self) -> None:
         if self.t0_ns is None:
@@ -92,10 +97,12 @@ class ReferenceNode(Node):
         """Points of x1d at reference time t_ref (= stamp in lockstep), header.stamp = stamp."""
         msg = JointTrajectory(joint_names=["piston"])
         set_stamp(msg.header.stamp, stamp)
-        t = (stamp if t_ref_ns is None else t_ref_ns) * 1e-9
+        base_ns = stamp if t_ref_ns is None else t_ref_ns
         for i in range(self.n_points):
-            x, v, a, _ = self.ref(t + i * self.dt)
-            dns = int(round(i * self.dt * 1e9))
+            # exact point times (integer ns): overlapping messages carry bit-identical points, so a
+            # lockstep sample is the same whichever of the two the controller takes it from
+            dns = i * self.period_ns
+            x, v, a, _ = self.ref((base_ns + dns) * 1e-9)
             msg.points.append(JointTrajectoryPoint(positions=[x], velocities=[v], accelerations=[a],
                                                    time_from_start=Duration(sec=dns // 10**9, nanosec=dns % 10**9)))
         self.pub.publish(msg)
