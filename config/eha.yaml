@@ -39,7 +39,9 @@ plant_node:
     # --- safety ---
     watchdog_timeout: 0.006 # no fresh valve command for this long -> 0 mA [s] (checked each period: 0 mA within 7 ms)
     current_limit: 10.0     # applied |u| clamp [mA]
-    rt_priority: 0          # realtime: SCHED_FIFO priority of the loop (0 = normal scheduling; needs CAP_SYS_NICE)
+    rt_priority: 10         # realtime: SCHED_FIFO priority of all the node's threads (0 = normal; needs
+                            # CAP_SYS_NICE, else logged and normal). The whole 1 kHz chain (plant, DOB,
+                            # controller, DDS threads included) or none of it: see README "Scheduling"
     nice: -10               # nice of the node's threads: the 1 kHz chain first (needs CAP_SYS_NICE; logged if refused)
     lockstep: true      # publish /clock and advance only when the period's command arrived
 
@@ -50,6 +52,7 @@ dob_node:
     KI: 355.3057584392169    # DOB integral gain (6*pi)^2 [N/m]
     Ka: 100.0           # Friedland gain [N s^mu / m^mu] (not given in the paper; chosen, see README)
     mu: 2.0             # Friedland exponent (> 1 so z stops at x2 = 0, as the paper notes)
+    rt_priority: 10     # realtime: SCHED_FIFO priority of all the node's threads (0 = normal; as plant_node's)
     nice: -10           # nice of the node's threads: on the 1 kHz chain (needs CAP_SYS_NICE; logged if refused)
 
 controller_node:
@@ -74,7 +77,7 @@ controller_node:
     u_max: 10.0         # commanded |u| limit [mA]
     state_timeout: 0.006 # state, d_hat or reference older than this -> 0 mA and a fault [s]
     sample_delay: 3.5e-4  # realtime: the control deadline is phase-locked this long after each state sample [s]
-    rt_priority: 0      # realtime: SCHED_FIFO priority of the loop (0 = normal scheduling; needs CAP_SYS_NICE)
+    rt_priority: 10     # realtime: SCHED_FIFO priority of all the node's threads (0 = normal; as plant_node's)
     nice: -10           # nice of the node's threads: the 1 kHz chain first (needs CAP_SYS_NICE; logged if refused)
 
 reference_node:
@@ -99,6 +102,7 @@ recorder_node:
     flush_period: 1.0   # chunks flushed at least this often [s]
     lockstep: true      # log times = simulation time from the data (false: system clock at reception)
     drain_quiet: 0.2    # after SIGINT/SIGTERM keep recording until nothing arrived for this long [s]
+    poll_period: 0.005  # take what all topics queued every 5 ms (no wake-up per message; 2000-deep queues) [s]
     drain_timeout: 5.0  # ... but close after this long at most [s]
 
 can_bridge_node:

@@ -27,7 +27,6 @@ bus-off or a bus error, by the `open_bus` factory), a `RigCodec` and a `ValveGua
 from __future__ import annotations
 
 import math
-import os
 import threading
 import time
 from collections.abc import Callable
@@ -85,17 +84,6 @@ def phase_error(target: float, deadline: float, period: float) -> float:
             raise ValueError(f"velocity_source must be estimator or encoder, got '{self.velocity_source}'")
         if self.rate_hz <= 0.0 or self.encoder_period <= 0.0 or self.velocity_bandwidth_hz <= 0.0:
             raise ValueError("rate_hz, encoder_period and velocity_bandwidth_hz must be > 0")
-
-
-def set_fifo_priority(priority: int) -> str:
-    """SCHED_FIFO at `priority` for the calling thread (threads it starts later inherit it); '' = done."""
-    if priority <= 0:
-        return "disabled"
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (OSError, AttributeError) as exc:  # no CAP_SYS_NICE, or not Linux
-        return str(exc)
-    return ""
 
 
 class VelocityEstimator:

@@ -28,7 +28,8 @@ from typing import Any
 
 import can
 
-from eha_control.can_bridge import BridgeConfig, CanBridge, StateSample, set_fifo_priority
+from eha_control.can_bridge import BridgeConfig, CanBridge, StateSample
+from eha_control.rt_loop import set_realtime_priority
 from eha_control.valve_guard import GuardLimits, GuardStatus, ValveGuard
 from eha_sim.can_codec import RigCodec
 
@@ -110,7 +111,7 @@ def _child_main(conn: Any, bus_kwargs: dict[str, Any], dbc: str | None, names: d
         send(T_LOG + json.dumps([level, text]).encode())
 
     if rt_priority > 0:
-        why = set_fifo_priority(rt_priority)
+        why = set_realtime_priority(rt_priority)
         if why:
             log("warn", f"rt_priority {rt_priority} not applied: {why}")
     guard = ValveGuard(GuardLimits(*limits))

@@ -4,7 +4,8 @@ from __future__ import annotations
 import math
 
 # name: (description, unit, min, max); min/max None for strings and booleans
-RT = {"rt_priority": ("SCHED_FIFO priority of the realtime loop, 0 = normal scheduling", "-", 0, 98)}
+RT = {"rt_priority": ("realtime mode: SCHED_FIFO priority of all the node's threads, 0 = normal scheduling",
+                      "-", 0, 98)}
 NICE = {"nice": ("nice value of the node's threads (< 0 needs CAP_SYS_NICE; failure is logged)", "-",
                  -20, 19)}
 NODE_COMMON = {
@@ -56,6 +57,7 @@ DOB = {
     "KI": ("DOB integral gain", "N/m", 0.0, 1e12),
     "Ka": ("Friedland gain", "kg/s", 0.0, 1e9),
     "mu": ("Friedland exponent", "-", 1.0, 10.0),
+    **RT,
     **NICE,
     **NODE_COMMON,
 }
@@ -110,6 +112,7 @@ RECORDER = {
     "params_file": ("parameter file recorded into the bag as metadata", "path", None, None),
     "lockstep": ("log times from the data's simulation time (else the system clock)", "bool", None, None),
     "drain_quiet": ("after a stop, close once no message arrived for this long", "s", 0.01, 10.0),
+    "poll_period": ("take what every topic queued this often (DDS queues hold 2000 each)", "s", 1e-4, 0.5),
     "drain_timeout": ("after a stop, close after this long at most", "s", 0.0, 60.0),
     **NICE,
 }

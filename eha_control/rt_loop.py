@@ -17,7 +17,7 @@ import os
 import time
 from typing import Callable
 
-SPIN_MARGIN_S = 1.0e-4  # busy-wait the last 0.1 ms before a deadline (tuned on measurement: see README)
+SPIN_MARGIN_S = 3.0e-5  # busy-wait the last 30 us before a deadline (measured: README "Scheduling")
 PR_SET_TIMERSLACK = 29  # prctl option (linux/prctl.h)
 
 
@@ -31,13 +31,19 @@ def set_timer_slack(ns: int = 1) -> bool:
 
 
 def set_realtime_priority(priority: int) -> str:
-    """SCHED_FIFO at `priority` for this thread (and threads it starts later); '' on success, else why not."""
+    """SCHED_FIFO at `priority` for every thread of this process (threads started later inherit it).
+
+    All of them, not only the loop's: a 1 kHz node's messages pass through its DDS threads, which
+    a FIFO loop thread would otherwise delay (measured: README "Scheduling"). '' on success, else
+    why not (needs CAP_SYS_NICE; not Linux).
+    """
     if priority <= 0:
         return "disabled"
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        for tid in os.listdir("/proc/self/task"):
+            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
         return ""
-    except (OSError, AttributeError) as exc:  # not permitted (no CAP_SYS_NICE) or not Linux
+    except (OSError, AttributeError) as exc:
         return str(exc)
 
 
@@ -92,14 +98,16 @@ class DeadlineLoop:
         """
         if math.isnan(self.t0):
             return 0.0
-        err = math.remainder(self.next_deadline() - t, self.period)
+        now = time.monotonic()
+        k = self.k if self.next_deadline() > now else self.k + 1  # called from a step: the one after it
+        err = math.remainder(self.t0 + k * self.period - t, self.period)
         self._far = self._far + 1 if abs(err) > snap else 0
         g = gain
         if self._far >= persist:
             g, self._far = 1.0, 0
             self.realigned += 1
         new_t0 = self.t0 - g * err
-        if new_t0 + self.k * self.period > time.monotonic():
+        if new_t0 + k * self.period > now:
             self.t0 = new_t0
         return err
 

@@ -1,6 +1,7 @@
 """Shared node plumbing: parameter declaration with descriptors, QoS, stamps, diagnostics, main()."""
 from __future__ import annotations
 
+import inspect
 import json
 import math
 import signal
@@ -17,6 +18,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
+from eha_control import cdr
 from eha_control.config import load_params
 from eha_control.param_specs import EXTRA_DEFAULTS, check_value
 from eha_control.rt_loop import set_nice, set_realtime_priority, set_timer_slack
@@ -34,6 +36,7 @@ TOPIC_RECORDER_READY = "/eha/recorder/ready"
 EVENT_LOG_INTERVAL_S = 1.0  # fault transitions inside realtime loops: at most one log line per second [s]
 EXECUTOR_SHUTDOWN_S = 1.0  # wait at most this long for the executor to stop at exit [s]
 SPIN_POLL_S = 0.1  # spin_once timeout of event-driven nodes; bounds the reaction to a stop signal [s]
+SERVICE_PERIOD_S = 0.02  # nodes that poll their inputs serve timers and parameter services this often [s]
 
 TOPIC_STATE = "/eha/state"
 TOPIC_REF = "/eha/reference"
@@ -54,13 +57,26 @@ def finite(*vals: float) -> bool:
     return all(math.isfinite(v) for v in vals)
 
 
-def state_values(msg: Any) -> tuple[float, float, float] | None:
-    """(x1, x2, effort) of a /eha/state JointState, or None when a field is missing or non-finite."""
+def state_values(data: bytes) -> tuple[int, tuple[float, float, float] | None]:
+    """(header.stamp [ns], (x1, x2, effort)) of a /eha/state JointState's CDR bytes; the values are
+    None when a field is missing or non-finite (stamp -1 when the bytes are malformed)."""
     try:
-        vals = (msg.position[0], msg.velocity[0], msg.effort[0])
-    except IndexError:
-        return None
-    return vals if finite(*vals) else None
+        t_ns, *vals = cdr.joint_state(data)
+    except cdr.CdrError:
+        return -1, None
+    if any(v is None for v in vals) or not finite(*vals):
+        return t_ns, None
+    return t_ns, (vals[0], vals[1], vals[2])
+
+
+def warm_up_logging() -> None:
+    """Fill the caches rclpy's logger fills on its first call, before a realtime loop starts.
+
+    rclpy identifies each log call site with inspect.getframeinfo, whose first call maps every
+    loaded module to its file: measured 18 ms of CPU inside one 1 ms step (the first EventLog line
+    of a run). The log calls of the loops all come through this module (EventLog).
+    """
+    inspect.getframeinfo(inspect.currentframe())
 
 
 def prepare_realtime(node: Node, priority: int) -> None:
@@ -182,8 +198,10 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """rclpy main: build the node, spin until SIGINT/SIGTERM or node.done, drain, then shut down cleanly.
 
     The node may define `loop` (a DeadlineLoop that then owns the thread and serves callbacks
-    between its steps), `drain(serve)` (called after a stop, before on_shutdown: e.g. the
-    recorder takes in what is still queued) and `on_shutdown()` (final summary).
+    between its steps), `poll()` (a node with polled inputs: waits for and takes them, at most
+    SERVICE_PERIOD_S at a time; the executor then serves timers and parameter services),
+    `inputs` (its PolledInputs, destroyed with it), `drain(serve)` (called after a stop, before
+    on_shutdown: e.g. the recorder takes in what is still queued) and `on_shutdown()`.
     """
     stop = StopFlag()
     rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
@@ -210,8 +228,17 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
             executor.spin_once(timeout_sec=timeout)
 
         loop = getattr(node, "loop", None)
+        poll = getattr(node, "poll", None)
         if loop is not None:  # realtime: the deadline loop owns this thread and serves callbacks between steps
+            warm_up_logging()
             loop.run(serve, running)
+        elif poll is not None:  # polled inputs first; timers and services every SERVICE_PERIOD_S
+            last = time.monotonic()
+            while running():
+                poll()
+                if time.monotonic() - last >= SERVICE_PERIOD_S:
+                    serve(0.0)
+                    last = time.monotonic()
         while running():
             serve(SPIN_POLL_S)
         if hasattr(node, "drain") and rclpy.ok():
@@ -234,6 +261,9 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
                 code = code or 1
             if executor is not None:  # stop the executor before its node goes (rclpy teardown order)
                 executor.shutdown(timeout_sec=EXECUTOR_SHUTDOWN_S)
+            inputs = getattr(node, "inputs", None)
+            if inputs is not None:  # polled subscriptions hold the node's handle
+                inputs.destroy()
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()

@@ -1,10 +1,12 @@
 """controller_node: the tracking law on the latest state, d_hat and reference -> /eha/valve_current.
 
-Lockstep: one current per state sample, computed once the state, d_hat and reference of that
-sample have all arrived. Realtime: an absolute-deadline loop at rate_hz, phase-locked to
-sample_delay after the plant's sample instants, takes the latest samples (subscription callbacks
-only store them, between two steps, in the same thread: nothing blocks the loop); a state older
-than state_timeout commands 0 mA and is reported; non-finite inputs are rejected and counted.
+The three inputs are polled subscriptions (`nodes/polled.py`): no executor wakes the node for
+them. Lockstep: one current per state sample, computed once the state, d_hat and reference of
+that sample have all arrived; the node waits for d_hat (published after the state it answers)
+and takes the state with it. Realtime: an absolute-deadline loop at rate_hz, phase-locked to
+sample_delay after the plant's sample instants, takes whatever arrived at each deadline and uses
+the latest samples; a state older than state_timeout commands 0 mA and is reported; non-finite
+inputs are rejected and counted.
 """
 from __future__ import annotations
 
@@ -18,10 +20,12 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory
 
+from eha_control import cdr
 from eha_control.controller import Gains, TrackingController
 from eha_control.loop_stats import LoopStats, Samples
 from eha_control.nodes.common import (
     EHA_QOS,
+    SERVICE_PERIOD_S,
     TOPIC_DHAT,
     TOPIC_REF,
     TOPIC_STATE,
@@ -33,10 +37,10 @@ from eha_control.nodes.common import (
     make_param_callback,
     prepare_realtime,
     run,
-    stamp_ns,
     state_values,
     write_summary,
 )
+from eha_control.nodes.polled import PolledInputs
 from eha_control.param_specs import CONTROLLER
 from eha_control.reference import Ref, Trajectory
 from eha_control.rt_loop import DeadlineLoop
@@ -68,14 +72,16 @@ class ControllerNode(Node):
         self.stats = LoopStats(self.dt)
         self.pub = self.create_publisher(Float64, TOPIC_VALVE, EHA_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(JointState, TOPIC_STATE, self.on_state, EHA_QOS)
-        self.create_subscription(WrenchStamped, TOPIC_DHAT, self.on_dhat, EHA_QOS)
-        self.create_subscription(JointTrajectory, TOPIC_REF, self.on_ref, EHA_QOS)
+        self.inputs = PolledInputs(self)  # run() in common destroys them with the node
+        # state and d_hat as CDR bytes, read by eha_control.cdr (no Python message objects)
+        self.sub_state = self.inputs.add(JointState, TOPIC_STATE, EHA_QOS, self.on_state, raw=True)
+        self.sub_dhat = self.inputs.add(WrenchStamped, TOPIC_DHAT, EHA_QOS, self.on_dhat, raw=True)
+        self.sub_ref = self.inputs.add(JointTrajectory, TOPIC_REF, EHA_QOS, self.on_ref)
         self.add_on_set_parameters_callback(make_param_callback(
             self, CONTROLLER, self.p, self.apply_params, fixed=("rate_hz", "lockstep")))
+        self.clock_offset_ns = time.time_ns() - time.monotonic_ns()  # system clock - monotonic [ns]
         if not self.lockstep:
             self.loop = DeadlineLoop(self.dt, self.realtime_step)  # run() in common.run drives it
-            self.clock_offset_ns = time.time_ns() - time.monotonic_ns()  # system clock - monotonic [ns]
             self.age = Samples()  # age of the state sample when the control step uses it [s]
             self.event = EventLog(self)
             self.stale_reaction_s = math.nan  # last usable input -> 0 mA, at the last stale fault [s]
@@ -95,37 +101,36 @@ class ControllerNode(Node):
         self.get_logger().info("gains updated")
         return None
 
-    # --- inputs -------------------------------------------------------------------------------
-    def on_state(self, msg: JointState) -> None:
-        vals = state_values(msg)
+    # --- inputs (handlers of the polled subscriptions: message, DDS message info) ---------------
+    def on_state(self, data: bytes, info: dict) -> None:
+        t_ns, vals = state_values(data)
         if vals is None:
             self.counts["rejected_state"] += 1
             return
         x1, x2, f = vals
-        t_ns = stamp_ns(msg.header.stamp)
-        self.state = (t_ns, (x1, x2, f / self.ctl.model.A), time.monotonic())
+        t_rx = (info["received_timestamp"] - self.clock_offset_ns) * 1e-9  # reception [s, monotonic]
+        self.state = (t_ns, (x1, x2, f / self.ctl.model.A), t_rx)
         if self.lockstep:
             if t_ns == self.last_done_ns and self.last_u is not None:
                 # The plant's retry of a sample already answered (it resends after 0.5 s without a
                 # current): the current was lost, send the same one again; never recompute a step.
                 self.pub.publish(self.last_u)
                 self.counts["republished"] += 1
-                return
-            self.lockstep_try()
         else:  # phase lock: the next deadline sample_delay after this sample (filtered, snaps if far off)
             t_sample = (t_ns - self.clock_offset_ns) * 1e-9
             self.loop.align(t_sample + float(self.p["sample_delay"]), PHASE_GAIN, PHASE_SNAP * self.dt, PHASE_PERSIST)
 
-    def on_dhat(self, msg: WrenchStamped) -> None:
-        d = msg.wrench.force.x
+    def on_dhat(self, data: bytes, info: dict) -> None:
+        try:
+            t_ns, d = cdr.wrench_stamped_force_x(data)
+        except cdr.CdrError:
+            d = math.nan
         if not finite(d):
             self.counts["rejected_dhat"] += 1
             return
-        self.dhat = (stamp_ns(msg.header.stamp), d)
-        if self.lockstep:
-            self.lockstep_try()
+        self.dhat = (t_ns, d)
 
-    def on_ref(self, msg: JointTrajectory) -> None:
+    def on_ref(self, msg: JointTrajectory, info: dict) -> None:
         try:
             traj = Trajectory.from_msg(msg, self.dt)
         except (IndexError, ValueError):
@@ -136,10 +141,26 @@ class ControllerNode(Node):
         if self.ref is None or traj.t0_ns != self.ref.t0_ns:  # a resent message replaces, not shifts
             self.ref_prev = self.ref
         self.ref = traj
-        if self.lockstep:
-            self.lockstep_try()
 
     # --- lockstep -----------------------------------------------------------------------------
+    def poll(self) -> None:
+        """Lockstep: wait (at most SERVICE_PERIOD_S) for the input the pending sample lacks, take
+        everything that arrived, and answer the sample once all three inputs are there.
+
+        d_hat of sample k is published after the state k it answers, so the node waits for d_hat
+        and usually finds the state already queued: one wake-up per period.
+        """
+        s, d = self.state, self.dhat
+        if d is None or d[0] <= self.last_done_ns:
+            need = self.sub_dhat
+        elif s is None or s[0] != d[0]:
+            need = self.sub_state
+        else:
+            need = self.sub_ref
+        self.inputs.wait((need,), SERVICE_PERIOD_S)  # a timeout still takes: e.g. a retried state alone
+        self.inputs.take_all()
+        self.lockstep_try()
+
     def lockstep_try(self) -> None:
         s, d = self.state, self.dhat
         if s is None or d is None:
@@ -161,6 +182,7 @@ class ControllerNode(Node):
     # --- realtime -----------------------------------------------------------------------------
     def realtime_step(self, now: float) -> None:
         t0 = time.perf_counter()
+        self.inputs.take_all()  # what arrived since the last deadline: the latest samples win
         s, d, r = self.state, self.dhat, self.ref
         if s is None:  # nothing to control yet (the plant's watchdog holds its valve at 0 mA)
             return

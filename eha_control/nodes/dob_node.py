@@ -16,8 +16,9 @@ from eha_control.nodes.common import (
     declare_params,
     diagnostics,
     make_param_callback,
+    prepare_realtime,
     run,
-    stamp_ns,
+    set_stamp,
     state_values,
     write_summary,
 )
@@ -39,11 +40,14 @@ class DobNode(Node):
         self.stats = LoopStats(self.dt)
         self.pub = self.create_publisher(WrenchStamped, TOPIC_DHAT, EHA_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(JointState, TOPIC_STATE, self.on_state, EHA_QOS)
+        # raw: the state's CDR bytes, read by eha_control.cdr (no Python message object per sample)
+        self.create_subscription(JointState, TOPIC_STATE, self.on_state, EHA_QOS, raw=True)
         self.add_on_set_parameters_callback(make_param_callback(
             self, DOB, self.p, self.apply_params, fixed=("rate_hz", "lockstep", "estimator")))
         self.msg = WrenchStamped()
         self.msg.header.frame_id = "piston"
+        if not self.lockstep:
+            prepare_realtime(self, int(self.p["rt_priority"]))
 
     def apply_params(self, new: dict) -> str | None:
         try:
@@ -59,17 +63,16 @@ class DobNode(Node):
         self.model = model
         return None
 
-    def on_state(self, msg: JointState) -> None:
-        t_ns = stamp_ns(msg.header.stamp)
+    def on_state(self, data: bytes) -> None:
+        t_ns, vals = state_values(data)
+        if vals is None:  # malformed, a field missing or non-finite: never answered
+            self.counts["rejected"] += 1
+            return
         if t_ns <= self.last_ns:
             self.counts["duplicates"] += 1
             if t_ns == self.last_ns and self.lockstep:  # the plant's retry: a d_hat may have been lost
                 self.pub.publish(self.msg)
                 self.counts["published"] += 1
-            return
-        vals = state_values(msg)
-        if vals is None:
-            self.counts["rejected"] += 1
             return
         x1, x2, f = vals
         t0 = time.perf_counter()
@@ -79,7 +82,7 @@ class DobNode(Node):
             dt = meas if 0.0 < meas < 10.0 * self.dt else self.dt
         self.last_ns = t_ns
         d_hat = self.est.update(x1, x2, f / self.model.A, dt)
-        self.msg.header.stamp = msg.header.stamp
+        set_stamp(self.msg.header.stamp, t_ns)
         self.msg.wrench.force.x = d_hat
         self.pub.publish(self.msg)
         self.counts["published"] += 1

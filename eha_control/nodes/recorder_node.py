@@ -1,18 +1,19 @@
 """recorder_node: every /eha topic, /clock and /diagnostics into one MCAP bag (rosbag2 layout).
 
-Subscriptions are raw (CDR bytes straight into the bag, no deserialization); chunks are flushed
-at least every flush_period so a killed recorder leaves a bag readable up to its last chunk.
-The run's parameters are stored as a metadata record and the params file as an attachment.
+Subscriptions are raw (CDR bytes straight into the bag, no deserialization) and polled
+(`nodes/polled.py`): every poll_period the recorder takes what all topics queued, merged in
+publication order, instead of being woken for each of the ~4 messages per period. Chunks are
+flushed at least every flush_period so a killed recorder leaves a bag readable up to its last
+chunk. The run's parameters are stored as a metadata record and the params file as an attachment.
 
-Log times: realtime, the system clock at reception. Lockstep, simulation time taken from the data
-itself (the newest header stamp or /clock value received), so the recorder needs no /clock
-subscription of its own. Unstamped messages (the currents) get the newest sample time seen, which
-is their period's or, when the next state overtakes them on the way in, the next one's.
+Log times: realtime, the system clock when DDS received the message (its reception timestamp,
+not the later poll). Lockstep, simulation time taken from the data itself: a stamped message's
+own stamp (header.stamp, /clock), an unstamped one (the currents) the newest stamp published
+before it, so the recorder needs no /clock subscription of its own.
 """
 from __future__ import annotations
 
 import os
-import struct
 import time
 from pathlib import Path
 from typing import Callable
@@ -26,6 +27,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64
 from trajectory_msgs.msg import JointTrajectory
 
+from eha_control import cdr
 from eha_control.bag import BagWriter
 from eha_control.config import load_params
 from eha_control.nodes.common import (
@@ -41,6 +43,7 @@ from eha_control.nodes.common import (
     run,
     write_summary,
 )
+from eha_control.nodes.polled import PolledInputs
 from eha_control.param_specs import RECORDER
 
 TOPICS = {
@@ -50,14 +53,8 @@ TOPICS = {
 
 
 READY_POLL_S = 0.05  # matched-publisher check period until ready [s]
-STAMPED = {TOPIC_STATE, TOPIC_REF, TOPIC_DHAT, "/clock", "/diagnostics"}  # CDR starts with a Time
-_TIME = {0: struct.Struct(">iI"), 1: struct.Struct("<iI")}  # by the CDR encapsulation's endianness byte
-
-
-def cdr_leading_time_ns(data: bytes) -> int:
-    """The builtin_interfaces/Time at the start of a CDR message (header.stamp, or Clock.clock) [ns]."""
-    sec, nsec = _TIME[data[1] & 1].unpack_from(data, 4)
-    return sec * 1_000_000_000 + nsec
+# sample-stamped topics (their CDR starts with the sample's Time); diagnostics carry their own clocks
+STAMPED = {TOPIC_STATE, TOPIC_REF, TOPIC_DHAT, "/clock"}
 
 
 def type_name(cls: type) -> str:
@@ -85,11 +82,13 @@ class RecorderNode(Node):
         self.received = {t: 0 for t in TOPICS}
         self.lockstep = bool(self.p["lockstep"])
         self.sim_ns = 0  # newest simulation time seen in the data (lockstep) [ns]
+        self.poll_period = float(self.p["poll_period"])
+        self.inputs = PolledInputs(self)  # run() in common destroys them with the node
         self.subs = {}
         for topic, cls in TOPICS.items():
             self.bag.add_topic(topic, type_name(cls))
             qos = EHA_QOS if topic.startswith("/eha") or topic == "/clock" else QoSProfile(depth=100)
-            self.subs[topic] = self.create_subscription(cls, topic, self._writer(topic), qos, raw=True)
+            self.subs[topic] = self.inputs.add(cls, topic, qos, self.write, raw=True)
         self.create_timer(float(self.p["flush_period"]), self.bag.flush)
         # Ready (latched) once every data topic has a matched publisher: the plant waits for it, so
         # no sample of the run is published before the recorder can receive it.
@@ -99,36 +98,46 @@ class RecorderNode(Node):
         self.get_logger().info(f"recording to {out}")
 
     def check_ready(self) -> None:
-        if all(self.subs[t].get_publisher_count() > 0 for t in self.expected):
+        if all(self.subs[t].publisher_count() > 0 for t in self.expected):
             self.pub_ready.publish(Bool(data=True))
             self.ready_timer.cancel()
             self.get_logger().info("all topics matched: ready")
 
-    def _writer(self, topic: str):
-        stamped = topic in STAMPED and topic != "/diagnostics"  # diagnostics carry their own clocks
+    def poll(self) -> None:
+        """Sleep poll_period, then write everything queued, in publication order."""
+        time.sleep(self.poll_period)
+        self.take()
 
-        def cb(data: bytes) -> None:
-            if self.lockstep:
-                if stamped:
-                    self.sim_ns = max(self.sim_ns, cdr_leading_time_ns(data))
-                t = self.sim_ns
-            else:
-                t = time.time_ns()
-            self.bag.write(topic, data, t)
-            self.received[topic] += 1
-        return cb
+    def take(self) -> int:
+        batch = self.inputs.take_batch()
+        for sub, data, info in batch:
+            self.write(sub.topic, data, info)
+        return len(batch)
+
+    def write(self, topic: str, data: bytes, info: dict) -> None:
+        if self.lockstep:
+            t = self.sim_ns
+            if topic in STAMPED:
+                try:
+                    t = cdr.stamp_ns(data)
+                except cdr.CdrError:
+                    pass  # logged at the newest sample time; the bag keeps the bytes as received
+                self.sim_ns = max(self.sim_ns, t)
+            sent = t  # publish time on the same (simulation) clock
+        else:
+            t, sent = info["received_timestamp"], info["source_timestamp"]
+        self.bag.write(topic, data, t, sent)
+        self.received[topic] += 1
 
     def drain(self, serve: Callable[[float], None]) -> None:
         """After a stop: take in what DDS still holds until drain_quiet passes with no message."""
         deadline = time.monotonic() + float(self.p["drain_timeout"])
-        quiet = float(self.p["drain_quiet"])
-        while time.monotonic() < deadline:
-            before = sum(self.received.values())
-            t_end = time.monotonic() + quiet
-            while time.monotonic() < t_end:
-                serve(quiet)
-            if sum(self.received.values()) == before:
-                return
+        quiet_s = float(self.p["drain_quiet"])
+        quiet_since = time.monotonic()
+        while time.monotonic() < deadline and time.monotonic() - quiet_since < quiet_s:
+            time.sleep(self.poll_period)
+            if self.take():
+                quiet_since = time.monotonic()
 
     def on_shutdown(self) -> None:
         self.bag.close()

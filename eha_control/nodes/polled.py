@@ -1,0 +1,105 @@
+"""Subscriptions that no executor serves: the node takes their messages when it chooses.
+
+Why: on the 2-vCPU VMs this suite is measured on, every executor wake-up costs 30-90 us of CPU
+(a timed futex wait and a cross-CPU wake-up per message; `./eha.sh bench` and README "Cost per
+message"), and a 1 kHz graph moves about ten messages per period. A controller that takes its
+inputs at its own deadline, or a recorder that drains its queues every few milliseconds, skips
+those wake-ups; a lockstep controller waits for d_hat only (it comes after the state) and takes
+the state with it, one wake-up per period instead of two.
+
+A `Polled` subscription is built as rclpy's `Node.create_subscription` builds one (on rclpy's
+implementation binding, with the node's handle) but is not registered with the node, so no
+executor sees it; in the ROS graph it is a subscription of the node like any other (counts,
+`ros2 topic info`, QoS matching). `take()` also returns DDS's message info: the source and
+reception timestamps (system clock) and the publication sequence number.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable, Iterable
+
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+from rclpy.type_support import check_is_valid_msg_type
+
+Handler = Callable[[Any, dict], None]  # (message or CDR bytes, message info)
+
+
+@dataclass
+class Polled:
+    """One subscription the owner takes from; `handler(msg, info)` gets what `take_all` takes."""
+
+    topic: str
+    msg_type: type
+    raw: bool
+    handler: Handler
+    handle: Any  # rclpy's _rclpy.Subscription
+
+    def take(self) -> tuple[Any, dict] | None:
+        """The oldest queued message and its info, or None when the queue is empty."""
+        return self.handle.take_message(self.msg_type, self.raw)
+
+    def take_all(self) -> int:
+        """Take and handle everything queued; the number taken."""
+        n = 0
+        while (r := self.handle.take_message(self.msg_type, self.raw)) is not None:
+            self.handler(*r)
+            n += 1
+        return n
+
+    def publisher_count(self) -> int:
+        return self.handle.get_publisher_count()
+
+
+class PolledInputs:
+    """A node's polled subscriptions, with one reusable wait set to block until one has data."""
+
+    def __init__(self, node: Node) -> None:
+        self.node = node
+        self.subs: list[Polled] = []
+        self._ws: Any = None
+
+    def add(self, msg_type: type, topic: str, qos: QoSProfile, handler: Handler, raw: bool = False) -> Polled:
+        check_is_valid_msg_type(msg_type)
+        name = self.node.resolve_topic_name(topic)
+        with self.node.handle:
+            handle = _rclpy.Subscription(self.node.handle, msg_type, name, qos.get_c_qos_profile())
+        sub = Polled(name, msg_type, raw, handler, handle)
+        self.subs.append(sub)
+        self._ws = None  # rebuilt for the new size on the next wait
+        return sub
+
+    def take_all(self, subs: Iterable[Polled] | None = None) -> int:
+        """Take and handle everything queued on `subs` (default: all), topic by topic."""
+        return sum(s.take_all() for s in (self.subs if subs is None else subs))
+
+    def take_batch(self) -> list[tuple[Polled, Any, dict]]:
+        """Everything queued on every subscription, merged in publication order (source timestamp)."""
+        batch = []
+        for s in self.subs:
+            while (r := s.take()) is not None:
+                batch.append((s, r[0], r[1]))
+        batch.sort(key=lambda e: e[2]["source_timestamp"])
+        return batch
+
+    def wait(self, subs: Iterable[Polled], timeout_s: float) -> bool:
+        """Block until one of `subs` has a message (True) or `timeout_s` passes (False)."""
+        subs = list(subs)
+        if self._ws is None:
+            self._ws = _rclpy.WaitSet(len(self.subs), 0, 0, 0, 0, 0, self.node.context.handle)
+        ws = self._ws
+        ws.clear_entities()
+        for s in subs:
+            ws.add_subscription(s.handle)
+        ws.wait(max(0, int(timeout_s * 1e9)))
+        return bool(ws.get_ready_entities("subscription"))
+
+    def destroy(self) -> None:
+        """Before the node is destroyed (the subscriptions hold its handle)."""
+        for s in self.subs:
+            s.handle.destroy_when_not_in_use()
+        self.subs.clear()
+        if self._ws is not None:
+            self._ws.destroy_when_not_in_use()
+            self._ws = None

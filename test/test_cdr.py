@@ -1,0 +1,69 @@
+"""eha_control.cdr against rclpy's own serialization (the bytes a raw subscription delivers)."""
+from __future__ import annotations
+
+import math
+import struct
+
+import pytest
+from geometry_msgs.msg import WrenchStamped
+from rclpy.serialization import serialize_message
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+
+from eha_control import cdr
+
+
+@pytest.mark.parametrize("frame_id,names", [("", ["piston"]), ("p", []), ("base_link_x", ["a", "bb", "ccc"]),
+                                            ("abc", ["piston"])])
+@pytest.mark.parametrize("n", [0, 1, 3])
+def test_joint_state(frame_id, names, n):
+    m = JointState(name=names, position=[0.0123 + i for i in range(n)], velocity=[-1.5e-3 - i for i in range(n)],
+                   effort=[4.25e3 * (i + 1) for i in range(n)])
+    m.header.frame_id = frame_id
+    m.header.stamp.sec, m.header.stamp.nanosec = 12, 345_678_901
+    t, x1, x2, f = cdr.joint_state(serialize_message(m))
+    assert t == 12_345_678_901
+    if n:
+        assert (x1, x2, f) == (m.position[0], m.velocity[0], m.effort[0])
+    else:
+        assert (x1, x2, f) == (None, None, None)
+
+
+def test_joint_state_uneven_arrays_and_nan():
+    m = JointState(name=["piston"], position=[1.0], velocity=[], effort=[math.nan, 2.0])
+    _, x1, x2, f = cdr.joint_state(serialize_message(m))
+    assert x1 == 1.0 and x2 is None and math.isnan(f)
+
+
+def test_wrench_and_float64_and_stamp():
+    w = WrenchStamped()
+    w.header.frame_id = "piston"
+    w.header.stamp.sec, w.header.stamp.nanosec = 3, 7
+    w.wrench.force.x = -17.25
+    w.wrench.torque.z = 9.0
+    assert cdr.wrench_stamped_force_x(serialize_message(w)) == (3_000_000_007, -17.25)
+    assert cdr.float64(serialize_message(Float64(data=-3.75))) == -3.75
+    c = Clock()
+    c.clock.sec, c.clock.nanosec = 5, 999
+    assert cdr.stamp_ns(serialize_message(c)) == 5_000_000_999
+
+
+def test_big_endian():
+    assert cdr.float64(b"\x00\x00\x00\x00" + struct.pack(">d", 2.5)) == 2.5
+    assert cdr.stamp_ns(b"\x00\x00\x00\x00" + struct.pack(">iI", 1, 2)) == 1_000_000_002
+
+
+@pytest.mark.parametrize("bad", [b"", b"\x00\x01", b"\x07\x01\x00\x00" + bytes(8), b"\x00\x01\x00\x00\x01"])
+def test_malformed_rejected(bad):
+    with pytest.raises(cdr.CdrError):
+        cdr.float64(bad)
+    with pytest.raises(cdr.CdrError):
+        cdr.joint_state(bad)
+
+
+def test_truncated_joint_state_rejected():
+    data = serialize_message(JointState(name=["piston"], position=[1.0], velocity=[2.0], effort=[3.0]))
+    for cut in (8, 20, len(data) - 4):
+        with pytest.raises(cdr.CdrError):
+            cdr.joint_state(data[:cut])

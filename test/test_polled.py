@@ -1,0 +1,98 @@
+"""Polled subscriptions (eha_control.nodes.polled) over real DDS: a publisher in another process,
+the subscriber node in this one with an executor that must never see the polled messages."""
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+import pytest
+import rclpy
+from rclpy.experimental import EventsExecutor
+from rclpy.node import Node
+from std_msgs.msg import Float64
+
+from eha_control import cdr
+from eha_control.nodes.common import EHA_QOS
+from eha_control.nodes.polled import PolledInputs
+
+PUBLISHER = """
+import sys, time, rclpy
+from rclpy.experimental import EventsExecutor
+from rclpy.node import Node
+from std_msgs.msg import Float64
+from eha_control.nodes.common import EHA_QOS
+rclpy.init()
+n = Node("polled_src")
+pubs = [n.create_publisher(Float64, t, EHA_QOS) for t in ("/polled/a", "/polled/b")]
+t0 = time.monotonic()
+while min(p.get_subscription_count() for p in pubs) < 1:
+    assert time.monotonic() - t0 < 20, "no subscriber"
+    time.sleep(0.02)
+time.sleep(0.3)
+for i in range(300):  # a, b, a, b...: one global order across the two topics
+    pubs[i % 2].publish(Float64(data=float(i)))
+    time.sleep(0.0002)
+time.sleep(1.0)
+"""
+
+
+@pytest.fixture()
+def node():
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    n = Node("polled_test", context=ctx)
+    yield n
+    n.destroy_node()
+    rclpy.shutdown(context=ctx)
+
+
+def test_polled_take_all_in_publication_order(node):
+    inputs = PolledInputs(node)
+    got = []
+    a = inputs.add(Float64, "/polled/a", EHA_QOS, lambda m, info: got.append(("a", m.data)))
+    b = inputs.add(Float64, "/polled/b", EHA_QOS, lambda m, info: got.append(("b", m.data)), raw=True)
+    ex = EventsExecutor(context=node.context)
+    ex.add_node(node)
+    # a wait with nothing published times out
+    t = time.monotonic()
+    assert not inputs.wait([a, b], 0.05)
+    assert 0.04 < time.monotonic() - t < 1.0
+    src = subprocess.Popen([sys.executable, "-c", PUBLISHER])
+    try:
+        assert inputs.wait([a, b], 20.0), "nothing arrived"
+        batch = []
+        t_end = time.monotonic() + 15.0
+        while len(batch) < 300 and time.monotonic() < t_end:
+            ex.spin_once(timeout_sec=0.01)  # the executor runs too, and must not take polled messages
+            batch += inputs.take_batch()
+        assert src.wait(timeout=20) == 0
+    finally:
+        src.kill()
+    values = [m.data if s is a else cdr.float64(m) for s, m, _info in batch]
+    assert values == [float(i) for i in range(300)], "lost, duplicated or out of publication order"
+    assert all(isinstance(m, bytes) for s, m, _ in batch if s is b)  # raw=True gives the CDR bytes
+    infos = [info for _s, _m, info in batch]
+    assert all(i["received_timestamp"] >= i["source_timestamp"] > 0 for i in infos)
+    assert not got  # take_batch returns the messages, it does not call the handlers
+    inputs.destroy()
+    assert inputs.subs == []
+
+
+def test_polled_handlers_and_graph_visibility(node):
+    inputs = PolledInputs(node)
+    got = []
+    inputs.add(Float64, "/polled/c", EHA_QOS, lambda m, info: got.append(m.data))
+    pub = node.create_publisher(Float64, "/polled/c", EHA_QOS)
+    t_end = time.monotonic() + 10.0
+    while pub.get_subscription_count() < 1 and time.monotonic() < t_end:
+        time.sleep(0.01)
+    assert node.count_subscribers("/polled/c") == 1  # a subscription like any other in the graph
+    for i in range(5):
+        pub.publish(Float64(data=float(i)))
+    t_end = time.monotonic() + 5.0
+    while len(got) < 5 and time.monotonic() < t_end:
+        inputs.wait(inputs.subs, 0.1)
+        inputs.take_all()
+    assert got == [0.0, 1.0, 2.0, 3.0, 4.0]
+    inputs.destroy()
