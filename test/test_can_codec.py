@@ -237,3 +237,91 @@ def test_name_map_errors(tmp_path) -> None:
     with pytest.raises(ValueError, match="required"):
         RigCodec(names={"pressure_b": None})
     assert set(DEFAULT_NAMES) >= {"valve_cmd_msg", "valve_current", "encoder_msg", "status_bits"}
+
+
+MOTOROLA_DBC = """VERSION ""
+NS_ :
+BS_:
+BU_: PLC RIG
+BO_ 1024 SV_SET: 4 PLC
+ SG_ I_set : 7|16@0- (0.01,0) [-100|100] "mA" RIG
+BO_ 1025 POS: 4 RIG
+ SG_ pos_mm : 7|24@0- (0.001,0) [0|0] "mm" PLC
+BO_ 1026 PRESS: 4 RIG
+ SG_ pA_bar : 7|16@0+ (0.01,0) [0|400] "bar" PLC
+ SG_ pB_bar : 23|16@0+ (0.01,0) [0|400] "bar" PLC
+"""
+_MOTOROLA_NAMES = {
+    "valve_cmd_msg": "SV_SET", "valve_current": "I_set", "valve_enable": None, "valve_counter": None,
+    "valve_crc": None, "encoder_msg": "POS", "encoder_position": "pos_mm", "encoder_velocity": None,
+    "encoder_counter": None, "encoder_crc": None, "pressures_msg": "PRESS", "pressure_a": "pA_bar",
+    "pressure_b": "pB_bar", "pressures_counter": None, "pressures_crc": None, "supply_msg": None,
+    "status_msg": None,
+}
+
+
+def _random_frames(c: RigCodec, seed: int) -> list[can.Message]:
+    """Frames of every kind the codec has, over each signal's whole range (plus saturation beyond it)."""
+    import random
+
+    rng = random.Random(seed)
+
+    def val(kind: str, key: str) -> float:
+        lo, hi = c.limits(kind, key) if c.has(kind, key) else (0.0, 0.0)
+        return rng.uniform(lo - 0.1 * (hi - lo), hi + 0.1 * (hi - lo))
+
+    out = []
+    for i in range(300):
+        out.append(c.encode_valve(val("valve", "current_mA"), i, enable=bool(i % 2)))
+        out.append(c.encode_encoder(val("encoder", "x1"), i, val("encoder", "x2")))
+        out.append(c.encode_pressures(val("pressures", "pa"), val("pressures", "pb"), i))
+        if c.has("supply"):
+            out.append(c.encode_supply(val("supply", "ps"), i, val("supply", "oil_temp")))
+        if c.has("status"):
+            out.append(c.encode_status(val("status", "applied_mA"), rng.randrange(256), i, rng.uniform(0, 255),
+                                       rng.randrange(1000), rng.randrange(1000)))
+    return out
+
+
+def _cantools_only(c: RigCodec) -> RigCodec:
+    """The same codec with every precompiled layout removed: cantools encodes and decodes."""
+    import copy
+
+    ref = copy.copy(c)
+    ref._msgs = {k: copy.copy(m) for k, m in c._msgs.items()}
+    for m in ref._msgs.values():
+        m.layout = None
+    ref._by_id = {key: ref._msgs[m.kind] for key, m in c._by_id.items()}
+    return ref
+
+
+@pytest.mark.parametrize("dbc", ["default", "foreign"])
+def test_precompiled_layout_equals_cantools(tmp_path, dbc: str) -> None:
+    if dbc == "default":
+        c = RigCodec()
+    else:
+        path = tmp_path / "foreign.dbc"
+        path.write_text(FOREIGN_DBC)
+        c = RigCodec(path, {**_MOTOROLA_NAMES, "valve_counter": "alive"})
+    assert all(m.layout is not None for m in c._msgs.values())
+    ref = _cantools_only(c)
+    frames, ref_frames = _random_frames(c, 3), _random_frames(ref, 3)
+    assert [bytes(f.data) for f in frames] == [bytes(f.data) for f in ref_frames]  # encode: bit identical
+    for f in frames:
+        assert c.decode(f) == ref.decode(f)  # decode: equal values (same conversions)
+        assert c._msgs[c.decode(f)[0]].message.decode(bytes(f.data), decode_choices=False) == \
+            c._msgs[c.decode(f)[0]].layout.unpack(bytes(f.data))
+
+
+def test_motorola_dbc_falls_back_to_cantools(tmp_path) -> None:
+    path = tmp_path / "motorola.dbc"
+    path.write_text(MOTOROLA_DBC)
+    c = RigCodec(path, _MOTOROLA_NAMES)
+    assert all(m.layout is None for m in c._msgs.values())
+    kind, f = c.decode(c.encode_valve(-12.345, 0))
+    assert kind == "valve" and f["current_mA"] == pytest.approx(-12.345, abs=0.0051)
+    kind, f = c.decode(c.encode_pressures(1.23456e7, 2e5, 0))
+    assert f["pa"] == pytest.approx(1.23456e7, abs=500.0) and f["pb"] == pytest.approx(2e5, abs=500.0)
+    raw = cantools.database.load_file(str(path)).get_message_by_name("POS").encode({"pos_mm": -1.5})
+    kind, f = c.decode(can.Message(arbitration_id=1025, is_extended_id=False, data=raw, dlc=4))
+    assert f["x1"] == pytest.approx(-1.5e-3)
