@@ -22,6 +22,7 @@ from std_srvs.srv import Trigger
 
 from eha_control.can_bridge import BridgeConfig, StateSample
 from eha_control.can_io import ChildProcessIo, InProcessIo
+from eha_control.cdr_templates import Float64Cdr, JointStateCdr
 from eha_control.nodes.common import (
     EHA_QOS,
     LATCHED_QOS,
@@ -35,7 +36,6 @@ from eha_control.nodes.common import (
     diagnostics,
     make_param_callback,
     run,
-    set_stamp,
     write_summary,
 )
 from eha_control.param_specs import CAN_BRIDGE, CAN_NAME_PREFIX
@@ -78,7 +78,10 @@ class CanBridgeNode(Node):
         self.t_first: float | None = None
         self.t_last: float | None = None
         self.t_wall_first: float | None = None
-        self.msg = JointState(name=["piston"], position=[0.0], velocity=[0.0], effort=[0.0])
+        # /eha/state and /eha/applied_current go out as pre-serialized CDR (fields patched per message):
+        # no Python -> C message conversion per publish (measured in README's CAN section).
+        self.state_cdr = JointStateCdr("piston")
+        self.applied_cdr = Float64Cdr()
         self.msg_lock = threading.Lock()
         self.pub_state = self.create_publisher(JointState, TOPIC_STATE, EHA_QOS)
         self.pub_applied = self.create_publisher(Float64, TOPIC_APPLIED, EHA_QOS)
@@ -158,10 +161,8 @@ class CanBridgeNode(Node):
             self.counts["state_before_start"] += 1
             return
         with self.msg_lock:
-            m = self.msg
-            set_stamp(m.header.stamp, s.stamp_ns)
-            m.position[0], m.velocity[0], m.effort[0] = s.x1, s.x2, self.A * s.x3
-            if not self._publish(self.pub_state, m):
+            data = self.state_cdr.serialize(s.stamp_ns, s.x1, s.x2, self.A * s.x3)
+            if not self._publish(self.pub_state, data):
                 return
         self.counts["state"] += 1
         now = time.monotonic()
@@ -171,7 +172,9 @@ class CanBridgeNode(Node):
 
     def publish_applied(self, u: float, status: GuardStatus) -> None:
         self.last_status = status
-        if self._publish(self.pub_applied, Float64(data=u)):
+        with self.msg_lock:
+            data = self.applied_cdr.serialize(u)
+        if self._publish(self.pub_applied, data):
             self.counts["applied"] += 1
 
     def on_valve(self, msg: Float64) -> None:

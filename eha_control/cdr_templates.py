@@ -1,0 +1,74 @@
+"""Pre-serialized messages for hot publishers: patch a few fields of CDR bytes instead of building a message.
+
+Why: rclpy converts a Python message to C on every `publish` (for a JointState with its string and
+sequence fields several times the cost of publishing ready bytes); `Publisher.publish(bytes)`
+hands serialized bytes to the middleware unchanged. A template is serialized once by rclpy itself
+(so the layout, alignment and byte order are whatever this rmw writes), the offsets of the patched
+fields are found by serializing marker values, and each message is a copy with those fields packed
+in. The result is checked against rclpy's own serialization in test/test_can_bridge.py.
+"""
+from __future__ import annotations
+
+import struct
+
+from rclpy.serialization import serialize_message
+
+_F64 = struct.Struct("<d")
+_NS_PER_S = 1_000_000_000
+# Distinct marker values whose encodings occur exactly once in a template (found at build time).
+_MARKERS = (1.2345678901234567e-3, -7.654321098765432e5, 3.1415926535897931e7)
+_SEC_MARK, _NSEC_MARK = 0x5EC1A55E, 0x0ABCDEF1
+
+
+def _find(data: bytes, pattern: bytes) -> int:
+    at = data.find(pattern)
+    if at < 0 or data.find(pattern, at + 1) >= 0:
+        raise ValueError("marker not found exactly once in the serialized template")
+    return at
+
+
+class JointStateCdr:
+    """sensor_msgs/JointState with one joint: header.stamp, position/velocity/effort[0] patched per message."""
+
+    def __init__(self, name: str) -> None:
+        from sensor_msgs.msg import JointState
+
+        msg = JointState(name=[name], position=[_MARKERS[0]], velocity=[_MARKERS[1]], effort=[_MARKERS[2]])
+        msg.header.stamp.sec, msg.header.stamp.nanosec = _SEC_MARK, _NSEC_MARK
+        data = serialize_message(msg)
+        if data[1] != 1:
+            raise ValueError("expected little-endian CDR from rclpy")
+        self._stamp = _find(data, struct.pack("<iI", _SEC_MARK, _NSEC_MARK))
+        p, v, e = (_find(data, _F64.pack(m)) for m in _MARKERS)  # three separate float64[] sequences
+        self._offsets = (p, v, e)
+        self._buf = bytearray(data)
+        self._pack_stamp = struct.Struct("<iI").pack_into
+
+    def serialize(self, stamp_ns: int, position: float, velocity: float, effort: float) -> bytes:
+        """CDR bytes of the JointState with these stamp [ns] and values."""
+        buf = self._buf
+        sec, nsec = divmod(int(stamp_ns), _NS_PER_S)
+        self._pack_stamp(buf, self._stamp, sec, nsec)
+        p, v, e = self._offsets
+        _F64.pack_into(buf, p, position)
+        _F64.pack_into(buf, v, velocity)
+        _F64.pack_into(buf, e, effort)
+        return bytes(buf)
+
+
+class Float64Cdr:
+    """std_msgs/Float64: data patched per message."""
+
+    def __init__(self) -> None:
+        from std_msgs.msg import Float64
+
+        data = serialize_message(Float64(data=_MARKERS[0]))
+        if data[1] != 1:
+            raise ValueError("expected little-endian CDR from rclpy")
+        self._at = _find(data, _F64.pack(_MARKERS[0]))
+        self._buf = bytearray(data)
+
+    def serialize(self, value: float) -> bytes:
+        """CDR bytes of Float64(data=value)."""
+        _F64.pack_into(self._buf, self._at, value)
+        return bytes(self._buf)
