@@ -123,6 +123,8 @@ class RigEmulator:
         }
         # Frames this emulator sends: a bus that echoes them (udp_multicast) hands them back; skip undecoded.
         self._own_ids = {self.codec.frame_id(k) for k in self._tx_counter if self.codec.has(k)}
+        self._kind_by_id = {self.codec.frame_id(k): k for k in self.sent_by_kind if self.codec.has(k)}
+        self._valve_id = self.codec.frame_id("valve")
         self._t_valve: tuple[float, float] | None = None  # wall (monotonic) time of the first / last VALVE_CMD
         self._scheduled: list[tuple[float, str, float]] = []  # (emulator time, fault, argument)
 
@@ -189,7 +191,7 @@ class RigEmulator:
         self._transmit(dt, bus_off)
 
     def _receive(self, bus_off: bool) -> None:
-        valve_id = self.codec.frame_id("valve")
+        valve_id = self._valve_id
         for _ in range(_MAX_RX_PER_STEP):
             msg = self.bus.recv(timeout=0)
             if msg is None:
@@ -314,10 +316,7 @@ class RigEmulator:
                 self.sent_by_kind[decoded_kind] += 1
 
     def _kind_of(self, msg: can.Message) -> str | None:
-        for kind in self.sent_by_kind:
-            if self.codec.has(kind) and msg.arbitration_id == self.codec.frame_id(kind):
-                return kind
-        return None
+        return self._kind_by_id.get(msg.arbitration_id)
 
     # ----- loops ----------------------------------------------------------------------------
     def stop(self) -> None:
