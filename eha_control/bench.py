@@ -9,9 +9,11 @@ Figures (JSON keys; each has a `<key>_n` sample count):
 - latency_p99_ms: state published -> valve current received (plant side, across processes) [ms]
 - lockstep_rtf: simulated / wall seconds of the lockstep graph
 - recorder_lost: messages published but not in the bag, realtime and lockstep runs summed
-The baselines run alone right before the graph (the ratios' reference). `--loaded-baselines` adds
-a realtime run with both baselines beside the graph, each in a process at the controller's nice
-(`*_loaded_*` keys: the same machine noise for all three); `--profile` adds a run under py-spy.
+The baselines run alone right before the graph (the ratios' reference), each in a process of its
+own with the controller's scheduling (its `nice` and `rt_priority`: SCHED_FIFO for every thread),
+so the ratios compare loop designs, not scheduling classes. `--loaded-baselines` adds a realtime
+run with both baselines beside the graph (`*_loaded_*` keys: the same machine noise for all
+three); `--profile` adds a run under py-spy.
 """
 from __future__ import annotations
 
@@ -30,7 +32,7 @@ from eha_control.config import load_params
 from eha_control.controller import Gains, TrackingController
 from eha_control.loop_stats import LoopStats, percentile
 from eha_control.observer import make_estimator
-from eha_control.rt_loop import DeadlineLoop, set_nice, set_timer_slack
+from eha_control.rt_loop import DeadlineLoop, set_nice, set_realtime_priority, set_timer_slack
 from eha_control.simulate import case_params, simulate
 from eha_sim.plant import EHAParams, EHAPlant
 
@@ -104,22 +106,25 @@ def naive_timer(period: float, duration: float) -> LoopStats:
     return stats
 
 
-def baseline_process(kind: str, period: float, duration: float, nice: int, out: Path) -> dict[str, float]:
-    """Run a baseline loop in a process of its own (as a node would be) and return its figures."""
+def baseline_process(kind: str, period: float, duration: float, sched: tuple[int, int], out: Path,
+                     tag: str = "") -> dict[str, float]:
+    """Run a baseline loop in a process of its own (as a node would be), with the controller's
+    (nice, rt_priority), and return its figures."""
     import subprocess
 
-    path = out / f"baseline-{kind}.json"
-    subprocess.run([sys.executable, "-m", "eha_control.bench", kind, str(period), str(duration), str(nice),
-                    str(path)], check=True, timeout=duration + 60.0)
+    path = out / f"baseline-{kind}{tag}.json"
+    subprocess.run([sys.executable, "-m", "eha_control.bench", kind, str(period), str(duration), str(sched[0]),
+                    str(sched[1]), str(path)], check=True, timeout=duration + 60.0)
     return json.loads(path.read_text())
 
 
 def baseline_main(argv: list[str]) -> int:
-    """`python -m eha_control.bench bare|naive_timer PERIOD DURATION NICE OUT.json`."""
-    kind, period, duration, nice, path = argv[0], float(argv[1]), float(argv[2]), int(argv[3]), argv[4]
-    set_nice(nice)
+    """`python -m eha_control.bench bare|naive_timer PERIOD DURATION NICE RT_PRIORITY OUT.json`."""
+    kind, period, duration, path = argv[0], float(argv[1]), float(argv[2]), argv[5]
+    set_nice(int(argv[3]))
+    fifo = set_realtime_priority(int(argv[4])) == ""  # False: disabled or not permitted
     stats = bare_loop(period, duration) if kind == "bare" else naive_timer(period, duration)
-    Path(path).write_text(json.dumps(loop_figures(kind, stats)))
+    Path(path).write_text(json.dumps({**loop_figures(kind, stats), f"{kind}_fifo": float(fifo)}))
     return 0
 
 
@@ -196,20 +201,22 @@ def run_bench(args: argparse.Namespace) -> int:
     res: dict[str, Any] = {"machine": machine()}
     res.update(bench_step(params))
     res.update(bench_plant(params))
-    # The baselines run alone, in this run, right before the graph: the reference for the ratios.
-    res.update(loop_figures("bare", bare_loop(period, args.duration)))
-    res.update(loop_figures("naive_timer", naive_timer(period, args.duration)))
-    nice = int(params["controller_node"].get("nice", 0))
+    ctl_p = params["controller_node"]
+    sched = (int(ctl_p.get("nice", 0)), int(ctl_p.get("rt_priority", 0)))
+    res["baseline_nice"], res["baseline_rt_priority"] = sched
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(args.keep) if args.keep else Path(tmp)
         out.mkdir(parents=True, exist_ok=True)
+        # The baselines run alone, in this run, right before the graph: the reference for the ratios.
+        for kind in ("bare", "naive_timer"):
+            res.update(baseline_process(kind, period, args.duration, sched, out))
         rt = graph_run(out / "measured", True, args.duration, args.params)
         ls = graph_run(out / "measured", False, args.lockstep_duration, args.params)
         if args.loaded_baselines:  # again, each in a process of its own at the controller's nice, beside a graph
             span = args.duration - BASELINE_START_S
             loaded: dict[str, Any] = {}
             timers = [threading.Timer(BASELINE_START_S, lambda k=kind: loaded.update(
-                baseline_process(k, period, span, nice, out))) for kind in ("bare", "naive_timer")]
+                baseline_process(k, period, span, sched, out, "-loaded"))) for kind in ("bare", "naive_timer")]
             for t in timers:
                 t.start()
             rt_loaded = graph_run(out / "loaded", True, args.duration, args.params)

@@ -8,8 +8,8 @@ chunk. The run's parameters are stored as a metadata record and the params file 
 
 Log times: realtime, the system clock when DDS received the message (its reception timestamp,
 not the later poll). Lockstep, simulation time taken from the data itself: a stamped message's
-own stamp (header.stamp, /clock), an unstamped one (the currents) the newest stamp published
-before it, so the recorder needs no /clock subscription of its own.
+own stamp (header.stamp, /clock), an unstamped one (the currents) the newest stamp before it in
+publication order, so the recorder needs no /clock subscription of its own.
 """
 from __future__ import annotations
 
