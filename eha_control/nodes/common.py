@@ -35,6 +35,7 @@ TOPIC_RECORDER_READY = "/eha/recorder/ready"
 
 EVENT_LOG_INTERVAL_S = 1.0  # fault transitions inside realtime loops: at most one log line per second [s]
 EXECUTOR_SHUTDOWN_S = 1.0  # wait at most this long for the executor to stop at exit [s]
+EXIT_LINGER_S = 0.2  # after on_shutdown, before the node goes: readers take the last samples [s]
 SPIN_POLL_S = 0.1  # spin_once timeout of event-driven nodes; bounds the reaction to a stop signal [s]
 SERVICE_PERIOD_S = 0.02  # nodes that poll their inputs serve timers and parameter services this often [s]
 
@@ -259,6 +260,10 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
             except Exception as exc:  # noqa: BLE001 - report, never hide a failing shutdown
                 print(f"error during shutdown: {exc}", file=sys.stderr)
                 code = code or 1
+            # Keep the DDS participant a moment: with the shared-memory transport a sample lives in
+            # its writer's segment until each reader has taken it, and the last state of a run
+            # was lost to the (busier) recorder when the plant exited at once (measured).
+            time.sleep(EXIT_LINGER_S)
             if executor is not None:  # stop the executor before its node goes (rclpy teardown order)
                 executor.shutdown(timeout_sec=EXECUTOR_SHUTDOWN_S)
             inputs = getattr(node, "inputs", None)
