@@ -72,3 +72,29 @@ class Float64Cdr:
         """CDR bytes of Float64(data=value)."""
         _F64.pack_into(self._buf, self._at, value)
         return bytes(self._buf)
+
+
+class WrenchStampedCdr:
+    """geometry_msgs/WrenchStamped: header.stamp and wrench.force.x patched per message (the rest 0)."""
+
+    def __init__(self, frame_id: str) -> None:
+        from geometry_msgs.msg import WrenchStamped
+
+        msg = WrenchStamped()
+        msg.header.frame_id = frame_id
+        msg.header.stamp.sec, msg.header.stamp.nanosec = _SEC_MARK, _NSEC_MARK
+        msg.wrench.force.x = _MARKERS[0]
+        data = serialize_message(msg)
+        if data[1] != 1:
+            raise ValueError("expected little-endian CDR from rclpy")
+        self._stamp = _find(data, struct.pack("<iI", _SEC_MARK, _NSEC_MARK))
+        self._fx = _find(data, _F64.pack(_MARKERS[0]))
+        self._buf = bytearray(data)
+        self._pack_stamp = struct.Struct("<iI").pack_into
+
+    def serialize(self, stamp_ns: int, force_x: float) -> bytes:
+        """CDR bytes of the WrenchStamped with this stamp [ns] and force.x [N]."""
+        sec, nsec = divmod(int(stamp_ns), _NS_PER_S)
+        self._pack_stamp(self._buf, self._stamp, sec, nsec)
+        _F64.pack_into(self._buf, self._fx, force_x)
+        return bytes(self._buf)

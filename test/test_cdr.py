@@ -67,3 +67,24 @@ def test_truncated_joint_state_rejected():
     for cut in (8, 20, len(data) - 4):
         with pytest.raises(cdr.CdrError):
             cdr.joint_state(data[:cut])
+
+
+def test_templates_equal_rclpy_serialization():
+    """The pre-serialized publishers (plant, DOB, CAN bridge) send what rclpy would (CDR padding
+    bytes are unspecified, so the messages are compared after rclpy deserializes them)."""
+    from rclpy.serialization import deserialize_message
+
+    from eha_control.cdr_templates import Float64Cdr, JointStateCdr, WrenchStampedCdr
+
+    js, w, f = JointStateCdr("piston"), WrenchStampedCdr("piston"), Float64Cdr()
+    for t_ns, a, b, c in ((0, 0.0, 0.0, 0.0), (12_345_678_901, 1.5e-3, -0.25, 163.0), (7, 1e300, -1e-300, 2.0)):
+        m = JointState(name=["piston"], position=[a], velocity=[b], effort=[c])
+        m.header.stamp.sec, m.header.stamp.nanosec = divmod(t_ns, 1_000_000_000)
+        assert deserialize_message(js.serialize(t_ns, a, b, c), JointState) == m
+        ws = WrenchStamped()
+        ws.header.frame_id = "piston"
+        ws.header.stamp = m.header.stamp
+        ws.wrench.force.x = b
+        assert deserialize_message(w.serialize(t_ns, b), WrenchStamped) == ws
+        assert cdr.wrench_stamped_force_x(w.serialize(t_ns, b)) == (t_ns, b)
+        assert deserialize_message(f.serialize(c), Float64) == Float64(data=c)

@@ -8,6 +8,7 @@ from geometry_msgs.msg import WrenchStamped
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
+from eha_control.cdr_templates import WrenchStampedCdr
 from eha_control.loop_stats import LoopStats
 from eha_control.nodes.common import (
     EHA_QOS,
@@ -18,7 +19,6 @@ from eha_control.nodes.common import (
     make_param_callback,
     prepare_realtime,
     run,
-    set_stamp,
     state_values,
     write_summary,
 )
@@ -44,8 +44,8 @@ class DobNode(Node):
         self.create_subscription(JointState, TOPIC_STATE, self.on_state, EHA_QOS, raw=True)
         self.add_on_set_parameters_callback(make_param_callback(
             self, DOB, self.p, self.apply_params, fixed=("rate_hz", "lockstep", "estimator")))
-        self.msg = WrenchStamped()
-        self.msg.header.frame_id = "piston"
+        self.dhat_cdr = WrenchStampedCdr("piston")  # /eha/disturbance_estimate as ready CDR bytes
+        self.last_msg = b""  # the last d_hat sent (a lockstep retry resends it)
         if not self.lockstep:
             prepare_realtime(self, int(self.p["rt_priority"]))
 
@@ -71,7 +71,7 @@ class DobNode(Node):
         if t_ns <= self.last_ns:
             self.counts["duplicates"] += 1
             if t_ns == self.last_ns and self.lockstep:  # the plant's retry: a d_hat may have been lost
-                self.pub.publish(self.msg)
+                self.pub.publish(self.last_msg)
                 self.counts["published"] += 1
             return
         x1, x2, f = vals
@@ -82,9 +82,8 @@ class DobNode(Node):
             dt = meas if 0.0 < meas < 10.0 * self.dt else self.dt
         self.last_ns = t_ns
         d_hat = self.est.update(x1, x2, f / self.model.A, dt)
-        set_stamp(self.msg.header.stamp, t_ns)
-        self.msg.wrench.force.x = d_hat
-        self.pub.publish(self.msg)
+        self.last_msg = self.dhat_cdr.serialize(t_ns, d_hat)
+        self.pub.publish(self.last_msg)
         self.counts["published"] += 1
         self.stats.tick(t_ns * 1e-9, time.perf_counter() - t0)
         if self.counts["published"] % int(self.p["rate_hz"]) == 0:

@@ -16,6 +16,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64
 
+from eha_control.cdr_templates import Float64Cdr, JointStateCdr
 from eha_control.loop_stats import LoopStats, Samples
 from eha_control.nodes.common import (
     EHA_QOS,
@@ -76,7 +77,8 @@ class PlantNode(Node):
         self.add_on_set_parameters_callback(make_param_callback(
             self, PLANT, self.p, self.apply_params,
             fixed=("rate_hz", "substeps", "lockstep", "duration", "clock_every")))
-        self.msg = JointState(name=["piston"], position=[0.0], velocity=[0.0], effort=[0.0])
+        self.state_cdr = JointStateCdr("piston")  # /eha/state as ready CDR bytes (no message conversion)
+        self.applied_cdr = Float64Cdr()
         self.clock_msg = Clock()
         self.started = False
         self.ready_since: float | None = None
@@ -132,10 +134,8 @@ class PlantNode(Node):
         # Lockstep: simulation time k*T. Realtime: the system clock, shared with the reference.
         t_ns = self.k * self.period_ns if self.lockstep else time.time_ns()
         x1, x2, x3 = self.sensor.measure(*self.plant.state)
-        m = self.msg
-        set_stamp(m.header.stamp, t_ns)
-        m.position[0], m.velocity[0], m.effort[0] = x1, x2, self.params.A * x3
-        self.pub_state.publish(m)  # first: the state is what the rest of the period waits for
+        # first: the state is what the rest of the period waits for
+        self.pub_state.publish(self.state_cdr.serialize(t_ns, x1, x2, self.params.A * x3))
         self.counts["state"] += 1
         if self.pub_clock is not None and (retry or self.k % self.clock_every == 0):
             set_stamp(self.clock_msg.clock, t_ns)
@@ -143,7 +143,7 @@ class PlantNode(Node):
             self.counts["clock"] += 1
 
     def publish_applied(self, u: float) -> None:
-        self.pub_applied.publish(Float64(data=u))
+        self.pub_applied.publish(self.applied_cdr.serialize(u))
         self.counts["applied"] += 1
 
     def publish_diagnostics(self) -> None:
