@@ -94,6 +94,8 @@ reference_node:
     publish_period: 0.01  # realtime: one trajectory message per 10 ms ... [s]
     horizon_margin: 0.006 # ... with points reaching this far beyond the next message (= a stale bound) [s]
                           # (lockstep: one message per /clock, clock_every periods plus this margin long)
+    rt_priority: 5      # realtime: SCHED_FIFO for all threads, below the chain's 10: a message later than
+                        # horizon_margin makes the controller command 0 mA (measured starved once at normal priority)
 
 recorder_node:
   ros__parameters:

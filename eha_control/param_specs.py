@@ -101,6 +101,7 @@ REFERENCE = {
     "publish_period": ("realtime: trajectory message period", "s", 1e-4, 1.0),
     "horizon_margin": ("points beyond the next message (tolerated lateness)", "s", 0.0, 1.0),
     "clock_every": ("lockstep: one trajectory per /clock, which comes every this many periods", "-", 1, 1000),
+    **RT,
     **NICE,
     **NODE_COMMON,
 }

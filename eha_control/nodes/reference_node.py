@@ -21,6 +21,7 @@ from eha_control.nodes.common import (
     TOPIC_STATE,
     declare_params,
     make_param_callback,
+    prepare_realtime,
     run,
     set_stamp,
     stamp_ns,
@@ -56,6 +57,8 @@ class ReferenceNode(Node):
         else:
             self.sub = self.create_subscription(JointState, TOPIC_STATE, self.on_state, EHA_QOS)
             self.create_timer(float(self.p["publish_period"]), self.on_timer)
+            # a trajectory later than horizon_margin is a stale reference (0 mA): not behind the FIFO chain
+            prepare_realtime(self, int(self.p["rt_priority"]))
 
     def apply_params(self, new: dict) -> str | None:
         try:
