@@ -130,6 +130,9 @@ can_bridge_node:
     rx_buffer_bytes: 4194304  # socket receive buffer (socketcan, udp_multicast): ~1 s of frames, not ~50 ms [bytes]
     rt_priority: 50         # SCHED_FIFO priority of the CAN I/O process (no DDS threads in it; 0 = normal; needs CAP_SYS_NICE)
     io_process: true        # CAN I/O (rx, guard, 1 kHz VALVE_CMD) in a child process: never waits for rclpy's GIL
+    chain_rt_priority: 0    # ./eha.sh run --mode can sets dob_node's and controller_node's rt_priority to this: this
+                            # node runs at normal priority, and a FIFO DOB/controller pre-empted it and the emulator
+                            # (RMS median 0.23 mm over 5 runs at FIFO 10, 0.048-0.082 mm over 4 at 0; README)
     tx_phase_lock: true     # VALVE_CMD deadlines follow the ENCODER frames: a constant one-sample command delay
     tx_offset: 0.0008       # locked: VALVE_CMD 0.8 ms after each encoder frame (controller answers at ~0.4-0.6 ms) [s]
     tx_phase_gain: 0.05     # locked: phase error corrected per frame (time constant ~20 frames)

@@ -39,6 +39,8 @@ def prepare(args: argparse.Namespace, params: dict[str, dict[str, Any]]) -> str 
     b["lockstep"] = False
     for gate in ("min_state_subscribers", "wait_for_recorder"):  # the same start gate as plant_node's
         b[gate] = params["plant_node"][gate]
+    for node in ("dob_node", "controller_node"):  # the bridge and the emulator are normal-priority processes
+        params[node]["rt_priority"] = int(b["chain_rt_priority"])
     if b["interface"] in IN_PROCESS:
         return (f"--can-interface {b['interface']} is in-process only and cannot reach the rig or the emulator; "
                 "use socketcan (can0, vcan0) or udp_multicast inside a private network namespace")

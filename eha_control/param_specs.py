@@ -164,6 +164,8 @@ CAN_BRIDGE = {
     "neutral_frames": ("0 mA / enable 0 frames sent at shutdown", "-", 0, 1000),
     "rx_buffer_bytes": ("kernel receive buffer of socket buses (0 = system default)", "bytes", 0, 1 << 30),
     "rt_priority": ("SCHED_FIFO priority of the CAN I/O child process, 0 = normal", "-", 0, 98),
+    "chain_rt_priority": ("./eha.sh run --mode can: rt_priority given to dob_node and controller_node", "-",
+                          0, 98),
     "io_process": ("CAN I/O in a child process (not for the in-process virtual bus)", "bool", None, None),
     "tx_phase_lock": ("VALVE_CMD deadlines follow the ENCODER frames", "bool", None, None),
     "tx_offset": ("locked: VALVE_CMD this long after each encoder frame", "s", 0.0, 1.0),
