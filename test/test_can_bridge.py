@@ -613,3 +613,20 @@ def test_pre_serialized_state_and_applied_equal_rclpy(stamp_ns: int, values: tup
     assert cdr.joint_state(data) == (stamp_ns, *values)
     assert f64.serialize(values[0]) == serialize_message(Float64(data=values[0]))
     assert cdr.float64(f64.serialize(values[2])) == values[2]
+
+
+def test_can_mode_gives_dob_and_controller_the_chain_priority():
+    """`./eha.sh run --mode can`: DOB and controller get can_bridge_node's chain_rt_priority (README)."""
+    import argparse
+
+    from eha_control import can_cli
+    from eha_control.cli import run_params
+
+    args = argparse.Namespace(case="4", params=None, realtime=True, duration=1.0, can_interface="virtual",
+                              can_channel="x")
+    params = run_params(args)
+    assert params["controller_node"]["rt_priority"] > 0  # the sim graph's default
+    params["can_bridge_node"]["chain_rt_priority"] = 0
+    reason = can_cli.prepare(args, params)
+    assert reason and "in-process" in reason  # virtual cannot reach an emulator: refused with the reason
+    assert params["dob_node"]["rt_priority"] == params["controller_node"]["rt_priority"] == 0
