@@ -133,6 +133,8 @@ can_bridge_node:
     chain_rt_priority: 0    # ./eha.sh run --mode can sets dob_node's and controller_node's rt_priority to this: this
                             # node runs at normal priority, and a FIFO DOB/controller pre-empted it and the emulator
                             # (RMS median 0.23 mm over 5 runs at FIFO 10, 0.048-0.082 mm over 4 at 0; README)
+    nice: 0                 # nice of this node's threads (not the I/O child's). -10 for this node and the emulator
+                            # measured no better: RMS <= 0.1 mm in 8 of 12 runs, against 12 of 15 at 0 (README)
     tx_phase_lock: true     # VALVE_CMD deadlines follow the ENCODER frames: a constant one-sample command delay
     tx_offset: 0.0008       # locked: VALVE_CMD 0.8 ms after each encoder frame (controller answers at ~0.4-0.6 ms) [s]
     tx_phase_gain: 0.05     # locked: phase error corrected per frame (time constant ~20 frames)
@@ -180,3 +182,4 @@ rig_emulator:
     # not a ROS node: eha_sim/rig_emulator.py reads plant_node, then this section (EMULATOR_DEFAULTS lists the keys)
     rt_priority: 0          # SCHED_FIFO priority of the emulator loop (0 = normal). FIFO keeps the emulated physics on
                             # time, but on 2 cores FIFO emulator + FIFO CAN I/O starve the ROS nodes (README)
+    nice: 0                 # nice of the emulator process (see can_bridge_node: nice)

@@ -166,6 +166,7 @@ CAN_BRIDGE = {
     "rt_priority": ("SCHED_FIFO priority of the CAN I/O child process, 0 = normal", "-", 0, 98),
     "chain_rt_priority": ("./eha.sh run --mode can: rt_priority given to dob_node and controller_node", "-",
                           0, 98),
+    **NICE,
     "io_process": ("CAN I/O in a child process (not for the in-process virtual bus)", "bool", None, None),
     "tx_phase_lock": ("VALVE_CMD deadlines follow the ENCODER frames", "bool", None, None),
     "tx_offset": ("locked: VALVE_CMD this long after each encoder frame", "s", 0.0, 1.0),

@@ -34,6 +34,7 @@ from typing import Any
 import can
 
 from eha_control.config import load_params
+from eha_control.rt_loop import set_nice, set_realtime_priority
 from eha_sim.can_codec import CounterCheck, DriverStatus, FrameError, RigCodec, next_counter, set_rx_buffer
 from eha_sim.plant import EHAParams, EHAPlant, SensorModel
 
@@ -52,6 +53,7 @@ EMULATOR_DEFAULTS: dict[str, Any] = {
     "bus_off_report": 0.1,  # BUS_OFF status bit stays set this long after recovery [s]
     "require_counter_progress": True,  # a VALVE_CMD repeating the previous counter is stale
     "rt_priority": 0,  # SCHED_FIFO priority of the CLI's loop (0 = normal); no DDS here, so it only keeps real time
+    "nice": 0,  # nice of the CLI's process (< 0 needs CAP_SYS_NICE)
 }
 
 _MAX_RX_PER_STEP = 1000
@@ -400,11 +402,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         emu = RigEmulator(bus, overrides, params_file=args.params, codec=RigCodec(args.dbc or bus_cfg["dbc"]))
         prio = int(emu.params["rt_priority"]) if args.rt_priority is None else args.rt_priority
-        if prio > 0:
-            try:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
-            except (OSError, AttributeError) as exc:
-                print(f"rig_emulator: rt priority {prio} not applied: {exc}", file=sys.stderr)
+        why = set_realtime_priority(prio)
+        if why and why != "disabled":
+            print(f"rig_emulator: rt priority {prio} not applied: {why}", file=sys.stderr)
+        why = set_nice(int(emu.params["nice"]))
+        if why:
+            print(f"rig_emulator: nice {emu.params['nice']} not applied: {why}", file=sys.stderr)
         for text in args.bus_off:
             t, d = _fault_arg(text)
             emu.schedule(t, "bus_off", d)
