@@ -15,6 +15,7 @@ back through the `on_state` / `on_applied` callbacks.
 """
 from __future__ import annotations
 
+import gc
 import json
 import math
 import multiprocessing as mp
@@ -143,6 +144,8 @@ def _child_main(conn: Any, bus_kwargs: dict[str, Any], dbc: str | None, names: d
             send(T_SNAP + json.dumps(bridge.snapshot(), default=float).encode())
 
     bridge.before_tx = before_tx
+    gc.collect()
+    gc.freeze()  # the start-up heap (DBC, codec) is never scanned again: collections stay short
     try:
         bridge.open()
         bridge.run_loop()

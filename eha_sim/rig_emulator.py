@@ -20,6 +20,7 @@ namespace (DESIGN.md). On a bus that echoes its own frames (udp_multicast) those
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import math
 import os
@@ -418,6 +419,8 @@ def main(argv: list[str] | None = None) -> int:
         old = None
         if threading.current_thread() is threading.main_thread():
             old = signal.signal(signal.SIGTERM, lambda *_: emu.stop())
+        gc.collect()
+        gc.freeze()  # the start-up heap (DBC, codec, plant) is never scanned again: collections stay short
         try:
             emu.run(args.duration or None, realtime=True)
         except KeyboardInterrupt:
