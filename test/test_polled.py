@@ -61,16 +61,25 @@ def test_polled_take_all_in_publication_order(node):
     src = subprocess.Popen([sys.executable, "-c", PUBLISHER])
     try:
         assert inputs.wait([a, b], 20.0), "nothing arrived"
-        batch = []
+        batches = []
         t_end = time.monotonic() + 15.0
-        while len(batch) < 300 and time.monotonic() < t_end:
+        while sum(map(len, batches)) < 300 and time.monotonic() < t_end:
             ex.spin_once(timeout_sec=0.01)  # the executor runs too, and must not take polled messages
-            batch += inputs.take_batch()
+            batches.append(inputs.take_batch())
         assert src.wait(timeout=20) == 0
     finally:
         src.kill()
-    values = [m.data if s is a else cdr.float64(m) for s, m, _info in batch]
-    assert values == [float(i) for i in range(300)], "lost, duplicated or out of publication order"
+    batch = [e for bt in batches for e in bt]
+    value = {id(e): (e[1].data if e[0] is a else cdr.float64(e[1])) for e in batch}
+    # every message exactly once, and the source timestamps give the publication order across topics
+    by_source = sorted(batch, key=lambda e: e[2]["source_timestamp"])
+    assert [value[id(e)] for e in by_source] == [float(i) for i in range(300)], "lost or duplicated"
+    for bt in batches:  # a batch is merged in publication order (two batches may interleave in time)
+        ts = [e[2]["source_timestamp"] for e in bt]
+        assert ts == sorted(ts)
+    for sub in (a, b):  # each topic in publication order
+        vals = [value[id(e)] for e in batch if e[0] is sub]
+        assert vals == sorted(vals) and len(vals) == 150
     assert all(isinstance(m, bytes) for s, m, _ in batch if s is b)  # raw=True gives the CDR bytes
     infos = [info for _s, _m, info in batch]
     assert all(i["received_timestamp"] >= i["source_timestamp"] > 0 for i in infos)

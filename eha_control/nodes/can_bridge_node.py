@@ -143,7 +143,8 @@ class CanBridgeNode(Node):
     def check_gate(self) -> None:
         now = time.monotonic()
         ready = ((self.recorder_ready or not self.p["wait_for_recorder"])
-                 and self.count_subscribers(TOPIC_STATE) >= int(self.p["min_state_subscribers"])
+                 # matched by this node's writer (as plant_node): a volatile sample sent earlier is lost to that reader
+                 and self.pub_state.get_subscription_count() >= int(self.p["min_state_subscribers"])
                  and (int(self.p["min_state_subscribers"]) == 0 or (
                      self.count_publishers(TOPIC_VALVE) >= 1 and self.count_publishers(TOPIC_DHAT) >= 1
                      and self.count_publishers(TOPIC_REF) >= 1)))

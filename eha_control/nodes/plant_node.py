@@ -161,10 +161,17 @@ class PlantNode(Node):
         self.recorder_ready = bool(msg.data)
 
     def graph_ready(self, now: float) -> bool:
-        """True (once, then `started`) when the graph has been complete for START_SETTLE_S."""
+        """True (once, then `started`) when the graph has been complete for START_SETTLE_S.
+
+        The state and /clock counts are the subscriptions this node's writers have matched (not
+        the graph's view): a volatile sample published before its writer matched a reader never
+        reaches that reader.
+        """
         ready = ((self.recorder_ready or not self.p["wait_for_recorder"])
-                 and self.count_subscribers(TOPIC_STATE) >= int(self.p["min_state_subscribers"])
-                 and (not self.lockstep or self.count_subscribers("/clock") >= int(self.p["min_clock_subscribers"]))
+                 and self.pub_state.get_subscription_count() >= int(self.p["min_state_subscribers"])
+                 and (self.pub_clock is None
+                      or self.pub_clock.get_subscription_count() >= int(self.p["min_clock_subscribers"]))
+                 and (not self.p["wait_for_recorder"] or self.pub_applied.get_subscription_count() >= 1)
                  and self.count_publishers(TOPIC_VALVE) >= 1 and self.count_publishers(TOPIC_DHAT) >= 1
                  and self.count_publishers(TOPIC_REF) >= 1)
         if not ready:
