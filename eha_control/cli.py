@@ -146,6 +146,12 @@ def run_graph(args: argparse.Namespace) -> int:
         summary["can"] = can_cli.summary(run_dir)
         can_cli.print_summary(summary["can"])
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
+    missing = {t: n - summary["bag_counts"].get(t, 0) for t, n in summary["published"].items()
+               if summary["bag_counts"].get(t, 0) < n}
+    if missing:  # never silently: the bag is not the whole run
+        print("eha.sh run: INCOMPLETE BAG: published but not recorded: "
+              + ", ".join(f"{t} {k}" for t, k in sorted(missing.items())), file=sys.stderr)
+        return 3
     return 0
 
 

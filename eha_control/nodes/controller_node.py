@@ -228,8 +228,9 @@ class ControllerNode(Node):
         timeout = float(self.p["state_timeout"])
         if now - s[2] > timeout:
             return "state stale"
-        t_ns = (now * 1e9) + self.clock_offset_ns  # now on the system clock the stamps use [ns]
-        if self.ctl.gains.law == "comp" and (d is None or (t_ns - d[0]) * 1e-9 > timeout):
+        # d_hat is stale when it answers a sample older than the state by more than the timeout:
+        # both are the plant's stamps, so no clock conversion enters the decision
+        if self.ctl.gains.law == "comp" and (d is None or (s[0] - d[0]) * 1e-9 > timeout):
             return "d_hat stale"
         if ref is None:  # no trajectory reaches the state's time
             return "reference stale"
