@@ -70,9 +70,9 @@ class PolledInputs:
         self._ws = None  # rebuilt for the new size on the next wait
         return sub
 
-    def take_all(self, subs: Iterable[Polled] | None = None) -> int:
-        """Take and handle everything queued on `subs` (default: all), topic by topic."""
-        return sum(s.take_all() for s in (self.subs if subs is None else subs))
+    def take_all(self) -> int:
+        """Take and handle everything queued, topic by topic."""
+        return sum(s.take_all() for s in self.subs)
 
     def take_batch(self) -> list[tuple[Polled, Any, dict]]:
         """Everything queued on every subscription, merged in publication order (source timestamp)."""
