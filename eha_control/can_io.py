@@ -19,6 +19,7 @@ import gc
 import json
 import math
 import multiprocessing as mp
+import select
 import signal
 import struct
 import threading
@@ -82,6 +83,14 @@ class InProcessIo:
         return self.bridge.snapshot(lifetime=True)
 
 
+def _readable(conn: Any) -> Callable[[], bool]:
+    """A cheap `conn.poll(0)`: one poll(2) on a poll object made once (Connection.poll builds a
+    selector per call, ~15 us of Python at 1 kHz or more)."""
+    p = select.poll()
+    p.register(conn.fileno(), select.POLLIN)
+    return lambda: bool(p.poll(0))
+
+
 def _child_main(conn: Any, bus_kwargs: dict[str, Any], dbc: str | None, names: dict[str, str | None],
                 limits: tuple[float, ...], cfg: dict[str, Any], rt_priority: int) -> None:
     """Child process: run the bridge loop in this (main) thread until told to quit or the node is gone.
@@ -124,7 +133,7 @@ def _child_main(conn: Any, bus_kwargs: dict[str, Any], dbc: str | None, names: d
     def before_tx(now: float) -> None:
         while True:
             try:
-                if not conn.poll(0):
+                if not readable():
                     break
                 rec = conn.recv_bytes()
             except (EOFError, OSError):  # the node is gone: stop, valve to neutral
@@ -144,6 +153,7 @@ def _child_main(conn: Any, bus_kwargs: dict[str, Any], dbc: str | None, names: d
             send(T_SNAP + json.dumps(bridge.snapshot(), default=float).encode())
 
     bridge.before_tx = before_tx
+    readable = _readable(conn)
     gc.collect()
     gc.freeze()  # the start-up heap (DBC, codec) is never scanned again: collections stay short
     try:
@@ -205,13 +215,14 @@ class ChildProcessIo:
         """Forward records; of the states / applied currents queued at once only the newest is published
         (a node that fell behind catches up instead of publishing a backlog of stale samples)."""
         closed = False
+        readable = _readable(self._conn)
         while not closed:
             try:
                 recs = [self._conn.recv_bytes()]
             except (EOFError, OSError):
                 return
             try:
-                while len(recs) < READ_BATCH and self._conn.poll(0):
+                while len(recs) < READ_BATCH and readable():
                     recs.append(self._conn.recv_bytes())
             except (EOFError, OSError):  # the child closed its end: handle what came before
                 closed = True

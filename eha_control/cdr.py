@@ -11,6 +11,7 @@ Offsets are aligned relative to the end of the 4-byte encapsulation header, as C
 from __future__ import annotations
 
 import struct
+from typing import NamedTuple
 
 _HDR = 4  # encapsulation header: 0x00, 0x00 (big endian) or 0x01 (little endian), options (2 bytes)
 _U32 = {False: struct.Struct(">I"), True: struct.Struct("<I")}
@@ -103,3 +104,61 @@ def float64(data: bytes) -> float:
         return _F64[le].unpack_from(data, _HDR)[0]
     except struct.error as exc:
         raise CdrError(f"truncated Float64: {exc}") from None
+
+
+class TrajectoryPoints(NamedTuple):
+    """The fields of a trajectory_msgs/JointTrajectory the controller uses (first joint of each point)."""
+
+    stamp_ns: int  # header.stamp [ns]
+    tfs_ns: list[int]  # time_from_start of each point [ns]
+    x: list[float]  # positions[0] of each point
+    v: list[float]  # velocities[0]
+    a: list[float]  # accelerations[0]
+
+
+def _doubles(data: bytes, off: int, le: bool) -> tuple[int, int, int]:
+    """(element count, offset of the first element, offset after) of a float64[] at `off`."""
+    off = _align(off, 4)
+    (n,) = _U32[le].unpack_from(data, off)
+    off += 4
+    if n:
+        off = _align(off, 8)
+    end = off + 8 * n
+    if end > len(data):
+        raise CdrError("sequence runs past the end")
+    return n, off, end
+
+
+def joint_trajectory(data: bytes) -> TrajectoryPoints:
+    """trajectory_msgs/JointTrajectory: stamp, and per point time_from_start and the first position,
+    velocity and acceleration (CdrError if a point lacks one)."""
+    le = _little(data)
+    f64, u32, time_ = _F64[le].unpack_from, _U32[le].unpack_from, _TIME[le].unpack_from
+    tfs: list[int] = []
+    x: list[float] = []
+    v: list[float] = []
+    a: list[float] = []
+    try:
+        sec, nsec = time_(data, _HDR)
+        off = _align(_skip_string(data, _HDR + 8, le), 4)  # header.frame_id
+        (n_names,) = u32(data, off)
+        off += 4
+        for _ in range(n_names):
+            off = _skip_string(data, off, le)
+        off = _align(off, 4)
+        (n_points,) = u32(data, off)
+        off += 4
+        for _ in range(n_points):
+            for out in (x, v, a):
+                n, first, off = _doubles(data, off, le)
+                if n == 0:
+                    raise CdrError("a trajectory point lacks a position, velocity or acceleration")
+                out.append(f64(data, first)[0])
+            _, _, off = _doubles(data, off, le)  # effort
+            off = _align(off, 4)
+            s_, ns_ = time_(data, off)
+            tfs.append(s_ * 1_000_000_000 + ns_)
+            off += 8
+    except struct.error as exc:
+        raise CdrError(f"truncated JointTrajectory: {exc}") from None
+    return TrajectoryPoints(sec * 1_000_000_000 + nsec, tfs, x, v, a)

@@ -98,3 +98,49 @@ class WrenchStampedCdr:
         self._pack_stamp(self._buf, self._stamp, sec, nsec)
         _F64.pack_into(self._buf, self._fx, force_x)
         return bytes(self._buf)
+
+
+class JointTrajectoryCdr:
+    """trajectory_msgs/JointTrajectory, one joint, `n_points` points `period_ns` apart from time_from_start 0:
+    header.stamp and each point's position, velocity and acceleration patched per message."""
+
+    def __init__(self, joint: str, n_points: int, period_ns: int) -> None:
+        from builtin_interfaces.msg import Duration
+        from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+        if n_points < 1:
+            raise ValueError("n_points must be >= 1")
+        msg = JointTrajectory(joint_names=[joint])
+        msg.header.stamp.sec, msg.header.stamp.nanosec = _SEC_MARK, _NSEC_MARK
+        # markers: distinct, exactly representable, never equal to a time_from_start pattern
+        marks = [[_MARKERS[j] * (1.0 + (i + 1) * 2.0**-20) for j in range(3)] for i in range(n_points)]
+        for i, (x, v, a) in enumerate(marks):
+            dns = i * period_ns
+            msg.points.append(JointTrajectoryPoint(positions=[x], velocities=[v], accelerations=[a],
+                                                   time_from_start=Duration(sec=dns // _NS_PER_S,
+                                                                            nanosec=dns % _NS_PER_S)))
+        data = serialize_message(msg)
+        if data[1] != 1:
+            raise ValueError("expected little-endian CDR from rclpy")
+        self.n_points = n_points
+        self._stamp = _find(data, struct.pack("<iI", _SEC_MARK, _NSEC_MARK))
+        self._x = [_find(data, _F64.pack(m[0])) for m in marks]
+        self._v = [_find(data, _F64.pack(m[1])) for m in marks]
+        self._a = [_find(data, _F64.pack(m[2])) for m in marks]
+        self._buf = bytearray(data)
+        self._pack_stamp = struct.Struct("<iI").pack_into
+
+    def serialize(self, stamp_ns: int, x: list[float], v: list[float], a: list[float]) -> bytes:
+        """CDR bytes of the trajectory with this stamp [ns] and the points' x1d, x1d', x1d''."""
+        if not len(x) == len(v) == len(a) == self.n_points:
+            raise ValueError(f"expected {self.n_points} points")
+        buf, pack = self._buf, _F64.pack_into
+        sec, nsec = divmod(int(stamp_ns), _NS_PER_S)
+        self._pack_stamp(buf, self._stamp, sec, nsec)
+        for at, val in zip(self._x, x):
+            pack(buf, at, val)
+        for at, val in zip(self._v, v):
+            pack(buf, at, val)
+        for at, val in zip(self._a, a):
+            pack(buf, at, val)
+        return bytes(buf)

@@ -120,22 +120,27 @@ class Trajectory:
 
     @classmethod
     def from_msg(cls, msg: Any, dt: float | None = None, tol: float = SPACING_TOL_S) -> Trajectory:
-        """From a trajectory_msgs/JointTrajectory (duck-typed: no ROS import here).
+        """From a trajectory_msgs/JointTrajectory (duck-typed: no ROS import here); see `from_points`."""
+        pts = msg.points
+        return cls.from_points(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec,
+                               [_ns(p.time_from_start) for p in pts],
+                               [p.positions[0] for p in pts], [p.velocities[0] for p in pts],
+                               [p.accelerations[0] for p in pts], dt, tol)
+
+    @classmethod
+    def from_points(cls, stamp_ns: int, tfs_ns: list[int], x: list[float], v: list[float], a: list[float],
+                    dt: float | None = None, tol: float = SPACING_TOL_S) -> Trajectory:
+        """From a message's stamp and its points' time_from_start [ns] and x1d, x1d', x1d''.
 
         Points must be evenly spaced, `dt` apart if given (else the spacing of the first two);
         raises ValueError (or IndexError for missing fields) otherwise.
         """
-        pts = msg.points
-        if len(pts) < 2:
+        if len(tfs_ns) < 2:
             raise ValueError("a trajectory needs >= 2 points")
-        step = _sec(pts[1].time_from_start) - _sec(pts[0].time_from_start) if dt is None else dt
-        if step <= 0.0 or abs(_sec(pts[-1].time_from_start) - _sec(pts[0].time_from_start)
-                                  - (len(pts) - 1) * step) > tol:
+        step = (tfs_ns[1] - tfs_ns[0]) * 1e-9 if dt is None else dt
+        if step <= 0.0 or abs((tfs_ns[-1] - tfs_ns[0]) * 1e-9 - (len(tfs_ns) - 1) * step) > tol:
             raise ValueError("trajectory points are not evenly spaced at the loop period")
-        t0 = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec + int(round(
-            _sec(pts[0].time_from_start) * 1e9))
-        return cls(t0, step, [p.positions[0] for p in pts], [p.velocities[0] for p in pts],
-                   [p.accelerations[0] for p in pts])
+        return cls(stamp_ns + tfs_ns[0], step, x, v, a)
 
     def sample(self, t_ns: int) -> Ref | None:
         """x1d and derivatives at t_ns in [first point, last point): from the point at or before t_ns,
@@ -150,6 +155,6 @@ class Trajectory:
         return r if rest < 1e-12 else shift(r, rest)
 
 
-def _sec(d: Any) -> float:
-    """builtin_interfaces/Duration -> seconds."""
-    return d.sec + 1e-9 * d.nanosec
+def _ns(d: Any) -> int:
+    """builtin_interfaces/Duration -> nanoseconds."""
+    return int(d.sec) * 1_000_000_000 + int(d.nanosec)

@@ -436,7 +436,7 @@ def test_node_in_process_topics_params_and_summary(tmp_path: Path) -> None:
     from std_msgs.msg import Float64
 
     from eha_control.nodes.can_bridge_node import CanBridgeNode
-    from eha_control.nodes.common import EHA_QOS
+    from eha_control.nodes.common import EHA_QOS, poll_loop
 
     ch = f"eha_node_{uuid.uuid4().hex}"
     summary = tmp_path / "bridge.json"
@@ -455,11 +455,16 @@ def test_node_in_process_topics_params_and_summary(tmp_path: Path) -> None:
                                  pub.publish(Float64(data=1.0))), EHA_QOS)
         test.create_subscription(Float64, "/eha/applied_current", lambda m: got["applied"].append(m.data), EHA_QOS)
         test.create_subscription(DiagnosticArray, "/diagnostics", lambda m: got["diag"].append(m), 10)
-        ex = SingleThreadedExecutor()
-        ex.add_node(node)
+        ex = SingleThreadedExecutor()  # the test node
         ex.add_node(test)
         spin = threading.Thread(target=ex.spin, daemon=True)
         spin.start()
+        node_ex = SingleThreadedExecutor()  # the bridge, driven as common.run drives it
+        node_ex.add_node(node)
+        stop = threading.Event()
+        loop = threading.Thread(target=poll_loop, daemon=True,
+                                args=(node.poll, lambda t: node_ex.spin_once(timeout_sec=t), lambda: not stop.is_set()))
+        loop.start()
 
         def wait_for(cond: Callable[[], bool], timeout: float = 15.0) -> bool:
             end = time.monotonic() + timeout
@@ -480,7 +485,10 @@ def test_node_in_process_topics_params_and_summary(tmp_path: Path) -> None:
         assert res[0].successful
         assert wait_for(lambda: got["applied"][-1] == pytest.approx(0.5))
         assert not node.set_parameters([Parameter("interface", value="socketcan")])[0].successful
+        stop.set()
+        loop.join(timeout=5)
         ex.shutdown()
+        node_ex.shutdown()
         spin.join(timeout=5)
         node.on_shutdown()
         node.destroy_node()

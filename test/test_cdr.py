@@ -88,3 +88,63 @@ def test_templates_equal_rclpy_serialization():
         assert deserialize_message(w.serialize(t_ns, b), WrenchStamped) == ws
         assert cdr.wrench_stamped_force_x(w.serialize(t_ns, b)) == (t_ns, b)
         assert deserialize_message(f.serialize(c), Float64) == Float64(data=c)
+
+
+def _trajectory(n: int, frame_id: str = "", names: tuple[str, ...] = ("piston",), period_ns: int = 1_000_000):
+    from builtin_interfaces.msg import Duration
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    m = JointTrajectory(joint_names=list(names))
+    m.header.frame_id = frame_id
+    m.header.stamp.sec, m.header.stamp.nanosec = 1765690000, 123_456_789
+    for i in range(n):
+        dns = i * period_ns
+        m.points.append(JointTrajectoryPoint(positions=[1e-3 * i, 9.0], velocities=[-0.5 * i], accelerations=[2.0 + i],
+                                             effort=[1.0] * (i % 2),
+                                             time_from_start=Duration(sec=dns // 10**9, nanosec=dns % 10**9)))
+    return m
+
+
+@pytest.mark.parametrize("n,frame_id,names", [(2, "", ("piston",)), (17, "base", ("piston", "b")), (5, "xy", ())])
+def test_joint_trajectory(n, frame_id, names):
+    """The controller's reference decoder reads what rclpy writes (point times exact in ns)."""
+    m = _trajectory(n, frame_id, names, period_ns=700_000_001)
+    tp = cdr.joint_trajectory(serialize_message(m))
+    assert tp.stamp_ns == 1765690000_123_456_789
+    assert tp.tfs_ns == [i * 700_000_001 for i in range(n)]
+    assert tp.x == [p.positions[0] for p in m.points] and tp.v == [p.velocities[0] for p in m.points]
+    assert tp.a == [p.accelerations[0] for p in m.points]
+
+
+def test_joint_trajectory_rejects_missing_fields_and_truncation():
+    m = _trajectory(3)
+    m.points[1].velocities = []
+    with pytest.raises(cdr.CdrError):
+        cdr.joint_trajectory(serialize_message(m))
+    data = serialize_message(_trajectory(3))
+    for cut in (10, 40, len(data) // 2):
+        with pytest.raises(cdr.CdrError):
+            cdr.joint_trajectory(data[:cut])
+
+
+def test_trajectory_template_equals_rclpy_serialization():
+    """reference_node's pre-serialized 17-point trajectory is the message rclpy would send."""
+    from builtin_interfaces.msg import Duration
+    from rclpy.serialization import deserialize_message
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    from eha_control.cdr_templates import JointTrajectoryCdr
+
+    n, period = 17, 1_000_000
+    t = JointTrajectoryCdr("piston", n, period)
+    t.serialize(1, [9.0] * n, [9.0] * n, [9.0] * n)  # a previous message leaves nothing behind
+    x, v, a = [1e-3 * i for i in range(n)], [-0.25 * i for i in range(n)], [1e300 / (i + 1) for i in range(n)]
+    data = t.serialize(12_345_678_901, x, v, a)
+    ref = JointTrajectory(joint_names=["piston"])
+    ref.header.stamp.sec, ref.header.stamp.nanosec = 12, 345_678_901
+    ref.points = [JointTrajectoryPoint(positions=[x[i]], velocities=[v[i]], accelerations=[a[i]],
+                                       time_from_start=Duration(sec=0, nanosec=i * period)) for i in range(n)]
+    assert deserialize_message(data, JointTrajectory) == ref
+    assert cdr.joint_trajectory(data) == (12_345_678_901, [i * period for i in range(n)], x, v, a)
+    with pytest.raises(ValueError):
+        t.serialize(0, x[:-1], v, a)

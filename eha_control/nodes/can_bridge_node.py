@@ -10,6 +10,7 @@ stop) as VALVE_CMD frames on a 1 kHz deadline loop; publishes /eha/applied_curre
 """
 from __future__ import annotations
 
+import math
 import threading
 import time
 from typing import Any
@@ -20,12 +21,14 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64
 from std_srvs.srv import Trigger
 
+from eha_control import cdr
 from eha_control.can_bridge import BridgeConfig, StateSample
 from eha_control.can_io import ChildProcessIo, InProcessIo
 from eha_control.cdr_templates import Float64Cdr, JointStateCdr
 from eha_control.nodes.common import (
     EHA_QOS,
     LATCHED_QOS,
+    SERVICE_PERIOD_S,
     TOPIC_APPLIED,
     TOPIC_DHAT,
     TOPIC_RECORDER_READY,
@@ -38,6 +41,7 @@ from eha_control.nodes.common import (
     run,
     write_summary,
 )
+from eha_control.nodes.polled import PolledInputs
 from eha_control.param_specs import CAN_BRIDGE, CAN_NAME_PREFIX
 from eha_control.valve_guard import GuardLimits, GuardStatus
 from eha_sim.can_codec import DEFAULT_NAMES, DriverState, RigCodec
@@ -96,7 +100,11 @@ class CanBridgeNode(Node):
                 int(self.p["rt_priority"]), **cb)
         else:  # python-can's virtual bus exists only inside this process
             self.io = InProcessIo(bus_kwargs(self.p), codec, limits, cfg, **cb)
-        self.create_subscription(Float64, TOPIC_VALVE, self.on_valve, EHA_QOS)
+        # polled (nodes/polled.py): poll() waits for commands on this one subscription and forwards them
+        # at once; no executor wake-up and no message object per command
+        self.clock_offset_ns = time.time_ns() - time.monotonic_ns()  # system clock - monotonic [ns]
+        self.inputs = PolledInputs(self)  # run() in common destroys them with the node
+        self.sub_valve = self.inputs.add(Float64, TOPIC_VALVE, EHA_QOS, self.on_valve, raw=True)
         self.create_service(Trigger, "~/clear_fault", self.on_clear_fault)
         fixed = tuple(n for n in CAN_BRIDGE if n not in LIVE)
         self.add_on_set_parameters_callback(make_param_callback(self, CAN_BRIDGE, self.p, self.apply_params, fixed))
@@ -178,8 +186,18 @@ class CanBridgeNode(Node):
         if self._publish(self.pub_applied, data):
             self.counts["applied"] += 1
 
-    def on_valve(self, msg: Float64) -> None:
-        if self.io.command(msg.data, time.monotonic()):
+    def poll(self) -> None:
+        """Wait (at most SERVICE_PERIOD_S) for valve commands and hand them to the I/O."""
+        if self.inputs.wait((self.sub_valve,), SERVICE_PERIOD_S):
+            self.sub_valve.take_all()
+
+    def on_valve(self, data: bytes, info: dict) -> None:
+        """A command, fresh from its DDS reception time (the guard's watchdog counts from there)."""
+        try:
+            u = cdr.float64(data)
+        except cdr.CdrError:
+            u = math.nan
+        if self.io.command(u, (info["received_timestamp"] - self.clock_offset_ns) * 1e-9):
             self.counts["valve_rx"] += 1
         else:
             self.counts["valve_rejected"] += 1

@@ -195,6 +195,17 @@ class StopFlag:
         return self.signal != 0
 
 
+def poll_loop(poll: Callable[[], None], serve: Callable[[float], None], running: Callable[[], bool]) -> None:
+    """A node with polled inputs: `poll()` (waits for and takes them, at most SERVICE_PERIOD_S at a
+    time) while running(), and `serve(0.0)` (timers, services) every SERVICE_PERIOD_S in between."""
+    last = time.monotonic()
+    while running():
+        poll()
+        if time.monotonic() - last >= SERVICE_PERIOD_S:
+            serve(0.0)
+            last = time.monotonic()
+
+
 def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """rclpy main: build the node, spin until SIGINT/SIGTERM or node.done, drain, then shut down cleanly.
 
@@ -233,13 +244,8 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
         if loop is not None:  # realtime: the deadline loop owns this thread and serves callbacks between steps
             warm_up_logging()
             loop.run(serve, running)
-        elif poll is not None:  # polled inputs first; timers and services every SERVICE_PERIOD_S
-            last = time.monotonic()
-            while running():
-                poll()
-                if time.monotonic() - last >= SERVICE_PERIOD_S:
-                    serve(0.0)
-                    last = time.monotonic()
+        elif poll is not None:
+            poll_loop(poll, serve, running)
         while running():
             serve(SPIN_POLL_S)
         if hasattr(node, "drain") and rclpy.ok():

@@ -21,6 +21,7 @@ from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory
 
 from eha_control import cdr
+from eha_control.cdr_templates import Float64Cdr
 from eha_control.controller import Gains, TrackingController
 from eha_control.loop_stats import LoopStats, Samples
 from eha_control.nodes.common import (
@@ -65,7 +66,8 @@ class ControllerNode(Node):
         self.ref: Trajectory | None = None  # the latest reference trajectory
         self.ref_prev: Trajectory | None = None  # the one before: covers states sampled just before `ref` starts
         self.last_done_ns = -1
-        self.last_u: Float64 | None = None  # the last current sent (lockstep retries resend it)
+        self.u_cdr = Float64Cdr()  # /eha/valve_current pre-serialized (no message object per period)
+        self.last_u: bytes | None = None  # the last current sent, CDR (lockstep retries resend it)
         self.counts = {"published": 0, "rejected_state": 0, "rejected_dhat": 0, "rejected_ref": 0,
                        "stale": 0, "gain_updates": 0, "saturated": 0, "republished": 0}
         self.fault = ""
@@ -73,10 +75,10 @@ class ControllerNode(Node):
         self.pub = self.create_publisher(Float64, TOPIC_VALVE, EHA_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.inputs = PolledInputs(self)  # run() in common destroys them with the node
-        # state and d_hat as CDR bytes, read by eha_control.cdr (no Python message objects)
+        # state, d_hat and the reference as CDR bytes, read by eha_control.cdr (no Python message objects)
         self.sub_state = self.inputs.add(JointState, TOPIC_STATE, EHA_QOS, self.on_state, raw=True)
         self.sub_dhat = self.inputs.add(WrenchStamped, TOPIC_DHAT, EHA_QOS, self.on_dhat, raw=True)
-        self.sub_ref = self.inputs.add(JointTrajectory, TOPIC_REF, EHA_QOS, self.on_ref)
+        self.sub_ref = self.inputs.add(JointTrajectory, TOPIC_REF, EHA_QOS, self.on_ref, raw=True)
         self.add_on_set_parameters_callback(make_param_callback(
             self, CONTROLLER, self.p, self.apply_params, fixed=("rate_hz", "lockstep")))
         self.clock_offset_ns = time.time_ns() - time.monotonic_ns()  # system clock - monotonic [ns]
@@ -130,10 +132,10 @@ class ControllerNode(Node):
             return
         self.dhat = (t_ns, d)
 
-    def on_ref(self, msg: JointTrajectory, info: dict) -> None:
+    def on_ref(self, data: bytes, info: dict) -> None:
         try:
-            traj = Trajectory.from_msg(msg, self.dt)
-        except (IndexError, ValueError):
+            traj = Trajectory.from_points(*cdr.joint_trajectory(data), self.dt)
+        except ValueError:  # cdr.CdrError included
             traj = None
         if traj is None or not finite(*traj.x, *traj.v, *traj.a):
             self.counts["rejected_ref"] += 1
@@ -240,7 +242,7 @@ class ControllerNode(Node):
         if not finite(u):  # never reaches the valve
             self.counts["rejected_state"] += 1
             u = 0.0
-        self.last_u = Float64(data=u)
+        self.last_u = self.u_cdr.serialize(u)
         self.pub.publish(self.last_u)
         self.counts["published"] += 1
         self.counts["saturated"] += int(self.ctl.saturated)

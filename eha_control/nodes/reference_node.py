@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import math
 
-from builtin_interfaces.msg import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+from trajectory_msgs.msg import JointTrajectory
 
+from eha_control.cdr_templates import JointTrajectoryCdr
 from eha_control.nodes.common import (
     EHA_QOS,
     TOPIC_REF,
@@ -23,7 +23,6 @@ from eha_control.nodes.common import (
     make_param_callback,
     prepare_realtime,
     run,
-    set_stamp,
     stamp_ns,
     write_summary,
 )
@@ -43,6 +42,8 @@ class ReferenceNode(Node):
         spacing = int(self.p["clock_every"]) * self.dt if self.lockstep else float(self.p["publish_period"])
         # points per message: up to the next message plus the margin (>= 2: the last one gives the jerk)
         self.n_points = max(2, 1 + math.ceil((spacing + float(self.p["horizon_margin"])) / self.dt - 1e-9))
+        # pre-serialized: a typed 17-point message cost ~0.2 ms to build and convert, 100 times a second
+        self.msg_cdr = JointTrajectoryCdr("piston", self.n_points, self.period_ns)
         self.count = 0
         self.last_ns = -1  # start of the last trajectory sent [ns]
         self.last_clock_ns = -1  # newest /clock seen (lockstep) [ns]
@@ -98,17 +99,16 @@ class ReferenceNode(Node):
 
     def publish(self, stamp: int, t_ref_ns: int | None = None) -> None:
         """Points of x1d at reference time t_ref (= stamp in lockstep), header.stamp = stamp."""
-        msg = JointTrajectory(joint_names=["piston"])
-        set_stamp(msg.header.stamp, stamp)
         base_ns = stamp if t_ref_ns is None else t_ref_ns
+        x, v, a = [], [], []
         for i in range(self.n_points):
             # exact point times (integer ns): overlapping messages carry bit-identical points, so a
             # lockstep sample is the same whichever of the two the controller takes it from
-            dns = i * self.period_ns
-            x, v, a, _ = self.ref((base_ns + dns) * 1e-9)
-            msg.points.append(JointTrajectoryPoint(positions=[x], velocities=[v], accelerations=[a],
-                                                   time_from_start=Duration(sec=dns // 10**9, nanosec=dns % 10**9)))
-        self.pub.publish(msg)
+            xi, vi, ai, _ = self.ref((base_ns + i * self.period_ns) * 1e-9)
+            x.append(xi)
+            v.append(vi)
+            a.append(ai)
+        self.pub.publish(self.msg_cdr.serialize(stamp, x, v, a))
         self.last_ns = stamp
         self.count += 1
 
