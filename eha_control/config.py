@@ -10,17 +10,22 @@ import yaml
 NODES = ("plant_node", "dob_node", "controller_node", "reference_node", "recorder_node")
 
 
-def default_params_file() -> Path:
-    """config/eha.yaml of the source tree, or of the installed share/eha_control."""
-    here = Path(__file__).resolve().parent.parent / "config" / "eha.yaml"
+def config_file(name: str) -> Path:
+    """config/<name> of the source tree, or of the installed share/eha_control."""
+    here = Path(__file__).resolve().parent.parent / "config" / name
     if here.exists():
         return here
     try:
         from ament_index_python.packages import get_package_share_directory
 
-        return Path(get_package_share_directory("eha_control")) / "config" / "eha.yaml"
+        return Path(get_package_share_directory("eha_control")) / "config" / name
     except Exception as exc:  # pragma: no cover - only without a source tree
-        raise FileNotFoundError("config/eha.yaml not found") from exc
+        raise FileNotFoundError(f"config/{name} not found") from exc
+
+
+def default_params_file() -> Path:
+    """config/eha.yaml of the source tree, or of the installed share/eha_control."""
+    return config_file("eha.yaml")
 
 
 def load_params(path: str | os.PathLike | None = None) -> dict[str, dict[str, Any]]:

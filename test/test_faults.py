@@ -26,6 +26,7 @@ from eha_control.bag import read_bag_info, read_messages
 from eha_control.cli import start_graph, stop
 from eha_control.config import load_params, write_params
 from eha_control.nodes.common import EHA_QOS, LATCHED_QOS, TOPIC_RECORDER_READY, make_executor
+from eha_control.nodes.polled import PolledInputs
 from eha_control.simulate import case_params
 
 REPO = Path(__file__).resolve().parent.parent
@@ -43,16 +44,22 @@ class Probe:
     def __init__(self) -> None:
         rclpy.init()
         self.node = rclpy.create_node("fault_probe")
-        self.applied: list[tuple[float, float]] = []  # (monotonic receive time, mA)
+        # (publication time [s, monotonic], mA): a sample this reader missed comes again after a
+        # heartbeat (0.1 s, config/fastdds.xml), later than newer ones: judged by when it was sent
+        self.applied: list[tuple[float, float]] = []
         self.valve: list[tuple[float, float]] = []
+        offset_ns = time.time_ns() - time.monotonic_ns()  # DDS timestamps are system clock
+
+        def sent(info: dict) -> float:
+            return (info["source_timestamp"] - offset_ns) * 1e-9
         self.diag: dict[str, dict[str, str]] = {}
         self.level: dict[str, int] = {}
         self.message: dict[str, str] = {}
         n = self.node
-        n.create_subscription(Float64, "/eha/applied_current",
-                              lambda m: self.applied.append((time.monotonic(), m.data)), EHA_QOS)
-        n.create_subscription(Float64, "/eha/valve_current",
-                              lambda m: self.valve.append((time.monotonic(), m.data)), EHA_QOS)
+        self.inputs = PolledInputs(n)  # polled: take() gives DDS's message info (source timestamp)
+        self.inputs.add(Float64, "/eha/applied_current", EHA_QOS,
+                        lambda m, info: self.applied.append((sent(info), m.data)))
+        self.inputs.add(Float64, "/eha/valve_current", EHA_QOS, lambda m, info: self.valve.append((sent(info), m.data)))
         n.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 100)
         self.executor = make_executor()  # the C++ events executor keeps up with 2 kHz of callbacks
         self.executor.add_node(n)
@@ -65,14 +72,16 @@ class Probe:
 
     def spin_once(self, timeout: float) -> None:
         self.executor.spin_once(timeout_sec=timeout)
+        self.inputs.take_all()
 
     def spin_until(self, cond, timeout: float, what: str) -> None:
         t_end = time.monotonic() + timeout
         while not cond():
-            self.executor.spin_once(timeout_sec=0.01)
+            self.spin_once(0.01)
             assert time.monotonic() < t_end, f"timed out waiting for {what}"
 
     def close(self) -> None:
+        self.inputs.destroy()
         self.node.destroy_node()
         rclpy.shutdown()
 
@@ -115,8 +124,8 @@ def _running(probe: Probe, settle: float = 1.5) -> None:
 @pytest.mark.parametrize("victim", ["controller_node", "dob_node"])
 def test_killed_node_valve_to_zero_then_resume(graph, probe, victim):
     """The reaction time is the one the node measures where the current is decided; the probe checks
-    the outcome on the bus (0 mA, held, then resumed), not its timing: a sample the probe's reader
-    drops is repaired by DDS reliability at the next heartbeat, measured up to 1 s late."""
+    the outcome on the bus (0 mA, held, then resumed) by publication times, not its timing: a sample
+    the probe's reader drops is repaired by DDS reliability at the next heartbeat, after newer ones."""
     procs, pfile, run_dir = graph
     _running(probe)
     procs[victim].kill()

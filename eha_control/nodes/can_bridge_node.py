@@ -78,7 +78,8 @@ class CanBridgeNode(Node):
         self.A = float(self.p["A"])
         self.done = False
         self.exit_code = 0
-        self.counts = {"state": 0, "applied": 0, "valve_rx": 0, "valve_rejected": 0, "state_before_start": 0}
+        self.counts = {"state": 0, "applied": 0, "valve_rx": 0, "valve_rejected": 0, "state_before_start": 0,
+                       "applied_before_start": 0}
         self.t_first: float | None = None
         self.t_last: float | None = None
         self.t_wall_first: float | None = None
@@ -153,6 +154,7 @@ class CanBridgeNode(Node):
         ready = ((self.recorder_ready or not self.p["wait_for_recorder"])
                  # matched by this node's writer (as plant_node): a volatile sample sent earlier is lost to that reader
                  and self.pub_state.get_subscription_count() >= int(self.p["min_state_subscribers"])
+                 and (not self.p["wait_for_recorder"] or self.pub_applied.get_subscription_count() >= 1)
                  and (int(self.p["min_state_subscribers"]) == 0 or (
                      self.count_publishers(TOPIC_VALVE) >= 1 and self.count_publishers(TOPIC_DHAT) >= 1
                      and self.count_publishers(TOPIC_REF) >= 1)))
@@ -181,6 +183,9 @@ class CanBridgeNode(Node):
 
     def publish_applied(self, u: float, status: GuardStatus) -> None:
         self.last_status = status
+        if not self.started:  # recorded from the start gate on, as /eha/state (0 mA frames meanwhile)
+            self.counts["applied_before_start"] += 1
+            return
         with self.msg_lock:
             data = self.applied_cdr.serialize(u)
         if self._publish(self.pub_applied, data):

@@ -4,6 +4,7 @@ from __future__ import annotations
 import inspect
 import json
 import math
+import os
 import signal
 import sys
 import time
@@ -12,6 +13,7 @@ from typing import Any, Callable
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -19,7 +21,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 
 from eha_control import cdr
-from eha_control.config import load_params
+from eha_control.config import config_file, load_params
 from eha_control.param_specs import EXTRA_DEFAULTS, check_value
 from eha_control.rt_loop import set_nice, set_realtime_priority, set_timer_slack
 
@@ -35,7 +37,8 @@ TOPIC_RECORDER_READY = "/eha/recorder/ready"
 
 EVENT_LOG_INTERVAL_S = 1.0  # fault transitions inside realtime loops: at most one log line per second [s]
 EXECUTOR_SHUTDOWN_S = 1.0  # wait at most this long for the executor to stop at exit [s]
-EXIT_LINGER_S = 0.2  # after on_shutdown, before the node goes: readers take the last samples [s]
+EXIT_ACK_TIMEOUT_S = 3.0  # after on_shutdown: wait at most this long for readers to acknowledge every sample [s]
+FASTDDS_PROFILES_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"  # Fast DDS 2.x XML profiles (config/fastdds.xml)
 SPIN_POLL_S = 0.1  # spin_once timeout of event-driven nodes; bounds the reaction to a stop signal [s]
 SERVICE_PERIOD_S = 0.02  # nodes that poll their inputs serve timers and parameter services this often [s]
 
@@ -206,6 +209,31 @@ def poll_loop(poll: Callable[[], None], serve: Callable[[float], None], running:
             last = time.monotonic()
 
 
+def use_fastdds_profiles() -> None:
+    """Load config/fastdds.xml (reliable writers' heartbeat 0.1 s instead of 3 s) unless the user set
+    their own file; before rclpy.init, which creates the DDS participant."""
+    if FASTDDS_PROFILES_ENV not in os.environ:
+        try:
+            os.environ[FASTDDS_PROFILES_ENV] = str(config_file("fastdds.xml"))
+        except FileNotFoundError:
+            pass
+
+
+def wait_all_acked(node: Node, timeout_s: float) -> list[str]:
+    """Block until every reliable reader matched by the node's publishers has acknowledged every
+    sample, at most `timeout_s` in all; the topics still unacknowledged.
+
+    At exit: a sample a busy reader (the recorder) has not yet taken in is repaired by DDS only while
+    its writer lives; with the 0.1 s heartbeat of config/fastdds.xml this takes ~0.1 s."""
+    end = time.monotonic() + timeout_s
+    pending = []
+    for pub in node.publishers:
+        left = max(0.0, end - time.monotonic())
+        if not pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+            pending.append(pub.topic_name)
+    return pending
+
+
 def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """rclpy main: build the node, spin until SIGINT/SIGTERM or node.done, drain, then shut down cleanly.
 
@@ -216,6 +244,7 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
     on_shutdown: e.g. the recorder takes in what is still queued) and `on_shutdown()`.
     """
     stop = StopFlag()
+    use_fastdds_profiles()
     rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, stop)
@@ -266,10 +295,13 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
             except Exception as exc:  # noqa: BLE001 - report, never hide a failing shutdown
                 print(f"error during shutdown: {exc}", file=sys.stderr)
                 code = code or 1
-            # Keep the DDS participant a moment: with the shared-memory transport a sample lives in
-            # its writer's segment until each reader has taken it, and the last state of a run
-            # was lost to the (busier) recorder when the plant exited at once (measured).
-            time.sleep(EXIT_LINGER_S)
+            # Keep the DDS participant until the readers have everything: under load a recorder was
+            # seconds behind and runs lost their last 0.7-1.5 s (README "Recorder"; measured).
+            if rclpy.ok():
+                pending = wait_all_acked(node, EXIT_ACK_TIMEOUT_S)
+                if pending:
+                    print(f"warning: readers did not acknowledge every sample of {', '.join(pending)} "
+                          f"within {EXIT_ACK_TIMEOUT_S:.0f} s", file=sys.stderr)
             if executor is not None:  # stop the executor before its node goes (rclpy teardown order)
                 executor.shutdown(timeout_sec=EXECUTOR_SHUTDOWN_S)
             inputs = getattr(node, "inputs", None)
