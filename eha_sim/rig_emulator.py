@@ -2,8 +2,8 @@
 
 `RigEmulator` owns an `EHAPlant` and a python-can bus. Each `step(dt)` it reads the pending
 VALVE_CMD frames, applies the latest fresh command through the driver's enable, watchdog, latched
-fault and current limit, advances the plant by dt, then sends ENCODER, PRESSURES and DRIVER_STATUS
-(every step) and SUPPLY (at its DBC cycle time, 10 ms), quantized by the DBC resolution. Optional
+fault and current limit, advances the plant by dt, then sends ENCODER and PRESSURES
+(every step), DRIVER_STATUS and SUPPLY (at their DBC cycle times, 10 ms), quantized by the DBC resolution. Optional
 realism and faults: sensor noise (plant_node noise_* parameters), sensor-frame latency in steps,
 random drop of sensor frames, a stuck encoder and bus-off periods.
 
@@ -48,6 +48,7 @@ EMULATOR_DEFAULTS: dict[str, Any] = {
     "drop_rate": 0.0,  # fraction of sensor frames (ENCODER, PRESSURES, SUPPLY) not sent
     "latency_steps": 0,  # sensor frames are sent this many steps after sampling
     "supply_period": 0.0,  # SUPPLY period [s]; 0 = DBC GenMsgCycleTime (10 ms)
+    "status_period": 0.0,  # DRIVER_STATUS period [s]; 0 = DBC GenMsgCycleTime (10 ms)
     "oil_temp": 40.0,  # reported oil temperature [degC]
     "noise_ps": 0.0,  # supply-pressure noise std [Pa]
     "fault_seed": 7,  # RNG seed of drop_rate
@@ -93,6 +94,8 @@ class RigEmulator:
         self.require_counter_progress = bool(p["require_counter_progress"])
         sp = float(p["supply_period"]) or (self.codec.cycle_time("supply") if self.codec.has("supply") else None)
         self.supply_period = sp or 0.01
+        st = float(p["status_period"]) or (self.codec.cycle_time("status") if self.codec.has("status") else None)
+        self.status_period = st or 0.01
         self._rng = random.Random(int(p["fault_seed"]))
         self._noise_rng = random.Random(int(p.get("noise_seed", 1)) + 1)
 
@@ -113,6 +116,7 @@ class RigEmulator:
         self._stuck: tuple[float, float] | None = None
         self.stuck_sensor = False
         self._next_supply_t: float | None = None  # first SUPPLY on the first step
+        self._next_status_t: float | None = None  # first DRIVER_STATUS on the first step
         self._tx_counter = {kind: 0 for kind in ("encoder", "pressures", "supply", "status")}
         self._delay: deque[tuple[int, can.Message]] = deque()
         self._stop = threading.Event()
@@ -281,10 +285,7 @@ class RigEmulator:
             ("encoder", codec.encode_encoder(x1, ctr["encoder"], x2)),
             ("pressures", codec.encode_pressures(0.5 * ps + 0.5 * x3, 0.5 * ps - 0.5 * x3, ctr["pressures"])),
         ]
-        nxt = self._next_supply_t
-        if codec.has("supply") and (nxt is None or self.t >= nxt - 1e-9):
-            nxt = self.t + self.supply_period if nxt is None else nxt + self.supply_period
-            self._next_supply_t = nxt if nxt > self.t else self.t + self.supply_period  # re-base if behind
+        if codec.has("supply") and self._due("supply"):
             meas_ps = ps + (self._noise_rng.gauss(0.0, self.noise_ps) if self.noise_ps else 0.0)
             sensor_frames.append(("supply", codec.encode_supply(meas_ps, ctr["supply"], self.oil_temp)))
         for kind, msg in sensor_frames:
@@ -298,7 +299,7 @@ class RigEmulator:
         due: list[can.Message] = []
         while self._delay and self._delay[0][0] <= self.k:
             due.append(self._delay.popleft()[1])
-        if codec.has("status"):
+        if codec.has("status") and self._due("status"):
             age_ms = min(255.0, round(self._cmd_age * 1000.0)) if math.isfinite(self._cmd_age) else 255.0
             due.append(codec.encode_status(self.applied_mA, self.status_bits | self._flags, ctr["status"],
                                            age_ms, self._bad_cmd_frames, self._bus_off_count))
@@ -317,6 +318,16 @@ class RigEmulator:
             decoded_kind = self._kind_of(msg)
             if decoded_kind:
                 self.sent_by_kind[decoded_kind] += 1
+
+    def _due(self, kind: str) -> bool:
+        """Whether a frame sent at its own period (SUPPLY, DRIVER_STATUS) is due this step; books the next."""
+        attr, period = f"_next_{kind}_t", getattr(self, f"{kind}_period")
+        nxt = getattr(self, attr)
+        if nxt is not None and self.t < nxt - 1e-9:
+            return False
+        nxt = self.t + period if nxt is None else nxt + period
+        setattr(self, attr, nxt if nxt > self.t else self.t + period)  # re-base if behind
+        return True
 
     def _kind_of(self, msg: can.Message) -> str | None:
         return self._kind_by_id.get(msg.arbitration_id)

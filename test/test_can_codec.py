@@ -48,7 +48,7 @@ def test_dbc_contents() -> None:
                    "SUPPLY": 0x130}
     for m in db.messages:
         assert m.length == 8 and not m.is_extended_frame and m.comment
-        assert m.cycle_time == (10 if m.name == "SUPPLY" else 1)
+        assert m.cycle_time == (10 if m.name in ("SUPPLY", "DRIVER_STATUS") else 1)
         for s in m.signals:
             assert s.comment, f"{m.name}.{s.name} undocumented"
     assert min(ids.values()) == ids["VALVE_CMD"]  # command wins arbitration

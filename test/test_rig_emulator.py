@@ -57,7 +57,9 @@ def buses() -> Iterator[tuple[can.BusABC, can.BusABC]]:
 
 def make(buses, **overrides) -> tuple[RigEmulator, Controller]:
     rig, ctl = buses
-    return RigEmulator(rig, overrides, codec=CODEC), Controller(ctl)
+    # DRIVER_STATUS every step (the DBC's 10 ms cycle is test_status_and_supply_follow_the_dbc_cycle's):
+    # these tests read the driver's decisions step by step from it
+    return RigEmulator(rig, {"status_period": 0.001, **overrides}, codec=CODEC), Controller(ctl)
 
 
 def run(emu: RigEmulator, ctl: Controller, steps: int, current: float | None = 2.0, **kw) -> None:
@@ -298,3 +300,15 @@ def test_main_cli_runs_on_virtual_bus(capsys) -> None:
                  "--drop-rate", "0.5"]) == 0
     stats = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert stats["steps"] == 50 and stats["sent"] > 0 and stats["dropped"] > 0
+
+
+def test_status_and_supply_follow_the_dbc_cycle(buses):
+    """Default cadence: ENCODER and PRESSURES every step, DRIVER_STATUS and SUPPLY every 10 ms (DBC
+    GenMsgCycleTime): 3.2 frames/ms with VALVE_CMD, ~40 % of 1 Mbit/s instead of ~52 %."""
+    rig, ctl_bus = buses
+    emu, ctl = RigEmulator(rig, {}, codec=CODEC), Controller(ctl_bus)
+    assert emu.status_period == pytest.approx(CODEC.cycle_time("status")) == pytest.approx(0.01)
+    run(emu, ctl, 100)
+    assert emu.sent_by_kind["encoder"] == emu.sent_by_kind["pressures"] == 100
+    assert emu.sent_by_kind["status"] == emu.sent_by_kind["supply"] == 10
+    assert len(ctl.of("status")) == 10
