@@ -68,6 +68,12 @@ def params_metadata(params_file: str) -> dict[str, str]:
     return {f"{node}.{k}": repr(v) for node, vals in params.items() for k, v in vals.items()}
 
 
+# EHA_QOS with a deeper reader queue: 10 s at 1 kHz instead of 2 s (about 1 MB per topic when full),
+# so a recorder starved by a loaded machine falls behind instead of losing acknowledged samples.
+RECORD_QOS = QoSProfile(history=EHA_QOS.history, depth=10_000, reliability=EHA_QOS.reliability,
+                        durability=EHA_QOS.durability)
+
+
 class RecorderNode(Node):
     def __init__(self) -> None:
         super().__init__("recorder_node")
@@ -87,7 +93,7 @@ class RecorderNode(Node):
         self.subs = {}
         for topic, cls in TOPICS.items():
             self.bag.add_topic(topic, type_name(cls))
-            qos = EHA_QOS if topic.startswith("/eha") or topic == "/clock" else QoSProfile(depth=100)
+            qos = RECORD_QOS if topic.startswith("/eha") or topic == "/clock" else QoSProfile(depth=100)
             self.subs[topic] = self.inputs.add(cls, topic, qos, self.write, raw=True)
         self.create_timer(float(self.p["flush_period"]), self.bag.flush)
         # Ready (latched) once every data topic has a matched publisher: the plant waits for it, so
