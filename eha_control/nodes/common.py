@@ -210,13 +210,13 @@ def poll_loop(poll: Callable[[], None], serve: Callable[[float], None], running:
 
 
 def use_fastdds_profiles() -> None:
-    """Load config/fastdds.xml (reliable writers' heartbeat 0.1 s instead of 3 s) unless the user set
-    their own file; before rclpy.init, which creates the DDS participant."""
+    """Load config/fastdds.xml (reliable writers: heartbeat and NACK suppression 0.1 s) unless the
+    user set their own file; before rclpy.init, which creates the DDS participant."""
     if FASTDDS_PROFILES_ENV not in os.environ:
         try:
             os.environ[FASTDDS_PROFILES_ENV] = str(config_file("fastdds.xml"))
-        except FileNotFoundError:
-            pass
+        except FileNotFoundError as exc:  # an incomplete install: Fast DDS defaults, said once
+            print(f"warning: {exc}; Fast DDS runs with its defaults (README: Session 4)", file=sys.stderr)
 
 
 def wait_all_acked(node: Node, timeout_s: float) -> list[str]:
