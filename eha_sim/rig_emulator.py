@@ -92,10 +92,9 @@ class RigEmulator:
         self.noise_ps = float(p["noise_ps"])
         self.bus_off_report = float(p["bus_off_report"])
         self.require_counter_progress = bool(p["require_counter_progress"])
-        sp = float(p["supply_period"]) or (self.codec.cycle_time("supply") if self.codec.has("supply") else None)
-        self.supply_period = sp or 0.01
-        st = float(p["status_period"]) or (self.codec.cycle_time("status") if self.codec.has("status") else None)
-        self.status_period = st or 0.01
+        # frames sent at their own period: the parameter, else the DBC's GenMsgCycleTime, else 10 ms
+        self.period = {kind: float(p[f"{kind}_period"]) or (self.codec.cycle_time(kind) if self.codec.has(kind)
+                                                             else None) or 0.01 for kind in ("supply", "status")}
         self._rng = random.Random(int(p["fault_seed"]))
         self._noise_rng = random.Random(int(p.get("noise_seed", 1)) + 1)
 
@@ -115,8 +114,7 @@ class RigEmulator:
         self._bus_off_until = -math.inf
         self._stuck: tuple[float, float] | None = None
         self.stuck_sensor = False
-        self._next_supply_t: float | None = None  # first SUPPLY on the first step
-        self._next_status_t: float | None = None  # first DRIVER_STATUS on the first step
+        self._next_t: dict[str, float | None] = dict.fromkeys(self.period)  # None: first one on the first step
         self._tx_counter = {kind: 0 for kind in ("encoder", "pressures", "supply", "status")}
         self._delay: deque[tuple[int, can.Message]] = deque()
         self._stop = threading.Event()
@@ -321,12 +319,11 @@ class RigEmulator:
 
     def _due(self, kind: str) -> bool:
         """Whether a frame sent at its own period (SUPPLY, DRIVER_STATUS) is due this step; books the next."""
-        attr, period = f"_next_{kind}_t", getattr(self, f"{kind}_period")
-        nxt = getattr(self, attr)
+        nxt, period = self._next_t[kind], self.period[kind]
         if nxt is not None and self.t < nxt - 1e-9:
             return False
         nxt = self.t + period if nxt is None else nxt + period
-        setattr(self, attr, nxt if nxt > self.t else self.t + period)  # re-base if behind
+        self._next_t[kind] = nxt if nxt > self.t else self.t + period  # re-base if behind
         return True
 
     def _kind_of(self, msg: can.Message) -> str | None:

@@ -307,7 +307,7 @@ def test_status_and_supply_follow_the_dbc_cycle(buses):
     GenMsgCycleTime): 3.2 frames/ms with VALVE_CMD, ~40 % of 1 Mbit/s instead of ~52 %."""
     rig, ctl_bus = buses
     emu, ctl = RigEmulator(rig, {}, codec=CODEC), Controller(ctl_bus)
-    assert emu.status_period == pytest.approx(CODEC.cycle_time("status")) == pytest.approx(0.01)
+    assert emu.period["status"] == pytest.approx(CODEC.cycle_time("status")) == pytest.approx(0.01)
     run(emu, ctl, 100)
     assert emu.sent_by_kind["encoder"] == emu.sent_by_kind["pressures"] == 100
     assert emu.sent_by_kind["status"] == emu.sent_by_kind["supply"] == 10

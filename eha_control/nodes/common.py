@@ -296,7 +296,7 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
                 print(f"error during shutdown: {exc}", file=sys.stderr)
                 code = code or 1
             # Keep the DDS participant until the readers have everything: under load a recorder was
-            # seconds behind and runs lost their last 0.7-1.5 s (README "Recorder"; measured).
+            # seconds behind and runs lost their last 0.7-1.5 s (README "Session 4"; measured).
             if rclpy.ok():
                 pending = wait_all_acked(node, EXIT_ACK_TIMEOUT_S)
                 if pending:
