@@ -8,6 +8,9 @@ RT = {"rt_priority": ("realtime mode: SCHED_FIFO priority of all the node's thre
                       "-", 0, 98)}
 NICE = {"nice": ("nice value of the node's threads (< 0 needs CAP_SYS_NICE; failure is logged)", "-",
                  -20, 19)}
+# DOB, controller, reference: answer nothing until each /eha writer has this many matched readers
+MIN_SUBSCRIBERS = {"min_subscribers": ("start: every /eha data writer has this many matched readers first "
+                                       "(eha.sh run: 2, the next node and the recorder)", "-", 0, 100)}
 NODE_COMMON = {
     "lockstep": ("lockstep with /clock (else realtime)", "bool", None, None),
     "summary_path": ("write a JSON summary here at exit ('' = none)", "path", None, None),
@@ -60,6 +63,7 @@ DOB = {
     **RT,
     **NICE,
     **NODE_COMMON,
+    **MIN_SUBSCRIBERS,
 }
 CONTROLLER = {
     **MODEL,
@@ -86,6 +90,7 @@ CONTROLLER = {
     **RT,
     **NICE,
     **NODE_COMMON,
+    **MIN_SUBSCRIBERS,
 }
 REFERENCE = {
     "profile": ("sine | step | chirp | multisine", "enum", None, None),
@@ -104,6 +109,7 @@ REFERENCE = {
     **RT,
     **NICE,
     **NODE_COMMON,
+    **MIN_SUBSCRIBERS,
 }
 RECORDER = {
     "output": ("bag path ('' = runs/<time>.mcap)", "path", None, None),
@@ -117,8 +123,8 @@ RECORDER = {
     "drain_timeout": ("after a stop, close after this long at most", "s", 0.0, 60.0),
     **NICE,
 }
-EXTRA_DEFAULTS = {"nice": 0, "duration": 0.0, "min_state_subscribers": 3, "min_clock_subscribers": 0,
-                  "wait_for_recorder": False,
+EXTRA_DEFAULTS = {"nice": 0, "duration": 0.0, "min_subscribers": 0, "min_state_subscribers": 3,
+                  "min_clock_subscribers": 0, "wait_for_recorder": False,
                   "summary_path": "", "lockstep": True, "params_file": ""}
 
 

@@ -105,3 +105,22 @@ def test_polled_handlers_and_graph_visibility(node):
         inputs.take_all()
     assert got == [0.0, 1.0, 2.0, 3.0, 4.0]
     inputs.destroy()
+
+
+def test_start_gate_waits_for_matched_readers(node):
+    """common.wait_for_readers: returns once every /eha writer has matched n readers (here: a reader
+    created 0.3 s later), and returns False when stopped first."""
+    import threading
+
+    from eha_control.nodes.common import wait_for_readers
+
+    node.create_publisher(Float64, "/eha/gate_test", EHA_QOS)
+    node.create_publisher(Float64, "/not_eha/ignored", EHA_QOS)  # only /eha data writers are gated
+    t = time.monotonic()
+    assert not wait_for_readers(node, 1, lambda: time.monotonic() - t < 0.2)  # no reader: stopped, False
+    late = threading.Timer(0.3, lambda: node.create_subscription(Float64, "/eha/gate_test", lambda m: None, EHA_QOS))
+    late.start()
+    t = time.monotonic()
+    assert wait_for_readers(node, 1, lambda: time.monotonic() - t < 20.0)
+    assert time.monotonic() - t >= 0.29
+    late.join()

@@ -41,6 +41,7 @@ EXIT_ACK_TIMEOUT_S = 3.0  # after on_shutdown: wait at most this long for reader
 FASTDDS_PROFILES_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"  # Fast DDS 2.x XML profiles (config/fastdds.xml)
 SPIN_POLL_S = 0.1  # spin_once timeout of event-driven nodes; bounds the reaction to a stop signal [s]
 SERVICE_PERIOD_S = 0.02  # nodes that poll their inputs serve timers and parameter services this often [s]
+READER_WAIT_POLL_S = 0.01  # start: how often a node checks that its data writers have matched their readers [s]
 
 TOPIC_STATE = "/eha/state"
 TOPIC_REF = "/eha/reference"
@@ -209,6 +210,21 @@ def poll_loop(poll: Callable[[], None], serve: Callable[[float], None], running:
             last = time.monotonic()
 
 
+def wait_for_readers(node: Node, n: int, running: Callable[[], bool]) -> bool:
+    """Start gate of a node that answers others' samples (DOB, controller, reference): block, serving
+    nothing, until each of its /eha data writers has matched `n` readers; False if stopped first.
+
+    A VOLATILE sample written before its writer has matched a reader never reaches that reader, and
+    discovery matches a writer to a reader independently of the reverse: a lockstep bag missed the
+    first 41 d_hat although the recorder's reader had already seen the DOB's writer (measured)."""
+    pubs = [p for p in node.publishers if p.topic_name.startswith("/eha/")]
+    while running():
+        if all(p.get_subscription_count() >= n for p in pubs):
+            return True
+        time.sleep(READER_WAIT_POLL_S)
+    return False
+
+
 def use_fastdds_profiles() -> None:
     """Load config/fastdds.xml (reliable writers: heartbeat and NACK suppression 0.1 s) unless the
     user set their own file; before rclpy.init, which creates the DDS participant."""
@@ -264,6 +280,7 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
                 node.get_logger().warning(f"nice {nice} not applied ({why})")
         executor = make_executor()
         executor.add_node(node)
+        wait_for_readers(node, int(getattr(node, "p", {}).get("min_subscribers", 0)), running)
 
         def serve(timeout: float) -> None:
             executor.spin_once(timeout_sec=timeout)
