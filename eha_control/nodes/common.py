@@ -315,6 +315,10 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
             # Keep the DDS participant until the readers have everything: under load a recorder was
             # seconds behind and runs lost their last 0.7-1.5 s (README "Session 4"; measured).
             if rclpy.ok():
+                # nothing answers services any more: a node lingering here (a reader killed without
+                # unmatching keeps it the whole timeout) must not shadow its successor's services
+                for srv in list(node.services):
+                    node.destroy_service(srv)
                 pending = wait_all_acked(node, EXIT_ACK_TIMEOUT_S)
                 if pending:
                     print(f"warning: readers did not acknowledge every sample of {', '.join(pending)} "
