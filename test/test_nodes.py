@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+import uuid
 from pathlib import Path
 
 import pytest
@@ -97,14 +98,17 @@ def controller(tmp_path):
     params = load_params()
     params["controller_node"]["K1v"] = 90.0  # from the file, not the default
     pfile = tmp_path / "p.yaml"
-    write_params({"controller_node": {**params["controller_node"], "lockstep": True}}, pfile)
+    # A name of its own: a controller_node killed by an earlier test stays in the DDS graph until its
+    # lease expires, and a service client that matched that one first waits for a reply forever.
+    name = f"controller_node_{uuid.uuid4().hex[:8]}"
+    write_params({name: {**params["controller_node"], "lockstep": True}}, pfile)
     summary = tmp_path / "ctl.json"
-    proc = subprocess.Popen([str(BIN / "controller_node"), "--ros-args", "--params-file", str(pfile),
-                             "-p", f"summary_path:={summary}"], env=ENV, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen([str(BIN / "controller_node"), "--ros-args", "-r", f"__node:={name}",
+                             "--params-file", str(pfile), "-p", f"summary_path:={summary}"], env=ENV,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     rclpy.init()
     node = rclpy.create_node("test_driver")
-    yield proc, node, summary
+    yield proc, node, summary, name
     node.destroy_node()
     rclpy.shutdown()
     if proc.poll() is None:
@@ -125,9 +129,9 @@ def _dbl(name: str, v: float) -> Parameter:
 
 
 def test_params_loaded_rejected_and_live_change(controller):
-    proc, node, _ = controller
-    get = node.create_client(GetParameters, "/controller_node/get_parameters")
-    sset = node.create_client(SetParameters, "/controller_node/set_parameters")
+    proc, node, _, name = controller
+    get = node.create_client(GetParameters, f"/{name}/get_parameters")
+    sset = node.create_client(SetParameters, f"/{name}/set_parameters")
     res = _call(node, get, GetParameters.Request(names=["K1v", "K3"]))
     assert res.values[0].double_value == 90.0
     assert res.values[1].double_value == load_params()["controller_node"]["K3"]
@@ -196,9 +200,9 @@ def test_params_loaded_rejected_and_live_change(controller):
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_clean_shutdown(controller, sig):
-    proc, node, summary = controller
+    proc, node, summary, name = controller
     # Fully up (constructed and spinning) once its parameter service answers.
-    get = node.create_client(GetParameters, "/controller_node/get_parameters")
+    get = node.create_client(GetParameters, f"/{name}/get_parameters")
     _call(node, get, GetParameters.Request(names=["K3"]))
     proc.send_signal(sig)
     assert proc.wait(timeout=10) == 0
