@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import random
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -60,12 +61,32 @@ def disturbance(p: EHAParams, x1: float, x2: float) -> float:
     return p.dist_a * sgn(x2) + p.dist_m_L * math.sin(p.dist_r * x1)
 
 
+def make_rhs(p: EHAParams) -> Callable[[float, float, float, float], tuple[float, float, float]]:
+    """Right-hand side f(x1, x2, x3, u) of (7) with the disturbance (6), for spool current u [mA].
+
+    The parameters are bound once (locals of the closure): `advance` calls it 4 x substeps times
+    per period, and attribute look-ups were most of its cost. Same arithmetic, in the same order,
+    as `disturbance` and the model, so results are bit-identical to evaluating them directly.
+    """
+    m, A, k, b, Ps, alpha, beta, g = p.m, p.A, p.k, p.b, p.Ps, p.alpha, p.beta, p.g
+    dist_on, a, m_L, r = p.disturbance_enabled, p.dist_a, p.dist_m_L, p.dist_r
+    sqrt, sin = math.sqrt, math.sin
+
+    def f(x1: float, x2: float, x3: float, u: float) -> tuple[float, float, float]:
+        if dist_on:
+            d = a * (1.0 if x2 > 0.0 else (-1.0 if x2 < 0.0 else 0.0)) + m_L * sin(r * x1)
+        else:
+            d = 0.0
+        dp = Ps - (1.0 if u > 0.0 else (-1.0 if u < 0.0 else 0.0)) * x3
+        flow = g * sqrt(dp if dp > 0.0 else 0.0) * u
+        return x2, (-k * x1 - b * x2 + A * x3 - d) / m, -alpha * x2 - beta * x3 + flow
+
+    return f
+
+
 def derivatives(p: EHAParams, x1: float, x2: float, x3: float, u: float) -> tuple[float, float, float]:
-    """Right-hand side of (7) for spool current u [mA]."""
-    d = disturbance(p, x1, x2)
-    dp = p.Ps - sgn(u) * x3
-    flow = p.g * math.sqrt(dp if dp > 0.0 else 0.0) * u
-    return x2, (-p.k * x1 - p.b * x2 + p.A * x3 - d) / p.m, -p.alpha * x2 - p.beta * x3 + flow
+    """Right-hand side of (7) for spool current u [mA] (one evaluation of `make_rhs(p)`)."""
+    return make_rhs(p)(x1, x2, x3, u)
 
 
 @dataclass
@@ -83,6 +104,7 @@ class EHAPlant:
     def __post_init__(self) -> None:
         if self.substeps < 1:
             raise ValueError("substeps must be >= 1")
+        self._rhs_of: tuple[EHAParams, Callable[..., tuple[float, float, float]]] | None = None
 
     @property
     def state(self) -> tuple[float, float, float]:
@@ -93,9 +115,13 @@ class EHAPlant:
 
     def advance(self, u: float, dt: float, substeps: int | None = None) -> None:
         """Integrate (7) over dt with u held (ZOH), `substeps` RK4 steps (default: the plant's)."""
-        p, f = self.p, derivatives
+        p = self.p
+        if self._rhs_of is None or self._rhs_of[0] is not p:  # p may be replaced (plant_node's live parameters)
+            self._rhs_of = (p, make_rhs(p))
+        f = self._rhs_of[1]
         n = self.substeps if substeps is None else substeps
         h = dt / n
+        hh, h6, ps = 0.5 * h, h / 6.0, p.Ps
         x1, x2, x3 = self.x1, self.x2, self.x3
         lag = p.valve_tau > 0.0
         iv = self.i_valve if lag else u
@@ -103,18 +129,18 @@ class EHAPlant:
         for _ in range(n):
             if lag:
                 iv += a_lag * (u - iv)
-            k1 = f(p, x1, x2, x3, iv)
-            k2 = f(p, x1 + 0.5 * h * k1[0], x2 + 0.5 * h * k1[1], x3 + 0.5 * h * k1[2], iv)
-            k3 = f(p, x1 + 0.5 * h * k2[0], x2 + 0.5 * h * k2[1], x3 + 0.5 * h * k2[2], iv)
-            k4 = f(p, x1 + h * k3[0], x2 + h * k3[1], x3 + h * k3[2], iv)
-            x1 += h / 6.0 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
-            x2 += h / 6.0 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
-            x3 += h / 6.0 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+            a1, a2, a3 = f(x1, x2, x3, iv)
+            b1, b2, b3 = f(x1 + hh * a1, x2 + hh * a2, x3 + hh * a3, iv)
+            c1, c2, c3 = f(x1 + hh * b1, x2 + hh * b2, x3 + hh * b3, iv)
+            d1, d2, d3 = f(x1 + h * c1, x2 + h * c2, x3 + h * c3, iv)
+            x1 += h6 * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
+            x2 += h6 * (a2 + 2.0 * b2 + 2.0 * c2 + d2)
+            x3 += h6 * (a3 + 2.0 * b3 + 2.0 * c3 + d3)
             # Supply-pressure limit: the load pressure cannot exceed the supply.
-            if x3 > p.Ps:
-                x3 = p.Ps
-            elif x3 < -p.Ps:
-                x3 = -p.Ps
+            if x3 > ps:
+                x3 = ps
+            elif x3 < -ps:
+                x3 = -ps
         self.x1, self.x2, self.x3, self.i_valve = x1, x2, x3, iv
         self.t += dt
 

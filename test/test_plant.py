@@ -76,3 +76,21 @@ def test_supply_pressure_limits_load_pressure():
     for _ in range(50):
         plant.advance(10.0, DT)
         assert abs(plant.x3) <= p.Ps
+
+
+def test_replaced_parameters_take_effect():
+    """plant_node swaps `plant.p` on a live parameter change; the bound right-hand side must follow."""
+    base = EHAParams.from_dict(load_params()["plant_node"])
+    heavy = EHAParams.from_dict({**load_params()["plant_node"], "m": 5.0})
+    a, b, c = EHAPlant(base, 20), EHAPlant(base, 20), EHAPlant(heavy, 20)
+    for plant in (a, b, c):
+        plant.advance(1.0, DT)
+    b.p = heavy
+    for plant in (a, b, c):
+        plant.advance(1.0, DT)
+    ref = EHAPlant(base, 20)
+    ref.advance(1.0, DT)
+    ref.p = heavy
+    ref.advance(1.0, DT)
+    assert b.state == ref.state and b.state != a.state
+    assert abs(b.x2) < abs(a.x2)  # 10x the mass accelerates less in the second period
