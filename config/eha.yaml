@@ -17,6 +17,10 @@
     clock_every: 10     # lockstep: the plant publishes /clock every 10 periods (100 Hz, like gazebo_ros's
                         # publish_rate; the data carry exact sample stamps) and the reference node sends one
                         # trajectory per /clock; shared so the two agree
+    cpu_dma_latency: 0  # every node (and rig_emulator) holds /dev/cpu_dma_latency at 0 us while it runs: idle CPUs
+                        # poll instead of halting, so 1 kHz wake-ups are prompt and cheap (as cyclictest does; needs
+                        # root, else logged). On this 2-core VM: CAN-mode CPU 26 -> 17 s per 10 s run, RMS 0.2-0.9
+                        # -> 0.04-0.08 mm (README "Idle states"). Costs power: -1 leaves the system setting
 
 plant_node:
   ros__parameters:

@@ -32,7 +32,7 @@ from eha_control.config import load_params
 from eha_control.controller import Gains, TrackingController
 from eha_control.loop_stats import LoopStats, percentile
 from eha_control.observer import make_estimator
-from eha_control.rt_loop import DeadlineLoop, set_nice, set_realtime_priority, set_timer_slack
+from eha_control.rt_loop import DeadlineLoop, hold_cpu_dma_latency, set_nice, set_realtime_priority, set_timer_slack
 from eha_control.simulate import case_params, simulate
 from eha_sim.plant import EHAParams, EHAPlant
 
@@ -204,6 +204,13 @@ def run_bench(args: argparse.Namespace) -> int:
     ctl_p = params["controller_node"]
     sched = (int(ctl_p.get("nice", 0)), int(ctl_p.get("rt_priority", 0)))
     res["baseline_nice"], res["baseline_rt_priority"] = sched
+    # The graph's nodes hold the idle-state bound while they run; held here for the whole bench, so the
+    # baselines (alone, before the graph) are measured under the same idle policy as the graph.
+    dma = int(ctl_p.get("cpu_dma_latency", -1))
+    why = hold_cpu_dma_latency(dma)
+    if why:
+        print(f"bench: cpu_dma_latency {dma} us not held ({why})", file=sys.stderr)
+    res["cpu_dma_latency_us"] = float(dma) if not why and dma >= 0 else -1.0
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(args.keep) if args.keep else Path(tmp)
         out.mkdir(parents=True, exist_ok=True)

@@ -8,6 +8,9 @@ RT = {"rt_priority": ("realtime mode: SCHED_FIFO priority of all the node's thre
                       "-", 0, 98)}
 NICE = {"nice": ("nice value of the node's threads (< 0 needs CAP_SYS_NICE; failure is logged)", "-",
                  -20, 19)}
+CPU_DMA = {"cpu_dma_latency": ("hold /dev/cpu_dma_latency at this while the node runs: 0 keeps idle CPUs polling, "
+                                 "so wake-ups are fast and cheap (needs root; failure is logged); -1 = leave it", "us",
+                                 -1, 2000000000)}
 # DOB, controller, reference: answer nothing until each /eha writer has this many matched readers
 MIN_SUBSCRIBERS = {"min_subscribers": ("start: every /eha data writer has this many matched readers first "
                                        "(eha.sh run: 2, the next node and the recorder)", "-", 0, 100)}
@@ -46,6 +49,7 @@ PLANT = {
     "current_limit": ("applied |u| clamp", "mA", 0.0, 100.0),
     **RT,
     **NICE,
+    **CPU_DMA,
     **NODE_COMMON,
     "duration": ("simulated run length, 0 = until stopped", "s", 0.0, 1e6),
     "min_state_subscribers": ("the start waits for this many /eha/state subscribers", "-", 0, 100),
@@ -62,6 +66,7 @@ DOB = {
     "mu": ("Friedland exponent", "-", 1.0, 10.0),
     **RT,
     **NICE,
+    **CPU_DMA,
     **NODE_COMMON,
     **MIN_SUBSCRIBERS,
 }
@@ -89,6 +94,7 @@ CONTROLLER = {
     "sample_delay": ("realtime: control deadline this long after each state sample", "s", 0.0, 0.01),
     **RT,
     **NICE,
+    **CPU_DMA,
     **NODE_COMMON,
     **MIN_SUBSCRIBERS,
 }
@@ -108,6 +114,7 @@ REFERENCE = {
     "clock_every": ("lockstep: one trajectory per /clock, which comes every this many periods", "-", 1, 1000),
     **RT,
     **NICE,
+    **CPU_DMA,
     **NODE_COMMON,
     **MIN_SUBSCRIBERS,
 }
@@ -122,8 +129,9 @@ RECORDER = {
     "poll_period": ("take what every topic queued this often (DDS queues hold 2000 each)", "s", 1e-4, 0.5),
     "drain_timeout": ("after a stop, close after this long at most", "s", 0.0, 60.0),
     **NICE,
+    **CPU_DMA,
 }
-EXTRA_DEFAULTS = {"nice": 0, "duration": 0.0, "min_subscribers": 0, "min_state_subscribers": 3,
+EXTRA_DEFAULTS = {"nice": 0, "cpu_dma_latency": -1, "duration": 0.0, "min_subscribers": 0, "min_state_subscribers": 3,
                   "min_clock_subscribers": 0, "wait_for_recorder": False,
                   "summary_path": "", "lockstep": True, "params_file": ""}
 
@@ -173,6 +181,7 @@ CAN_BRIDGE = {
     "chain_rt_priority": ("./eha.sh run --mode can: rt_priority given to dob_node and controller_node", "-",
                           0, 98),
     **NICE,
+    **CPU_DMA,
     "io_process": ("CAN I/O in a child process (not for the in-process virtual bus)", "bool", None, None),
     "tx_phase_lock": ("VALVE_CMD deadlines follow the ENCODER frames", "bool", None, None),
     "tx_offset": ("locked: VALVE_CMD this long after each encoder frame", "s", 0.0, 1.0),

@@ -14,6 +14,7 @@ import ctypes.util
 import gc
 import math
 import os
+import struct
 import time
 from typing import Callable
 
@@ -60,6 +61,35 @@ def set_nice(nice: int) -> str:
         return ""
     except (OSError, AttributeError) as exc:
         return str(exc)
+
+
+CPU_DMA_LATENCY = "/dev/cpu_dma_latency"  # Linux PM QoS: CPU wake-up latency bound, held while the file is open
+_dma_fds: list[int] = []  # held requests: the kernel drops a request when its file closes (process exit)
+
+
+def hold_cpu_dma_latency(us: int, path: str = CPU_DMA_LATENCY) -> str:
+    """Ask Linux to keep every CPU's wake-up latency at most `us` microseconds until this process exits.
+
+    With 0 the idle loop polls instead of halting: a thread woken by a timer, a socket or a futex
+    starts at once, and on a virtual machine without the halt exit and re-entry (measured here: a
+    sleep/wake cost 64 us of CPU and made the next 120 us of work 10-40 % slower; with 0 held, 22 us
+    and none; README "Idle states"). The usual real-time setting (cyclictest holds it at 0 by
+    default). The cost is power: idle CPUs spin. `us` < 0 leaves the system setting alone.
+    '' on success (or us < 0), else why not (the file is root's by default).
+    """
+    if us < 0:
+        return ""
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CLOEXEC)
+    except OSError as exc:
+        return f"{path}: {exc.strerror or exc}"
+    try:
+        os.write(fd, struct.pack("i", int(us)))  # a native s32
+    except OSError as exc:
+        os.close(fd)
+        return f"{path}: {exc.strerror or exc}"
+    _dma_fds.append(fd)
+    return ""
 
 
 def wait_until(deadline: float, spin_margin: float) -> None:

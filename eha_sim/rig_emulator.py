@@ -35,7 +35,7 @@ from typing import Any
 import can
 
 from eha_control.config import load_params
-from eha_control.rt_loop import set_nice, set_realtime_priority
+from eha_control.rt_loop import hold_cpu_dma_latency, set_nice, set_realtime_priority
 from eha_sim.can_codec import CounterCheck, DriverStatus, FrameError, RigCodec, next_counter, set_rx_buffer
 from eha_sim.plant import EHAParams, EHAPlant, SensorModel
 
@@ -56,6 +56,7 @@ EMULATOR_DEFAULTS: dict[str, Any] = {
     "require_counter_progress": True,  # a VALVE_CMD repeating the previous counter is stale
     "rt_priority": 0,  # SCHED_FIFO priority of the CLI's loop (0 = normal); no DDS here, so it only keeps real time
     "nice": 0,  # nice of the CLI's process (< 0 needs CAP_SYS_NICE)
+    "cpu_dma_latency": -1,  # the CLI holds /dev/cpu_dma_latency at this [us] (-1 = leave it; config/eha.yaml sets 0)
 }
 
 _MAX_RX_PER_STEP = 1000
@@ -417,6 +418,9 @@ def main(argv: list[str] | None = None) -> int:
         why = set_nice(int(emu.params["nice"]))
         if why:
             print(f"rig_emulator: nice {emu.params['nice']} not applied: {why}", file=sys.stderr)
+        why = hold_cpu_dma_latency(int(emu.params["cpu_dma_latency"]))
+        if why:
+            print(f"rig_emulator: cpu_dma_latency {emu.params['cpu_dma_latency']} us not held: {why}", file=sys.stderr)
         for text in args.bus_off:
             t, d = _fault_arg(text)
             emu.schedule(t, "bus_off", d)

@@ -23,7 +23,7 @@ from rclpy.signals import SignalHandlerOptions
 from eha_control import cdr
 from eha_control.config import config_file, load_params
 from eha_control.param_specs import EXTRA_DEFAULTS, check_value
-from eha_control.rt_loop import set_nice, set_realtime_priority, set_timer_slack
+from eha_control.rt_loop import hold_cpu_dma_latency, set_nice, set_realtime_priority, set_timer_slack
 
 # Reliable, deep queues: at 1 kHz nothing may be dropped between nodes or into the recorder.
 # VOLATILE: a restarted controller must act on fresh samples only, never on history; the
@@ -111,6 +111,9 @@ def declare_params(node: Node, specs: dict[str, tuple], node_name: str) -> dict[
     return out
 
 
+START_ONLY = ("nice", "rt_priority", "cpu_dma_latency")  # scheduling: applied once, when the node starts
+
+
 def make_param_callback(node: Node, specs: dict[str, tuple], current: dict[str, Any],
                         apply: Callable[[dict[str, Any]], str | None],
                         fixed: tuple[str, ...] = ()) -> Callable:
@@ -119,7 +122,7 @@ def make_param_callback(node: Node, specs: dict[str, tuple], current: dict[str, 
     def cb(params: list) -> SetParametersResult:
         new = dict(current)
         for p in params:
-            if p.name in fixed:
+            if p.name in fixed or p.name in START_ONLY:
                 return SetParametersResult(successful=False, reason=f"{p.name} cannot change at run time")
             if p.name in specs:
                 reason = check_value(specs[p.name], p.name, p.value)
@@ -278,6 +281,10 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
             why = set_nice(nice)
             if why:
                 node.get_logger().warning(f"nice {nice} not applied ({why})")
+        dma = int(getattr(node, "p", {}).get("cpu_dma_latency", -1))
+        why = hold_cpu_dma_latency(dma)
+        if why:
+            node.get_logger().warning(f"cpu_dma_latency {dma} us not held ({why}): idle CPUs halt, wake-ups cost more")
         executor = make_executor()
         executor.add_node(node)
         wait_for_readers(node, int(getattr(node, "p", {}).get("min_subscribers", 0)), running)
