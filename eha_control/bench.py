@@ -9,6 +9,10 @@ Figures (JSON keys; each has a `<key>_n` sample count):
 - latency_p99_ms: state published -> valve current received (plant side, across processes) [ms]
 - lockstep_rtf: simulated / wall seconds of the lockstep graph
 - recorder_lost: messages published but not in the bag, realtime and lockstep runs summed
+- wake_cpu_us_default / wake_cpu_us_held: CPU per period of a 1 kHz loop that only sleeps to
+  absolute deadlines, before and after this process holds `cpu_dma_latency` (idle CPUs halting
+  vs polling; README "Idle states") [us]; `system_cpu_dma_latency_us` is the bound in force
+  before (another holder makes the first figure a polling one too; -1: not readable)
 The baselines run alone right before the graph (the ratios' reference), each in a process of its
 own with the controller's scheduling (its `nice` and `rt_priority`: SCHED_FIFO for every thread),
 so the ratios compare loop designs, not scheduling classes. `--loaded-baselines` adds a realtime
@@ -21,6 +25,7 @@ import argparse
 import json
 import math
 import statistics
+import struct
 import sys
 import tempfile
 import threading
@@ -32,13 +37,40 @@ from eha_control.config import load_params
 from eha_control.controller import Gains, TrackingController
 from eha_control.loop_stats import LoopStats, percentile
 from eha_control.observer import make_estimator
-from eha_control.rt_loop import DeadlineLoop, hold_cpu_dma_latency, set_nice, set_realtime_priority, set_timer_slack
+from eha_control.rt_loop import (
+    CPU_DMA_LATENCY,
+    DeadlineLoop,
+    hold_cpu_dma_latency,
+    set_nice,
+    set_realtime_priority,
+    set_timer_slack,
+)
 from eha_control.simulate import case_params, simulate
 from eha_sim.plant import EHAParams, EHAPlant
 
+WAKE_PERIODS = 2000  # periods of the wake-cost loop (2 s at 1 kHz)
 PROFILE_RATE_HZ = 500  # py-spy sampling rate [Hz]
 BASELINE_START_S = 4.0  # concurrent baselines start this long after the graph (its start-up) [s]
 PROFILED = ("plant_node", "controller_node", "dob_node", "recorder_node")
+
+
+def wake_cost(period: float, n: int = WAKE_PERIODS) -> float:
+    """CPU time [us] per period of a loop that does nothing but sleep to absolute deadlines."""
+    t0, c0 = time.monotonic(), time.process_time()
+    for k in range(1, n + 1):
+        remaining = t0 + k * period - time.monotonic()
+        if remaining > 0.0:
+            time.sleep(remaining)
+    return 1e6 * (time.process_time() - c0) / n
+
+
+def read_cpu_dma_latency() -> float:
+    """The idle-state bound in force [us] (-1 when the file cannot be read: it is root's)."""
+    try:
+        with open(CPU_DMA_LATENCY, "rb") as f:
+            return float(struct.unpack("i", f.read(4))[0])
+    except OSError:
+        return -1.0
 
 
 def bench_step(params: dict[str, dict[str, Any]], n_sim_s: float = 4.0) -> dict[str, float]:
@@ -207,7 +239,11 @@ def run_bench(args: argparse.Namespace) -> int:
     # The graph's nodes hold the idle-state bound while they run; held here for the whole bench, so the
     # baselines (alone, before the graph) are measured under the same idle policy as the graph.
     dma = int(ctl_p.get("cpu_dma_latency", -1))
+    res["system_cpu_dma_latency_us"] = read_cpu_dma_latency()
+    res["wake_cpu_us_default"] = wake_cost(period)
     why = hold_cpu_dma_latency(dma)
+    res["wake_cpu_us_held"] = wake_cost(period)
+    res["wake_cpu_us_default_n"] = res["wake_cpu_us_held_n"] = WAKE_PERIODS
     if why:
         print(f"bench: cpu_dma_latency {dma} us not held ({why})", file=sys.stderr)
     res["cpu_dma_latency_us"] = float(dma) if not why and dma >= 0 else -1.0
@@ -296,7 +332,8 @@ def markdown(r: dict[str, Any]) -> str:
                 "ratio_period_vs_bare_loaded", "ratio_period_vs_naive_timer_loaded",
                 "period_p50_ms", "period_max_ms", "controller_rate_hz", "plant_rate_hz", "missed_deadlines",
                 "latency_p50_ms", "realtime_rms_err_mm", "lockstep_rms_err_mm", "step_us_p99", "plant_step_us",
-                "cpu_s_per_sim_s_realtime", "cpu_s_per_sim_s_lockstep"):
+                "cpu_s_per_sim_s_realtime", "cpu_s_per_sim_s_lockstep", "cpu_dma_latency_us",
+                "system_cpu_dma_latency_us", "wake_cpu_us_default", "wake_cpu_us_held"):
         if key in r:
             lines.append(f"| {key} | {r[key]:.4g} |")
     return "\n".join(lines) + "\n"

@@ -39,12 +39,12 @@ from eha_control.rt_loop import hold_cpu_dma_latency, set_nice, set_realtime_pri
 from eha_sim.can_codec import CounterCheck, DriverStatus, FrameError, RigCodec, next_counter, set_rx_buffer
 from eha_sim.plant import EHAParams, EHAPlant, SensorModel
 
-#: Emulator-only parameters (plant_node already has watchdog_timeout, current_limit, stroke_limit, noise_*).
+#: Emulator-only parameters (plant_node already has watchdog_timeout, current_limit, stroke_limit, noise_*,
+#: and substeps: the emulator integrates as finely as the simulated plant, 20 RK4 steps per 1 ms).
 EMULATOR_DEFAULTS: dict[str, Any] = {
     "watchdog_timeout": 0.01,  # no fresh VALVE_CMD for this long -> 0 mA [s]
     "current_limit": 10.0,  # driver output clamp [mA]
     "stroke_limit": 0.05,  # |x1| beyond this moving outward latches FAULT (0 = off) [m]
-    "substeps": 10,  # plant RK4 steps per step(dt)
     "drop_rate": 0.0,  # fraction of sensor frames (ENCODER, PRESSURES, SUPPLY) not sent
     "latency_steps": 0,  # sensor frames are sent this many steps after sampling
     "supply_period": 0.0,  # SUPPLY period [s]; 0 = DBC GenMsgCycleTime (10 ms)
