@@ -1,4 +1,12 @@
-"""dob_node: the disturbance estimate d_hat on every state sample (DOB (8)-(9) or Friedland (36))."""
+"""dob_node: the disturbance estimate d_hat on every state sample (DOB (8)-(9) or Friedland (36)).
+
+The state is a polled subscription (`nodes/polled.py`): the node waits for it and takes everything
+queued. Every sample updates the estimator, in order (it integrates over them); lockstep answers
+each one, realtime publishes only the newest d_hat of what was queued (`superseded` counts the
+rest). A DOB that fell behind (starved of CPU for tens of ms on a loaded machine) then catches up
+in one wake-up instead of publishing a backlog of answers to old samples, each one of which the
+controller would judge stale (measured: README "Session 5").
+"""
 from __future__ import annotations
 
 import time
@@ -12,6 +20,7 @@ from eha_control.cdr_templates import WrenchStampedCdr
 from eha_control.loop_stats import LoopStats
 from eha_control.nodes.common import (
     EHA_QOS,
+    SERVICE_PERIOD_S,
     TOPIC_DHAT,
     TOPIC_STATE,
     declare_params,
@@ -22,6 +31,7 @@ from eha_control.nodes.common import (
     state_values,
     write_summary,
 )
+from eha_control.nodes.polled import PolledInputs
 from eha_control.observer import make_estimator
 from eha_control.param_specs import DOB
 from eha_sim.plant import EHAParams
@@ -36,12 +46,14 @@ class DobNode(Node):
         self.dt = 1.0 / float(self.p["rate_hz"])
         self.lockstep = bool(self.p["lockstep"])
         self.last_ns = -1
-        self.counts = {"published": 0, "rejected": 0, "duplicates": 0}
+        self.counts = {"published": 0, "answered": 0, "superseded": 0, "rejected": 0, "duplicates": 0}
         self.stats = LoopStats(self.dt)
         self.pub = self.create_publisher(WrenchStamped, TOPIC_DHAT, EHA_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        # raw: the state's CDR bytes, read by eha_control.cdr (no Python message object per sample)
-        self.create_subscription(JointState, TOPIC_STATE, self.on_state, EHA_QOS, raw=True)
+        # polled, raw: the state's CDR bytes, read by eha_control.cdr (no Python message object per sample)
+        self.inputs = PolledInputs(self)  # run() in common destroys them with the node
+        self.sub_state = self.inputs.add(JointState, TOPIC_STATE, EHA_QOS, self.on_state, raw=True)
+        self.pending = b""  # realtime: the newest d_hat of this batch, not yet published
         self.add_on_set_parameters_callback(make_param_callback(
             self, DOB, self.p, self.apply_params, fixed=("rate_hz", "lockstep", "estimator")))
         self.dhat_cdr = WrenchStampedCdr("piston")  # /eha/disturbance_estimate as ready CDR bytes
@@ -63,7 +75,20 @@ class DobNode(Node):
         self.model = model
         return None
 
-    def on_state(self, data: bytes) -> None:
+    def poll(self) -> None:
+        """Wait (at most SERVICE_PERIOD_S) for states; answer all that are queued."""
+        if not self.inputs.wait((self.sub_state,), SERVICE_PERIOD_S):
+            return
+        self.sub_state.take_all()
+        if self.pending:
+            self.publish(self.pending)
+            self.pending = b""
+
+    def publish(self, msg: bytes) -> None:
+        self.pub.publish(msg)
+        self.counts["published"] += 1
+
+    def on_state(self, data: bytes, _info: dict) -> None:
         t_ns, vals = state_values(data)
         if vals is None:  # malformed, a field missing or non-finite: never answered
             self.counts["rejected"] += 1
@@ -71,8 +96,7 @@ class DobNode(Node):
         if t_ns <= self.last_ns:
             self.counts["duplicates"] += 1
             if t_ns == self.last_ns and self.lockstep:  # the plant's retry: a d_hat may have been lost
-                self.pub.publish(self.last_msg)
-                self.counts["published"] += 1
+                self.publish(self.last_msg)
             return
         x1, x2, f = vals
         t0 = time.perf_counter()
@@ -83,10 +107,14 @@ class DobNode(Node):
         self.last_ns = t_ns
         d_hat = self.est.update(x1, x2, f / self.model.A, dt)
         self.last_msg = self.dhat_cdr.serialize(t_ns, d_hat)
-        self.pub.publish(self.last_msg)
-        self.counts["published"] += 1
+        if self.lockstep:
+            self.publish(self.last_msg)
+        else:  # the newest of the batch is published by poll()
+            self.counts["superseded"] += bool(self.pending)
+            self.pending = self.last_msg
+        self.counts["answered"] += 1
         self.stats.tick(t_ns * 1e-9, time.perf_counter() - t0)
-        if self.counts["published"] % int(self.p["rate_hz"]) == 0:
+        if self.counts["answered"] % int(self.p["rate_hz"]) == 0:
             self.pub_diag.publish(diagnostics(self, "eha/dob", {**self.stats.summary(), **self.counts}))
 
     def on_shutdown(self) -> None:
