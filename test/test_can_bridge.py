@@ -569,7 +569,10 @@ def test_graph_over_udp_multicast_in_netns(netns: str, tmp_path: Path) -> None:
     assert b["rx_encoder"] > 300 and b["lost_encoder"] == 0 and b["lost_pressures"] == 0, why
     assert can_s["agree"], why
     assert s["published"]["/eha/state"] > 300 and s["bag_counts"]["/eha/state"] > 300
-    assert math.isfinite(s["rms_err_mm"])
+    # Tracking over 2-3 s: 10 s runs measured 0.017-0.078 mm (10 of 10, README "Session 5"), and
+    # 0.16-2.0 mm before the idle-state bound and the DOB's catch-up; one 50 ms 0 mA burst costs
+    # ~0.2 mm over a 1 s window, so 0.5 mm fails a starved or broken loop, not one stall.
+    assert s["rms_err_mm"] < 0.5, why
 
 
 def test_bridge_node_rides_through_rig_bus_off_in_netns(netns: str, tmp_path: Path) -> None:
