@@ -20,7 +20,7 @@
     cpu_dma_latency: 0  # every node (and rig_emulator) holds /dev/cpu_dma_latency at 0 us while it runs: idle CPUs
                         # poll instead of halting, so 1 kHz wake-ups are prompt and cheap (as cyclictest does; needs
                         # root, else logged). On this 2-core VM: CAN-mode CPU 26 -> 17 s per 10 s run, RMS 0.2-0.9
-                        # -> 0.04-0.08 mm (README "Idle states"). Costs power: -1 leaves the system setting
+                        # -> 0.04-0.08 mm (README "Session 5: idle states"). Costs power: -1 leaves the system setting
 
 plant_node:
   ros__parameters:

@@ -73,7 +73,7 @@ def hold_cpu_dma_latency(us: int, path: str = CPU_DMA_LATENCY) -> str:
     With 0 the idle loop polls instead of halting: a thread woken by a timer, a socket or a futex
     starts at once, and on a virtual machine without the halt exit and re-entry (measured here: a
     sleep/wake cost 64 us of CPU and made the next 120 us of work 10-40 % slower; with 0 held, 22 us
-    and none; README "Idle states"). The usual real-time setting (cyclictest holds it at 0 by
+    and none; README "Session 5: idle states"). The usual real-time setting (cyclictest holds it at 0 by
     default). The cost is power: idle CPUs spin. `us` < 0 leaves the system setting alone.
     '' on success (or us < 0), else why not (the file is root's by default).
     """
