@@ -29,16 +29,23 @@ def default_params_file() -> Path:
 
 
 def load_params(path: str | os.PathLike | None = None) -> dict[str, dict[str, Any]]:
-    """Return {node_name: {param: value}} with defaults, overlaid by `path` if given."""
-    params = _read(default_params_file())
+    """Return {node_name: {param: value}} with defaults, overlaid by `path` if given.
+
+    As with rcl's --params-file, the overlay's `/**` section reaches every node, those only the
+    defaults name (can_bridge_node, rig_emulator) included, and its own node sections win over it.
+    """
+    common, params = _read(default_params_file())
+    for name in set(NODES) | set(params):
+        params[name] = {**common, **params.get(name, {})}
     if path is not None:
-        for node, values in _read(Path(path)).items():
-            params.setdefault(node, {}).update(values)
+        common, overlay = _read(Path(path))
+        for name in set(params) | set(overlay):
+            params.setdefault(name, {}).update({**common, **overlay.get(name, {})})
     return params
 
 
-def _read(path: Path) -> dict[str, dict[str, Any]]:
-    """Per-node dicts; the `/**` wildcard section is applied to every node, as rcl does."""
+def _read(path: Path) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
+    """The `/**` wildcard section and the per-node sections of a params file."""
     with open(path) as f:
         raw = yaml.safe_load(f) or {}
     common: dict[str, Any] = {}
@@ -51,9 +58,7 @@ def _read(path: Path) -> dict[str, dict[str, Any]]:
             common.update(values)
         else:
             out[node.lstrip("/")] = values
-    for name in set(NODES) | set(out):
-        out[name] = {**common, **out.get(name, {})}
-    return out
+    return common, out
 
 
 def write_params(params: dict[str, dict[str, Any]], path: str | os.PathLike) -> None:
