@@ -152,6 +152,7 @@ can_bridge_node:
     lockstep: false         # the bridge runs in real time only
     min_state_subscribers: 0  # start gate: publish /eha/state once it has this many subscribers (eha.sh run: 4)
     wait_for_recorder: false  # start gate: ... and the recorder is ready (eha.sh run: true)
+    wait_for_answers: false   # start gate: ... and DOB, controller, reference announced on /eha/ready (eha.sh run: true)
     # --- signal-name map: DBC message/signal names ("" = not in this DBC); defaults = eha_rig.dbc ---
     dbc_valve_cmd_msg: "VALVE_CMD"
     dbc_valve_current: "current_cmd"

@@ -11,8 +11,7 @@ from typing import Any
 import yaml
 
 from eha_control.bag import read_attachments, read_bag_info, read_messages
-from eha_control.config import _read as read_params_file
-from eha_control.config import load_params
+from eha_control.config import load_params, overlay_params
 from eha_control.reference import Trajectory
 
 # The true disturbance d [N] of a simulated run (WrenchStamped, force.x; stamp = the state's stamp).
@@ -132,8 +131,7 @@ def bag_params(bag: str | Path, info: dict[str, Any] | None = None) -> tuple[dic
                     params = load_params(f)
                     used.append("config/eha.yaml defaults")
                 else:
-                    for node, values in read_params_file(f).items():
-                        params.setdefault(node, {}).update(values)
+                    overlay_params(params, f)
                 used.insert(0, 'attachment "params.yaml"')
             except (yaml.YAMLError, ValueError, AttributeError) as exc:
                 used.append(f"(attachment params.yaml unreadable: {exc})")

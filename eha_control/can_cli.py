@@ -37,7 +37,7 @@ def prepare(args: argparse.Namespace, params: dict[str, dict[str, Any]]) -> str 
         b["channel"] = args.can_channel
     b["duration"] = float(args.duration)
     b["lockstep"] = False
-    for gate in ("min_state_subscribers", "wait_for_recorder"):  # the same start gate as plant_node's
+    for gate in ("min_state_subscribers", "wait_for_recorder", "wait_for_answers"):  # plant_node's start gate
         b[gate] = params["plant_node"][gate]
     for node in ("dob_node", "controller_node"):  # the bridge and the emulator are normal-priority processes
         params[node]["rt_priority"] = int(b["chain_rt_priority"])

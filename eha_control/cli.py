@@ -39,6 +39,7 @@ def run_params(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     params["plant_node"]["min_state_subscribers"] = 3
     params["plant_node"]["min_clock_subscribers"] = 0 if args.realtime else 5
     params["plant_node"]["wait_for_recorder"] = True
+    params["plant_node"]["wait_for_answers"] = True  # ... and DOB, controller, reference past their gates
     for node in ("dob_node", "controller_node", "reference_node"):  # their writers: the next node + the recorder
         params[node]["min_subscribers"] = 2
     return params

@@ -38,9 +38,16 @@ def load_params(path: str | os.PathLike | None = None) -> dict[str, dict[str, An
     for name in set(NODES) | set(params):
         params[name] = {**common, **params.get(name, {})}
     if path is not None:
-        common, overlay = _read(Path(path))
-        for name in set(params) | set(overlay):
-            params.setdefault(name, {}).update({**common, **overlay.get(name, {})})
+        overlay_params(params, path)
+    return params
+
+
+def overlay_params(params: dict[str, dict[str, Any]], path: str | os.PathLike) -> dict[str, dict[str, Any]]:
+    """Lay the params file `path` over `params` (in place; returned): its `/**` section over every
+    section, then its node sections over that."""
+    common, overlay = _read(Path(path))
+    for name in set(params) | set(overlay):
+        params.setdefault(name, {}).update({**common, **overlay.get(name, {})})
     return params
 
 

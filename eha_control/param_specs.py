@@ -53,6 +53,8 @@ PLANT = {
     **NODE_COMMON,
     "duration": ("simulated run length, 0 = until stopped", "s", 0.0, 1e6),
     "min_state_subscribers": ("the start waits for this many /eha/state subscribers", "-", 0, 100),
+    "wait_for_answers": ("start gate: ... and DOB, controller and reference have announced on /eha/ready "
+                         "(eha.sh run: true)", "bool", None, None),
     "wait_for_recorder": ("the start waits for the recorder's ready flag (/eha/recorder/ready)", "bool", None, None),
     "min_clock_subscribers": ("lockstep: the start also waits for this many /clock subscribers", "-", 0, 100),
     "clock_every": ("lockstep: publish /clock every this many periods (the data carry exact stamps)", "-", 1, 1000),
@@ -132,7 +134,7 @@ RECORDER = {
     **CPU_DMA,
 }
 EXTRA_DEFAULTS = {"nice": 0, "cpu_dma_latency": -1, "duration": 0.0, "min_subscribers": 0, "min_state_subscribers": 3,
-                  "min_clock_subscribers": 0, "wait_for_recorder": False,
+                  "min_clock_subscribers": 0, "wait_for_recorder": False, "wait_for_answers": False,
                   "summary_path": "", "lockstep": True, "params_file": ""}
 
 
@@ -194,5 +196,7 @@ CAN_BRIDGE = {
     "duration": ("run length after the first state, 0 = until stopped", "s", 0.0, 1e6),
     "min_state_subscribers": ("/eha/state is published once it has this many subscribers", "-", 0, 100),
     "wait_for_recorder": ("... and the recorder's ready flag (/eha/recorder/ready)", "bool", None, None),
+    "wait_for_answers": ("start gate: ... and DOB, controller and reference have announced on /eha/ready "
+                         "(eha.sh run: true)", "bool", None, None),
     **{CAN_NAME_PREFIX + k: (f"DBC name for {k} ('' = absent)", "name", None, None) for k in CAN_NAME_KEYS},
 }

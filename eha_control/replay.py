@@ -38,8 +38,7 @@ from std_msgs.msg import Float64
 
 from eha_control.bag import BagWriter, read_bag_info, read_messages
 from eha_control.bag_metrics import TOPIC_SIM_DISTURBANCE, bag_params
-from eha_control.config import _read as read_params_file
-from eha_control.config import load_params, write_params
+from eha_control.config import load_params, overlay_params, write_params
 from eha_control.controller import Gains, TrackingController
 from eha_control.nodes.common import TOPIC_DHAT, TOPIC_REF, TOPIC_STATE, TOPIC_VALVE
 from eha_control.observer import make_estimator
@@ -88,9 +87,7 @@ def rerun_params(bag: str | Path, overlay: str | Path | None = None) -> tuple[di
         params, source = load_params(), "config/eha.yaml defaults (the bag records no parameters)"
     params = copy.deepcopy(params)
     if overlay:
-        for node, values in read_params_file(Path(overlay)).items():
-            if values:
-                params.setdefault(node, {}).update(values)
+        overlay_params(params, overlay)
         source = f"{overlay} over {source}"
     return params, source
 

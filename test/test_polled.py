@@ -5,6 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 import rclpy
@@ -124,3 +125,52 @@ def test_start_gate_waits_for_matched_readers(node):
     assert wait_for_readers(node, 1, lambda: time.monotonic() - t < 20.0)
     assert time.monotonic() - t >= 0.29
     late.join()
+
+
+def test_plant_waits_for_the_answering_nodes(node, tmp_path):
+    """wait_for_answers (eha.sh run): a realtime plant_node publishes no state until DOB, controller and
+    reference have announced on /eha/ready (a DOB whose writer matched late answered nothing, and the run
+    began with 2.4 s of 0 mA), then starts."""
+    from geometry_msgs.msg import WrenchStamped
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+    from trajectory_msgs.msg import JointTrajectory
+
+    from eha_control.config import load_params, write_params
+    from eha_control.nodes.common import READY_QOS, TOPIC_READY
+
+    params = load_params()["plant_node"]
+    params.update(lockstep=False, duration=0.0, min_state_subscribers=0, wait_for_recorder=False,
+                  wait_for_answers=True, rt_priority=0)
+    pfile = tmp_path / "p.yaml"
+    write_params({"plant_node": params}, pfile)
+    states = []
+    node.create_subscription(JointState, "/eha/state", states.append, EHA_QOS)
+    for msg_type, topic in ((Float64, "/eha/valve_current"), (WrenchStamped, "/eha/disturbance_estimate"),
+                            (JointTrajectory, "/eha/reference")):
+        node.create_publisher(msg_type, topic, EHA_QOS)  # the graph the gate also counts
+    announce = {r: node.create_publisher(String, TOPIC_READY, READY_QOS) for r in ("dob", "controller", "reference")}
+    from rclpy.executors import SingleThreadedExecutor
+
+    ex = SingleThreadedExecutor(context=node.context)
+    ex.add_node(node)
+    proc = subprocess.Popen([str(Path(sys.executable).parent / "plant_node"), "--ros-args",
+                             "--params-file", str(pfile)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        announce["dob"].publish(String(data="dob"))
+        announce["controller"].publish(String(data="controller"))
+        t = time.monotonic()
+        while time.monotonic() - t < 4.0:  # start-up + discovery + the 0.5 s settle, twice over
+            ex.spin_once(timeout_sec=0.05)
+        assert not states, "the plant started before the reference announced"
+        announce["reference"].publish(String(data="reference"))
+        t = time.monotonic()
+        while not states and time.monotonic() - t < 10.0:
+            ex.spin_once(timeout_sec=0.05)
+        assert states, "the plant never started: " + (proc.terminate() or proc.communicate(timeout=20)[0])
+    finally:
+        ex.remove_node(node)
+        ex.shutdown()
+        proc.terminate()
+        out = proc.communicate(timeout=20)[0]
+    assert "graph ready" in out

@@ -35,6 +35,7 @@ from eha_control.nodes.common import (
     TOPIC_REF,
     TOPIC_STATE,
     TOPIC_VALVE,
+    ReadyRoles,
     declare_params,
     diagnostics,
     make_param_callback,
@@ -118,6 +119,7 @@ class CanBridgeNode(Node):
         self.recorder_ready = False
         self.ready_since: float | None = None
         self.create_subscription(Bool, TOPIC_RECORDER_READY, self.on_recorder_ready, LATCHED_QOS)
+        self.answers = ReadyRoles(self)  # DOB, controller and reference announce that they answer
         self.gate_timer = self.create_timer(GATE_POLL_S, self.check_gate)
         self.io.start()  # rt_priority applies to the I/O child only: FIFO here would starve this process' DDS threads
         where = "child process" if isinstance(self.io, ChildProcessIo) else "thread"
@@ -152,6 +154,7 @@ class CanBridgeNode(Node):
     def check_gate(self) -> None:
         now = time.monotonic()
         ready = ((self.recorder_ready or not self.p["wait_for_recorder"])
+                 and (self.answers.complete() or not self.p["wait_for_answers"])
                  # matched by this node's writer (as plant_node): a volatile sample sent earlier is lost to that reader
                  and self.pub_state.get_subscription_count() >= int(self.p["min_state_subscribers"])
                  and (not self.p["wait_for_recorder"] or self.pub_applied.get_subscription_count() >= 1)

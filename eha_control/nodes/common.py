@@ -34,6 +34,14 @@ EHA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000, reliability=Re
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 TOPIC_RECORDER_READY = "/eha/recorder/ready"
+# Answering nodes announce on TOPIC_READY (std_msgs/String, latched: one sample per writer) that their
+# start gate passed; the plant or bridge with `wait_for_answers` starts only once every role is there.
+TOPIC_READY = "/eha/ready"
+# One keyless topic, a latched sample per writer: the reader's history must hold one per writer (depth 1
+# kept only the last of three that arrived together; measured)
+READY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=16, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+ANSWERING_ROLES = ("dob", "controller", "reference")
 
 EVENT_LOG_INTERVAL_S = 1.0  # fault transitions inside realtime loops: at most one log line per second [s]
 EXECUTOR_SHUTDOWN_S = 1.0  # wait at most this long for the executor to stop at exit [s]
@@ -213,6 +221,36 @@ def poll_loop(poll: Callable[[], None], serve: Callable[[float], None], running:
             last = time.monotonic()
 
 
+def announce_ready(node: Node) -> None:
+    """Publish the node's `ready_role` (if it has one) on TOPIC_READY, latched: it answers from now on.
+
+    The plant's gate cannot see this itself: a DOB whose d_hat writer took 2.4 s to match its readers
+    (a slow spell) answered nothing meanwhile, and the realtime run commanded 0 mA for its first 2.4 s
+    (RMS 1.4 mm over 2-10 s against 0.002-0.01 mm after; measured)."""
+    role = getattr(node, "ready_role", "")
+    if role:
+        from std_msgs.msg import String
+
+        node.pub_ready = node.create_publisher(String, TOPIC_READY, READY_QOS)
+        node.pub_ready.publish(String(data=role))
+
+
+class ReadyRoles:
+    """The roles announced on TOPIC_READY, for a start gate (subscribes on creation)."""
+
+    def __init__(self, node: Node) -> None:
+        from std_msgs.msg import String
+
+        self.roles: set[str] = set()
+        node.create_subscription(String, TOPIC_READY, lambda m: self.roles.add(m.data), READY_QOS)
+
+    def complete(self) -> bool:
+        return set(ANSWERING_ROLES) <= self.roles
+
+    def missing(self) -> list[str]:
+        return [r for r in ANSWERING_ROLES if r not in self.roles]
+
+
 def wait_for_readers(node: Node, n: int, running: Callable[[], bool]) -> bool:
     """Start gate of a node that answers others' samples (DOB, controller, reference): block, serving
     nothing, until each of its /eha data writers has matched `n` readers; False if stopped first.
@@ -287,7 +325,8 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
             node.get_logger().warning(f"cpu_dma_latency {dma} us not held ({why}): idle CPUs halt, wake-ups cost more")
         executor = make_executor()
         executor.add_node(node)
-        wait_for_readers(node, int(getattr(node, "p", {}).get("min_subscribers", 0)), running)
+        if wait_for_readers(node, int(getattr(node, "p", {}).get("min_subscribers", 0)), running):
+            announce_ready(node)
 
         def serve(timeout: float) -> None:
             executor.spin_once(timeout_sec=timeout)

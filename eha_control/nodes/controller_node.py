@@ -53,6 +53,8 @@ PHASE_PERSIST = 20  # ... for this many samples in a row are corrected at once (
 
 
 class ControllerNode(Node):
+    ready_role = "controller"  # announced on /eha/ready once the start gate passed (common.announce_ready)
+
     def __init__(self) -> None:
         super().__init__("controller_node")
         self.p = declare_params(self, CONTROLLER, "controller_node")

@@ -38,6 +38,8 @@ from eha_sim.plant import EHAParams
 
 
 class DobNode(Node):
+    ready_role = "dob"  # announced on /eha/ready once the start gate passed (common.announce_ready)
+
     def __init__(self) -> None:
         super().__init__("dob_node")
         self.p = declare_params(self, DOB, "dob_node")

@@ -28,6 +28,7 @@ from eha_control.nodes.common import (
     TOPIC_STATE,
     TOPIC_VALVE,
     EventLog,
+    ReadyRoles,
     declare_params,
     diagnostics,
     make_param_callback,
@@ -74,6 +75,7 @@ class PlantNode(Node):
         self.create_subscription(Float64, TOPIC_VALVE, self.on_valve, EHA_QOS)
         self.recorder_ready = False
         self.create_subscription(Bool, TOPIC_RECORDER_READY, self.on_recorder_ready, LATCHED_QOS)
+        self.answers = ReadyRoles(self)  # DOB, controller and reference announce that they answer
         self.add_on_set_parameters_callback(make_param_callback(
             self, PLANT, self.p, self.apply_params,
             fixed=("rate_hz", "substeps", "lockstep", "duration", "clock_every")))
@@ -168,6 +170,7 @@ class PlantNode(Node):
         reaches that reader.
         """
         ready = ((self.recorder_ready or not self.p["wait_for_recorder"])
+                 and (self.answers.complete() or not self.p["wait_for_answers"])
                  and self.pub_state.get_subscription_count() >= int(self.p["min_state_subscribers"])
                  and (self.pub_clock is None
                       or self.pub_clock.get_subscription_count() >= int(self.p["min_clock_subscribers"]))

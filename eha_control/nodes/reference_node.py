@@ -31,6 +31,8 @@ from eha_control.reference import Reference
 
 
 class ReferenceNode(Node):
+    ready_role = "reference"  # announced on /eha/ready once the start gate passed (common.announce_ready)
+
     def __init__(self) -> None:
         super().__init__("reference_node")
         self.p = declare_params(self, REFERENCE, "reference_node")
