@@ -253,14 +253,22 @@ class ReadyRoles:
 
 def wait_for_readers(node: Node, n: int, running: Callable[[], bool]) -> bool:
     """Start gate of a node that answers others' samples (DOB, controller, reference): block, serving
-    nothing, until each of its /eha data writers has matched `n` readers; False if stopped first.
+    nothing, until each of its /eha data writers has matched `n` readers and (n > 0) each of its /eha
+    and /clock readers has matched a writer; False if stopped first.
 
     A VOLATILE sample written before its writer has matched a reader never reaches that reader, and
     discovery matches a writer to a reader independently of the reverse: a lockstep bag missed the
-    first 41 d_hat although the recorder's reader had already seen the DOB's writer (measured)."""
+    first 41 d_hat although the recorder's reader had already seen the DOB's writer (measured). The
+    readers' side likewise: a reader drops what a writer it has not matched yet sends, until a
+    heartbeat repairs it (a lockstep run's reference answered the first /clock more than 0.5 s late,
+    and the plant resent its first sample)."""
     pubs = [p for p in node.publishers if p.topic_name.startswith("/eha/")]
+    polled = getattr(node, "inputs", None)
+    readers = [(s.topic_name, s.get_publisher_count) for s in node.subscriptions]
+    readers += [(s.topic, s.publisher_count) for s in (polled.subs if polled is not None else ())]
+    counts = [count for topic, count in readers if n > 0 and (topic.startswith("/eha/") or topic == "/clock")]
     while running():
-        if all(p.get_subscription_count() >= n for p in pubs):
+        if all(p.get_subscription_count() >= n for p in pubs) and all(count() >= 1 for count in counts):
             return True
         time.sleep(READER_WAIT_POLL_S)
     return False
