@@ -208,6 +208,14 @@ def test_nan_inputs_rejected_never_reach_valve(tmp_path, probe):
         # valve current: the plant and this probe itself subscribe
         probe.spin_until(lambda: pub_s.get_subscription_count() >= 1 and pub_u.get_subscription_count() >= 2
                          and n.count_publishers("/eha/valve_current") >= 2, 20.0, "nodes up")
+        # Our writer matching the plant's reader is not the reverse: samples sent before the plant's
+        # reader has matched us are dropped (1 of 5 fresh-clone suites: valve_rejected 0). A finite
+        # 0 mA until the plant reports one received, then the bad values.
+        t_warm = time.monotonic()
+        while float(probe.diag.get("eha/plant", {}).get("valve_rx", 0.0)) < 1.0:
+            pub_u.publish(Float64(data=0.0))
+            probe.spin_once(0.05)
+            assert time.monotonic() - t_warm < 20.0, "the plant never received a valve current"
         time.sleep(0.5)
         bad = [math.nan, math.inf, -math.inf]
         for i, v in enumerate(bad * 3):
