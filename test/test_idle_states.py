@@ -51,9 +51,11 @@ def _read_latency() -> int:
 @pytest.mark.skipif(not os.path.exists(CPU_DMA_LATENCY) or os.geteuid() != 0,
                     reason="reading and holding /dev/cpu_dma_latency needs root and the device")
 def test_node_holds_zero_while_it_runs_and_releases_it_at_exit():
-    before = _read_latency()
+    t0 = time.monotonic()
+    while (before := _read_latency()) == 0 and time.monotonic() - t0 < 10.0:
+        time.sleep(0.1)  # a node of an earlier test may still be exiting (it waits for acknowledgements)
     if before == 0:
-        pytest.skip("another process already holds /dev/cpu_dma_latency at 0 us")
+        pytest.skip("another process holds /dev/cpu_dma_latency at 0 us, so its release cannot be seen")
     proc = subprocess.Popen([str(BIN / "reference_node"), "--ros-args", "-p", "cpu_dma_latency:=0"], env=ENV,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
