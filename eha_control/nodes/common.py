@@ -247,9 +247,6 @@ class ReadyRoles:
     def complete(self) -> bool:
         return set(ANSWERING_ROLES) <= self.roles
 
-    def missing(self) -> list[str]:
-        return [r for r in ANSWERING_ROLES if r not in self.roles]
-
 
 def wait_for_readers(node: Node, n: int, running: Callable[[], bool]) -> bool:
     """Start gate of a node that answers others' samples (DOB, controller, reference): block, serving
