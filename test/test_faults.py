@@ -152,7 +152,13 @@ def test_killed_node_valve_to_zero_then_resume(graph, probe, victim):
     # the node comes back: control resumes
     procs[victim] = start_graph(pfile, run_dir, run_dir / "none.mcap", False, nodes=(victim,))[victim]
     n0 = len(probe.applied)
-    probe.spin_until(lambda: sum(1 for _, u in probe.applied[n0:] if u != 0.0) > 200, 30.0, "resumed control")
+    try:
+        probe.spin_until(lambda: sum(1 for _, u in probe.applied[n0:] if u != 0.0) > 200, 30.0, "resumed control")
+    except AssertionError as exc:  # say what the graph was doing (1 in ~8 suites, not reproduced alone)
+        log = (run_dir / f"{victim}.log").read_text()[-2000:]
+        raise AssertionError(f"{exc}; restarted {victim} alive: {procs[victim].poll() is None}; "
+                             f"controller: {probe.message.get('eha/controller')} {probe.diag.get('eha/controller')}; "
+                             f"dob: {probe.diag.get('eha/dob')}; {victim} log: {log}") from None
     if victim == "controller_node":
         probe.spin_until(lambda: probe.diag.get("eha/plant", {}).get("watchdog") == "ok", 3.0, "watchdog ok")
 
