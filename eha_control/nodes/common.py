@@ -19,6 +19,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
+from std_msgs.msg import String
 
 from eha_control import cdr
 from eha_control.config import config_file, load_params
@@ -229,8 +230,6 @@ def announce_ready(node: Node) -> None:
     (RMS 1.4 mm over 2-10 s against 0.002-0.01 mm after; measured)."""
     role = getattr(node, "ready_role", "")
     if role:
-        from std_msgs.msg import String
-
         node.pub_ready = node.create_publisher(String, TOPIC_READY, READY_QOS)
         node.pub_ready.publish(String(data=role))
 
@@ -239,8 +238,6 @@ class ReadyRoles:
     """The roles announced on TOPIC_READY, for a start gate (subscribes on creation)."""
 
     def __init__(self, node: Node) -> None:
-        from std_msgs.msg import String
-
         self.roles: set[str] = set()
         node.create_subscription(String, TOPIC_READY, lambda m: self.roles.add(m.data), READY_QOS)
 
