@@ -2,7 +2,7 @@
 # eha_control entry script: creates .venv on first use, then dispatches subcommands.
 #   ./eha.sh run [--case 1|2|3|4|pi] [--duration S] [--record FILE.mcap] [--params FILE.yaml]
 #                [--mode sim|can] [--lockstep|--realtime] [--can-interface I --can-channel C]
-#   ./eha.sh test [pytest args]      run the whole test suite
+#   ./eha.sh test [--timing] [pytest args]   the test suite (timing measurements only with --timing)
 #   ./eha.sh cases [--out DIR] [--rate HZ]   offline paper cases (no ROS graph)
 #   ./eha.sh report BAG [--out DIR] | replay BAG [...] | bench [--json FILE] | rig [...]
 set -euo pipefail
@@ -29,11 +29,30 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST
 export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-$(( ($$ % 100) + 101 ))}"
 export RMW_IMPLEMENTATION="${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
 
+usage() {
+  cat <<'EOF'
+usage: ./eha.sh COMMAND [options]     (every command answers --help)
+
+  run       start the node graph: plant (or CAN bridge), DOB, controller, reference, recorder
+            [--case 1|2|3|4|pi] [--duration S] [--record FILE.mcap] [--params FILE.yaml]
+            [--mode sim|can] [--lockstep|--realtime] [--can-interface I --can-channel C] [--with-emulator]
+  cases     the paper's cases offline (no ROS graph): bags, metrics, figures
+  report    figures, loop timing and metrics of a recorded bag
+  replay    play a bag on the ROS graph, or --rerun the DOB and controller over it
+  bench     loop timing, latency and cost against same-run baselines
+  rig       the rig emulator on a CAN bus
+  test      the test suite (timing measurements left out; --timing runs only them)
+  lint      ruff over the project
+  help      this text
+EOF
+}
+
 cmd="${1:-run}"; [ $# -gt 0 ] && shift
 case "$cmd" in
-  test)   cd "$here" && exec "$venv/bin/python" -m pytest test "$@" ;;
-  lint)   cd "$here" && exec "$venv/bin/ruff" check . ;;
+  help|-h|--help) usage; exit 0 ;;
+  test)   cd "$here" && exec "$venv/bin/python" -m pytest "$@" ;;
+  lint)   cd "$here" && exec "$venv/bin/ruff" check . "$@" ;;
   run|cases|report|replay|bench|rig)
           exec "$venv/bin/python" -m eha_control.cli "$cmd" "$@" ;;
-  *) echo "eha.sh: unknown command '$cmd' (run|test|cases|report|replay|bench|rig|lint)" >&2; exit 2 ;;
+  *) echo "eha.sh: unknown command '$cmd' (commands: run cases report replay bench rig test lint help)" >&2; exit 2 ;;
 esac

@@ -186,7 +186,17 @@ can_bridge_node:
 
 rig_emulator:
   ros__parameters:
-    # not a ROS node: eha_sim/rig_emulator.py reads plant_node, then this section (EMULATOR_DEFAULTS lists the keys)
+    # not a ROS node: eha_sim/rig_emulator.py reads plant_node (physics, sensors, watchdog_timeout, current_limit,
+    # stroke_limit), then this section: the emulator's own settings below, or plant_node's keys to differ from it
     rt_priority: 0          # SCHED_FIFO priority of the emulator loop (0 = normal). FIFO keeps the emulated physics on
                             # time, but on 2 cores FIFO emulator + FIFO CAN I/O starve the ROS nodes (README)
     nice: 0                 # nice of the emulator process (see can_bridge_node: nice)
+    drop_rate: 0.0          # fraction of sensor frames (ENCODER, PRESSURES, SUPPLY) not sent [-]
+    latency_steps: 0        # sensor frames are sent this many steps after sampling [-]
+    supply_period: 0.0      # SUPPLY period [s]; 0 = the DBC's GenMsgCycleTime (10 ms)
+    status_period: 0.0      # DRIVER_STATUS period [s]; 0 = the DBC's GenMsgCycleTime (10 ms)
+    oil_temp: 40.0          # reported oil temperature [degC]
+    noise_ps: 0.0           # supply-pressure noise std [Pa]
+    fault_seed: 7           # RNG seed of drop_rate [-]
+    bus_off_report: 0.1     # the BUS_OFF status bit stays set this long after recovery [s]
+    require_counter_progress: true  # a VALVE_CMD repeating the previous counter is stale

@@ -33,6 +33,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from eha_control.cli_errors import positive_float
 from eha_control.config import load_params
 from eha_control.controller import Gains, TrackingController
 from eha_control.loop_stats import LoopStats, percentile
@@ -350,8 +351,8 @@ def machine() -> str:
 def add_parser(sub: Any) -> None:
     b = sub.add_parser("bench", help="loop quality and cost against same-run baselines")
     b.add_argument("--json", default="out/bench/bench.json")
-    b.add_argument("--duration", type=float, default=10.0, help="realtime graph and baseline loops [s]")
-    b.add_argument("--lockstep-duration", type=float, default=6.0)
+    b.add_argument("--duration", type=positive_float, default=10.0, help="realtime graph and baseline loops [s]")
+    b.add_argument("--lockstep-duration", type=positive_float, default=6.0)
     b.add_argument("--params", default=None)
     b.add_argument("--keep", default="", help="keep the runs' bags and logs in this directory")
     b.add_argument("--profile", action="store_true", help="an extra realtime run with py-spy profiles of the nodes")

@@ -36,6 +36,7 @@ from typing import Any, NamedTuple
 import can
 
 from eha_control.loop_stats import LoopStats
+from eha_control.param_specs import ENUMS
 from eha_control.valve_guard import GuardStatus, ValveGuard
 from eha_sim.can_codec import DriverStatus, FrameError, RigCodec, next_counter, set_rx_buffer
 
@@ -80,7 +81,7 @@ def phase_error(target: float, deadline: float, period: float) -> float:
     return (target - deadline + 0.5 * period) % period - 0.5 * period
 
     def __post_init__(self) -> None:
-        if self.velocity_source not in ("estimator", "encoder"):
+        if self.velocity_source not in ENUMS["velocity_source"]:
             raise ValueError(f"velocity_source must be estimator or encoder, got '{self.velocity_source}'")
         if self.rate_hz <= 0.0 or self.encoder_period <= 0.0 or self.velocity_bandwidth_hz <= 0.0:
             raise ValueError("rate_hz, encoder_period and velocity_bandwidth_hz must be > 0")

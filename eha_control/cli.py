@@ -13,7 +13,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from eha_control.config import load_params, write_params
+from eha_control.cli_errors import OneLineParser, positive_float
+from eha_control.config import ConfigError, load_params, write_params
 from eha_control.simulate import CASES, case_params
 
 GRAPH = ("recorder_node", "dob_node", "controller_node", "reference_node", "plant_node")
@@ -89,19 +90,26 @@ def tail(path: Path, n: int = 15) -> str:
 
 
 def run_graph(args: argparse.Namespace) -> int:
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    bag = Path(args.record) if args.record else Path("runs") / f"case-{args.case}-{stamp}.mcap"
-    run_dir = bag.with_suffix("")
-    run_dir = run_dir.parent / (run_dir.name + ".d")
-    run_dir.mkdir(parents=True, exist_ok=True)
-    if bag.exists():
-        bag.unlink()
     can_mode = args.mode == "can"
     if can_mode:
         from eha_control import can_cli
 
         args.realtime = True  # a rig cannot be stepped: the CAN graph always runs in real time
-    params = run_params(args)
+    params = run_params(args)  # a bad --params file stops here, before anything is created
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    bag = Path(args.record) if args.record else Path("runs") / f"case-{args.case}-{stamp}.mcap"
+    if bag.is_dir():
+        print(f"eha.sh run: --record {bag} is a directory, not a bag file", file=sys.stderr)
+        return 2
+    run_dir = bag.with_suffix("")
+    run_dir = run_dir.parent / (run_dir.name + ".d")
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        if bag.exists():
+            bag.unlink()
+    except OSError as exc:
+        print(f"eha.sh run: cannot write the run to {run_dir}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
     if can_mode:
         reason = can_cli.prepare(args, params)
         if reason:
@@ -200,11 +208,21 @@ def print_summary(s: dict[str, Any]) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="eha.sh")
+    """./eha.sh's Python subcommands; a bad parameters file or bag is one line on stderr and exit 2."""
+    argv = sys.argv[1:] if argv is None else argv
+    try:
+        return dispatch(argv)
+    except ConfigError as exc:
+        print(f"eha.sh {argv[0] if argv else ''}: {exc}", file=sys.stderr)
+        return 2
+
+
+def dispatch(argv: list[str]) -> int:
+    ap = OneLineParser(prog="eha.sh")
     sub = ap.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="start the node graph")
     r.add_argument("--case", default="4", choices=CASES)
-    r.add_argument("--duration", type=float, default=6.0)
+    r.add_argument("--duration", type=positive_float, default=6.0, help="simulated run length [s]")
     r.add_argument("--record", default="")
     r.add_argument("--params", default=None)
     r.add_argument("--mode", default="sim", choices=("sim", "can"))
@@ -217,8 +235,8 @@ def main(argv: list[str] | None = None) -> int:
     sub.add_parser("rig", help="run the rig emulator on a CAN bus (rig --help for its options)", add_help=False)
     c = sub.add_parser("cases", help="offline paper cases, bags, metrics and figures")
     c.add_argument("--out", default="out/cases")
-    c.add_argument("--rate", type=float, default=1000.0)
-    c.add_argument("--duration", type=float, default=6.0)
+    c.add_argument("--rate", type=positive_float, default=1000.0)
+    c.add_argument("--duration", type=positive_float, default=6.0)
     c.add_argument("--params", default=None)
     rp = sub.add_parser("report", help="figures, loop timing and metrics of a recorded bag")
     rp.add_argument("bag", help="MCAP bag in the eha_control contract (a truncated one is read to its last chunk)")
@@ -227,7 +245,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="metrics window [s] from the first state sample (default: 2 s to the end)")
     pl = sub.add_parser("replay", help="play a bag on the ROS graph, or re-run the DOB and controller over it")
     pl.add_argument("bag", help="MCAP bag in the eha_control contract")
-    pl.add_argument("--rate", type=float, default=1.0, help="playback speed factor")
+    pl.add_argument("--rate", type=positive_float, default=1.0, help="playback speed factor")
     pl.add_argument("--topics", default="", help="comma-separated topics to play (default: all)")
     pl.add_argument("--no-clock", action="store_true", help="do not publish /clock from the log times")
     pl.add_argument("--start-delay", type=float, default=0.5, help="wait this long for discovery [s]")
@@ -239,7 +257,6 @@ def main(argv: list[str] | None = None) -> int:
     from eha_control.bench import add_parser as add_bench_parser
 
     add_bench_parser(sub)
-    argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["rig"]:
         from eha_sim.rig_emulator import main as rig_main
 

@@ -9,11 +9,12 @@ import math
 from dataclasses import dataclass, replace
 from typing import Any
 
+from eha_control.param_specs import ENUMS
 from eha_control.reference import Ref
 from eha_sim.plant import EHAParams
 
-LAWS = ("comp", "nocomp", "pi")
-FLOW_VELOCITY = ("desired", "measured")
+LAWS = ENUMS["law"]
+FLOW_VELOCITY = ENUMS["flow_velocity"]
 
 
 @dataclass(frozen=True)

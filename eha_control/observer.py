@@ -8,6 +8,7 @@ import cmath
 import math
 from dataclasses import dataclass
 
+from eha_control.param_specs import ENUMS
 from eha_sim.plant import EHAParams, sgn
 
 
@@ -111,4 +112,4 @@ def make_estimator(model: EHAParams, p: dict) -> Estimator:
         return FriedlandEstimator(model, float(p["Ka"]), float(p["mu"]))
     if kind == "none":
         return NoEstimator()
-    raise ValueError(f"unknown estimator '{kind}' (dob | friedland | none)")
+    raise ValueError(f"unknown estimator '{kind}' ({' | '.join(ENUMS['estimator'])})")

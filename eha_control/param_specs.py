@@ -3,6 +3,15 @@ from __future__ import annotations
 
 import math
 
+# The choices of every enum parameter; the cores that interpret them check against these same tuples.
+ENUMS: dict[str, tuple[str, ...]] = {
+    "estimator": ("dob", "friedland", "none"),
+    "law": ("comp", "nocomp", "pi"),
+    "flow_velocity": ("desired", "measured"),
+    "profile": ("sine", "step", "chirp", "multisine"),
+    "velocity_source": ("estimator", "encoder"),
+}
+
 # name: (description, unit, min, max); min/max None for strings and booleans
 RT = {"rt_priority": ("realtime mode: SCHED_FIFO priority of all the node's threads, 0 = normal scheduling",
                       "-", 0, 98)}
@@ -141,6 +150,8 @@ EXTRA_DEFAULTS = {"nice": 0, "cpu_dma_latency": -1, "duration": 0.0, "min_subscr
 def check_value(spec: tuple, name: str, value: object) -> str | None:
     """Reason `value` is out of range for `name`, or None."""
     lo, hi = spec[2], spec[3]
+    if name in ENUMS and value not in ENUMS[name]:
+        return f"{name}={value!r} is not one of {' | '.join(ENUMS[name])}"
     if isinstance(value, float) and not math.isfinite(value):
         return f"{name} must be finite"
     if lo is not None and isinstance(value, (int, float)) and not isinstance(value, bool):
@@ -200,3 +211,6 @@ CAN_BRIDGE = {
                          "(eha.sh run: true)", "bool", None, None),
     **{CAN_NAME_PREFIX + k: (f"DBC name for {k} ('' = absent)", "name", None, None) for k in CAN_NAME_KEYS},
 }
+
+NODE_SPECS = {"plant_node": PLANT, "dob_node": DOB, "controller_node": CONTROLLER, "reference_node": REFERENCE,
+              "recorder_node": RECORDER, "can_bridge_node": CAN_BRIDGE}

@@ -8,6 +8,8 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+from eha_control.param_specs import ENUMS
+
 Ref = tuple[float, float, float, float]
 TWO_PI = 2.0 * math.pi
 
@@ -27,7 +29,7 @@ class Reference:
     multisine_freqs: tuple[float, ...] = (0.5, 1.0, 2.0, 3.5)  # [Hz]
 
     def __post_init__(self) -> None:
-        if self.profile not in ("sine", "step", "chirp", "multisine"):
+        if self.profile not in ENUMS["profile"]:
             raise ValueError(f"unknown reference profile '{self.profile}'")
         if self.step_rise <= 0.0 or self.chirp_T <= 0.0:
             raise ValueError("step_rise and chirp_T must be > 0")

@@ -8,7 +8,8 @@ realism and faults: sensor noise (plant_node noise_* parameters), sensor-frame l
 random drop of sensor frames, a stuck encoder and bus-off periods.
 
 Parameters are `load_params(params_file)['plant_node']`, overlaid by an optional `rig_emulator`
-section of that file and then by `overrides`; emulator-only keys and defaults are in `EMULATOR_DEFAULTS`.
+section of that file and then by `overrides`; the emulator-only keys and their defaults are in the
+`rig_emulator` section of config/eha.yaml.
 
 CLI: `rig_emulator [--can-interface I --can-channel C --bitrate B --duration S --params FILE
 --bus-off T:D --stuck-encoder T:D --drop-rate F --latency-steps N --summary FILE]` (also `./eha.sh rig`).
@@ -34,30 +35,11 @@ from typing import Any
 
 import can
 
-from eha_control.config import load_params
+from eha_control.cli_errors import OneLineParser
+from eha_control.config import ConfigError, load_params
 from eha_control.rt_loop import hold_cpu_dma_latency, set_nice, set_realtime_priority
 from eha_sim.can_codec import CounterCheck, DriverStatus, FrameError, RigCodec, next_counter, set_rx_buffer
 from eha_sim.plant import EHAParams, EHAPlant, SensorModel
-
-#: Emulator-only parameters (plant_node already has watchdog_timeout, current_limit, stroke_limit, noise_*,
-#: and substeps: the emulator integrates as finely as the simulated plant, 20 RK4 steps per 1 ms).
-EMULATOR_DEFAULTS: dict[str, Any] = {
-    "watchdog_timeout": 0.01,  # no fresh VALVE_CMD for this long -> 0 mA [s]
-    "current_limit": 10.0,  # driver output clamp [mA]
-    "stroke_limit": 0.05,  # |x1| beyond this moving outward latches FAULT (0 = off) [m]
-    "drop_rate": 0.0,  # fraction of sensor frames (ENCODER, PRESSURES, SUPPLY) not sent
-    "latency_steps": 0,  # sensor frames are sent this many steps after sampling
-    "supply_period": 0.0,  # SUPPLY period [s]; 0 = DBC GenMsgCycleTime (10 ms)
-    "status_period": 0.0,  # DRIVER_STATUS period [s]; 0 = DBC GenMsgCycleTime (10 ms)
-    "oil_temp": 40.0,  # reported oil temperature [degC]
-    "noise_ps": 0.0,  # supply-pressure noise std [Pa]
-    "fault_seed": 7,  # RNG seed of drop_rate
-    "bus_off_report": 0.1,  # BUS_OFF status bit stays set this long after recovery [s]
-    "require_counter_progress": True,  # a VALVE_CMD repeating the previous counter is stale
-    "rt_priority": 0,  # SCHED_FIFO priority of the CLI's loop (0 = normal); no DDS here, so it only keeps real time
-    "nice": 0,  # nice of the CLI's process (< 0 needs CAP_SYS_NICE)
-    "cpu_dma_latency": -1,  # the CLI holds /dev/cpu_dma_latency at this [us] (-1 = leave it; config/eha.yaml sets 0)
-}
 
 _MAX_RX_PER_STEP = 1000
 
@@ -73,7 +55,7 @@ class RigEmulator:
         codec: RigCodec | None = None,
     ) -> None:
         all_params = load_params(params_file)
-        base = {**EMULATOR_DEFAULTS, **all_params["plant_node"], **all_params.get("rig_emulator", {})}
+        base = {**all_params["plant_node"], **all_params["rig_emulator"]}
         overrides = dict(overrides or {})
         unknown = set(overrides) - set(base) - set(EHAParams.__dataclass_fields__)
         if unknown:
@@ -370,13 +352,29 @@ def _bus_defaults(params_file: str | None) -> dict[str, Any]:
 
 
 def _fault_arg(text: str) -> tuple[float, float]:
+    """argparse type of --bus-off / --stuck-encoder: 'T:D', both >= 0 [s]."""
     t, _, d = text.partition(":")
-    return float(t), float(d or 0.0)
+    try:
+        out = float(t), float(d or 0.0)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not T:D (start and duration in seconds)") from None
+    if not all(math.isfinite(v) and v >= 0.0 for v in out):
+        raise argparse.ArgumentTypeError(f"'{text}': T and D must be finite and >= 0")
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
-    """CLI: run the rig emulator in real time on a python-can bus, print stats as JSON at exit."""
-    ap = argparse.ArgumentParser(
+    """CLI: run the rig emulator in real time on a python-can bus, print stats as JSON at exit;
+    a bad argument, parameters file, bus or DBC is one line on stderr and exit code 2."""
+    try:
+        return _main(argv)
+    except (ConfigError, can.CanError, OSError, ValueError, ImportError) as exc:
+        print(f"rig_emulator: {exc}", file=sys.stderr)
+        return 2
+
+
+def _main(argv: list[str] | None) -> int:
+    ap = OneLineParser(
         prog="rig_emulator",
         description="Emulate the EHA rig (valve driver, encoder, pressure sensors) on a CAN bus. Bus defaults "
                     "come from the can_bridge_node section of the parameters (socketcan can0), so the bridge "
@@ -391,9 +389,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dbc", default=None, help="CAN database (default: config/eha_rig.dbc)")
     ap.add_argument("--drop-rate", type=float, default=None, help="fraction of sensor frames to drop")
     ap.add_argument("--latency-steps", type=int, default=None, help="sensor frame latency [steps]")
-    ap.add_argument("--bus-off", action="append", default=[], metavar="T:D",
+    ap.add_argument("--bus-off", action="append", default=[], metavar="T:D", type=_fault_arg,
                     help="go bus-off at emulator time T [s] for D [s] (repeatable)")
-    ap.add_argument("--stuck-encoder", action="append", default=[], metavar="T:D",
+    ap.add_argument("--stuck-encoder", action="append", default=[], metavar="T:D", type=_fault_arg,
                     help="freeze the encoder at time T [s] for D [s] (repeatable)")
     ap.add_argument("--summary", default=None, help="also write the JSON stats to this file")
     ap.add_argument("--rt-priority", type=int, default=None,
@@ -421,11 +419,9 @@ def main(argv: list[str] | None = None) -> int:
         why = hold_cpu_dma_latency(int(emu.params["cpu_dma_latency"]))
         if why:
             print(f"rig_emulator: cpu_dma_latency {emu.params['cpu_dma_latency']} us not held: {why}", file=sys.stderr)
-        for text in args.bus_off:
-            t, d = _fault_arg(text)
+        for t, d in args.bus_off:
             emu.schedule(t, "bus_off", d)
-        for text in args.stuck_encoder:
-            t, d = _fault_arg(text)
+        for t, d in args.stuck_encoder:
             emu.schedule(t, "stuck", 1.0)
             emu.schedule(t + d, "stuck", 0.0)
         old = None

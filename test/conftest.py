@@ -8,6 +8,20 @@ os.environ.setdefault("ROS_DOMAIN_ID", str(120 + os.getpid() % 80))
 _EXIT_STATUS = [0]
 
 
+def pytest_addoption(parser):
+    parser.addoption("--timing", action="store_true",
+                     help="run only the tests marked timing (rates, periods, latencies of this machine)")
+
+
+def pytest_collection_modifyitems(config, items):
+    """Timing tests measure the machine, not the code: left out unless --timing, which runs only them."""
+    want = config.getoption("--timing")
+    keep = [it for it in items if (it.get_closest_marker("timing") is not None) == want]
+    if len(keep) != len(items):
+        config.hook.pytest_deselected(items=[it for it in items if it not in keep])
+        items[:] = keep
+
+
 def pytest_sessionfinish(session, exitstatus):
     _EXIT_STATUS[0] = int(exitstatus)
 

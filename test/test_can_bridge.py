@@ -397,29 +397,40 @@ def test_stroke_limit_safe_stop_disables_the_driver() -> None:
         r.close()
 
 
-def test_threads_run_at_rate_and_leave_the_valve_neutral() -> None:
-    """start()/stop() on the real clock: 1 kHz VALVE_CMD, all received, last frames 0 mA / enable 0."""
+def _threaded_run(wall_s: float = 0.6) -> tuple[dict, RigEmulator]:
+    """start()/stop() on the real clock against an emulator thread: the bridge's snapshot and the emulator."""
+    import threading
+
     ch = f"eha_bridge_{uuid.uuid4().hex}"
     emu_bus = can.Bus(interface="virtual", channel=ch)
     emu = RigEmulator(emu_bus, {"disturbance_enabled": False}, codec=CODEC)
     guard = ValveGuard(LIMITS)
-    import threading
-
-    th = threading.Thread(target=emu.run, kwargs={"duration": 1.0}, daemon=True)
+    th = threading.Thread(target=emu.run, kwargs={"duration": wall_s + 0.4}, daemon=True)
     th.start()
     bridge = CanBridge(lambda: can.Bus(interface="virtual", channel=ch), CODEC, guard,
                        on_state=lambda s: guard.command(0.5, bridge.clock()))
     bridge.start()
-    threading.Event().wait(0.6)
+    threading.Event().wait(wall_s)
     bridge.stop()
     th.join()
     emu_bus.shutdown()
-    b = bridge.snapshot()
-    assert b["valve_sent"] == emu.stats["valve_cmds"] and emu.stats["cmd_gaps"] == 0
-    assert 400 < b["valve_sent"] < 0.65 * 1000 + 10  # loose: two threads of one process on shared cores
-    assert b["tx_rate_hz"] == pytest.approx(1000.0, rel=0.2)  # 2 threads, one GIL, shared cores
-    assert b["states"] > 400 and b["lost_encoder"] == 0
+    return bridge.snapshot(), emu
+
+
+def test_threads_send_every_frame_and_leave_the_valve_neutral() -> None:
+    """start()/stop() on the real clock: every VALVE_CMD received, none lost, last frames 0 mA / enable 0."""
+    b, emu = _threaded_run()
+    assert b["valve_sent"] == emu.stats["valve_cmds"] > 0 and emu.stats["cmd_gaps"] == 0
+    assert b["states"] > 0 and b["lost_encoder"] == 0
     assert emu.cmd_mA == 0.0 and not emu.cmd_enable  # neutral frames at stop
+
+
+@pytest.mark.timing
+def test_threads_run_at_rate_and_lock_to_the_encoder() -> None:
+    """The rates of the two threads of one process (one GIL, shared cores): a measurement of the machine."""
+    b, _emu = _threaded_run()
+    assert 400 < b["valve_sent"] < 0.65 * 1000 + 10
+    assert b["tx_rate_hz"] == pytest.approx(1000.0, rel=0.2)
     # Locked 0.8 ms after the encoder frames: mean |phase error| measured 26-81 us (random phase: 250 us).
     assert b["tx_phase_error_us"] < 175.0
 
@@ -550,29 +561,41 @@ def _env() -> dict[str, str]:
     return {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "PATH": f"{BIN}:{os.environ['PATH']}"}
 
 
-def test_graph_over_udp_multicast_in_netns(netns: str, tmp_path: Path) -> None:
-    """./eha.sh run --mode can --with-emulator: separate processes, frame counters of both sides agree."""
+def _can_run(netns: str, tmp_path: Path, duration: float) -> dict:
+    """./eha.sh run --mode can --with-emulator in the namespace: the run's summary.json."""
     bag = tmp_path / "can.mcap"
     r = subprocess.run(["ip", "netns", "exec", netns, sys.executable, "-m", "eha_control.cli", "run", "--mode", "can",
-                        "--case", "4", "--duration", "3", "--with-emulator", "--can-interface", "udp_multicast",
-                        "--can-channel", _group(), "--record", str(bag)],
-                       env=_env(), cwd=ROOT, capture_output=True, text=True, timeout=120)
+                        "--case", "4", "--duration", str(duration), "--with-emulator", "--can-interface",
+                        "udp_multicast", "--can-channel", _group(), "--record", str(bag)],
+                       env=_env(), cwd=ROOT, capture_output=True, text=True, timeout=120 + 10 * duration)
     assert r.returncode == 0, r.stdout + r.stderr
-    s = json.loads((tmp_path / "can.d" / "summary.json").read_text())
+    return json.loads((tmp_path / "can.d" / "summary.json").read_text())
+
+
+def test_graph_over_udp_multicast_in_netns(netns: str, tmp_path: Path) -> None:
+    """./eha.sh run --mode can --with-emulator: separate processes, frame counters of both sides agree,
+    nothing lost, everything published recorded (the run exits 0 only then)."""
+    s = _can_run(netns, tmp_path, 2.0)
     can_s = s["can"]
     b, e = can_s["bridge"], can_s["emulator"]
-    # Counts are loose (a loaded machine slows the 1 kHz loops); the counters must agree exactly.
     assert json.loads((tmp_path / "can.d" / "can_bridge_node.json").read_text())["can"]["final_counters"]
     why = json.dumps(can_s)
-    assert b["valve_sent"] > 1000 and e["valve_cmds"] == b["valve_sent"] and e["cmd_gaps"] == 0, why
-    # The emulator runs at normal priority: on a loaded machine it overruns and re-bases, sending fewer frames.
-    assert b["rx_encoder"] > 300 and b["lost_encoder"] == 0 and b["lost_pressures"] == 0, why
+    assert b["valve_sent"] > 0 and e["valve_cmds"] == b["valve_sent"] and e["cmd_gaps"] == 0, why
+    # The emulator runs at normal priority: on a loaded machine it overruns and re-bases, sending fewer
+    # frames; however many it sends, each one arrives.
+    assert b["rx_encoder"] > 0 and b["lost_encoder"] == 0 and b["lost_pressures"] == 0, why
     assert can_s["agree"], why
-    assert s["published"]["/eha/state"] > 300 and s["bag_counts"]["/eha/state"] > 300
-    # Tracking over 2-3 s: 10 s runs measured 0.017-0.078 mm (10 of 10, README "Session 5"), and
-    # 0.16-2.0 mm before the idle-state bound and the DOB's catch-up; one 50 ms 0 mA burst costs
-    # ~0.2 mm over a 1 s window, so 0.5 mm fails a starved or broken loop, not one stall.
-    assert s["rms_err_mm"] < 0.5, why
+    assert s["published"]["/eha/state"] > 0
+    assert all(s["bag_counts"].get(t) == n for t, n in s["published"].items()), why
+
+
+@pytest.mark.timing
+def test_graph_over_udp_multicast_tracks_in_netns(netns: str, tmp_path: Path) -> None:
+    """The CAN graph's tracking over 2-3 s, a measurement of the machine's 1 kHz scheduling: 10 s runs
+    measured 0.017-0.078 mm on an idle 2-core VM, 0.16-2.0 mm without the idle-state bound; one 50 ms
+    0 mA burst costs ~0.2 mm over a 1 s window, so 0.5 mm fails a starved or broken loop, not one stall."""
+    s = _can_run(netns, tmp_path, 3.0)
+    assert s["rms_err_mm"] < 0.5, json.dumps(s["can"])
 
 
 def test_bridge_node_rides_through_rig_bus_off_in_netns(netns: str, tmp_path: Path) -> None:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -333,8 +334,9 @@ def _feed(probe: Probe, duration: float) -> int:
     return n
 
 
-def test_recorder_sigkill_leaves_bag_readable_to_last_chunk(tmp_path, probe):
-    flush = float(P["recorder_node"]["flush_period"])
+def _killed_recorder(tmp_path: Path, probe: Probe) -> tuple[float, int]:
+    """A recorder SIGKILLed after 3 s of states: its bag is truncated yet readable up to its last chunk;
+    (seconds between the last state in the bag and the kill, states sent)."""
     proc, bag, _ = _recorder(tmp_path)
     sent = _feed(probe, 3.0)
     t_kill_ns = time.time_ns()
@@ -344,8 +346,19 @@ def test_recorder_sigkill_leaves_bag_readable_to_last_chunk(tmp_path, probe):
     assert info["truncated"]
     got = [log for _t, _ty, log, _m in read_messages(bag, topics=["/eha/state"])]
     assert 0 < len(got) < sent
-    # chunks are flushed at least every flush_period: at most that much (plus a scheduling margin) is lost
-    assert (t_kill_ns - max(got)) * 1e-9 <= flush + 0.3
+    return (t_kill_ns - max(got)) * 1e-9, sent
+
+
+def test_recorder_sigkill_leaves_bag_readable_to_last_chunk(tmp_path, probe):
+    _killed_recorder(tmp_path, probe)
+
+
+@pytest.mark.timing
+def test_recorder_sigkill_loses_at_most_a_flush_period(tmp_path, probe):
+    """Chunks are flushed at least every flush_period: at most that much (plus a scheduling margin of a
+    recorder that keeps up with 500 states/s) is lost."""
+    lost_s, _sent = _killed_recorder(tmp_path, probe)
+    assert lost_s <= float(P["recorder_node"]["flush_period"]) + 0.3
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
@@ -360,13 +373,28 @@ def test_recorder_signal_closes_bag_with_everything(tmp_path, probe, sig):
     assert json.loads(summary.read_text())["received"]["/eha/state"] == sent
 
 
-def test_node_failing_to_start_stops_the_graph(tmp_path):
-    bad = tmp_path / "bad.yaml"
-    write_params({"controller_node": {"K3": -5.0}}, bad)
+def test_node_dying_stops_the_graph(tmp_path):
+    """A node of `eha.sh run` that dies mid-run: the run stops every other node and exits non-zero, naming it."""
     bag = tmp_path / "run.mcap"
-    r = subprocess.run([sys.executable, "-m", "eha_control.cli", "run", "--params", str(bad), "--record", str(bag)],
-                       capture_output=True, text=True, timeout=120, cwd=REPO)
-    assert r.returncode != 0
-    assert "controller_node exited" in r.stderr and "K3" in r.stderr
-    left = subprocess.run(["pgrep", "-f", str(tmp_path)], capture_output=True, text=True)
-    assert left.stdout.strip() == "", f"nodes left running: {left.stdout}"
+    run = subprocess.Popen([sys.executable, "-m", "eha_control.cli", "run", "--duration", "600", "--record", str(bag)],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+    try:
+        deadline = time.monotonic() + 120.0
+        # the plant's summary path names the run directory; the controller's states arrive once it answers
+        while not list((tmp_path / "run.d").glob("*.log")) or not _pids(f"controller_node.*{tmp_path}"):
+            assert run.poll() is None and time.monotonic() < deadline, run.communicate()
+            time.sleep(0.1)
+        time.sleep(1.0)
+        for pid in _pids(f"controller_node.*{tmp_path}"):
+            os.kill(pid, signal.SIGKILL)
+        _out, err = run.communicate(timeout=60)
+    finally:
+        if run.poll() is None:
+            run.kill()
+    assert run.returncode == 1 and "controller_node exited with code -9" in err, err
+    assert _pids(str(tmp_path)) == [], "nodes left running"
+
+
+def _pids(pattern: str) -> list[int]:
+    r = subprocess.run(["pgrep", "-f", pattern], capture_output=True, text=True)
+    return [int(p) for p in r.stdout.split() if int(p) != os.getpid()]

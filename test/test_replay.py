@@ -154,10 +154,8 @@ def test_rerun_cli_overlay_and_truncated(lockstep_bag, tmp_path):
     assert r.returncode == 2 and "no such bag" in r.stderr
 
 
-def test_replay_node_publishes_recorded_bytes_and_clock(lockstep_bag, tmp_path):
-    # Slower than recorded: at 1 kHz x 3 topics a faster replay is CPU-bound on 2 cores (measured
-    # 0.70 s for 0.5 s at rate 2 under CI load), which would test the machine, not the timing.
-    rate = 0.5
+def _replay(lockstep_bag, tmp_path, rate: float) -> tuple[dict, list, dict, float]:
+    """replay_node over the lockstep bag at `rate`, a test node receiving: (received, topics, summary, bag span)."""
     topics = ["/eha/state", "/eha/disturbance_estimate"]
     info = read_bag_info(lockstep_bag)
     rclpy.init()
@@ -192,6 +190,13 @@ def test_replay_node_publishes_recorded_bytes_and_clock(lockstep_bag, tmp_path):
             proc.kill()
         node.destroy_node()
         rclpy.shutdown()
+    logs = [log for _tp, _ty, log, _d in read_messages(lockstep_bag, topics=topics, raw=True)]
+    return got, topics, json.loads(summary.read_text()), (max(logs) - min(logs)) * 1e-9
+
+
+def test_replay_node_publishes_recorded_bytes_and_clock(lockstep_bag, tmp_path):
+    rate = 0.5
+    got, topics, s, span = _replay(lockstep_bag, tmp_path, rate)
     for t in topics:
         recorded = [data for _tp, _ty, _log, data in read_messages(lockstep_bag, topics=[t], raw=True)]
         assert [bytes(d) for _w, d in got[t]] == recorded, t  # the recorded CDR, unchanged, in order
@@ -200,9 +205,17 @@ def test_replay_node_publishes_recorded_bytes_and_clock(lockstep_bag, tmp_path):
     assert ns == sorted(ns) and len(ns) > 0.9 * LOCKSTEP_S * 1000  # ~ one /clock per bag millisecond
     logs = [log for _tp, _ty, log, _d in read_messages(lockstep_bag, topics=topics, raw=True)]
     assert ns[-1] == max(logs)
-    s = json.loads(summary.read_text())
-    span = (max(logs) - min(logs)) * 1e-9
     assert s["bag_span_s"] == pytest.approx(span)
-    assert s["wall_s"] == pytest.approx(span / rate, rel=0.2)  # recorded timing, scaled by the rate (loaded CI)
+    assert s["wall_s"] >= span / rate  # paced by absolute deadlines: never faster than the recording
+
+
+@pytest.mark.timing
+def test_replay_node_keeps_the_recorded_timing(lockstep_bag, tmp_path):
+    """Pacing as received: within 20 % (sender) and 40 % (receiver) of the recorded span over the rate.
+    Slower than recorded: at 1 kHz x 3 topics a faster replay is CPU-bound on 2 cores (measured
+    0.70 s for 0.5 s at rate 2 under CI load), which would test the machine, not the pacing."""
+    rate = 0.5
+    got, _topics, s, span = _replay(lockstep_bag, tmp_path, rate)
+    assert s["wall_s"] == pytest.approx(span / rate, rel=0.2)
     recv = got["/eha/state"]
     assert recv[-1][0] - recv[0][0] == pytest.approx(span / rate, rel=0.4)

@@ -279,15 +279,25 @@ def test_malformed_commands_are_counted_and_reported(buses) -> None:
     assert not ctl.of("status")[-1][1]["status_bits"] & DriverStatus.CMD_ERROR  # flag is per status frame
 
 
-def test_run_realtime_paces_steps(buses) -> None:
+def _paced(buses) -> float:
+    """A realtime run of 0.1 s (100 steps, every one sent): the wall time it took [s]."""
     emu, ctl = make(buses)
     t0 = time.perf_counter()
     stats = emu.run(0.1, realtime=True)
     elapsed = time.perf_counter() - t0
     ctl.collect(emu.k)
     assert stats["steps"] == 100 and emu.t == pytest.approx(0.1)
-    assert 0.098 < elapsed < 0.5
     assert len(ctl.of("encoder")) == 100
+    return elapsed
+
+
+def test_run_realtime_paces_steps(buses) -> None:
+    assert _paced(buses) > 0.098  # never ahead of real time (the last step at 99 ms)
+
+
+@pytest.mark.timing
+def test_run_realtime_keeps_up(buses) -> None:
+    assert _paced(buses) < 0.5
 
 
 def test_unknown_override_rejected(buses) -> None:
