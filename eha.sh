@@ -50,7 +50,7 @@ EOF
 cmd="${1:-run}"; [ $# -gt 0 ] && shift
 case "$cmd" in
   help|-h|--help) usage; exit 0 ;;
-  test)   cd "$here" && exec "$venv/bin/python" -m pytest "$@" ;;
+  test)   cd "$here" && exec "$venv/bin/python" -m pytest -n "${EHA_TEST_JOBS:-auto}" --dist loadgroup "$@" ;;
   lint)   cd "$here" && exec "$venv/bin/ruff" check . "$@" ;;
   run|cases|report|replay|bench|rig)
           exec "$venv/bin/python" -m eha_control.cli "$cmd" "$@" ;;

@@ -49,7 +49,7 @@ from eha_control.rt_loop import (
 from eha_control.simulate import case_params, simulate
 from eha_sim.plant import EHAParams, EHAPlant
 
-WAKE_PERIODS = 2000  # periods of the wake-cost loop (2 s at 1 kHz)
+WAKE_PERIODS = 2000  # periods of the wake-cost loop at most (2 s at 1 kHz; fewer when --duration is shorter)
 PROFILE_RATE_HZ = 500  # py-spy sampling rate [Hz]
 BASELINE_START_S = 4.0  # concurrent baselines start this long after the graph (its start-up) [s]
 PROFILED = ("plant_node", "controller_node", "dob_node", "recorder_node")
@@ -241,10 +241,11 @@ def run_bench(args: argparse.Namespace) -> int:
     # baselines (alone, before the graph) are measured under the same idle policy as the graph.
     dma = int(ctl_p.get("cpu_dma_latency", -1))
     res["system_cpu_dma_latency_us"] = read_cpu_dma_latency()
-    res["wake_cpu_us_default"] = wake_cost(period)
+    n_wake = max(1, min(WAKE_PERIODS, int(args.duration / period)))
+    res["wake_cpu_us_default"] = wake_cost(period, n_wake)
     why = hold_cpu_dma_latency(dma)
-    res["wake_cpu_us_held"] = wake_cost(period)
-    res["wake_cpu_us_default_n"] = res["wake_cpu_us_held_n"] = WAKE_PERIODS
+    res["wake_cpu_us_held"] = wake_cost(period, n_wake)
+    res["wake_cpu_us_default_n"] = res["wake_cpu_us_held_n"] = n_wake
     if why:
         print(f"bench: cpu_dma_latency {dma} us not held ({why})", file=sys.stderr)
     res["cpu_dma_latency_us"] = float(dma) if not why and dma >= 0 else -1.0

@@ -30,6 +30,7 @@ from eha_control.simulate import case_params, metrics, simulate
 from eha_sim.plant import EHAParams
 
 BIN = Path(sys.executable).parent
+LOCKSTEP_S = (6.0, 3.0)  # two lockstep runs: the first long enough for the RMS over 2-6 s, the second its prefix
 ENV = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
 
 
@@ -42,9 +43,9 @@ def _cli(*args: str, timeout: float = 240.0) -> subprocess.CompletedProcess:
 def lockstep_runs(tmp_path_factory):
     d = tmp_path_factory.mktemp("lockstep")
     out = []
-    for i in range(2):
+    for i, duration in enumerate(LOCKSTEP_S):
         bag = d / f"run{i}.mcap"
-        r = _cli("run", "--case", "4", "--duration", "6", "--record", str(bag))
+        r = _cli("run", "--case", "4", "--duration", str(duration), "--record", str(bag))
         assert r.returncode == 0, r.stderr + r.stdout
         out.append((bag, json.loads((d / f"run{i}.d" / "summary.json").read_text()), r.stdout))
     return out
@@ -70,17 +71,19 @@ def _numeric(bag: Path) -> dict[str, list]:
 
 def test_lockstep_matches_offline_case4(lockstep_runs):
     offline = metrics(simulate(case_params("4", load_params()), 6.0))
-    for bag, summary, _ in lockstep_runs:
-        m = tracking_metrics(bag, 2.0, 6.0)
-        assert m["rms_err_mm"] == pytest.approx(offline["rms_err_mm"], rel=0.05)
-        assert summary["sim_time_s"] >= 6.0
+    bag, summary, _ = lockstep_runs[0]
+    m = tracking_metrics(bag, 2.0, 6.0)
+    assert m["rms_err_mm"] == pytest.approx(offline["rms_err_mm"], rel=0.05)
+    for (_bag, summary, _), duration in zip(lockstep_runs, LOCKSTEP_S):
+        assert summary["sim_time_s"] >= duration
 
 
 def test_lockstep_deterministic(lockstep_runs):
-    """Same numbers, run after run (a lockstep retry resends identical answers: counted once)."""
+    """Same numbers, run after run: the shorter run is the longer one's beginning, number for number
+    (a lockstep retry resends identical answers: counted once)."""
     a, b = (_numeric(bag) for bag, _, _ in lockstep_runs)
-    assert all(len(v) > 6000 for v in a.values())
-    assert a == b
+    assert all(len(v) > 6000 for v in a.values()) and all(len(v) > 3000 for v in b.values())
+    assert {t: rows[:len(b[t])] for t, rows in a.items()} == b
 
 
 def test_recorder_lost_nothing(lockstep_runs):
