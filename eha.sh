@@ -53,6 +53,6 @@ case "$cmd" in
   test)   cd "$here" && exec "$venv/bin/python" -m pytest -n "${EHA_TEST_JOBS:-auto}" --dist loadgroup "$@" ;;
   lint)   cd "$here" && exec "$venv/bin/ruff" check . "$@" ;;
   run|cases|report|replay|bench|rig)
-          exec "$venv/bin/python" -m eha_control.cli "$cmd" "$@" ;;
+          exec "$venv/bin/python" -m eha_control.tools.cli "$cmd" "$@" ;;
   *) echo "eha.sh: unknown command '$cmd' (commands: run cases report replay bench rig test lint help)" >&2; exit 2 ;;
 esac

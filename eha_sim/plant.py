@@ -1,4 +1,4 @@
-"""EHA plant model (7) with the biased-sinusoidal disturbance (6), integrated with fixed-step RK4.
+"""The simulated EHA: model (7) with the disturbance (6) integrated with fixed-step RK4, and its sensors.
 
 State x = (x1, x2, x3): piston position [m], velocity [m/s], load pressure [Pa].
 Input u: servo-valve current [mA], held constant over a control period (zero-order hold).
@@ -13,80 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-
-def sgn(v: float) -> float:
-    """Signum with sgn(0) = 0."""
-    return 1.0 if v > 0.0 else (-1.0 if v < 0.0 else 0.0)
-
-
-@dataclass(frozen=True)
-class EHAParams:
-    """Model (7) parameters (SI, u in mA) and the disturbance (6)."""
-
-    m: float  # mass [kg]
-    A: float  # piston area [m^2]
-    k: float  # spring [N/m]
-    b: float  # viscous damping [N s/m]
-    Ps: float  # supply pressure [Pa]
-    alpha: float  # [Pa/m]
-    beta: float  # [1/s]
-    gamma: float  # valve coefficient; flow gain is gamma*kv
-    kv: float  # torque-motor gain [m/mA]
-    dist_a: float = 0.0  # Coulomb friction a [N]
-    dist_m_L: float = 0.0  # load amplitude m_L [N]
-    dist_r: float = 0.0  # r [rad/m]
-    disturbance_enabled: bool = False
-    valve_tau: float = 0.0  # servo-valve lag [s], 0 = ideal
-
-    @property
-    def g(self) -> float:
-        """Flow gain gamma*kv [Pa/(s mA sqrt(Pa))]."""
-        return self.gamma * self.kv
-
-    @property
-    def omega_h(self) -> float:
-        """Hydraulic natural frequency sqrt(alpha*A/m) [rad/s]."""
-        return math.sqrt(self.alpha * self.A / self.m)
-
-    @classmethod
-    def from_dict(cls, p: dict[str, Any]) -> EHAParams:
-        names = cls.__dataclass_fields__.keys()
-        return cls(**{n: (bool(p[n]) if n == "disturbance_enabled" else float(p[n])) for n in names if n in p})
-
-
-def disturbance(p: EHAParams, x1: float, x2: float) -> float:
-    """d = a*sgn(x2) + m_L*sin(r*x1) [N], eq. (6); 0 when disabled."""
-    if not p.disturbance_enabled:
-        return 0.0
-    return p.dist_a * sgn(x2) + p.dist_m_L * math.sin(p.dist_r * x1)
-
-
-def make_rhs(p: EHAParams) -> Callable[[float, float, float, float], tuple[float, float, float]]:
-    """Right-hand side f(x1, x2, x3, u) of (7) with the disturbance (6), for spool current u [mA].
-
-    The parameters are bound once (locals of the closure): `advance` calls it 4 x substeps times
-    per period, and attribute look-ups were most of its cost. Same arithmetic, in the same order,
-    as `disturbance` and the model, so results are bit-identical to evaluating them directly.
-    """
-    m, A, k, b, Ps, alpha, beta, g = p.m, p.A, p.k, p.b, p.Ps, p.alpha, p.beta, p.g
-    dist_on, a, m_L, r = p.disturbance_enabled, p.dist_a, p.dist_m_L, p.dist_r
-    sqrt, sin = math.sqrt, math.sin
-
-    def f(x1: float, x2: float, x3: float, u: float) -> tuple[float, float, float]:
-        if dist_on:
-            d = a * (1.0 if x2 > 0.0 else (-1.0 if x2 < 0.0 else 0.0)) + m_L * sin(r * x1)
-        else:
-            d = 0.0
-        dp = Ps - (1.0 if u > 0.0 else (-1.0 if u < 0.0 else 0.0)) * x3
-        flow = g * sqrt(dp if dp > 0.0 else 0.0) * u
-        return x2, (-k * x1 - b * x2 + A * x3 - d) / m, -alpha * x2 - beta * x3 + flow
-
-    return f
-
-
-def derivatives(p: EHAParams, x1: float, x2: float, x3: float, u: float) -> tuple[float, float, float]:
-    """Right-hand side of (7) for spool current u [mA] (one evaluation of `make_rhs(p)`)."""
-    return make_rhs(p)(x1, x2, x3, u)
+from eha_control.model.eha import EHAParams, make_rhs
 
 
 @dataclass

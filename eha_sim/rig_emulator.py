@@ -35,11 +35,12 @@ from typing import Any
 
 import can
 
-from eha_control.cli_errors import OneLineParser
+from eha_control.canbus.codec import CounterCheck, DriverStatus, FrameError, RigCodec, next_counter, set_rx_buffer
 from eha_control.config import ConfigError, load_params
-from eha_control.rt_loop import hold_cpu_dma_latency, set_nice, set_realtime_priority
-from eha_sim.can_codec import CounterCheck, DriverStatus, FrameError, RigCodec, next_counter, set_rx_buffer
-from eha_sim.plant import EHAParams, EHAPlant, SensorModel
+from eha_control.model.eha import EHAParams
+from eha_control.rt.loop import hold_cpu_dma_latency, set_nice, set_realtime_priority
+from eha_control.tools.errors import OneLineParser
+from eha_sim.plant import EHAPlant, SensorModel
 
 _MAX_RX_PER_STEP = 1000
 

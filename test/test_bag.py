@@ -28,7 +28,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from eha_control.bag import (
+from eha_control.bag.mcap_io import (
     BagWriter,
     _interface_text,
     _msg_dependencies,
@@ -374,7 +374,7 @@ def test_not_an_mcap_file(tmp_path):
 
 CRASH = """
 import os, sys
-from eha_control.bag import BagWriter
+from eha_control.bag.mcap_io import BagWriter
 from std_msgs.msg import Float64
 bag = BagWriter(sys.argv[1], chunk_size=1 << 20)
 bag.add_metadata("eha_run", {"case": "2"})
@@ -411,7 +411,7 @@ def test_killed_writer_leaves_readable_bag(tmp_path):
 
 SIGKILLED = """
 import sys, time
-from eha_control.bag import BagWriter
+from eha_control.bag.mcap_io import BagWriter
 from rosgraph_msgs.msg import Clock
 from builtin_interfaces.msg import Time
 bag = BagWriter(sys.argv[1])

@@ -19,7 +19,7 @@ from pathlib import Path
 import can
 import pytest
 
-from eha_control.can_bridge import (
+from eha_control.canbus.bridge import (
     CAN_ERR_BUSOFF,
     BridgeConfig,
     CanBridge,
@@ -27,16 +27,17 @@ from eha_control.can_bridge import (
     VelocityEstimator,
     phase_error,
 )
+from eha_control.canbus.codec import DEFAULT_NAMES, DriverStatus, RigCodec
+from eha_control.canbus.valve_guard import GuardLimits, GuardStatus, ValveGuard
 from eha_control.config import load_params
-from eha_control.controller import Gains, TrackingController
-from eha_control.observer import make_estimator
+from eha_control.control.controller import Gains, TrackingController
+from eha_control.control.observer import make_estimator
+from eha_control.control.paper_cases import case_params
+from eha_control.control.reference import Reference
+from eha_control.model.eha import EHAParams
 from eha_control.param_specs import CAN_BRIDGE, CAN_NAME_KEYS, CAN_NAME_PREFIX, EXTRA_DEFAULTS
-from eha_control.reference import Reference
-from eha_control.simulate import case_params, metrics, simulate
-from eha_control.valve_guard import GuardLimits, GuardStatus, ValveGuard
-from eha_sim.can_codec import DEFAULT_NAMES, DriverStatus, RigCodec
-from eha_sim.plant import EHAParams
 from eha_sim.rig_emulator import RigEmulator
+from eha_sim.simulate import metrics, simulate
 
 DT = 1e-3
 CODEC = RigCodec()
@@ -564,9 +565,9 @@ def _env() -> dict[str, str]:
 def _can_run(netns: str, tmp_path: Path, duration: float) -> dict:
     """./eha.sh run --mode can --with-emulator in the namespace: the run's summary.json."""
     bag = tmp_path / "can.mcap"
-    r = subprocess.run(["ip", "netns", "exec", netns, sys.executable, "-m", "eha_control.cli", "run", "--mode", "can",
-                        "--case", "4", "--duration", str(duration), "--with-emulator", "--can-interface",
-                        "udp_multicast", "--can-channel", _group(), "--record", str(bag)],
+    r = subprocess.run(["ip", "netns", "exec", netns, sys.executable, "-m", "eha_control.tools.cli", "run",
+                        "--mode", "can", "--case", "4", "--duration", str(duration), "--with-emulator",
+                        "--can-interface", "udp_multicast", "--can-channel", _group(), "--record", str(bag)],
                        env=_env(), cwd=ROOT, capture_output=True, text=True, timeout=120 + 10 * duration)
     assert r.returncode == 0, r.stdout + r.stderr
     return json.loads((tmp_path / "can.d" / "summary.json").read_text())
@@ -635,8 +636,8 @@ def test_pre_serialized_state_and_applied_equal_rclpy(stamp_ns: int, values: tup
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64
 
-    from eha_control import cdr
-    from eha_control.cdr_templates import Float64Cdr, JointStateCdr
+    from eha_control.bag import cdr
+    from eha_control.bag.cdr_templates import Float64Cdr, JointStateCdr
 
     js, f64 = JointStateCdr("piston"), Float64Cdr()
     js.serialize(42, 1.0, 2.0, 3.0)  # a previous message leaves nothing behind
@@ -653,14 +654,14 @@ def test_can_mode_gives_dob_and_controller_the_chain_priority():
     """`./eha.sh run --mode can`: DOB and controller get can_bridge_node's chain_rt_priority (README)."""
     import argparse
 
-    from eha_control import can_cli
-    from eha_control.cli import run_params
+    from eha_control.tools import can_run
+    from eha_control.tools.graph import run_params
 
     args = argparse.Namespace(case="4", params=None, realtime=True, duration=1.0, can_interface="virtual",
                               can_channel="x")
     params = run_params(args)
     assert params["controller_node"]["rt_priority"] > 0  # the sim graph's default
     params["can_bridge_node"]["chain_rt_priority"] = 0
-    reason = can_cli.prepare(args, params)
+    reason = can_run.prepare(args, params)
     assert reason and "in-process" in reason  # virtual cannot reach an emulator: refused with the reason
     assert params["dob_node"]["rt_priority"] == params["controller_node"]["rt_priority"] == 0

@@ -7,7 +7,7 @@ import can
 import cantools
 import pytest
 
-from eha_sim.can_codec import (
+from eha_control.canbus.codec import (
     DEFAULT_NAMES,
     CounterCheck,
     DriverState,

@@ -7,7 +7,8 @@ Regression bounds are 2x the measured value; the issue's own bounds are asserted
 import pytest
 
 from eha_control.config import load_params
-from eha_control.simulate import CASES, case_params, metrics, set_rate, simulate
+from eha_control.control.paper_cases import CASES, case_params, set_rate
+from eha_sim.simulate import metrics, simulate
 
 MEASURED_RMS_MM = {1000.0: {"1": 7e-5, "4": 5.0e-4}, 10000.0: {"1": 1e-5, "4": 3.0e-3}}
 

@@ -1,4 +1,4 @@
-"""eha_control.cdr against rclpy's own serialization (the bytes a raw subscription delivers)."""
+"""eha_control.bag.cdr against rclpy's own serialization (the bytes a raw subscription delivers)."""
 from __future__ import annotations
 
 import math
@@ -11,7 +11,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
-from eha_control import cdr
+from eha_control.bag import cdr
 
 
 @pytest.mark.parametrize("frame_id,names", [("", ["piston"]), ("p", []), ("base_link_x", ["a", "bb", "ccc"]),
@@ -74,7 +74,7 @@ def test_templates_equal_rclpy_serialization():
     bytes are unspecified, so the messages are compared after rclpy deserializes them)."""
     from rclpy.serialization import deserialize_message
 
-    from eha_control.cdr_templates import Float64Cdr, JointStateCdr, WrenchStampedCdr
+    from eha_control.bag.cdr_templates import Float64Cdr, JointStateCdr, WrenchStampedCdr
 
     js, w, f = JointStateCdr("piston"), WrenchStampedCdr("piston"), Float64Cdr()
     for t_ns, a, b, c in ((0, 0.0, 0.0, 0.0), (12_345_678_901, 1.5e-3, -0.25, 163.0), (7, 1e300, -1e-300, 2.0)):
@@ -133,7 +133,7 @@ def test_trajectory_template_equals_rclpy_serialization():
     from rclpy.serialization import deserialize_message
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-    from eha_control.cdr_templates import JointTrajectoryCdr
+    from eha_control.bag.cdr_templates import JointTrajectoryCdr
 
     n, period = 17, 1_000_000
     t = JointTrajectoryCdr("piston", n, period)

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from eha_control.cli import main
 from eha_control.config import ConfigError, load_params
+from eha_control.tools.cli import main
 
 REPO = Path(__file__).resolve().parent.parent
 

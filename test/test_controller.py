@@ -3,9 +3,9 @@ import numpy as np
 import pytest
 
 from eha_control.config import load_params
-from eha_control.controller import Gains, error_dynamics_hurwitz
-from eha_control.linearize import closed_loop_jacobian
-from eha_sim.plant import EHAParams
+from eha_control.control.controller import Gains, error_dynamics_hurwitz
+from eha_control.model.eha import EHAParams
+from eha_sim.linearize import closed_loop_jacobian
 
 LITERAL = "config/paper_literal.yaml"
 

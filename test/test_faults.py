@@ -23,12 +23,12 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from eha_control.bag import read_bag_info, read_messages
-from eha_control.cli import start_graph, stop
+from eha_control.bag.mcap_io import read_bag_info, read_messages
 from eha_control.config import load_params, write_params
+from eha_control.control.paper_cases import case_params
 from eha_control.nodes.common import EHA_QOS, LATCHED_QOS, TOPIC_RECORDER_READY, make_executor
 from eha_control.nodes.polled import PolledInputs
-from eha_control.simulate import case_params
+from eha_control.tools.graph import start_graph, stop
 
 REPO = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
@@ -376,8 +376,8 @@ def test_recorder_signal_closes_bag_with_everything(tmp_path, probe, sig):
 def test_node_dying_stops_the_graph(tmp_path):
     """A node of `eha.sh run` that dies mid-run: the run stops every other node and exits non-zero, naming it."""
     bag = tmp_path / "run.mcap"
-    run = subprocess.Popen([sys.executable, "-m", "eha_control.cli", "run", "--duration", "600", "--record", str(bag)],
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+    run = subprocess.Popen([sys.executable, "-m", "eha_control.tools.cli", "run", "--duration", "600",
+                            "--record", str(bag)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
     try:
         deadline = time.monotonic() + 120.0
         # the plant's summary path names the run directory; the controller's states arrive once it answers

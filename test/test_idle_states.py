@@ -15,32 +15,32 @@ from pathlib import Path
 
 import pytest
 
-from eha_control import rt_loop
-from eha_control.rt_loop import CPU_DMA_LATENCY, hold_cpu_dma_latency
+from eha_control.rt import loop
+from eha_control.rt.loop import CPU_DMA_LATENCY, hold_cpu_dma_latency
 
 BIN = Path(sys.executable).parent
 ENV = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
 
 
 def _release_last() -> None:
-    os.close(rt_loop._dma_fds.pop())
+    os.close(loop._dma_fds.pop())
 
 
 def test_hold_writes_a_native_s32_and_keeps_the_file_open(tmp_path):
     f = tmp_path / "lat"
     f.write_bytes(b"")
     assert hold_cpu_dma_latency(0, str(f)) == ""
-    fd = rt_loop._dma_fds[-1]
+    fd = loop._dma_fds[-1]
     os.fstat(fd)  # still open: the kernel keeps the request only while the file is open
     assert f.read_bytes() == struct.pack("i", 0)
     _release_last()
 
 
 def test_negative_leaves_the_system_alone_and_failures_say_why(tmp_path):
-    n = len(rt_loop._dma_fds)
+    n = len(loop._dma_fds)
     assert hold_cpu_dma_latency(-1, str(tmp_path / "absent" / "lat")) == ""
     why = hold_cpu_dma_latency(0, str(tmp_path / "absent" / "lat"))
-    assert "No such file" in why and len(rt_loop._dma_fds) == n
+    assert "No such file" in why and len(loop._dma_fds) == n
 
 
 def _read_latency() -> int:

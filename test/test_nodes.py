@@ -20,14 +20,15 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from eha_control.bag import read_messages
-from eha_control.bag_metrics import tracking_metrics
+from eha_control.bag.mcap_io import read_messages
+from eha_control.bag.metrics import tracking_metrics
 from eha_control.config import load_params, write_params
-from eha_control.controller import Gains, TrackingController
+from eha_control.control.controller import Gains, TrackingController
+from eha_control.control.paper_cases import case_params
+from eha_control.control.reference import jerk_from_points
+from eha_control.model.eha import EHAParams
 from eha_control.nodes.common import EHA_QOS
-from eha_control.reference import jerk_from_points
-from eha_control.simulate import case_params, metrics, simulate
-from eha_sim.plant import EHAParams
+from eha_sim.simulate import metrics, simulate
 
 BIN = Path(sys.executable).parent
 LOCKSTEP_S = (6.0, 3.0)  # two lockstep runs: the first long enough for the RMS over 2-6 s, the second its prefix
@@ -35,8 +36,8 @@ ENV = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
 
 
 def _cli(*args: str, timeout: float = 240.0) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "eha_control.cli", *args], env=ENV, capture_output=True, text=True,
-                          timeout=timeout, cwd=Path(__file__).resolve().parent.parent)
+    return subprocess.run([sys.executable, "-m", "eha_control.tools.cli", *args], env=ENV, capture_output=True,
+                          text=True, timeout=timeout, cwd=Path(__file__).resolve().parent.parent)
 
 
 @pytest.fixture(scope="module")

@@ -7,15 +7,15 @@ import time
 import pytest
 
 from eha_control.config import load_params
-from eha_control.dob_response import measure_dob_response, measure_point, observer_poles
-from eha_control.observer import (
+from eha_control.control.dob_response import measure_dob_response, measure_point, observer_poles
+from eha_control.control.observer import (
     DisturbanceObserver,
     FriedlandEstimator,
     error_gain_db,
     error_tf,
     error_tf_paper,
 )
-from eha_sim.plant import EHAParams, sgn
+from eha_control.model.eha import EHAParams, sgn
 
 FREQS_HZ = [0.3, 1.0, 3.0, 10.0, 30.0]
 DT = 1e-3
@@ -144,7 +144,7 @@ def test_friedland_converges_to_coulomb_friction(params: dict, model: EHAParams)
 
 
 def test_dob_tf_plot(tmp_path, model: EHAParams, gains: tuple[float, float], rows: list[dict[str, float]]) -> None:
-    from eha_control.plots import plot_dob_tf
+    from eha_control.tools.plots import plot_dob_tf
 
     out = tmp_path / "dob_tf.png"
     plot_dob_tf(rows, *gains, model.m, out)

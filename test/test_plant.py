@@ -4,8 +4,10 @@ import math
 import pytest
 
 from eha_control.config import load_params
-from eha_control.simulate import case_params, simulate
-from eha_sim.plant import EHAParams, EHAPlant, derivatives
+from eha_control.control.paper_cases import case_params
+from eha_control.model.eha import EHAParams, derivatives
+from eha_sim.plant import EHAPlant
+from eha_sim.simulate import simulate
 
 DT = 1e-3
 

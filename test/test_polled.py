@@ -13,7 +13,7 @@ from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from std_msgs.msg import Float64
 
-from eha_control import cdr
+from eha_control.bag import cdr
 from eha_control.nodes.common import EHA_QOS
 from eha_control.nodes.polled import PolledInputs
 

@@ -2,7 +2,7 @@
 import pytest
 
 from eha_control.config import load_params
-from eha_control.reference import Reference, shift
+from eha_control.control.reference import Reference, shift
 
 H = 1e-6  # [s] central-difference step; truncation error ~H^2 * (next derivative)
 
@@ -34,7 +34,7 @@ def test_unknown_profile_rejected():
 def test_trajectory_samples_grid_points_exactly_and_refuses_outside():
     from types import SimpleNamespace as NS
 
-    from eha_control.reference import Trajectory, jerk_from_points
+    from eha_control.control.reference import Trajectory, jerk_from_points
 
     dt = 1e-3
     ref = Reference.from_dict({**load_params()["reference_node"]})

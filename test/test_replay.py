@@ -17,14 +17,15 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 
-from eha_control.bag import message_class, read_attachments, read_bag_info, read_messages
-from eha_control.cases_cli import write_trace_bag
+from eha_control.bag.mcap_io import message_class, read_attachments, read_bag_info, read_messages
 from eha_control.config import load_params, write_params
+from eha_control.control.observer import error_tf
+from eha_control.control.paper_cases import case_params
 from eha_control.nodes.common import EHA_QOS
-from eha_control.observer import error_tf
-from eha_control.replay import rerun, write_rerun_bag
-from eha_control.report import make_report
-from eha_control.simulate import case_params, simulate
+from eha_control.tools.cases import write_trace_bag
+from eha_control.tools.replay import rerun, write_rerun_bag
+from eha_control.tools.report import make_report
+from eha_sim.simulate import simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
@@ -36,8 +37,8 @@ TF_FREQS_HZ = (1.0, 3.0, 5.0)  # the reference and the first odd harmonics of d 
 
 
 def _cli(*args: str, timeout: float = 180.0) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "eha_control.cli", *args], env=ENV, capture_output=True, text=True,
-                          timeout=timeout, cwd=ROOT)
+    return subprocess.run([sys.executable, "-m", "eha_control.tools.cli", *args], env=ENV, capture_output=True,
+                          text=True, timeout=timeout, cwd=ROOT)
 
 
 @pytest.fixture(scope="module")

@@ -12,11 +12,12 @@ import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from eha_control.bag import BagWriter, read_bag_info, read_messages
-from eha_control.cases_cli import write_trace_bag
+from eha_control.bag.mcap_io import BagWriter, read_bag_info, read_messages
 from eha_control.config import load_params
-from eha_control.report import make_report
-from eha_control.simulate import case_params, metrics, simulate
+from eha_control.control.paper_cases import case_params
+from eha_control.tools.cases import write_trace_bag
+from eha_control.tools.report import make_report
+from eha_sim.simulate import metrics, simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 DURATION_S = 3.0  # long enough for the default 2 s-to-end window
@@ -24,7 +25,7 @@ WINDOW = (2.0, 3.0)
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "eha_control.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "eha_control.tools.cli", *args], capture_output=True, text=True,
                           timeout=120, cwd=ROOT)
 
 

@@ -1,7 +1,7 @@
 """can_bridge_node: the EHA rig on a CAN bus in place of plant_node (realtime only).
 
-A thin ROS layer over `eha_control.can_bridge.CanBridge`, which runs in a child process of its own
-(`io_process`, see `eha_control.can_io`; in this process for the in-process `virtual` bus): opens a
+A thin ROS layer over `eha_control.canbus.bridge.CanBridge`, which runs in a child process of its own
+(`io_process`, see `eha_control.canbus.io`; in this process for the in-process `virtual` bus): opens a
 python-can bus from parameters (interface, channel, bitrate), decodes the rig's sensor frames with
 the DBC (`dbc_file`, signal names remapped by the `dbc_*` parameters) into /eha/state per ENCODER
 frame, and sends /eha/valve_current through the `ValveGuard` (watchdog, current limit, stroke-limit
@@ -21,10 +21,12 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64
 from std_srvs.srv import Trigger
 
-from eha_control import cdr
-from eha_control.can_bridge import BridgeConfig, StateSample
-from eha_control.can_io import ChildProcessIo, InProcessIo
-from eha_control.cdr_templates import Float64Cdr, JointStateCdr
+from eha_control.bag import cdr
+from eha_control.bag.cdr_templates import Float64Cdr, JointStateCdr
+from eha_control.canbus.bridge import BridgeConfig, StateSample
+from eha_control.canbus.codec import DEFAULT_NAMES, DriverState, RigCodec
+from eha_control.canbus.io import ChildProcessIo, InProcessIo
+from eha_control.canbus.valve_guard import GuardLimits, GuardStatus
 from eha_control.nodes.common import (
     EHA_QOS,
     LATCHED_QOS,
@@ -44,8 +46,6 @@ from eha_control.nodes.common import (
 )
 from eha_control.nodes.polled import PolledInputs
 from eha_control.param_specs import CAN_BRIDGE, CAN_NAME_PREFIX
-from eha_control.valve_guard import GuardLimits, GuardStatus
-from eha_sim.can_codec import DEFAULT_NAMES, DriverState, RigCodec
 
 # Parameters that may change at run time (the valve guard); everything else is fixed at start.
 LIVE = ("watchdog_timeout", "current_limit", "stroke_limit", "stroke_hysteresis")

@@ -21,10 +21,10 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String
 
-from eha_control import cdr
+from eha_control.bag import cdr
 from eha_control.config import config_file, load_params
 from eha_control.param_specs import EXTRA_DEFAULTS, check_value
-from eha_control.rt_loop import hold_cpu_dma_latency, set_nice, set_realtime_priority, set_timer_slack
+from eha_control.rt.loop import hold_cpu_dma_latency, set_nice, set_realtime_priority, set_timer_slack
 
 # Reliable, deep queues: at 1 kHz nothing may be dropped between nodes or into the recorder.
 # VOLATILE: a restarted controller must act on fresh samples only, never on history; the

@@ -20,10 +20,11 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory
 
-from eha_control import cdr
-from eha_control.cdr_templates import Float64Cdr
-from eha_control.controller import Gains, TrackingController
-from eha_control.loop_stats import LoopStats, Samples
+from eha_control.bag import cdr
+from eha_control.bag.cdr_templates import Float64Cdr
+from eha_control.control.controller import Gains, TrackingController
+from eha_control.control.reference import Ref, Trajectory
+from eha_control.model.eha import EHAParams
 from eha_control.nodes.common import (
     EHA_QOS,
     SERVICE_PERIOD_S,
@@ -43,9 +44,8 @@ from eha_control.nodes.common import (
 )
 from eha_control.nodes.polled import PolledInputs
 from eha_control.param_specs import CONTROLLER
-from eha_control.reference import Ref, Trajectory
-from eha_control.rt_loop import DeadlineLoop
-from eha_sim.plant import EHAParams
+from eha_control.rt.loop import DeadlineLoop
+from eha_control.rt.stats import LoopStats, Samples
 
 PHASE_GAIN = 0.05  # phase-lock filter gain per sample (time constant 20 samples) [-]
 PHASE_SNAP = 0.25  # phase errors above this fraction of a period ... [-]
@@ -77,7 +77,7 @@ class ControllerNode(Node):
         self.pub = self.create_publisher(Float64, TOPIC_VALVE, EHA_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.inputs = PolledInputs(self)  # run() in common destroys them with the node
-        # state, d_hat and the reference as CDR bytes, read by eha_control.cdr (no Python message objects)
+        # state, d_hat and the reference as CDR bytes, read by eha_control.bag.cdr (no Python message objects)
         self.sub_state = self.inputs.add(JointState, TOPIC_STATE, EHA_QOS, self.on_state, raw=True)
         self.sub_dhat = self.inputs.add(WrenchStamped, TOPIC_DHAT, EHA_QOS, self.on_dhat, raw=True)
         self.sub_ref = self.inputs.add(JointTrajectory, TOPIC_REF, EHA_QOS, self.on_ref, raw=True)

@@ -16,8 +16,9 @@ from geometry_msgs.msg import WrenchStamped
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from eha_control.cdr_templates import WrenchStampedCdr
-from eha_control.loop_stats import LoopStats
+from eha_control.bag.cdr_templates import WrenchStampedCdr
+from eha_control.control.observer import make_estimator
+from eha_control.model.eha import EHAParams
 from eha_control.nodes.common import (
     EHA_QOS,
     SERVICE_PERIOD_S,
@@ -32,9 +33,8 @@ from eha_control.nodes.common import (
     write_summary,
 )
 from eha_control.nodes.polled import PolledInputs
-from eha_control.observer import make_estimator
 from eha_control.param_specs import DOB
-from eha_sim.plant import EHAParams
+from eha_control.rt.stats import LoopStats
 
 
 class DobNode(Node):
@@ -52,7 +52,7 @@ class DobNode(Node):
         self.stats = LoopStats(self.dt)
         self.pub = self.create_publisher(WrenchStamped, TOPIC_DHAT, EHA_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        # polled, raw: the state's CDR bytes, read by eha_control.cdr (no Python message object per sample)
+        # polled, raw: the state's CDR bytes, read by eha_control.bag.cdr (no Python message object per sample)
         self.inputs = PolledInputs(self)  # run() in common destroys them with the node
         self.sub_state = self.inputs.add(JointState, TOPIC_STATE, EHA_QOS, self.on_state, raw=True)
         self.pending = b""  # realtime: the newest d_hat of this batch, not yet published

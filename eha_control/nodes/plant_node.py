@@ -16,8 +16,9 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64
 
-from eha_control.cdr_templates import Float64Cdr, JointStateCdr
-from eha_control.loop_stats import LoopStats, Samples
+from eha_control.bag.cdr_templates import Float64Cdr, JointStateCdr
+from eha_control.canbus.valve_guard import GuardLimits, GuardStatus, ValveGuard
+from eha_control.model.eha import EHAParams
 from eha_control.nodes.common import (
     EHA_QOS,
     LATCHED_QOS,
@@ -38,9 +39,9 @@ from eha_control.nodes.common import (
     write_summary,
 )
 from eha_control.param_specs import PLANT
-from eha_control.rt_loop import DeadlineLoop
-from eha_control.valve_guard import GuardLimits, GuardStatus, ValveGuard
-from eha_sim.plant import EHAParams, EHAPlant, SensorModel
+from eha_control.rt.loop import DeadlineLoop
+from eha_control.rt.stats import LoopStats, Samples
+from eha_sim.plant import EHAPlant, SensorModel
 
 START_SETTLE_S = 0.5  # after discovery, before the first lockstep sample [s]
 GRAPH_POLL_S = 0.05  # graph readiness check period before the start [s]

@@ -27,8 +27,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64
 from trajectory_msgs.msg import JointTrajectory
 
-from eha_control import cdr
-from eha_control.bag import BagWriter
+from eha_control.bag import cdr
+from eha_control.bag.mcap_io import BagWriter
 from eha_control.config import load_params
 from eha_control.nodes.common import (
     EHA_QOS,

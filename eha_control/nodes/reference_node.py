@@ -14,7 +14,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from eha_control.cdr_templates import JointTrajectoryCdr
+from eha_control.bag.cdr_templates import JointTrajectoryCdr
+from eha_control.control.reference import Reference
 from eha_control.nodes.common import (
     EHA_QOS,
     TOPIC_REF,
@@ -27,7 +28,6 @@ from eha_control.nodes.common import (
     write_summary,
 )
 from eha_control.param_specs import REFERENCE
-from eha_control.reference import Reference
 
 
 class ReferenceNode(Node):

@@ -19,7 +19,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock
 
-from eha_control.bag import message_class, read_bag_info, read_messages
+from eha_control.bag.mcap_io import message_class, read_bag_info, read_messages
 from eha_control.nodes.common import EHA_QOS, run, set_stamp, write_summary
 
 # Parameter defaults (the node has no section in config/eha.yaml: it plays whatever bag it is given).

@@ -30,10 +30,10 @@ from typing import Any
 
 import can
 
-from eha_control.can_bridge import BridgeConfig, CanBridge, StateSample
-from eha_control.rt_loop import set_realtime_priority
-from eha_control.valve_guard import GuardLimits, GuardStatus, ValveGuard
-from eha_sim.can_codec import RigCodec
+from eha_control.canbus.bridge import BridgeConfig, CanBridge, StateSample
+from eha_control.canbus.codec import RigCodec
+from eha_control.canbus.valve_guard import GuardLimits, GuardStatus, ValveGuard
+from eha_control.rt.loop import set_realtime_priority
 
 SNAPSHOT_PERIOD_S = 1.0  # child -> node counters for /diagnostics
 STOP_TIMEOUT_S = 5.0

@@ -9,9 +9,9 @@ import math
 from dataclasses import dataclass, replace
 from typing import Any
 
+from eha_control.control.reference import Ref
+from eha_control.model.eha import EHAParams
 from eha_control.param_specs import ENUMS
-from eha_control.reference import Ref
-from eha_sim.plant import EHAParams
 
 LAWS = ENUMS["law"]
 FLOW_VELOCITY = ENUMS["flow_velocity"]

@@ -8,8 +8,8 @@ import cmath
 import math
 from dataclasses import dataclass
 
+from eha_control.model.eha import EHAParams, sgn
 from eha_control.param_specs import ENUMS
-from eha_sim.plant import EHAParams, sgn
 
 
 @dataclass

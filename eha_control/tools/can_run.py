@@ -15,7 +15,7 @@ from typing import Any
 
 import can
 
-from eha_control.cli import node_command
+from eha_control.tools.executables import node_command
 
 BRIDGE = "can_bridge_node"
 EMULATOR = "rig_emulator"

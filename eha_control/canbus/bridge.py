@@ -35,10 +35,10 @@ from typing import Any, NamedTuple
 
 import can
 
-from eha_control.loop_stats import LoopStats
+from eha_control.canbus.codec import DriverStatus, FrameError, RigCodec, next_counter, set_rx_buffer
+from eha_control.canbus.valve_guard import GuardStatus, ValveGuard
 from eha_control.param_specs import ENUMS
-from eha_control.valve_guard import GuardStatus, ValveGuard
-from eha_sim.can_codec import DriverStatus, FrameError, RigCodec, next_counter, set_rx_buffer
+from eha_control.rt.stats import LoopStats
 
 CAN_ERR_BUSOFF = 0x40  # SocketCAN error class bit in an error frame's arbitration ID (linux/can/error.h)
 CAN_ERR_RESTARTED = 0x100  # controller restarted after bus-off

@@ -23,8 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from eha_control.bag import read_bag_info, read_messages
-from eha_control.bag_metrics import (
+from eha_control.bag.mcap_io import read_bag_info, read_messages
+from eha_control.bag.metrics import (
     TOPIC_SIM_DISTURBANCE,
     bag_params,
     default_window,
@@ -32,8 +32,9 @@ from eha_control.bag_metrics import (
     load_series,
     tracking_errors,
 )
-from eha_control.plots import plot_run, plot_timing
-from eha_control.simulate import CASE_TITLES
+from eha_control.control.paper_cases import CASE_TITLES
+from eha_control.tools.errors import OneLineParser
+from eha_control.tools.plots import plot_run, plot_timing
 
 # Contract topics the report uses, and what is lost without each.
 NEEDED = {
@@ -421,11 +422,19 @@ def run_cli(args: argparse.Namespace) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    """The `report` executable: the same options as ./eha.sh report (parsed by eha_control.cli)."""
-    from eha_control.cli import main as cli_main
+def add_arguments(rp: argparse.ArgumentParser) -> None:
+    """The options of ./eha.sh report and of the `report` executable."""
+    rp.add_argument("bag", help="MCAP bag in the eha_control contract (a truncated one is read to its last chunk)")
+    rp.add_argument("--out", default=None, help="output directory (default: <bag>-report next to the bag)")
+    rp.add_argument("--window", nargs=2, type=float, metavar=("T0", "T1"), default=None,
+                    help="metrics window [s] from the first state sample (default: 2 s to the end)")
 
-    return cli_main(["report", *(sys.argv[1:] if argv is None else argv)])
+
+def main(argv: list[str] | None = None) -> int:
+    """The `report` executable: the options of ./eha.sh report."""
+    ap = OneLineParser(prog="report", description="figures, loop timing and metrics of a recorded bag")
+    add_arguments(ap)
+    return run_cli(ap.parse_args(sys.argv[1:] if argv is None else argv))
 
 
 if __name__ == "__main__":

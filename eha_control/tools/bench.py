@@ -33,12 +33,12 @@ import time
 from pathlib import Path
 from typing import Any
 
-from eha_control.cli_errors import positive_float
 from eha_control.config import load_params
-from eha_control.controller import Gains, TrackingController
-from eha_control.loop_stats import LoopStats, percentile
-from eha_control.observer import make_estimator
-from eha_control.rt_loop import (
+from eha_control.control.controller import Gains, TrackingController
+from eha_control.control.observer import make_estimator
+from eha_control.control.paper_cases import case_params
+from eha_control.model.eha import EHAParams
+from eha_control.rt.loop import (
     CPU_DMA_LATENCY,
     DeadlineLoop,
     hold_cpu_dma_latency,
@@ -46,8 +46,10 @@ from eha_control.rt_loop import (
     set_realtime_priority,
     set_timer_slack,
 )
-from eha_control.simulate import case_params, simulate
-from eha_sim.plant import EHAParams, EHAPlant
+from eha_control.rt.stats import LoopStats, percentile
+from eha_control.tools.errors import positive_float
+from eha_sim.plant import EHAPlant
+from eha_sim.simulate import simulate
 
 WAKE_PERIODS = 2000  # periods of the wake-cost loop at most (2 s at 1 kHz; fewer when --duration is shorter)
 PROFILE_RATE_HZ = 500  # py-spy sampling rate [Hz]
@@ -146,13 +148,13 @@ def baseline_process(kind: str, period: float, duration: float, sched: tuple[int
     import subprocess
 
     path = out / f"baseline-{kind}{tag}.json"
-    subprocess.run([sys.executable, "-m", "eha_control.bench", kind, str(period), str(duration), str(sched[0]),
+    subprocess.run([sys.executable, "-m", "eha_control.tools.bench", kind, str(period), str(duration), str(sched[0]),
                     str(sched[1]), str(path)], check=True, timeout=duration + 60.0)
     return json.loads(path.read_text())
 
 
 def baseline_main(argv: list[str]) -> int:
-    """`python -m eha_control.bench bare|naive_timer PERIOD DURATION NICE RT_PRIORITY OUT.json`."""
+    """`python -m eha_control.tools.bench bare|naive_timer PERIOD DURATION NICE RT_PRIORITY OUT.json`."""
     kind, period, duration, path = argv[0], float(argv[1]), float(argv[2]), argv[5]
     set_nice(int(argv[3]))
     fifo = set_realtime_priority(int(argv[4])) == ""  # False: disabled or not permitted
@@ -170,7 +172,7 @@ def loop_figures(prefix: str, stats: LoopStats) -> dict[str, float]:
 
 def graph_run(out: Path, realtime: bool, duration: float, params: str | None) -> dict[str, Any]:
     """`./eha.sh run` (Case 4) into out/; returns its summary (the same dict the run prints)."""
-    from eha_control.cli import run_graph
+    from eha_control.tools.graph import run_graph
 
     bag = out / ("realtime.mcap" if realtime else "lockstep.mcap")
     args = argparse.Namespace(case="4", duration=duration, record=str(bag), params=params, mode="sim",

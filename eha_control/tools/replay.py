@@ -36,15 +36,15 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
-from eha_control.bag import BagWriter, read_bag_info, read_messages
-from eha_control.bag_metrics import TOPIC_SIM_DISTURBANCE, bag_params
+from eha_control.bag.mcap_io import BagWriter, read_bag_info, read_messages
+from eha_control.bag.metrics import TOPIC_SIM_DISTURBANCE, bag_params
 from eha_control.config import load_params, overlay_params, write_params
-from eha_control.controller import Gains, TrackingController
+from eha_control.control.controller import Gains, TrackingController
+from eha_control.control.observer import make_estimator
+from eha_control.control.reference import Trajectory
+from eha_control.model.eha import EHAParams
 from eha_control.nodes.common import TOPIC_DHAT, TOPIC_REF, TOPIC_STATE, TOPIC_VALVE
-from eha_control.observer import make_estimator
 from eha_control.param_specs import EXTRA_DEFAULTS
-from eha_control.reference import Trajectory
-from eha_sim.plant import EHAParams
 
 RECORDED_PREFIX = "/eha/recorded"  # the source bag's d_hat and current are kept under this prefix
 COPIED = (TOPIC_STATE, TOPIC_REF, "/clock", TOPIC_SIM_DISTURBANCE)  # copied unchanged (raw CDR)

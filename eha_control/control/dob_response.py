@@ -23,8 +23,8 @@ import math
 
 import numpy as np
 
-from eha_control.observer import DisturbanceObserver, error_gain_db, error_phase_deg, error_tf, error_tf_paper
-from eha_sim.plant import EHAParams
+from eha_control.control.observer import DisturbanceObserver, error_gain_db, error_phase_deg, error_tf, error_tf_paper
+from eha_control.model.eha import EHAParams
 
 DEFAULT_FREQS_HZ: tuple[float, ...] = (0.3, 1.0, 2.0, 3.0, 5.0, 10.0, 30.0, 100.0)
 

@@ -65,7 +65,7 @@ __all__ = [
 PROFILE = "ros2"
 SCHEMA_ENCODING = "ros2msg"
 MESSAGE_ENCODING = "cdr"
-LIBRARY = f"eha_control.bag {LIBRARY_IDENTIFIER}"
+LIBRARY = f"eha_control.bag.mcap_io {LIBRARY_IDENTIFIER}"
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 _SEPARATOR = "=" * 80 + "\n"
 _PRIMITIVES = frozenset(

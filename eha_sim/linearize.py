@@ -9,8 +9,9 @@ import copy
 
 import numpy as np
 
-from eha_control.controller import Gains, TrackingController
-from eha_sim.plant import EHAParams, EHAPlant
+from eha_control.control.controller import Gains, TrackingController
+from eha_control.model.eha import EHAParams
+from eha_sim.plant import EHAPlant
 
 # Perturbation sizes per state: x1 [m], x2 [m/s], x3 [Pa], e0 [m s]
 _DELTA = (1e-7, 1e-5, 1e2, 1e-10)

@@ -1,11 +1,10 @@
-"""./eha.sh subcommands: run (the node graph), cases (offline paper cases), and the rest as they land."""
+"""./eha.sh run: the node graph as separate processes, stopped cleanly, with its summary."""
 from __future__ import annotations
 
 import argparse
 import json
 import math
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -13,20 +12,14 @@ import time
 from pathlib import Path
 from typing import Any
 
-from eha_control.cli_errors import OneLineParser, positive_float
-from eha_control.config import ConfigError, load_params, write_params
-from eha_control.simulate import CASES, case_params
+from eha_control.config import load_params, write_params
+from eha_control.control.paper_cases import CASES, case_params
+from eha_control.tools import can_run
+from eha_control.tools.errors import positive_float
+from eha_control.tools.executables import node_command
 
 GRAPH = ("recorder_node", "dob_node", "controller_node", "reference_node", "plant_node")
 STOP_TIMEOUT_S = 10.0
-
-
-def node_command(exe: str) -> list[str]:
-    """`ros2 run eha_control <exe>` where a ros2 CLI exists, else the installed executable."""
-    if shutil.which("ros2"):
-        return ["ros2", "run", "eha_control", exe]
-    path = shutil.which(exe) or os.path.join(os.path.dirname(sys.executable), exe)
-    return [path]
 
 
 def run_params(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
@@ -92,8 +85,6 @@ def tail(path: Path, n: int = 15) -> str:
 def run_graph(args: argparse.Namespace) -> int:
     can_mode = args.mode == "can"
     if can_mode:
-        from eha_control import can_cli
-
         args.realtime = True  # a rig cannot be stepped: the CAN graph always runs in real time
     params = run_params(args)  # a bad --params file stops here, before anything is created
     stamp = time.strftime("%Y%m%d-%H%M%S")
@@ -111,7 +102,7 @@ def run_graph(args: argparse.Namespace) -> int:
         print(f"eha.sh run: cannot write the run to {run_dir}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     if can_mode:
-        reason = can_cli.prepare(args, params)
+        reason = can_run.prepare(args, params)
         if reason:
             print(f"eha.sh run: {reason}", file=sys.stderr)
             return 2
@@ -119,8 +110,8 @@ def run_graph(args: argparse.Namespace) -> int:
     pfile = run_dir / "params.yaml"
     write_params(params, pfile)
     lockstep = not args.realtime
-    emulator = can_cli.start_emulator(args, params, pfile, run_dir) if can_mode else None
-    procs = start_graph(pfile, run_dir, bag, lockstep, nodes=can_cli.graph(GRAPH) if can_mode else GRAPH)
+    emulator = can_run.start_emulator(args, params, pfile, run_dir) if can_mode else None
+    procs = start_graph(pfile, run_dir, bag, lockstep, nodes=can_run.graph(GRAPH) if can_mode else GRAPH)
     signal.signal(signal.SIGTERM, _raise_interrupt)  # SIGTERM stops the graph like Ctrl-C
     t0 = time.monotonic()
     limit = args.duration * (30.0 if lockstep else 1.0) + 30.0
@@ -144,7 +135,7 @@ def run_graph(args: argparse.Namespace) -> int:
     # The recorder drains what DDS still holds for it (drain_quiet) before it closes the bag.
     stop(procs, ("recorder_node",))
     if can_mode:
-        can_cli.stop_emulator(emulator)
+        can_run.stop_emulator(emulator)
     if failed:
         bad = failed.split()[0]
         print(f"eha.sh run: FAILED: {failed}", file=sys.stderr)
@@ -154,8 +145,8 @@ def run_graph(args: argparse.Namespace) -> int:
     summary = run_summary(bag, run_dir, wall)
     print_summary(summary)
     if can_mode:
-        summary["can"] = can_cli.summary(run_dir)
-        can_cli.print_summary(summary["can"])
+        summary["can"] = can_run.summary(run_dir)
+        can_run.print_summary(summary["can"])
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
     missing = {t: n - summary["bag_counts"].get(t, 0) for t, n in summary["published"].items()
                if summary["bag_counts"].get(t, 0) < n}
@@ -167,8 +158,8 @@ def run_graph(args: argparse.Namespace) -> int:
 
 
 def run_summary(bag: Path, run_dir: Path, wall: float) -> dict[str, Any]:
-    from eha_control.bag import read_bag_info
-    from eha_control.bag_metrics import tracking_metrics
+    from eha_control.bag.mcap_io import read_bag_info
+    from eha_control.bag.metrics import tracking_metrics
 
     info = read_bag_info(bag)
     m = tracking_metrics(bag)
@@ -207,19 +198,7 @@ def print_summary(s: dict[str, Any]) -> None:
     print(f"bag: {s['bag']}")
 
 
-def main(argv: list[str] | None = None) -> int:
-    """./eha.sh's Python subcommands; a bad parameters file or bag is one line on stderr and exit 2."""
-    argv = sys.argv[1:] if argv is None else argv
-    try:
-        return dispatch(argv)
-    except ConfigError as exc:
-        print(f"eha.sh {argv[0] if argv else ''}: {exc}", file=sys.stderr)
-        return 2
-
-
-def dispatch(argv: list[str]) -> int:
-    ap = OneLineParser(prog="eha.sh")
-    sub = ap.add_subparsers(dest="cmd", required=True)
+def add_parser(sub: Any) -> None:
     r = sub.add_parser("run", help="start the node graph")
     r.add_argument("--case", default="4", choices=CASES)
     r.add_argument("--duration", type=positive_float, default=6.0, help="simulated run length [s]")
@@ -232,61 +211,3 @@ def dispatch(argv: list[str]) -> int:
     r.add_argument("--can-interface", default=None, help="python-can interface (default: can_bridge_node params)")
     r.add_argument("--can-channel", default=None, help="CAN channel (default: can_bridge_node params)")
     r.add_argument("--with-emulator", action="store_true", help="--mode can: also start rig_emulator on the bus")
-    sub.add_parser("rig", help="run the rig emulator on a CAN bus (rig --help for its options)", add_help=False)
-    c = sub.add_parser("cases", help="offline paper cases, bags, metrics and figures")
-    c.add_argument("--out", default="out/cases")
-    c.add_argument("--rate", type=positive_float, default=1000.0)
-    c.add_argument("--duration", type=positive_float, default=6.0)
-    c.add_argument("--params", default=None)
-    rp = sub.add_parser("report", help="figures, loop timing and metrics of a recorded bag")
-    rp.add_argument("bag", help="MCAP bag in the eha_control contract (a truncated one is read to its last chunk)")
-    rp.add_argument("--out", default=None, help="output directory (default: <bag>-report next to the bag)")
-    rp.add_argument("--window", nargs=2, type=float, metavar=("T0", "T1"), default=None,
-                    help="metrics window [s] from the first state sample (default: 2 s to the end)")
-    pl = sub.add_parser("replay", help="play a bag on the ROS graph, or re-run the DOB and controller over it")
-    pl.add_argument("bag", help="MCAP bag in the eha_control contract")
-    pl.add_argument("--rate", type=positive_float, default=1.0, help="playback speed factor")
-    pl.add_argument("--topics", default="", help="comma-separated topics to play (default: all)")
-    pl.add_argument("--no-clock", action="store_true", help="do not publish /clock from the log times")
-    pl.add_argument("--start-delay", type=float, default=0.5, help="wait this long for discovery [s]")
-    pl.add_argument("--wait-for-subscribers", type=int, default=0,
-                    help="wait until every replayed topic has this many subscribers")
-    pl.add_argument("--rerun", action="store_true", help="open-loop re-run of the DOB and controller (no ROS graph)")
-    pl.add_argument("--params", default=None, help="--rerun: parameter overlay (ROS params YAML) over the bag's")
-    pl.add_argument("--record", default="", help="--rerun: output bag (default: <bag>-rerun.mcap)")
-    from eha_control.bench import add_parser as add_bench_parser
-
-    add_bench_parser(sub)
-    if argv[:1] == ["rig"]:
-        from eha_sim.rig_emulator import main as rig_main
-
-        return rig_main(argv[1:])
-    args = ap.parse_args(argv)
-    if args.cmd == "run":
-        return run_graph(args)
-    if args.cmd == "cases":
-        from eha_control.cases_cli import run_cases
-
-        return run_cases(args)
-    if args.cmd == "report":
-        from eha_control.report import run_cli
-
-        return run_cli(args)
-    if args.cmd == "replay":
-        if args.rerun:
-            from eha_control.replay import rerun_cli
-
-            return rerun_cli(args)
-        from eha_control.nodes.replay_node import play_cli
-
-        return play_cli(args)
-    if args.cmd == "bench":
-        from eha_control.bench import run_bench
-
-        return run_bench(args)
-    print(f"eha.sh: '{args.cmd}' is not implemented yet", file=sys.stderr)
-    return 2
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -10,14 +10,18 @@ import math
 import os
 import textwrap
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.ticker import ScalarFormatter
 
-from eha_control.observer import error_gain_db, error_phase_deg, error_tf, error_tf_paper
-from eha_control.simulate import CASE_TITLES, Trace
+from eha_control.control.observer import error_gain_db, error_phase_deg, error_tf, error_tf_paper
+from eha_control.control.paper_cases import CASE_TITLES
+
+if TYPE_CHECKING:  # the offline traces come from the simulator; the plots of a bag need none of it
+    from eha_sim.simulate import Trace
 
 DPI = 110
 SETTLE_S = 0.5  # start-up transient excluded from the error-axis scaling [s]

@@ -10,9 +10,9 @@ from typing import Any
 
 import yaml
 
-from eha_control.bag import read_attachments, read_bag_info, read_messages
+from eha_control.bag.mcap_io import read_attachments, read_bag_info, read_messages
 from eha_control.config import load_params, overlay_params
-from eha_control.reference import Trajectory
+from eha_control.control.reference import Trajectory
 
 # The true disturbance d [N] of a simulated run (WrenchStamped, force.x; stamp = the state's stamp).
 TOPIC_SIM_DISTURBANCE = "/eha/sim/disturbance"

@@ -15,13 +15,14 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from eha_control.bag import BagWriter
-from eha_control.bag_metrics import TOPIC_SIM_DISTURBANCE
+from eha_control.bag.mcap_io import BagWriter
+from eha_control.bag.metrics import TOPIC_SIM_DISTURBANCE
 from eha_control.config import load_params, write_params
-from eha_control.dob_response import measure_dob_response
-from eha_control.plots import plot_case, plot_comparison, plot_dob_tf
-from eha_control.simulate import CASE_TITLES, CASES, Trace, case_params, metrics, set_rate, simulate
-from eha_sim.plant import EHAParams
+from eha_control.control.dob_response import measure_dob_response
+from eha_control.control.paper_cases import CASE_TITLES, CASES, case_params, set_rate
+from eha_control.model.eha import EHAParams
+from eha_control.tools.plots import plot_case, plot_comparison, plot_dob_tf
+from eha_sim.simulate import Trace, metrics, simulate
 
 
 def _stamp(obj: Any, ns: int) -> None:

@@ -1,0 +1,1 @@
+"""Bag I/O: MCAP files in the ros2 profile, CDR without message objects, metrics of a bag."""

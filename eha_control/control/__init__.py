@@ -1,0 +1,1 @@
+"""The control core, ROS-free: the tracking laws, the disturbance estimators, the reference."""

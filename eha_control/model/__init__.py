@@ -1,0 +1,1 @@
+"""The EHA model: parameters and equations (6)-(7), shared by the simulator and the controller."""

@@ -1,0 +1,1 @@
+"""The real-time loop: absolute-deadline scheduling, idle states, loop statistics."""

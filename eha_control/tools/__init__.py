@@ -1,0 +1,1 @@
+"""The command-line tools behind ./eha.sh: run, cases, report, replay, bench."""

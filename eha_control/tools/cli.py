@@ -1,0 +1,72 @@
+"""./eha.sh's Python subcommands: parse the command line, hand it to the tool; bad input is one line and exit 2."""
+from __future__ import annotations
+
+import sys
+
+from eha_control.config import ConfigError
+from eha_control.tools import bench, graph, report
+from eha_control.tools.errors import OneLineParser, positive_float
+
+
+def main(argv: list[str] | None = None) -> int:
+    """./eha.sh's Python subcommands; a bad parameters file or bag is one line on stderr and exit 2."""
+    argv = sys.argv[1:] if argv is None else argv
+    try:
+        return dispatch(argv)
+    except ConfigError as exc:
+        print(f"eha.sh {argv[0] if argv else ''}: {exc}", file=sys.stderr)
+        return 2
+
+
+def dispatch(argv: list[str]) -> int:
+    ap = OneLineParser(prog="eha.sh")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    graph.add_parser(sub)
+    sub.add_parser("rig", help="run the rig emulator on a CAN bus (rig --help for its options)", add_help=False)
+    c = sub.add_parser("cases", help="offline paper cases, bags, metrics and figures")
+    c.add_argument("--out", default="out/cases")
+    c.add_argument("--rate", type=positive_float, default=1000.0)
+    c.add_argument("--duration", type=positive_float, default=6.0)
+    c.add_argument("--params", default=None)
+    report.add_arguments(sub.add_parser("report", help="figures, loop timing and metrics of a recorded bag"))
+    pl = sub.add_parser("replay", help="play a bag on the ROS graph, or re-run the DOB and controller over it")
+    pl.add_argument("bag", help="MCAP bag in the eha_control contract")
+    pl.add_argument("--rate", type=positive_float, default=1.0, help="playback speed factor")
+    pl.add_argument("--topics", default="", help="comma-separated topics to play (default: all)")
+    pl.add_argument("--no-clock", action="store_true", help="do not publish /clock from the log times")
+    pl.add_argument("--start-delay", type=float, default=0.5, help="wait this long for discovery [s]")
+    pl.add_argument("--wait-for-subscribers", type=int, default=0,
+                    help="wait until every replayed topic has this many subscribers")
+    pl.add_argument("--rerun", action="store_true", help="open-loop re-run of the DOB and controller (no ROS graph)")
+    pl.add_argument("--params", default=None, help="--rerun: parameter overlay (ROS params YAML) over the bag's")
+    pl.add_argument("--record", default="", help="--rerun: output bag (default: <bag>-rerun.mcap)")
+    bench.add_parser(sub)
+    if argv[:1] == ["rig"]:
+        from eha_sim.rig_emulator import main as rig_main
+
+        return rig_main(argv[1:])
+    args = ap.parse_args(argv)
+    if args.cmd == "run":
+        return graph.run_graph(args)
+    if args.cmd == "cases":
+        from eha_control.tools.cases import run_cases
+
+        return run_cases(args)
+    if args.cmd == "report":
+        return report.run_cli(args)
+    if args.cmd == "replay":
+        if args.rerun:
+            from eha_control.tools.replay import rerun_cli
+
+            return rerun_cli(args)
+        from eha_control.nodes.replay_node import play_cli
+
+        return play_cli(args)
+    if args.cmd == "bench":
+        return bench.run_bench(args)
+    print(f"eha.sh: '{args.cmd}' is not implemented yet", file=sys.stderr)
+    return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
