@@ -20,7 +20,7 @@
     cpu_dma_latency: 0  # every node (and rig_emulator) holds /dev/cpu_dma_latency at 0 us while it runs: idle CPUs
                         # poll instead of halting, so 1 kHz wake-ups are prompt and cheap (as cyclictest does; needs
                         # root, else logged). On this 2-core VM: CAN-mode CPU 26 -> 17 s per 10 s run, RMS 0.2-0.9
-                        # -> 0.04-0.08 mm (README "Session 5: idle states"). Costs power: -1 leaves the system setting
+                        # -> 0.04-0.08 mm (docs/performance.md "Idle states"). Costs power: -1 leaves the system setting
 
 plant_node:
   ros__parameters:
@@ -45,7 +45,7 @@ plant_node:
     current_limit: 10.0     # applied |u| clamp [mA]
     rt_priority: 10         # realtime: SCHED_FIFO priority of all the node's threads (0 = normal; needs
                             # CAP_SYS_NICE, else logged and normal). The whole 1 kHz chain (plant, DOB,
-                            # controller, DDS threads included) or none of it: see README "Scheduling"
+                            # controller, DDS threads included) or none of it: see docs/design.md "Realtime"
     nice: -10               # nice of the node's threads: the 1 kHz chain first (needs CAP_SYS_NICE; logged if refused)
     lockstep: true      # publish /clock and advance only when the period's command arrived
 
@@ -54,7 +54,7 @@ dob_node:
     estimator: "dob"    # dob: DOB (8)-(9); friedland: Friedland estimator (36); none: d_hat = 0
     KP: 31.41592653589793    # DOB proportional gain 10*pi [N/(m/s)]
     KI: 355.3057584392169    # DOB integral gain (6*pi)^2 [N/m]
-    Ka: 100.0           # Friedland gain [N s^mu / m^mu] (not given in the paper; chosen, see README)
+    Ka: 100.0           # Friedland gain [N s^mu / m^mu] (not given in the paper; chosen, see docs/design.md)
     mu: 2.0             # Friedland exponent (> 1 so z stops at x2 = 0, as the paper notes)
     rt_priority: 10     # realtime: SCHED_FIFO priority of all the node's threads (0 = normal; as plant_node's)
     nice: -10           # nice of the node's threads: on the 1 kHz chain (needs CAP_SYS_NICE; logged if refused)
@@ -64,8 +64,8 @@ controller_node:
     law: "comp"         # comp: (25)-(29) with d_hat and VSC; nocomp: (37), d_hat = 0, no VSC; pi: PI + velocity FF
     K0: 1000.0          # integral-error gain [1/s^3]
     K1: 200000.0        # position-error gain [1/s^2]
-    K2: 0.0             # velocity-error gain [1/s]; paper 2500, 0 for the sampled-data design (README)
-    K3: 15.0            # pressure-error gain [1/s]; paper 600, 15 for the sampled-data design (README)
+    K2: 0.0             # velocity-error gain [1/s]; paper 2500, 0 for the sampled-data design (docs/design.md)
+    K3: 15.0            # pressure-error gain [1/s]; paper 600, 15 for the sampled-data design (docs/design.md)
     K1v: 100.0          # backstepping velocity gain [1/s]
     d_tilde_max: 5.0    # VSC amplitude, bound on DOB error [N]
     tanh_h: 1.0e+5       # tanh slope h of Remark 5 [1/m] (sigma is in metres with p1 = 1)
@@ -123,7 +123,7 @@ can_bridge_node:
     # --- state estimation ---
     encoder_period: 0.001   # encoder sample period [s] (DBC GenMsgCycleTime of ENCODER)
     velocity_source: "estimator"  # x2 from a tracking differentiator on x1; "encoder" uses its velocity signal
-    velocity_bandwidth_hz: 100.0  # estimator fn [Hz]: error ~(1/100)^2 of v on the 1 Hz sine, noise 3e-5 m/s (README)
+    velocity_bandwidth_hz: 100.0  # estimator fn [Hz]: error ~(1/100)^2 of v on the 1 Hz sine, noise 3e-5 m/s (docs/performance.md)
     # --- supervision and recovery ---
     sensor_timeout: 0.01    # encoder or pressures older than this: no /eha/state, 0 mA [s]
     silence_timeout: 5.0    # no frame at all for this long: reopen the bus (a wedged adapter) [s] (0 = never)
@@ -138,9 +138,9 @@ can_bridge_node:
     io_process: true        # CAN I/O (rx, guard, 1 kHz VALVE_CMD) in a child process: never waits for rclpy's GIL
     chain_rt_priority: 0    # ./eha.sh run --mode can sets dob_node's and controller_node's rt_priority to this: this
                             # node runs at normal priority, and a FIFO DOB/controller pre-empted it and the emulator
-                            # (RMS median 0.23 mm over 5 runs at FIFO 10, 0.048-0.082 mm over 4 at 0; README)
+                            # (RMS median 0.23 mm over 5 runs at FIFO 10, 0.048-0.082 mm over 4 at 0; docs/performance.md)
     nice: 0                 # nice of this node's threads (not the I/O child's). -10 for this node and the emulator
-                            # measured no better: RMS <= 0.1 mm in 8 of 12 runs, against 12 of 15 at 0 (README)
+                            # measured no better: RMS <= 0.1 mm in 8 of 12 runs, against 12 of 15 at 0 (docs/performance.md)
     tx_phase_lock: true     # VALVE_CMD deadlines follow the ENCODER frames: a constant one-sample command delay
     tx_offset: 0.0008       # locked: VALVE_CMD 0.8 ms after each encoder frame (controller answers at ~0.4-0.6 ms) [s]
     tx_phase_gain: 0.05     # locked: phase error corrected per frame (time constant ~20 frames)
@@ -189,7 +189,7 @@ rig_emulator:
     # not a ROS node: eha_sim/rig_emulator.py reads plant_node (physics, sensors, watchdog_timeout, current_limit,
     # stroke_limit), then this section: the emulator's own settings below, or plant_node's keys to differ from it
     rt_priority: 0          # SCHED_FIFO priority of the emulator loop (0 = normal). FIFO keeps the emulated physics on
-                            # time, but on 2 cores FIFO emulator + FIFO CAN I/O starve the ROS nodes (README)
+                            # time, but on 2 cores FIFO emulator + FIFO CAN I/O starve the ROS nodes (docs/performance.md)
     nice: 0                 # nice of the emulator process (see can_bridge_node: nice)
     drop_rate: 0.0          # fraction of sensor frames (ENCODER, PRESSURES, SUPPLY) not sent [-]
     latency_steps: 0        # sensor frames are sent this many steps after sampling [-]

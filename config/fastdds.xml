@@ -8,7 +8,7 @@
       <times>
         <!-- Reliable writers announce what they sent every 0.1 s (Fast DDS default: 3 s), so a
              sample a starved reader missed is repaired within ~0.1 s, not seconds later - or never,
-             when the writer exits first (README "Session 4": a run's last seconds were missing). -->
+             when the writer exits first (docs/performance.md "Fast DDS profile": a run's last seconds were missing). -->
         <heartbeatPeriod><sec>0</sec><nanosec>100000000</nanosec></heartbeatPeriod>
         <!-- Fast DDS's default 0 re-arms a per-reader timer, waking the writer's event thread, on
              every sample (~3 wakes per message with 3 readers, measured); while the window runs a

@@ -1,6 +1,6 @@
 # The paper's continuous law (27)-(29) transcribed literally: measured-velocity flow cancellation
 # alpha*x2, K2 = 2500, K3 = 600, no feed-forward lead, d_hat' neglected. Use with --params to
-# reproduce the 1 kHz instability that README documents (it works at 10 kHz).
+# reproduce the 1 kHz instability that docs/design.md documents (it works at 10 kHz).
 controller_node:
   ros__parameters:
     K2: 2500.0

@@ -43,7 +43,7 @@ def pytest_sessionfinish(session, exitstatus):
 
 def pytest_unconfigure(config):
     """Name any non-daemon thread still alive at the end (it would keep the process from exiting
-    and hang CI), print its stack, and exit with the session's status instead of hanging."""
+    and hang CI), print its stack, and exit with the run's status instead of hanging."""
     import sys
     import threading
     import traceback

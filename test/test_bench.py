@@ -1,6 +1,6 @@
 """./eha.sh bench runs end to end and reports every figure the issue names, each with its sample count.
 
-The values themselves are measurements of a shared machine and are not asserted here (see README).
+The values themselves are measurements of a shared machine and are not asserted here (see docs/performance.md).
 """
 from __future__ import annotations
 

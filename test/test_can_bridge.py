@@ -651,7 +651,7 @@ def test_pre_serialized_state_and_applied_equal_rclpy(stamp_ns: int, values: tup
 
 
 def test_can_mode_gives_dob_and_controller_the_chain_priority():
-    """`./eha.sh run --mode can`: DOB and controller get can_bridge_node's chain_rt_priority (README)."""
+    """`./eha.sh run --mode can`: DOB and controller get can_bridge_node's chain_rt_priority (docs/rig.md)."""
     import argparse
 
     from eha_control.tools import can_run

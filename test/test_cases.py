@@ -24,7 +24,7 @@ def test_every_case_stable_and_current_bounded(results):
     rate, res = results
     for c, m in res.items():
         assert m["stable"] == 1.0, c
-        if rate == 1000.0 or c != "3":  # 10 kHz case 3: the Friedland d_hat jumps at x2 = 0 (README)
+        if rate == 1000.0 or c != "3":  # 10 kHz case 3: the Friedland d_hat jumps at x2 = 0 (docs/design.md)
             assert m["max_abs_u_mA"] <= 10.0, c
 
 

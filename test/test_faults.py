@@ -36,7 +36,7 @@ P = load_params()
 WATCHDOG_S = float(P["plant_node"]["watchdog_timeout"])  # plant: no command for this long -> 0 mA
 STATE_TIMEOUT_S = float(P["controller_node"]["state_timeout"])  # controller: stale inputs -> 0 mA
 PERIOD_S = 1.0 / float(P["plant_node"]["rate_hz"])
-REQUIRED_REACTION_MS = 10.0  # issue 6: 0 mA within 10 ms of the commands stopping
+REQUIRED_REACTION_MS = 10.0  # 0 mA within 10 ms of the commands stopping
 
 
 class Probe:

@@ -1,6 +1,6 @@
 """Idle-state bound (/dev/cpu_dma_latency): held by a node process while it runs, released at exit.
 
-Why it matters is measured in README "Session 5: idle states" (a sleep/wake cost 64 us of CPU on this VM with
+Why it matters is measured in docs/performance.md "Idle states" (a sleep/wake cost 64 us of CPU on this VM with
 halting idle CPUs, 22 us with polling ones; the CAN graph's CPU fell by a third).
 """
 from __future__ import annotations

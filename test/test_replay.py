@@ -63,7 +63,7 @@ def test_rerun_unchanged_reproduces_lockstep_bag(lockstep_bag):
     res = rerun(lockstep_bag)
     c = res.compare
     n = read_bag_info(lockstep_bag)["topics"]["/eha/state"]["count"]
-    # A sample lost at start-up is resent by the plant after 0.5 s (README "Timing modes"): the bag then
+    # A sample lost at start-up is resent by the plant after 0.5 s (docs/design.md "Lockstep"): the bag then
     # holds it twice (1 of 4 fresh-clone suites), and the re-run answers it once, as the DOB does.
     unique = n - res.skipped["duplicate"]
     assert c["states"] == n and unique >= LOCKSTEP_S * 1000 and res.skipped["duplicate"] <= 2

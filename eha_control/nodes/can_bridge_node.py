@@ -85,7 +85,7 @@ class CanBridgeNode(Node):
         self.t_last: float | None = None
         self.t_wall_first: float | None = None
         # /eha/state and /eha/applied_current go out as pre-serialized CDR (fields patched per message):
-        # no Python -> C message conversion per publish (measured in README's CAN section).
+        # no Python -> C message conversion per publish (measured: docs/performance.md "Case 4 over CAN").
         self.state_cdr = JointStateCdr("piston")
         self.applied_cdr = Float64Cdr()
         self.msg_lock = threading.Lock()

@@ -275,7 +275,7 @@ def use_fastdds_profiles() -> None:
         try:
             os.environ[FASTDDS_PROFILES_ENV] = str(config_file("fastdds.xml"))
         except FileNotFoundError as exc:  # an incomplete install: Fast DDS defaults, said once
-            print(f"warning: {exc}; Fast DDS runs with its defaults (README: Session 4)", file=sys.stderr)
+            print(f"warning: {exc}; Fast DDS runs with its defaults (docs/design.md)", file=sys.stderr)
 
 
 def wait_all_acked(node: Node, timeout_s: float) -> list[str]:
@@ -361,7 +361,7 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
                 print(f"error during shutdown: {exc}", file=sys.stderr)
                 code = code or 1
             # Keep the DDS participant until the readers have everything: under load a recorder was
-            # seconds behind and runs lost their last 0.7-1.5 s (README "Session 4"; measured).
+            # seconds behind and runs lost their last 0.7-1.5 s (docs/performance.md "Fast DDS profile"; measured).
             if rclpy.ok():
                 # nothing answers services any more: a node lingering here (a reader killed without
                 # unmatching keeps it the whole timeout) must not shadow its successor's services

@@ -5,7 +5,7 @@ queued. Every sample updates the estimator, in order (it integrates over them); 
 each one, realtime publishes only the newest d_hat of what was queued (`superseded` counts the
 rest). A DOB that fell behind (starved of CPU for tens of ms on a loaded machine) then catches up
 in one wake-up instead of publishing a backlog of answers to old samples, each one of which the
-controller would judge stale (measured: README "Session 5").
+controller would judge stale (measured: docs/performance.md "Case 4 over CAN").
 """
 from __future__ import annotations
 

@@ -1,8 +1,8 @@
 """Subscriptions that no executor serves: the node takes their messages when it chooses.
 
 Why: on the 2-vCPU VMs this suite is measured on, every executor wake-up costs 30-90 us of CPU
-(a timed futex wait and a cross-CPU wake-up per message; `./eha.sh bench` and README "Cost per
-message"), and a 1 kHz graph moves about ten messages per period. A controller that takes its
+(a timed futex wait and a cross-CPU wake-up per message; `./eha.sh bench` and docs/performance.md "Message and
+wake-up cost"), and a 1 kHz graph moves about ten messages per period. A controller that takes its
 inputs at its own deadline, or a recorder that drains its queues every few milliseconds, skips
 those wake-ups; a lockstep controller waits for d_hat only (it comes after the state) and takes
 the state with it, one wake-up per period instead of two.

@@ -18,7 +18,7 @@ import struct
 import time
 from typing import Callable
 
-SPIN_MARGIN_S = 3.0e-5  # busy-wait the last 30 us before a deadline (measured: README "Scheduling")
+SPIN_MARGIN_S = 3.0e-5  # busy-wait the last 30 us before a deadline (measured: docs/performance.md, "Tried")
 PR_SET_TIMERSLACK = 29  # prctl option (linux/prctl.h)
 
 
@@ -35,8 +35,8 @@ def set_realtime_priority(priority: int) -> str:
     """SCHED_FIFO at `priority` for every thread of this process (threads started later inherit it).
 
     All of them, not only the loop's: a 1 kHz node's messages pass through its DDS threads, which
-    a FIFO loop thread would otherwise delay (measured: README "Scheduling"). '' on success, else
-    why not (needs CAP_SYS_NICE; not Linux).
+    a FIFO loop thread would otherwise delay (measured: docs/performance.md, "Tried and not adopted").
+    '' on success, else why not (needs CAP_SYS_NICE; not Linux).
     """
     if priority <= 0:
         return "disabled"
@@ -73,7 +73,7 @@ def hold_cpu_dma_latency(us: int, path: str = CPU_DMA_LATENCY) -> str:
     With 0 the idle loop polls instead of halting: a thread woken by a timer, a socket or a futex
     starts at once, and on a virtual machine without the halt exit and re-entry (measured here: a
     sleep/wake cost 64 us of CPU and made the next 120 us of work 10-40 % slower; with 0 held, 22 us
-    and none; README "Session 5: idle states"). The usual real-time setting (cyclictest holds it at 0 by
+    and none; docs/performance.md "Idle states"). The usual real-time setting (cyclictest holds it at 0 by
     default). The cost is power: idle CPUs spin. `us` < 0 leaves the system setting alone.
     '' on success (or us < 0), else why not (the file is root's by default).
     """

@@ -11,7 +11,7 @@ Figures (JSON keys; each has a `<key>_n` sample count):
 - recorder_lost: messages published but not in the bag, realtime and lockstep runs summed
 - wake_cpu_us_default / wake_cpu_us_held: CPU per period of a 1 kHz loop that only sleeps to
   absolute deadlines, before and after this process holds `cpu_dma_latency` (idle CPUs halting
-  vs polling; README "Session 5: idle states") [us]; `system_cpu_dma_latency_us` is the bound in force
+  vs polling; docs/performance.md "Idle states") [us]; `system_cpu_dma_latency_us` is the bound in force
   before (another holder makes the first figure a polling one too; -1: not readable)
 The baselines run alone right before the graph (the ratios' reference), each in a process of its
 own with the controller's scheduling (its `nice` and `rt_priority`: SCHED_FIFO for every thread),

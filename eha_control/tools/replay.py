@@ -1,4 +1,4 @@
-"""Open-loop re-run of a recorded session (ROS-free): the DOB and the controller over recorded data.
+"""Open-loop re-run of a recorded run (ROS-free): the DOB and the controller over recorded data.
 
 ``./eha.sh replay BAG --rerun [--params FILE.yaml] --record OUT.mcap`` feeds every recorded state
 sample and its reference through the same core objects the nodes use (``make_estimator``,
@@ -17,7 +17,7 @@ the recorded d_hat and current bit for bit:
 On a realtime or rig bag the controller ran on its own loop with the latest samples it had; the
 re-run evaluates it once per state sample (the reference is the latest one not newer than the state,
 extrapolated to the state's stamp, as the realtime loop does), so it is the lockstep equivalent of
-that session, not a copy of its timing. Live parameter changes made during the run are not in the bag.
+that run, not a copy of its timing. Live parameter changes made during the run are not in the bag.
 """
 from __future__ import annotations
 
