@@ -48,24 +48,39 @@ def _read_latency() -> int:
         return struct.unpack("i", f.read(4))[0]
 
 
+def _holds(pid: int) -> bool:
+    """Process `pid` has /dev/cpu_dma_latency open (a request the kernel keeps until the file closes)."""
+    fds = Path(f"/proc/{pid}/fd")
+    return any(os.readlink(fd) == CPU_DMA_LATENCY for fd in fds.iterdir() if fd.is_symlink())
+
+
 @pytest.mark.skipif(not os.path.exists(CPU_DMA_LATENCY) or os.geteuid() != 0,
-                    reason="reading and holding /dev/cpu_dma_latency needs root and the device")
+                    reason="holding /dev/cpu_dma_latency needs root and the device")
 def test_node_holds_zero_while_it_runs_and_releases_it_at_exit():
-    t0 = time.monotonic()
-    while (before := _read_latency()) == 0 and time.monotonic() - t0 < 10.0:
-        time.sleep(0.1)  # a node of an earlier test may still be exiting (it waits for acknowledgements)
-    if before == 0:
-        pytest.skip("another process holds /dev/cpu_dma_latency at 0 us, so its release cannot be seen")
+    """The node holds a request open and the bound in force is 0 meanwhile; at exit the request goes."""
     proc = subprocess.Popen([str(BIN / "reference_node"), "--ros-args", "-p", "cpu_dma_latency:=0"], env=ENV,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         t0 = time.monotonic()
-        while _read_latency() != 0:
+        while not _safe_holds(proc.pid):
             assert proc.poll() is None, proc.communicate()[0]
             assert time.monotonic() - t0 < 30.0, "the node never held the bound"
             time.sleep(0.05)
+        assert _read_latency() == 0
     finally:
         proc.send_signal(signal.SIGINT)
         out = proc.communicate(timeout=30)[0]
     assert proc.returncode == 0, out
-    assert _read_latency() == before  # released with the process
+    # released: with no process left holding a request, the bound is no longer 0 (nodes of tests running
+    # in parallel may hold one; then their requests explain a 0)
+    holders = [int(d.name) for d in Path("/proc").iterdir() if d.name.isdigit() and _safe_holds(int(d.name))]
+    assert proc.pid not in holders
+    if not holders:
+        assert _read_latency() != 0
+
+
+def _safe_holds(pid: int) -> bool:
+    try:
+        return _holds(pid)
+    except OSError:  # the process ended while we looked
+        return False
