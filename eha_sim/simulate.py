@@ -2,7 +2,8 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from eha_control.control.controller import Gains, TrackingController
@@ -29,8 +30,12 @@ class Trace:
     u: list[float] = field(default_factory=list)  # commanded current [mA]
 
 
-def simulate(params: dict[str, dict[str, Any]], duration: float) -> Trace:
-    """Run plant + estimator + controller for `duration` seconds; returns the sampled trace."""
+def simulate(params: dict[str, dict[str, Any]], duration: float,
+             events: Sequence[tuple[float, dict[str, float]]] = ()) -> Trace:
+    """Run plant + estimator + controller for `duration` seconds; returns the sampled trace.
+
+    `events`: (time [s], {plant parameter: new value}) changes of the plant during the run (e.g. the
+    supply pressure dropping); the controller and the DOB keep their model."""
     pp, dp, cp, rp = (params[n] for n in ("plant_node", "dob_node", "controller_node", "reference_node"))
     rate = float(cp["rate_hz"])
     dt = 1.0 / rate
@@ -44,8 +49,11 @@ def simulate(params: dict[str, dict[str, Any]], duration: float) -> Trace:
     ilim = float(pp["current_limit"])
     tr = Trace()
     n = int(round(duration * rate))
+    pending = sorted(events, key=lambda e: e[0])
     for i in range(n + 1):
         t = i * dt
+        while pending and t >= pending[0][0] - 1e-12:
+            plant.p = replace(plant.p, **pending.pop(0)[1])
         x1, x2, x3 = sensor.measure(*plant.state)
         r = ref.sample(t, dt)
         d_hat = est.update(x1, x2, x3, dt)

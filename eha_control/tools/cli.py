@@ -4,7 +4,7 @@ from __future__ import annotations
 import sys
 
 from eha_control.config import ConfigError
-from eha_control.tools import bench, graph, report
+from eha_control.tools import bench, graph, report, robustness
 from eha_control.tools.errors import OneLineParser, positive_float
 
 
@@ -41,6 +41,7 @@ def dispatch(argv: list[str]) -> int:
     pl.add_argument("--params", default=None, help="--rerun: parameter overlay (ROS params YAML) over the bag's")
     pl.add_argument("--record", default="", help="--rerun: output bag (default: <bag>-rerun.mcap)")
     bench.add_parser(sub)
+    robustness.add_parser(sub)
     if argv[:1] == ["rig"]:
         from eha_sim.rig_emulator import main as rig_main
 
@@ -64,6 +65,8 @@ def dispatch(argv: list[str]) -> int:
         return play_cli(args)
     if args.cmd == "bench":
         return bench.run_bench(args)
+    if args.cmd == "robustness":
+        return robustness.run_cli(args)
     print(f"eha.sh: '{args.cmd}' is not implemented yet", file=sys.stderr)
     return 2
 
