@@ -37,6 +37,9 @@ WATCHDOG_S = float(P["plant_node"]["watchdog_timeout"])  # plant: no command for
 STATE_TIMEOUT_S = float(P["controller_node"]["state_timeout"])  # controller: stale inputs -> 0 mA
 PERIOD_S = 1.0 / float(P["plant_node"]["rate_hz"])
 REQUIRED_REACTION_MS = 10.0  # 0 mA within 10 ms of the commands stopping
+# How long the probe waits to see an outcome (0 mA on the bus, a diagnostic) on a loaded machine; the
+# timing of the reaction is asserted from the nodes' own measurement, not from this wait [s]
+OUTCOME_WAIT_S = 30.0
 
 
 class Probe:
@@ -133,7 +136,7 @@ def test_killed_node_valve_to_zero_then_resume(graph, probe, victim):
     t_kill = time.monotonic()
     procs[victim].wait()
     probe.spin_until(lambda: probe.applied and probe.applied[-1][1] == 0.0 and probe.applied[-1][0] > t_kill,
-                     5.0, "0 mA applied")
+                     OUTCOME_WAIT_S, "0 mA applied")
     t_zero = next(t for t, u in probe.applied if t > t_kill and u == 0.0)
     bound = (WATCHDOG_S if victim == "controller_node" else STATE_TIMEOUT_S) + PERIOD_S
     assert 1e3 * bound < REQUIRED_REACTION_MS, "the configured timeouts cannot meet the 10 ms requirement"
@@ -143,12 +146,14 @@ def test_killed_node_valve_to_zero_then_resume(graph, probe, victim):
     late = [(round(1e3 * (t - t_zero), 1), u) for t, u in probe.applied if t > t_zero + 0.005 and u != 0.0]
     assert not late, late[:10]
     if victim == "controller_node":  # the plant's watchdog tripped, measured by the plant itself
-        probe.spin_until(lambda: probe.diag.get("eha/plant", {}).get("watchdog") == "tripped", 3.0, "plant diag")
+        probe.spin_until(lambda: probe.diag.get("eha/plant", {}).get("watchdog") == "tripped", OUTCOME_WAIT_S,
+                            "plant diag")
         assert probe.level["eha/plant"] == 1
         # timeout + one period nominally; the requirement (10 ms) leaves 3 ms for a late loop step
         assert float(probe.diag["eha/plant"]["watchdog_reaction_ms"]) <= REQUIRED_REACTION_MS
     else:  # the controller saw d_hat go stale and commanded 0 mA itself
-        probe.spin_until(lambda: probe.message.get("eha/controller") == "d_hat stale", 3.0, "controller diag")
+        probe.spin_until(lambda: probe.message.get("eha/controller") == "d_hat stale", OUTCOME_WAIT_S,
+                            "controller diag")
         assert float(probe.diag["eha/controller"]["stale_reaction_ms"]) <= REQUIRED_REACTION_MS
     # the node comes back: control resumes
     procs[victim] = start_graph(pfile, run_dir, run_dir / "none.mcap", False, nodes=(victim,))[victim]
@@ -161,7 +166,7 @@ def test_killed_node_valve_to_zero_then_resume(graph, probe, victim):
                              f"controller: {probe.message.get('eha/controller')} {probe.diag.get('eha/controller')}; "
                              f"dob: {probe.diag.get('eha/dob')}; {victim} log: {log}") from None
     if victim == "controller_node":
-        probe.spin_until(lambda: probe.diag.get("eha/plant", {}).get("watchdog") == "ok", 3.0, "watchdog ok")
+        probe.spin_until(lambda: probe.diag.get("eha/plant", {}).get("watchdog") == "ok", OUTCOME_WAIT_S, "watchdog ok")
 
 
 def test_stale_state_commands_zero(graph, probe):
@@ -172,8 +177,8 @@ def test_stale_state_commands_zero(graph, probe):
     t_stop = time.monotonic()
     procs["plant_node"].wait()
     probe.spin_until(lambda: probe.valve and probe.valve[-1][1] == 0.0 and probe.valve[-1][0] > t_stop,
-                     5.0, "0 mA commanded")
-    probe.spin_until(lambda: probe.message.get("eha/controller") == "state stale", 3.0, "controller diag")
+                     OUTCOME_WAIT_S, "0 mA commanded")
+    probe.spin_until(lambda: probe.message.get("eha/controller") == "state stale", OUTCOME_WAIT_S, "controller diag")
     assert probe.level["eha/controller"] == 1
     assert float(probe.diag["eha/controller"]["stale_reaction_ms"]) <= REQUIRED_REACTION_MS
     # a plant comes back (from rest): control resumes

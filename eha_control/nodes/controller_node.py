@@ -88,7 +88,7 @@ class ControllerNode(Node):
             self.loop = DeadlineLoop(self.dt, self.realtime_step)  # run() in common.run drives it
             self.age = Samples()  # age of the state sample when the control step uses it [s]
             self.event = EventLog(self)
-            self.stale_reaction_s = math.nan  # last usable input -> 0 mA, at the last stale fault [s]
+            self.stale_reaction_s = math.nan  # last sample of the stale input -> this fault noticed, latest fault [s]
             prepare_realtime(self, int(self.p["rt_priority"]))
             self.create_timer(1.0, self.publish_diagnostics)
 
@@ -194,12 +194,10 @@ class ControllerNode(Node):
         ref = self.ref_at(s[0])  # the reference at the state's sample time (shared system clock)
         reason = self.stale_inputs(now, s, d, ref)
         if reason != self.fault:
-            if reason and not self.fault:  # ok -> fault: how long after the input stopped did 0 mA follow
+            if reason:  # a new fault (also one replacing another): how long after its input's last sample
                 self.stale_reaction_s = now - self.input_time(reason, s, d, r)
                 self.event("warning", f"{reason}: commanding 0 mA "
                                           f"({1e3 * self.stale_reaction_s:.1f} ms after its last sample)")
-            elif reason:
-                self.event("warning", f"{reason}: commanding 0 mA")
             else:
                 self.event("info", f"inputs fresh again ({self.fault} cleared): control resumed")
             self.fault = reason
