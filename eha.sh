@@ -16,7 +16,7 @@ ensure_venv() {
   if [ -f "$stamp" ] && cmp -s "$stamp" "$here/requirements.txt"; then return 0; fi
   echo "eha.sh: setting up $venv (first use; pinned dependencies from requirements.txt)" >&2
   [ -x "$venv/bin/python" ] || "$py" -m venv "$venv"
-  "$venv/bin/python" -m pip install -q --upgrade pip setuptools wheel >&2
+  "$venv/bin/python" -m pip install -q pip==26.3.1 setuptools==79.0.1 wheel==0.48.0 >&2  # pinned; colcon-core needs setuptools < 80
   "$venv/bin/python" -m pip install -q -r "$here/requirements.txt" >&2
   "$venv/bin/python" -m pip install -q --no-deps -e "$here" >&2
   cp "$here/requirements.txt" "$stamp"
