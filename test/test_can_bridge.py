@@ -570,7 +570,10 @@ def _can_run(netns: str, tmp_path: Path, duration: float) -> dict:
                         "--can-interface", "udp_multicast", "--can-channel", _group(), "--record", str(bag)],
                        env=_env(), cwd=ROOT, capture_output=True, text=True, timeout=120 + 10 * duration)
     assert r.returncode == 0, r.stdout + r.stderr
-    return json.loads((tmp_path / "can.d" / "summary.json").read_text())
+    s = json.loads((tmp_path / "can.d" / "summary.json").read_text())
+    emu_log = (tmp_path / "can.d" / "rig_emulator.log").read_text()[-3000:]
+    assert "emulator" in s["can"], f"{json.dumps(s['can'])}; stderr: {r.stderr[-3000:]}; rig_emulator.log: {emu_log!r}"
+    return s
 
 
 def test_graph_over_udp_multicast_in_netns(netns: str, tmp_path: Path) -> None:

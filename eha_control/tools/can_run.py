@@ -10,6 +10,7 @@ import argparse
 import json
 import signal
 import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -74,6 +75,8 @@ def stop_emulator(proc: subprocess.Popen | None) -> None:
     try:
         proc.wait(timeout=EMULATOR_STOP_S)
     except subprocess.TimeoutExpired:
+        print(f"eha.sh run: {EMULATOR} did not stop within {EMULATOR_STOP_S:.0f} s of SIGINT; killing it",
+              file=sys.stderr)
         proc.kill()
         proc.wait()
 
@@ -91,7 +94,9 @@ def summary(run_dir: Path) -> dict[str, Any]:
             "missed_deadlines", "silence_resets", "tx_bus_down", "open_failures", "states", "states_superseded",
             "node_superseded", "final_counters", "io_cpu_s")
     out["bridge"] = {k: can.get(k) for k in keys}
-    if ef.exists():
+    if not ef.exists():
+        out["emulator_missing"] = f"{EMULATOR} wrote no summary"
+    else:
         emu = json.loads(ef.read_text())
         out["emulator"] = {k: emu.get(k) for k in ("valve_cmds", "cmd_gaps", "stale_cmds", "malformed",
                                                    "valve_rate_hz", "sent", "overruns", "steps", "watchdog_trips")}
