@@ -8,7 +8,7 @@ from typing import Any
 
 import yaml
 
-from eha_control.param_specs import NODE_SPECS, check_value
+from eha_control.param_specs import EXTRA_DEFAULTS, NODE_SPECS, check_value
 
 NODES = ("plant_node", "dob_node", "controller_node", "reference_node", "recorder_node")
 ROS_BUILTIN_PARAMS = ("use_sim_time", "start_type_description_service")  # declared by rclpy itself
@@ -71,8 +71,6 @@ def overlay_params(params: dict[str, dict[str, Any]], path: str | os.PathLike) -
 def known_params(defaults: dict[str, dict[str, Any]] | None = None) -> dict[str, dict[str, Any]]:
     """{section: {name: default}} of every parameter a section of a params file may set."""
     defaults = defaults if defaults is not None else _defaults()
-    from eha_control.param_specs import EXTRA_DEFAULTS
-
     known = {}
     for node, values in defaults.items():
         names = {**{k: EXTRA_DEFAULTS.get(k) for k in NODE_SPECS.get(node, {})}, **values}

@@ -425,18 +425,19 @@ def _main(argv: list[str] | None) -> int:
         for t, d in args.stuck_encoder:
             emu.schedule(t, "stuck", 1.0)
             emu.schedule(t + d, "stuck", 0.0)
-        old = None
+        # SIGINT and SIGTERM end the run after the current step, then the stats are printed. Installed
+        # explicitly: a process started in the background of a script inherits SIGINT ignored, and Python
+        # then raises no KeyboardInterrupt (the emulator of `./eha.sh run --with-emulator` did not stop).
+        old = {}
         if threading.current_thread() is threading.main_thread():
-            old = signal.signal(signal.SIGTERM, lambda *_: emu.stop())
+            old = {sig: signal.signal(sig, lambda *_: emu.stop()) for sig in (signal.SIGINT, signal.SIGTERM)}
         gc.collect()
         gc.freeze()  # the start-up heap (DBC, codec, plant) is never scanned again: collections stay short
         try:
             emu.run(args.duration or None, realtime=True)
-        except KeyboardInterrupt:
-            pass
         finally:
-            if old is not None:
-                signal.signal(signal.SIGTERM, old)
+            for sig, handler in old.items():
+                signal.signal(sig, handler)
         rate = emu.valve_rate_hz
         out = {"t": round(emu.t, 6), "x1": emu.plant.x1, "valve_rate_hz": None if math.isnan(rate) else rate,
                "cpu_s": time.process_time(), **emu.stats}

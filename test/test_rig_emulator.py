@@ -322,3 +322,38 @@ def test_status_and_supply_follow_the_dbc_cycle(buses):
     assert emu.sent_by_kind["encoder"] == emu.sent_by_kind["pressures"] == 100
     assert emu.sent_by_kind["status"] == emu.sent_by_kind["supply"] == 10
     assert len(ctl.of("status")) == 10
+
+
+def test_cli_stops_on_sigint_even_when_started_with_it_ignored(tmp_path) -> None:
+    """A process started in the background of a script inherits SIGINT ignored; the emulator still ends
+    on SIGINT (as `./eha.sh run --with-emulator` stops it) and writes its stats."""
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    summary = tmp_path / "emu.json"
+    proc = subprocess.Popen([str(Path(sys.executable).parent / "rig_emulator"), "--can-interface", "virtual",
+                             "--can-channel", channel(), "--summary", str(summary)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    try:
+        t0 = time.monotonic()
+        while not _sigint_handled(proc.pid):  # running, its handlers installed
+            assert proc.poll() is None and time.monotonic() - t0 < 60.0, proc.communicate()
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert json.loads(out)["steps"] > 0 and json.loads(summary.read_text())["steps"] > 0
+
+
+def _sigint_handled(pid: int) -> bool:
+    """SIGINT caught (a handler installed) by process `pid`: bit 1 of SigCgt in /proc/<pid>/status."""
+    for line in open(f"/proc/{pid}/status"):
+        if line.startswith("SigCgt:"):
+            return bool(int(line.split()[1], 16) & (1 << (2 - 1)))
+    return False

@@ -112,7 +112,10 @@ def run_graph(args: argparse.Namespace) -> int:
     lockstep = not args.realtime
     emulator = can_run.start_emulator(args, params, pfile, run_dir) if can_mode else None
     procs = start_graph(pfile, run_dir, bag, lockstep, nodes=can_run.graph(GRAPH) if can_mode else GRAPH)
-    signal.signal(signal.SIGTERM, _raise_interrupt)  # SIGTERM stops the graph like Ctrl-C
+    # SIGINT (also when inherited ignored: a run started in the background of a script) and SIGTERM
+    # stop the graph like Ctrl-C
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _raise_interrupt)
     t0 = time.monotonic()
     limit = args.duration * (30.0 if lockstep else 1.0) + 30.0
     failed = ""
