@@ -325,22 +325,24 @@ class RigEmulator:
         as an overrun, and after more than 100 ms of lag the schedule is re-based instead of catching up.
         """
         dt = dt or 1.0 / float(self.params.get("rate_hz", 1000.0))
-        self._stop.clear()
         t0 = time.perf_counter()
         k = 0
         n = None if duration is None else round(duration / dt)
-        while not self._stop.is_set() and (n is None or k < n):
-            if realtime:
-                deadline = t0 + k * dt
-                lag = time.perf_counter() - deadline
-                if lag < 0.0:
-                    time.sleep(-lag)
-                elif lag > dt:
-                    self.stats["overruns"] += 1
-                    if lag > 0.1:
-                        t0 = time.perf_counter() - k * dt
-            self.step(dt)
-            k += 1
+        try:
+            while not self._stop.is_set() and (n is None or k < n):
+                if realtime:
+                    deadline = t0 + k * dt
+                    lag = time.perf_counter() - deadline
+                    if lag < 0.0:
+                        time.sleep(-lag)
+                    elif lag > dt:
+                        self.stats["overruns"] += 1
+                        if lag > 0.1:
+                            t0 = time.perf_counter() - k * dt
+                self.step(dt)
+                k += 1
+        finally:  # a stop asked for before run() started ends it at once; the next run() starts afresh
+            self._stop.clear()
         return self.stats
 
 
