@@ -82,7 +82,8 @@ class Probe:
         t_end = time.monotonic() + timeout
         while not cond():
             self.spin_once(0.01)
-            assert time.monotonic() < t_end, f"timed out waiting for {what}"
+            # the condition is asked again before giving up: a starved probe's spin may outlast the timeout
+            assert cond() or time.monotonic() < t_end, f"timed out waiting for {what}"
 
     def close(self) -> None:
         self.inputs.destroy()

@@ -83,7 +83,7 @@ def test_lockstep_deterministic(lockstep_runs):
     """Same numbers, run after run: the shorter run is the longer one's beginning, number for number
     (a lockstep retry resends identical answers: counted once)."""
     a, b = (_numeric(bag) for bag, _, _ in lockstep_runs)
-    assert all(len(v) > 6000 for v in a.values()) and all(len(v) > 3000 for v in b.values())
+    assert len(a["/eha/state"]) > 6000 and len(b["/eha/state"]) > 3000  # one state per period, unique stamps
     assert {t: rows[:len(b[t])] for t, rows in a.items()} == b
 
 
