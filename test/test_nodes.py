@@ -31,7 +31,7 @@ from eha_control.nodes.common import EHA_QOS
 from eha_sim.simulate import metrics, simulate
 
 BIN = Path(sys.executable).parent
-LOCKSTEP_S = (6.0, 3.0)  # two lockstep runs: the first long enough for the RMS over 2-6 s, the second its prefix
+LOCKSTEP_S = (6.0, 6.0)  # two lockstep runs, long enough for the RMS over 2-6 s
 ENV = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
 
 
@@ -80,11 +80,13 @@ def test_lockstep_matches_offline_case4(lockstep_runs):
 
 
 def test_lockstep_deterministic(lockstep_runs):
-    """Same numbers, run after run: the shorter run is the longer one's beginning, number for number
-    (a lockstep retry resends identical answers: counted once)."""
+    """Same numbers, run after run (a lockstep retry resends identical answers: counted once)."""
     a, b = (_numeric(bag) for bag, _, _ in lockstep_runs)
-    assert len(a["/eha/state"]) > 6000 and len(b["/eha/state"]) > 3000  # one state per period, unique stamps
-    assert {t: rows[:len(b[t])] for t, rows in a.items()} == b
+    assert len(a["/eha/state"]) > 6000 and len(b["/eha/state"]) > 6000  # one state per period, unique stamps
+    for t in a:  # the first difference, not a diff of 6000 rows (which pytest takes minutes to compute)
+        k = next((i for i, (x, y) in enumerate(zip(a[t], b[t])) if x != y), min(len(a[t]), len(b[t])))
+        assert len(a[t]) == len(b[t]) == k, f"{t}: rows {len(a[t])} / {len(b[t])}, first difference at {k}: " \
+            f"{a[t][k:k + 3]} / {b[t][k:k + 3]}"
 
 
 def test_recorder_lost_nothing(lockstep_runs):
