@@ -57,6 +57,7 @@ class Probe:
         def sent(info: dict) -> float:
             return (info["source_timestamp"] - offset_ns) * 1e-9
         self.diag: dict[str, dict[str, str]] = {}
+        self.diag_n: dict[str, int] = {}  # diagnostics received per status name
         self.level: dict[str, int] = {}
         self.message: dict[str, str] = {}
         n = self.node
@@ -71,6 +72,7 @@ class Probe:
     def _on_diag(self, msg: DiagnosticArray) -> None:
         for st in msg.status:
             self.diag[st.name] = {kv.key: kv.value for kv in st.values}
+            self.diag_n[st.name] = self.diag_n.get(st.name, 0) + 1
             self.level[st.name] = st.level[0] if isinstance(st.level, bytes) else int(st.level)
             self.message[st.name] = st.message
 
@@ -217,41 +219,62 @@ def test_nan_inputs_rejected_never_reach_valve(tmp_path, probe):
     pub_d = n.create_publisher(WrenchStamped, "/eha/disturbance_estimate", EHA_QOS)
     pub_r = n.create_publisher(JointTrajectory, "/eha/reference", EHA_QOS)
     pub_u = n.create_publisher(Float64, "/eha/valve_current", EHA_QOS)
-    try:
-        # valve current: the plant and this probe itself subscribe
-        probe.spin_until(lambda: pub_s.get_subscription_count() >= 1 and pub_u.get_subscription_count() >= 2
-                         and n.count_publishers("/eha/valve_current") >= 2, 20.0, "nodes up")
-        # Our writer matching the plant's reader is not the reverse: samples sent before the plant's
-        # reader has matched us are dropped (1 of 5 fresh-clone suites: valve_rejected 0). A finite
-        # 0 mA until the plant reports one received, then the bad values.
-        t_warm = time.monotonic()
-        while float(probe.diag.get("eha/plant", {}).get("valve_rx", 0.0)) < 1.0:
-            pub_u.publish(Float64(data=0.0))
-            probe.spin_once(0.05)
-            assert time.monotonic() - t_warm < 20.0, "the plant never received a valve current"
-        time.sleep(0.5)
-        bad = [math.nan, math.inf, -math.inf]
-        for i, v in enumerate(bad * 3):
-            t = time.time_ns()
+
+    def send(v: float, streams: tuple[int, ...] = (0, 1, 2)) -> None:
+        """One sample of value v on each of the controller's input streams named (0 state, 1 d_hat, 2 ref)."""
+        t = time.time_ns()
+        if 0 in streams:
             pub_s.publish(_state(v, t))
+        if 1 in streams:
             d = WrenchStamped()
             d.header.stamp = _state(0.0, t).header.stamp
             d.wrench.force.x = v
             pub_d.publish(d)
+        if 2 in streams:
             r = JointTrajectory(joint_names=["piston"])
-            r.header.stamp = d.header.stamp
+            r.header.stamp = _state(0.0, t).header.stamp
             r.points = [JointTrajectoryPoint(positions=[v], velocities=[0.0], accelerations=[0.0]),
                         JointTrajectoryPoint(positions=[v], velocities=[0.0], accelerations=[0.0],
                                              time_from_start=Duration(nanosec=int(PERIOD_S * 1e9)))]
             pub_r.publish(r)
+
+    keys = ("rejected_state", "rejected_dhat", "rejected_ref")
+
+    def rejected() -> tuple[int, ...]:
+        d = probe.diag.get("eha/controller", {})
+        return tuple(int(float(d.get(k, 0.0))) for k in keys)
+
+    try:
+        # valve current: the plant and this probe itself subscribe
+        probe.spin_until(lambda: pub_s.get_subscription_count() >= 1 and pub_u.get_subscription_count() >= 2
+                         and n.count_publishers("/eha/valve_current") >= 2, 20.0, "nodes up")
+        # Our writer matching a node's reader is not the reverse: samples sent before the reader has
+        # matched our writer are dropped (plant: valve_rejected 0 in 1 of 5 fresh-clone suites;
+        # controller: 8 of 9 states rejected on a loaded machine). Warm-up until each reader has
+        # counted one: the plant a finite 0 mA, the controller one rejected sample per stream.
+        t_warm = time.monotonic()
+        while float(probe.diag.get("eha/plant", {}).get("valve_rx", 0.0)) < 1.0 or min(rejected()) < 1:
+            pub_u.publish(Float64(data=0.0))
+            send(math.nan, tuple(i for i, c in enumerate(rejected()) if c < 1))
+            probe.spin_once(0.05)
+            assert time.monotonic() - t_warm < OUTCOME_WAIT_S, f"warm-up: plant {probe.diag.get('eha/plant')}, " \
+                f"controller rejected {rejected()}"
+        # the warm-up's counts, once two diagnostics in a row agree (nothing of it still in flight)
+        seen, base = probe.diag_n.get("eha/controller", 0), rejected()
+        probe.spin_until(lambda: probe.diag_n.get("eha/controller", 0) >= seen + 2, OUTCOME_WAIT_S, "diagnostics")
+        while rejected() != base:
+            seen, base = probe.diag_n["eha/controller"], rejected()
+            probe.spin_until(lambda: probe.diag_n["eha/controller"] > seen, OUTCOME_WAIT_S, "diagnostics")
+        bad = [math.nan, math.inf, -math.inf]
+        for i, v in enumerate(bad * 3):
+            send(v)
             pub_u.publish(Float64(data=v))
             probe.spin_once(0.002 * (i + 1))
-        t_end = time.monotonic() + 0.5
-        probe.spin_until(lambda: time.monotonic() > t_end, 2.0, "drain")
+        want = tuple(b + 9 for b in base)
+        probe.spin_until(lambda: rejected() == want, OUTCOME_WAIT_S, f"controller rejected {want}")
     finally:
         cs, ps = _stop_and_summary(ctl, sc), _stop_and_summary(plant, sp)
-    assert cs["counts"]["rejected_state"] == 9 and cs["counts"]["rejected_dhat"] == 9
-    assert cs["counts"]["rejected_ref"] == 9
+    assert tuple(int(cs["counts"][k]) for k in keys) == want  # each of the 9, nothing else
     assert ps["counts"]["valve_rejected"] >= 9  # ours, plus any the controller sent (it sends only finite)
     # the only non-finite valve currents on the bus are the 9 this test sent; none was ever applied
     assert sum(1 for _, u in probe.valve if not math.isfinite(u)) == 9
