@@ -264,7 +264,7 @@ def test_nan_inputs_rejected_never_reach_valve(tmp_path, probe):
         probe.spin_until(lambda: probe.diag_n.get("eha/controller", 0) >= seen + 2, OUTCOME_WAIT_S, "diagnostics")
         while rejected() != base:
             seen, base = probe.diag_n["eha/controller"], rejected()
-            probe.spin_until(lambda: probe.diag_n["eha/controller"] > seen, OUTCOME_WAIT_S, "diagnostics")
+            probe.spin_until(lambda s=seen: probe.diag_n["eha/controller"] > s, OUTCOME_WAIT_S, "diagnostics")
         bad = [math.nan, math.inf, -math.inf]
         for i, v in enumerate(bad * 3):
             send(v)
