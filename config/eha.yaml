@@ -13,6 +13,10 @@
     beta: 2.146         # 4*beta_e*Ctl/Vt [1/s]
     gamma: 7.169e+9      # 4*beta_e*Cd*w/(Vt*sqrt(rho)); the flow gain per mA is gamma*kv
     kv: 1.333e-5        # torque-motor gain [m/mA]
+    # --- DOB gains (8)-(9): here because dob_node runs them and the controller's sampled-data design
+    #     (derive_damping) has the DOB in its loop ---
+    KP: 31.41592653589793    # DOB proportional gain 10*pi [N/(m/s)]
+    KI: 355.3057584392169    # DOB integral gain (6*pi)^2 [N/m]
     rate_hz: 1000.0     # loop rate: state samples, DOB, control and reference [Hz]
     clock_every: 10     # lockstep: the plant publishes /clock every 10 periods (100 Hz, like gazebo_ros's
                         # publish_rate; the data carry exact sample stamps) and the reference node sends one
@@ -52,8 +56,6 @@ plant_node:
 dob_node:
   ros__parameters:
     estimator: "dob"    # dob: DOB (8)-(9); friedland: Friedland estimator (36); none: d_hat = 0
-    KP: 31.41592653589793    # DOB proportional gain 10*pi [N/(m/s)]
-    KI: 355.3057584392169    # DOB integral gain (6*pi)^2 [N/m]
     Ka: 100.0           # Friedland gain [N s^mu / m^mu] (not given in the paper; chosen, see docs/design.md)
     mu: 2.0             # Friedland exponent (> 1 so z stops at x2 = 0, as the paper notes)
     rt_priority: 10     # realtime: SCHED_FIFO priority of all the node's threads (0 = normal; as plant_node's)
@@ -67,6 +69,7 @@ controller_node:
     K2: 0.0             # velocity-error gain [1/s]; paper 2500, 0 for the sampled-data design (docs/design.md)
     K3: 15.0            # pressure-error gain [1/s]; paper 600, 15 for the sampled-data design (docs/design.md)
     K1v: 100.0          # backstepping velocity gain [1/s]
+    K0v: 5000.0           # flow-velocity integral gain: the flow term is alpha*(x1d' - K1v*e1 - K0v*e0) [1/s^2]
     d_tilde_max: 5.0    # VSC amplitude, bound on DOB error [N]
     tanh_h: 1.0e+5       # tanh slope h of Remark 5 [1/m] (sigma is in metres with p1 = 1)
     p0: 0.0             # switching-surface weight on e0 [1/s]
@@ -79,6 +82,18 @@ controller_node:
     pi_Ki: 74400.0      # PI baseline integral gain [mA/(m s)]
     pi_Kff: 74.4        # PI baseline velocity feed-forward [mA/(m/s)] = alpha/(gamma*kv*sqrt(Ps))
     u_max: 10.0         # commanded |u| limit [mA]
+    # --- sampled-data damping of the hydraulic mode (docs/design.md "Gains that follow the model") ---
+    derive_damping: true  # Kd3, Kd2 from the model (at start and on a live model change); false: the values below
+    Kd3: -450.0         # dynamic pressure feedback u_b -= Kd3*(e3 - e3_lp), signed [1/s] (derived for this model)
+    Kd2: -0.07          # dynamic velocity feedback u_b -= Kd2*alpha*(e2 - e2_lp), signed [-] (derived for this model)
+    dpf_hz: 50.0        # corner of the low-passes e3_lp, e2_lp: the feedback acts on what lies above [Hz]
+    # --- flow-gain adaptation (docs/design.md "Flow-gain adaptation") ---
+    adapt: true         # adapt theta_hat, the valve's flow gain relative to the model's (comp and nocomp laws)
+    adapt_rate: 5.0     # rate at which theta_hat follows the flow balance while the valve moves oil [1/s]
+    adapt_filter_hz: 20.0 # both sides of the flow balance low-pass filtered here (ringing and noise are not flow) [Hz]
+    adapt_v_min: 0.005  # commanded flow below alpha*adapt_v_min (a piston at 5 mm/s) teaches little [m/s]
+    theta_min: 0.5      # projection bounds of theta_hat [-]: the valve delivers between half ...
+    theta_max: 2.0      # ... and twice the model's flow
     state_timeout: 0.006 # state, d_hat or reference older than this -> 0 mA and a fault [s]
     sample_delay: 3.5e-4  # realtime: the control deadline is phase-locked this long after each state sample [s]
     rt_priority: 10     # realtime: SCHED_FIFO priority of all the node's threads (0 = normal; as plant_node's)

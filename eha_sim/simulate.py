@@ -6,7 +6,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-from eha_control.control.controller import Gains, TrackingController
+from eha_control.control.controller import TrackingController
+from eha_control.control.design import controller_gains
 from eha_control.control.observer import make_estimator
 from eha_control.control.reference import Reference
 from eha_control.model.eha import EHAParams, disturbance
@@ -40,11 +41,11 @@ def simulate(params: dict[str, dict[str, Any]], duration: float,
     rate = float(cp["rate_hz"])
     dt = 1.0 / rate
     truth = EHAParams.from_dict(pp)
-    model = EHAParams.from_dict({**cp, "disturbance_enabled": False})
     plant = EHAPlant(truth, int(pp["substeps"]))
     sensor = SensorModel.from_dict(pp)
+    model, gains, _ = controller_gains(cp, dt)
     est = make_estimator(model, dp)
-    ctl = TrackingController(model, Gains.from_dict(cp), dt)
+    ctl = TrackingController(model, gains, dt)
     ref = Reference.from_dict(rp)
     ilim = float(pp["current_limit"])
     tr = Trace()

@@ -30,11 +30,11 @@ from eha_control.canbus.bridge import (
 from eha_control.canbus.codec import DEFAULT_NAMES, DriverStatus, RigCodec
 from eha_control.canbus.valve_guard import GuardLimits, GuardStatus, ValveGuard
 from eha_control.config import load_params
-from eha_control.control.controller import Gains, TrackingController
+from eha_control.control.controller import TrackingController
+from eha_control.control.design import controller_gains
 from eha_control.control.observer import make_estimator
 from eha_control.control.paper_cases import case_params
 from eha_control.control.reference import Reference
-from eha_control.model.eha import EHAParams
 from eha_control.param_specs import CAN_BRIDGE, CAN_NAME_KEYS, CAN_NAME_PREFIX, EXTRA_DEFAULTS
 from eha_sim.rig_emulator import RigEmulator
 from eha_sim.simulate import metrics, simulate
@@ -214,9 +214,9 @@ def test_closed_loop_case4_over_virtual_can_matches_offline() -> None:
     r = Rig({"disturbance_enabled": True})
     try:
         cp, rp = params["controller_node"], params["reference_node"]
-        model = EHAParams.from_dict({**cp, "disturbance_enabled": False})
+        model, gains, _ = controller_gains(cp, DT)
         est = make_estimator(model, params["dob_node"])
-        ctl = TrackingController(model, Gains.from_dict(cp), DT)
+        ctl = TrackingController(model, gains, DT)
         ref = Reference.from_dict(rp)
         err = []
 

@@ -4,6 +4,7 @@ import pytest
 
 from eha_control.config import load_params
 from eha_control.control.controller import Gains, error_dynamics_hurwitz
+from eha_control.control.design import controller_gains
 from eha_control.model.eha import EHAParams
 from eha_sim.linearize import closed_loop_jacobian
 
@@ -11,12 +12,13 @@ LITERAL = "config/paper_literal.yaml"
 
 
 def _mode_growth(params, rate: float) -> float:
-    """Largest real part [1/s] of the oscillatory closed-loop poles (the hydraulic mode)."""
-    cp = {**params["controller_node"], "law": "nocomp"}
+    """Largest real part [1/s] of the oscillatory closed-loop poles (the hydraulic mode), the gains as
+    the controller gets them at this rate (derive_damping designs the damping for it)."""
+    cp = {**params["controller_node"], "law": "nocomp", "rate_hz": rate}
     pp = {**params["plant_node"], "disturbance_enabled": False}
     p = EHAParams.from_dict(pp)
     sub = max(1, int(round(int(pp["substeps"]) * 1000.0 / rate)))
-    ev = np.linalg.eigvals(closed_loop_jacobian(p, p, Gains.from_dict(cp), 1.0 / rate, sub))
+    ev = np.linalg.eigvals(closed_loop_jacobian(p, p, controller_gains(cp, 1.0 / rate)[1], 1.0 / rate, sub))
     s = np.log(ev.astype(complex)) * rate
     return max(z.real for z in s if abs(z.imag) > 1.0)
 

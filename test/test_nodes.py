@@ -23,10 +23,10 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from eha_control.bag.mcap_io import read_messages
 from eha_control.bag.metrics import tracking_metrics
 from eha_control.config import load_params, write_params
-from eha_control.control.controller import Gains, TrackingController
+from eha_control.control.controller import TrackingController
+from eha_control.control.design import controller_gains
 from eha_control.control.paper_cases import case_params
 from eha_control.control.reference import jerk_from_points
-from eha_control.model.eha import EHAParams
 from eha_control.nodes.common import EHA_QOS
 from eha_sim.simulate import metrics, simulate
 
@@ -202,11 +202,11 @@ def test_params_loaded_rejected_and_live_change(controller):
     assert r.successful, r.reason
     u2 = drive(2)
     p = {**load_params()["controller_node"], "K1v": 90.0}
-    model = EHAParams.from_dict(p)
+    model, gains, _ = controller_gains(p, 1e-3)  # the damping designed for these gains, as the node does
     ref = jerk_from_points(0.0, 0.02, 0.1, 0.2, 1e-3)
-    ctl = TrackingController(model, Gains.from_dict(p), 1e-3)
+    ctl = TrackingController(model, gains, 1e-3)
     e1 = ctl.step(ref, 1e-4, 0.01, 50.0 / model.A, 40.0)
-    ctl.set_gains(Gains.from_dict({**p, "K3": 40.0}))
+    ctl.set_gains(controller_gains({**p, "K3": 40.0}, 1e-3)[1])  # a live change is designed for again
     e2 = ctl.step(ref, 1e-4, 0.01, 50.0 / model.A, 40.0)
     assert u1 == pytest.approx(e1, rel=1e-12)
     assert u2 == pytest.approx(e2, rel=1e-12)

@@ -2,6 +2,9 @@
 
 Symbols follow the paper: e0 = int(x1 - x1d) [m s], e1 = x1 - x1d [m], e2 = x2 - x2* [m/s],
 e3 = x3 - x3* [Pa]; x2* = x1d' - K1v e1 [m/s]; x3d (25) and x3* (28) [Pa]; u [mA].
+theta_hat [-] is the estimate of the valve's flow gain relative to the model's (gamma*kv*sqrt(Ps)):
+the IO linearization (29) divides by it; `flow_adaptation` estimates it (docs/design.md
+"Flow-gain adaptation").
 """
 from __future__ import annotations
 
@@ -9,6 +12,7 @@ import math
 from dataclasses import dataclass, replace
 from typing import Any
 
+from eha_control.control.flow_adaptation import FlowAdaptation, filter_coefficient
 from eha_control.control.reference import Ref
 from eha_control.model.eha import EHAParams
 from eha_control.param_specs import ENUMS
@@ -27,6 +31,7 @@ class Gains:
     K2: float  # [1/s]
     K3: float  # [1/s]
     K1v: float  # [1/s]
+    K0v: float  # flow-velocity integral gain: alpha*(x1d' - K1v e1 - K0v e0) is the flow term [1/s^2]
     d_tilde_max: float  # VSC amplitude [N]
     tanh_h: float  # tanh slope [1/(unit of sigma)]
     p0: float  # sigma weight on e0
@@ -39,6 +44,15 @@ class Gains:
     pi_Ki: float  # [mA/(m s)]
     pi_Kff: float  # [mA/(m/s)]
     u_max: float  # [mA]
+    Kd3: float  # dynamic pressure feedback: u_b -= Kd3*(e3 - e3_lp), signed (sampled-data damping) [1/s]
+    Kd2: float  # dynamic velocity feedback: u_b -= Kd2*alpha*(e2 - e2_lp), signed [-]
+    dpf_hz: float  # corner of the low-passes e3_lp, e2_lp: the feedback acts on what lies above [Hz]
+    adapt: float  # 1: adapt theta_hat (comp and nocomp laws), 0: hold it
+    adapt_rate: float  # rate at which theta_hat follows the flow balance when excited [1/s]
+    adapt_filter_hz: float  # low-pass of both sides of the flow balance [Hz]
+    adapt_v_min: float  # flow (as piston velocity) below which the adaptation slows down [m/s]
+    theta_min: float  # projection: lower bound of theta_hat [-]
+    theta_max: float  # projection: upper bound of theta_hat [-]
 
     def __post_init__(self) -> None:
         problems = validate_gains(self)
@@ -63,8 +77,12 @@ def validate_gains(g: Gains) -> list[str]:
         out.append(f"law must be one of {LAWS}")
     if g.flow_velocity not in FLOW_VELOCITY:
         out.append(f"flow_velocity must be one of {FLOW_VELOCITY}")
-    for name in ("K0", "K1", "K2", "K3", "K1v", "d_tilde_max", "tanh_h", "p0", "p1", "p2",
-                 "ff_lead", "dhat_rate", "pi_Kp", "pi_Ki", "pi_Kff", "u_max"):
+    for name in ("Kd3", "Kd2"):  # signed: their sign depends on where the aliased hydraulic mode lies
+        if not math.isfinite(getattr(g, name)):
+            out.append(f"{name} must be finite")
+    for name in ("K0", "K1", "K2", "K3", "K1v", "K0v", "d_tilde_max", "tanh_h", "p0", "p1", "p2", "dpf_hz",
+                 "ff_lead", "dhat_rate", "pi_Kp", "pi_Ki", "pi_Kff", "u_max", "adapt", "adapt_rate",
+                 "adapt_filter_hz", "adapt_v_min", "theta_min", "theta_max"):
         v = getattr(g, name)
         if not math.isfinite(v):
             out.append(f"{name} must be finite")
@@ -72,6 +90,8 @@ def validate_gains(g: Gains) -> list[str]:
             out.append(f"{name} must be >= 0")
     if g.u_max <= 0.0:
         out.append("u_max must be > 0")
+    if not out and not 0.0 < g.theta_min <= 1.0 <= g.theta_max:
+        out.append("theta_min and theta_max must satisfy 0 < theta_min <= 1 <= theta_max")
     if not out and not error_dynamics_hurwitz(g):
         out.append("K0, K1, K2, K1v do not make the tracking-error matrix Am of (31) Hurwitz")
     return out
@@ -92,6 +112,10 @@ class TrackingController:
 
     step() is called once per period with the reference, the measured state and d_hat, and
     returns the current held until the next call. Gains are swapped with set_gains().
+
+    Flow-gain adaptation (gains.adapt): u = u_b/(theta_hat*g*sqrt(dp)), theta_hat from the flow
+    balance of the pressure equation (`flow_adaptation`). step(adapt=False) and a saturated last
+    command hold it; the node calls idle() when it sends 0 mA instead of a step.
     """
 
     def __init__(self, model: EHAParams, gains: Gains, dt: float) -> None:
@@ -104,23 +128,48 @@ class TrackingController:
         self.pi_int = 0.0  # PI integral of (x1d - x1) [m s]
         self.d_hat_prev = 0.0
         self.saturated = False
+        self.flow = FlowAdaptation()  # theta_hat and its estimator's state
+        self._dp = model.Ps  # Ps - sgn(u)*x3 of the last tracking step [Pa]
+        self.x3_lp = 0.0  # low-passed e3 of the dynamic pressure feedback [Pa]
+        self.x2_lp = 0.0  # low-passed e2 of the dynamic velocity feedback [m/s]
 
     def reset(self) -> None:
         self.e0 = 0.0
         self.pi_int = 0.0
         self.d_hat_prev = 0.0
         self.saturated = False
+        self.x3_lp = self.x2_lp = 0.0
+        self.flow.reset()
+
+    @property
+    def theta_hat(self) -> float:
+        """Flow-gain estimate: plant flow gain / model flow gain [-]."""
+        return self.flow.theta_hat
 
     def set_gains(self, gains: Gains) -> None:
-        """Swap the whole gain set at once (called between two steps)."""
+        """Swap the whole gain set at once (called between two steps); theta_hat kept within the new bounds."""
         self.gains = gains
+        self.flow.clamp(gains.theta_min, gains.theta_max)
 
-    def step(self, ref: Ref, x1: float, x2: float, x3: float, d_hat: float) -> float:
-        g = self.gains
-        u = self._pi(ref, x1) if g.law == "pi" else self._tracking(ref, x1, x2, x3, d_hat)
+    def step(self, ref: Ref, x1: float, x2: float, x3: float, d_hat: float, adapt: bool = True) -> float:
+        """The current for this sample [mA]; adapt=False holds theta_hat (as does a saturated last step)."""
+        g, p = self.gains, self.model
+        if g.law == "pi":
+            u = self._pi(ref, x1)
+        else:
+            if g.adapt > 0.0:
+                self.flow.observe(x2, x3, p.alpha, p.beta, self.dt, filter_coefficient(g.adapt_filter_hz, self.dt),
+                                  g.adapt_rate, p.alpha * g.adapt_v_min, g.theta_min, g.theta_max, adapt)
+            u = self._tracking(ref, x1, x2, x3, d_hat)
         out = _clamp(u, g.u_max)
         self.saturated = out != u
+        if g.law != "pi" and g.adapt > 0.0:
+            self.flow.commanded(x2, x3, p.g * math.sqrt(self._dp) * out, not self.saturated)
         return out
+
+    def idle(self) -> None:
+        """The node sent 0 mA instead of a step (stale input): the next step has no command to learn from."""
+        self.flow.forget()
 
     def _tracking(self, ref: Ref, x1: float, x2: float, x3: float, d_hat: float) -> float:
         """(25)-(29) with the tanh VSC of Remark 5 and the sign rule of Remark 4."""
@@ -156,14 +205,22 @@ class TrackingController:
         self.d_hat_prev = dh
         x3s_dot = x3d_dot + (-m * g.K0 * e1 + c1 * e1_dot + c2 * e2_dot + dh_dot - vsc_dot) / A
         e3 = x3 - x3s
-        v_flow = v_ff - g.K1v * e1 if g.flow_velocity == "desired" else x2
-        ub = p.alpha * v_flow + p.beta * x3 - g.K3 * e3 + x3s_dot  # u_b of (29)
+        # the pressure and velocity errors e3, e2 above dpf_hz: the hydraulic mode's ringing, not the
+        # motion and the load the law asks for
+        x3_hp, x2_hp = e3 - self.x3_lp, e2 - self.x2_lp
+        c = 1.0 - math.exp(-2.0 * math.pi * g.dpf_hz * self.dt)
+        self.x3_lp += c * x3_hp
+        self.x2_lp += c * x2_hp
+        damping = g.Kd3 * x3_hp + g.Kd2 * p.alpha * x2_hp  # sampled-data damping of the hydraulic mode [Pa/s]
+        v_flow = v_ff - g.K1v * e1 - g.K0v * e0 if g.flow_velocity == "desired" else x2
+        ub = p.alpha * v_flow + p.beta * x3 - g.K3 * e3 + x3s_dot - damping  # u_b of (29)
         s = 1.0 if ub >= 0.0 else -1.0
         dp = p.Ps - s * x3
         # Remark 3: keep the square root away from zero.
         dp = dp if dp > 1e-3 * p.Ps else 1e-3 * p.Ps
         self.e0 = e0 + self.dt * e1
-        return ub / (p.g * math.sqrt(dp))
+        self._dp = dp
+        return ub / (self.flow.theta_hat * p.g * math.sqrt(dp))
 
     def _pi(self, ref: Ref, x1: float) -> float:
         """PI on position error with velocity feed-forward (Section V baseline)."""

@@ -7,11 +7,21 @@ and takes the state with it. Realtime: an absolute-deadline loop at rate_hz, pha
 sample_delay after the plant's sample instants, takes whatever arrived at each deadline and uses
 the latest samples; a state older than state_timeout commands 0 mA and is reported; non-finite
 inputs are rejected and counted.
+
+Gains: with derive_damping the damping gains Kd3, Kd2 are designed for the model at start and on every
+live change (`control/design.py`). Lockstep designs in the parameter callback (simulation time waits);
+realtime hands the design to a worker process and keeps the running model and gains until it is done,
+then swaps both between two steps: the 1 kHz loop never waits for it. The flow-gain estimate
+theta_hat goes out on /diagnostics with the state stamp it belongs to (`replay --rerun` reproduces it).
 """
 from __future__ import annotations
 
 import math
+import multiprocessing
+import os
 import time
+from concurrent.futures import Future, ProcessPoolExecutor
+from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
@@ -23,6 +33,7 @@ from trajectory_msgs.msg import JointTrajectory
 from eha_control.bag import cdr
 from eha_control.bag.cdr_templates import Float64Cdr
 from eha_control.control.controller import Gains, TrackingController
+from eha_control.control.design import Design, controller_gains
 from eha_control.control.reference import Ref, Trajectory
 from eha_control.model.eha import EHAParams
 from eha_control.nodes.common import (
@@ -52,6 +63,27 @@ PHASE_SNAP = 0.25  # phase errors above this fraction of a period ... [-]
 PHASE_PERSIST = 20  # ... for this many samples in a row are corrected at once (the plant's grid moved) [-]
 
 
+def _design_worker_init() -> None:
+    """The design process runs at the lowest priority: it must never compete with the 1 kHz chain."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        os.nice(19)
+    except OSError:
+        pass
+
+
+def design_line(d: Design | None, gains: Gains) -> str:
+    """One log line: the damping gains in use and, when designed, the band and the slowest fast pole."""
+    if d is None:
+        return f"damping gains as given: Kd3 {gains.Kd3:g} 1/s, Kd2 {gains.Kd2:g}"
+    fast = [p for p in d.poles if abs(p) > 100.0]
+    worst = max(fast, key=lambda p: p.real) if fast else complex("nan")
+    masses = [f for f, _ in d.plants]
+    return (f"damping gains designed for the model: Kd3 {gains.Kd3:g} 1/s, Kd2 {gains.Kd2:g}; stable for plant "
+            f"mass x{min(masses):.2f}..x{max(masses):.2f} and theta_hat {gains.theta_min:g}..{gains.theta_max:g}; "
+            f"least-damped fast pole {worst.real:.1f}{worst.imag:+.1f}j 1/s")
+
+
 class ControllerNode(Node):
     ready_role = "controller"  # announced on /eha/ready once the start gate passed (common.announce_ready)
 
@@ -59,8 +91,11 @@ class ControllerNode(Node):
         super().__init__("controller_node")
         self.p = declare_params(self, CONTROLLER, "controller_node")
         self.dt = 1.0 / float(self.p["rate_hz"])
-        model = EHAParams.from_dict({**self.p, "disturbance_enabled": False})
-        self.ctl = TrackingController(model, Gains.from_dict(self.p), self.dt)
+        model, gains, design = controller_gains(self.p, self.dt)  # ValueError: run() says it in one line
+        self.ctl = TrackingController(model, gains, self.dt)
+        self.get_logger().info(design_line(design, gains))
+        self.pool: ProcessPoolExecutor | None = None  # realtime live re-design (created on first use)
+        self.pending: Future | None = None  # a design under way: (model, gains, design) when done
         self.lockstep = bool(self.p["lockstep"])
         # Latest samples: (stamp_ns, values, monotonic receive time), swapped whole.
         self.state: tuple[int, tuple[float, float, float], float] | None = None
@@ -71,7 +106,9 @@ class ControllerNode(Node):
         self.u_cdr = Float64Cdr()  # /eha/valve_current pre-serialized (no message object per period)
         self.last_u: bytes | None = None  # the last current sent, CDR (lockstep retries resend it)
         self.counts = {"published": 0, "rejected_state": 0, "rejected_dhat": 0, "rejected_ref": 0,
-                       "stale": 0, "gain_updates": 0, "saturated": 0, "republished": 0}
+                       "stale": 0, "gain_updates": 0, "saturated": 0, "republished": 0, "designs": 0,
+                       "design_failures": 0}
+        self.theta_stamp_ns = 0  # stamp of the state sample of the last step (theta_hat belongs to it)
         self.fault = ""
         self.stats = LoopStats(self.dt)
         self.pub = self.create_publisher(Float64, TOPIC_VALVE, EHA_QOS)
@@ -93,17 +130,46 @@ class ControllerNode(Node):
             self.create_timer(1.0, self.publish_diagnostics)
 
     def apply_params(self, new: dict) -> str | None:
-        """Validate the whole gain set; swap it in one assignment, between two steps."""
+        """Validate the whole gain set; swap it in one assignment, between two steps. With derive_damping
+        the damping is designed for the new model first (realtime: in the worker, swapped when done)."""
         try:
             gains = Gains.from_dict(new)
             model = EHAParams.from_dict({**new, "disturbance_enabled": False})
         except (TypeError, ValueError) as exc:
             return str(exc)
+        if not bool(new["derive_damping"]):
+            self._swap(model, gains, None)
+            return None
+        if self.lockstep:
+            try:
+                self._swap(*controller_gains(new, self.dt))
+            except ValueError as exc:
+                return str(exc)
+            return None
+        if self.pool is None:
+            self.pool = ProcessPoolExecutor(1, multiprocessing.get_context("spawn"), initializer=_design_worker_init)
+        if self.pending is not None:
+            self.pending.cancel()  # a newer change supersedes a design not yet started
+        self.pending = self.pool.submit(controller_gains, dict(new), self.dt)
+        self.get_logger().info("parameters accepted: designing the damping for the new model "
+                               "(the running gains stay until it is done)")
+        return None
+
+    def _swap(self, model: EHAParams, gains: Gains, design: Design | None) -> None:
         self.ctl.model = model
         self.ctl.set_gains(gains)
         self.counts["gain_updates"] += 1
-        self.get_logger().info("gains updated")
-        return None
+        self.counts["designs"] += int(design is not None)
+        self.get_logger().info(f"gains updated; {design_line(design, gains)}")
+
+    def take_design(self) -> None:
+        """Realtime: a finished design is swapped in between two steps (a failed one keeps the gains)."""
+        fut, self.pending = self.pending, None
+        try:
+            self._swap(*fut.result())
+        except Exception as exc:  # noqa: BLE001 - the design's ValueError or the worker's failure
+            self.counts["design_failures"] += 1
+            self.get_logger().error(f"damping design failed, the running gains stay: {exc}")
 
     # --- inputs (handlers of the polled subscriptions: message, DDS message info) ---------------
     def on_state(self, data: bytes, info: dict) -> None:
@@ -178,6 +244,7 @@ class ControllerNode(Node):
         self.last_done_ns = t
         t0 = time.perf_counter()
         u = self.ctl.step(r, *s[1], d[1])
+        self.theta_stamp_ns = t
         self.publish_u(u)
         self.stats.tick(t * 1e-9, time.perf_counter() - t0)
         if self.counts["published"] % int(self.p["rate_hz"]) == 0:
@@ -186,6 +253,8 @@ class ControllerNode(Node):
     # --- realtime -----------------------------------------------------------------------------
     def realtime_step(self, now: float) -> None:
         t0 = time.perf_counter()
+        if self.pending is not None and self.pending.done():
+            self.take_design()
         self.inputs.take_all()  # what arrived since the last deadline: the latest samples win
         s, d, r = self.state, self.dhat, self.ref
         if s is None:  # nothing to control yet (the plant's watchdog holds its valve at 0 mA)
@@ -203,9 +272,11 @@ class ControllerNode(Node):
             self.fault = reason
         if reason:
             self.counts["stale"] += 1
+            self.ctl.idle()  # no command from this sample: the flow-gain adaptation has nothing to learn
             u = 0.0
         else:
             u = self.ctl.step(ref, *s[1], d[1] if d is not None else 0.0)
+            self.theta_stamp_ns = s[0]
         self.publish_u(u)
         self.stats.tick(now, time.perf_counter() - t0)
 
@@ -247,8 +318,15 @@ class ControllerNode(Node):
         self.counts["published"] += 1
         self.counts["saturated"] += int(self.ctl.saturated)
 
+    def adaptation_values(self) -> dict[str, Any]:
+        """theta_hat (repr: every bit) with the stamp of the state sample whose step produced it, its
+        update counts and the damping gains in use."""
+        f, g = self.ctl.flow, self.ctl.gains
+        return {"theta_hat": repr(f.theta_hat), "theta_stamp_ns": str(self.theta_stamp_ns), "adapt": g.adapt,
+                "adapt_updates": float(f.updates), "adapt_held": float(f.held), "Kd3": g.Kd3, "Kd2": g.Kd2}
+
     def publish_diagnostics(self) -> None:
-        vals = {**self.stats.summary(), **{k: float(v) for k, v in self.counts.items()}}
+        vals = {**self.stats.summary(), **{k: float(v) for k, v in self.counts.items()}, **self.adaptation_values()}
         if not self.lockstep:
             vals.update(self.age.summary("state_age"), missed_deadlines=float(self.loop.missed),
                         stale_reaction_ms=1e3 * self.stale_reaction_s,
@@ -263,7 +341,9 @@ class ControllerNode(Node):
         write_summary(self.p["summary_path"], {
             "node": "controller_node",
             "published": {TOPIC_VALVE: self.counts["published"] + self.counts["republished"]},
-            "counts": self.counts, "loop": loop})
+            "counts": self.counts, "loop": loop, "adaptation": self.adaptation_values()})
+        if self.pool is not None:
+            self.pool.shutdown(wait=False, cancel_futures=True)
 
 
 def main(args: list[str] | None = None) -> None:

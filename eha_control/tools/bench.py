@@ -34,7 +34,8 @@ from pathlib import Path
 from typing import Any
 
 from eha_control.config import load_params
-from eha_control.control.controller import Gains, TrackingController
+from eha_control.control.controller import TrackingController
+from eha_control.control.design import controller_gains
 from eha_control.control.observer import make_estimator
 from eha_control.control.paper_cases import case_params
 from eha_control.model.eha import EHAParams
@@ -82,9 +83,9 @@ def bench_step(params: dict[str, dict[str, Any]], n_sim_s: float = 4.0) -> dict[
     tr = simulate(p, n_sim_s)
     dp, cp = p["dob_node"], p["controller_node"]
     dt = 1.0 / float(cp["rate_hz"])
-    model = EHAParams.from_dict({**cp, "disturbance_enabled": False})
+    model, gains, _ = controller_gains(cp, dt)
     est = make_estimator(model, dp)
-    ctl = TrackingController(model, Gains.from_dict(cp), dt)
+    ctl = TrackingController(model, gains, dt)
     refs = [(tr.x1d[i], tr.v1d[i], tr.a1d[i], 0.0) for i in range(len(tr.t))]
     clock = time.perf_counter_ns
     times = []

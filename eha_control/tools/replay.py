@@ -39,7 +39,8 @@ from std_msgs.msg import Float64
 from eha_control.bag.mcap_io import BagWriter, read_bag_info, read_messages
 from eha_control.bag.metrics import TOPIC_SIM_DISTURBANCE, bag_params
 from eha_control.config import load_params, overlay_params, write_params
-from eha_control.control.controller import Gains, TrackingController
+from eha_control.control.controller import TrackingController
+from eha_control.control.design import controller_gains
 from eha_control.control.observer import make_estimator
 from eha_control.control.reference import Trajectory
 from eha_control.model.eha import EHAParams
@@ -102,7 +103,7 @@ def rerun(bag: str | Path, overlay: str | Path | None = None) -> RerunResult:
     dob_dt = 1.0 / float(dp["rate_hz"])
     dob_lockstep = bool(dp.get("lockstep", EXTRA_DEFAULTS["lockstep"]))
     ctl_dt = 1.0 / float(cp["rate_hz"])
-    ctl = TrackingController(EHAParams.from_dict({**cp, "disturbance_enabled": False}), Gains.from_dict(cp), ctl_dt)
+    ctl = TrackingController(*controller_gains(cp, ctl_dt)[:2], ctl_dt)
 
     states: list[tuple[int, int, float, float, float]] = []  # stamp, log, x1, x2, effort
     refs: dict[int, Trajectory] = {}
