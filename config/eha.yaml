@@ -91,7 +91,7 @@ controller_node:
     adapt: true         # adapt theta_hat, the valve's flow gain relative to the model's (comp and nocomp laws)
     adapt_rate: 5.0     # rate at which theta_hat follows the flow balance while the valve moves oil [1/s]
     adapt_filter_hz: 20.0 # both sides of the flow balance low-pass filtered here (ringing and noise are not flow) [Hz]
-    adapt_v_min: 0.005  # commanded flow below alpha*adapt_v_min (a piston at 5 mm/s) teaches little [m/s]
+    adapt_v_min: 0.005  # commanded flow below alpha*adapt_v_min (a piston at 5 mm/s): theta_hat held (dead zone) [m/s]
     theta_min: 0.5      # projection bounds of theta_hat [-]: the valve delivers between half ...
     theta_max: 2.0      # ... and twice the model's flow
     state_timeout: 0.006 # state, d_hat or reference older than this -> 0 mA and a fault [s]

@@ -111,7 +111,7 @@ CONTROLLER = {
     "adapt": ("adapt the flow-gain estimate theta_hat (comp, nocomp)", "bool", None, None),
     "adapt_rate": ("rate at which theta_hat follows the flow balance when excited", "1/s", 0.0, 1e4),
     "adapt_filter_hz": ("low-pass of both sides of the flow balance", "Hz", 0.01, 1e4),
-    "adapt_v_min": ("commanded flow (as piston velocity) below which the adaptation slows", "m/s", 1e-9, 10.0),
+    "adapt_v_min": ("commanded flow (as piston velocity) below which theta_hat is held", "m/s", 1e-9, 10.0),
     "theta_min": ("lower bound of theta_hat (projection)", "-", 1e-3, 1.0),
     "theta_max": ("upper bound of theta_hat (projection)", "-", 1.0, 1e3),
     "state_timeout": ("state older than this -> 0 mA", "s", 1e-4, 10.0),

@@ -29,6 +29,7 @@ class Trace:
     d: list[float] = field(default_factory=list)  # true disturbance [N]
     d_hat: list[float] = field(default_factory=list)  # [N]
     u: list[float] = field(default_factory=list)  # commanded current [mA]
+    theta_hat: list[float] = field(default_factory=list)  # flow-gain estimate after the step [-]
 
 
 def simulate(params: dict[str, dict[str, Any]], duration: float,
@@ -70,6 +71,7 @@ def simulate(params: dict[str, dict[str, Any]], duration: float,
         tr.d.append(disturbance(truth, plant.x1, plant.x2))
         tr.d_hat.append(d_hat)
         tr.u.append(u)
+        tr.theta_hat.append(ctl.theta_hat)
         if not (math.isfinite(plant.x1) and abs(plant.x1) < 1.0):
             break  # diverged: the trace ends here, metrics report it
         if i < n:

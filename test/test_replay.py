@@ -70,6 +70,9 @@ def test_rerun_unchanged_reproduces_lockstep_bag(lockstep_bag):
     assert c["d_hat_matched"] == unique and c["u_matched"] >= unique
     assert c["d_hat_max_abs_diff_N"] == 0.0  # bit-exact: same core calls, same inputs, same order
     assert c["u_max_abs_diff_mA"] == 0.0
+    # the flow-gain estimate the controller reported (1 Hz, every digit) is the re-run's at the same state
+    assert c["theta_recorded"] >= LOCKSTEP_S - 1 and c["theta_matched"] == c["theta_recorded"]
+    assert c["theta_max_abs_diff"] == 0.0
 
 
 def test_rerun_bag_in_contract(lockstep_bag, tmp_path):

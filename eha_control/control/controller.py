@@ -50,7 +50,7 @@ class Gains:
     adapt: float  # 1: adapt theta_hat (comp and nocomp laws), 0: hold it
     adapt_rate: float  # rate at which theta_hat follows the flow balance when excited [1/s]
     adapt_filter_hz: float  # low-pass of both sides of the flow balance [Hz]
-    adapt_v_min: float  # flow (as piston velocity) below which the adaptation slows down [m/s]
+    adapt_v_min: float  # commanded flow (as piston velocity) below which theta_hat is held [m/s]
     theta_min: float  # projection: lower bound of theta_hat [-]
     theta_max: float  # projection: upper bound of theta_hat [-]
 

@@ -18,8 +18,10 @@ error (yf - theta_hat*wf)^2, projected onto [theta_min, theta_max]:
 
     theta_hat += dt*rate * wf*(yf - theta_hat*wf) / (wf^2 + (alpha*v_min)^2)
 
-It learns while the commanded flow is larger than alpha*v_min and stands still on a constant
-reference (w ~ 0); a saturated command and a missing one (stale inputs) teach nothing. The theory
+It learns while the filtered commanded flow is larger than alpha*v_min (a dead zone: holding a
+position commands only the leakage flow, whose balance the friction's stick-slip and the sampling
+blur, and an update there drifted theta_hat by 1e-3/s); a saturated command and a missing one (stale
+inputs) teach nothing either. The theory
 (convergence, the bounds) is in docs/design.md "Flow-gain adaptation".
 """
 from __future__ import annotations
@@ -62,10 +64,10 @@ class FlowAdaptation:
         y = (x3 - x3p) / dt + alpha * 0.5 * (x2 + x2p) + beta * 0.5 * (x3 + x3p)
         self.yf += c * (y - self.yf)
         self.wf += c * (w - self.wf)
-        if not (learn and self.prev_learns):
+        wf = self.wf
+        if not (learn and self.prev_learns) or abs(wf) < w_min:
             self.held += 1
             return
-        wf = self.wf
         self.theta_hat += dt * rate * wf * (self.yf - self.theta_hat * wf) / (wf * wf + w_min * w_min)
         self.clamp(lo, hi)
         self.updates += 1

@@ -183,6 +183,24 @@ def plot_run(lines: dict[str, Line], path: str | os.PathLike, title: str, *, sho
     fig.savefig(path)
 
 
+def plot_adaptation(path: str | os.PathLike, title: str, t: np.ndarray, theta: np.ndarray,
+                    bounds: tuple[float | None, float | None]) -> None:
+    """PNG of the controller's flow-gain estimate theta_hat over time, with its projection bounds."""
+    fig = Figure(figsize=(7, 3.2), dpi=DPI)
+    ax = fig.subplots()
+    ax.plot(t, theta, ".-", ms=4, lw=0.8, color="C0", label=r"$\hat\theta$ (controller diagnostics)")
+    for b in bounds:
+        if b is not None:
+            ax.axhline(float(b), color="0.4", lw=0.8, ls=":")
+    ax.axhline(1.0, color="0.7", lw=0.6)
+    ax.set_title(title, fontsize=9)
+    ax.set_xlabel("Time [s]")
+    ax.set_ylabel("plant / model flow gain [-]")
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+
+
 def plot_timing(path: str | os.PathLike, title: str, periods: dict[str, Line], nominal_ms: float,
                 latency: dict[str, np.ndarray], latency_note: str = "") -> None:
     """Loop-timing PNG: period histogram (log counts), period vs time, state-to-valve latency histogram.

@@ -72,6 +72,7 @@ class RerunResult:
     u_stamps_ns: list[int] = field(default_factory=list)  # state stamp of each u
     u_log_ns: list[int] = field(default_factory=list)
     u: list[float] = field(default_factory=list)
+    theta_hat: list[float] = field(default_factory=list)  # flow-gain estimate after each step [-]
     saturated: int = 0
     skipped: dict[str, int] = field(default_factory=lambda: {"duplicate": 0, "malformed": 0, "no_reference": 0})
     compare: dict[str, Any] = field(default_factory=dict)
@@ -109,7 +110,9 @@ def rerun(bag: str | Path, overlay: str | Path | None = None) -> RerunResult:
     refs: dict[int, Trajectory] = {}
     rec_dhat: dict[int, float] = {}
     rec_u: list[tuple[int, float]] = []
-    for topic, _t, log_ns, msg in read_messages(bag, topics=[TOPIC_STATE, TOPIC_REF, TOPIC_DHAT, TOPIC_VALVE]):
+    rec_theta: dict[int, float] = {}  # the controller's theta_hat on /diagnostics, by the state stamp it belongs to
+    topics = [TOPIC_STATE, TOPIC_REF, TOPIC_DHAT, TOPIC_VALVE, "/diagnostics"]
+    for topic, _t, log_ns, msg in read_messages(bag, topics=topics):
         try:
             if topic == TOPIC_STATE:
                 states.append((_ns(msg.header.stamp), log_ns, msg.position[0], msg.velocity[0], msg.effort[0]))
@@ -119,8 +122,10 @@ def rerun(bag: str | Path, overlay: str | Path | None = None) -> RerunResult:
                     refs[traj.t0_ns] = traj
             elif topic == TOPIC_DHAT:
                 rec_dhat.setdefault(_ns(msg.header.stamp), msg.wrench.force.x)
-            else:
+            elif topic == TOPIC_VALVE:
                 rec_u.append((log_ns, msg.data))
+            else:
+                rec_theta.update(_theta_of(msg))
         except (IndexError, ValueError):
             res.skipped["malformed"] += 1
     ref_keys = sorted(refs)
@@ -153,10 +158,32 @@ def rerun(bag: str | Path, overlay: str | Path | None = None) -> RerunResult:
         res.u_stamps_ns.append(t_ns)
         res.u_log_ns.append(log_ns)
         res.u.append(u)
+        res.theta_hat.append(ctl.theta_hat)
         res.saturated += int(ctl.saturated)
     lockstep = bool(cp.get("lockstep", EXTRA_DEFAULTS["lockstep"]))
     res.compare = _compare(res, rec_dhat, rec_u, len(states), lockstep and res.skipped["duplicate"] == 0)
+    res.compare.update(_compare_theta(res, rec_theta))
     return res
+
+
+def _theta_of(msg: Any) -> dict[int, float]:
+    """{state stamp: theta_hat} from a DiagnosticArray of controller_node (empty for any other)."""
+    out = {}
+    for st in msg.status:
+        if st.name == "eha/controller":
+            kv = {v.key: v.value for v in st.values}
+            if "theta_hat" in kv and "theta_stamp_ns" in kv:
+                out[int(float(kv["theta_stamp_ns"]))] = float(kv["theta_hat"])
+    return out
+
+
+def _compare_theta(res: RerunResult, rec_theta: dict[int, float]) -> dict[str, Any]:
+    """The recorded theta_hat (1 Hz, exact digits) against the re-run's after the step of the same state."""
+    at = dict(zip(res.u_stamps_ns, res.theta_hat))
+    dd = [at[t] - v for t, v in rec_theta.items() if t in at]
+    return {"theta_recorded": len(rec_theta), "theta_matched": len(dd),
+            "theta_max_abs_diff": max((abs(v) for v in dd), default=math.nan),
+            "theta_final": res.theta_hat[-1] if res.theta_hat else math.nan}
 
 
 def _compare(res: RerunResult, rec_dhat: dict[int, float], rec_u: list[tuple[int, float]],
@@ -270,5 +297,7 @@ def rerun_cli(args: argparse.Namespace) -> int:
           f"RMS {c['d_hat_rms_diff_N']:.6g} N")
     print(f"u vs recorded ({c['u_matched']} matched, {c['u_matching']}): max |diff| {c['u_max_abs_diff_mA']:.6g} mA, "
           f"RMS {c['u_rms_diff_mA']:.6g} mA; {res.saturated} samples at u_max")
+    print(f"theta_hat vs recorded ({c['theta_matched']} of {c['theta_recorded']} diagnostics matched): "
+          f"max |diff| {c['theta_max_abs_diff']:.6g}; re-run ends at {c['theta_final']:.6g}")
     print(f"wrote {out}: " + ", ".join(f"{t} {n}" for t, n in sorted(counts.items())))
     return 0

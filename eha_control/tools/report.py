@@ -34,7 +34,7 @@ from eha_control.bag.metrics import (
 )
 from eha_control.control.paper_cases import CASE_TITLES
 from eha_control.tools.errors import OneLineParser
-from eha_control.tools.plots import plot_run, plot_timing
+from eha_control.tools.plots import plot_adaptation, plot_run, plot_timing
 
 # Contract topics the report uses, and what is lost without each.
 NEEDED = {
@@ -79,9 +79,13 @@ def load_run(path: str | Path) -> RunData:
     series = load_series(p)
     counts = {t: int(v["count"]) for t, v in info["topics"].items()}
     diags: dict[str, dict[str, str]] = {}
+    series["theta"] = []  # (state stamp [ns], theta_hat) from controller_node's diagnostics
     if counts.get("/diagnostics", 0):
         for _topic, _type, _log, msg in read_messages(p, topics=["/diagnostics"]):
             for st in msg.status:
+                kv = {v.key: v.value for v in st.values}
+                if st.name == "eha/controller" and "theta_hat" in kv and "theta_stamp_ns" in kv:
+                    series["theta"].append((int(float(kv["theta_stamp_ns"])), float(kv["theta_hat"])))
                 diags[st.name] = {"level": str(int.from_bytes(st.level, "little") if isinstance(st.level, bytes)
                                                else st.level), "message": st.message,
                                   **{kv.key: kv.value for kv in st.values}}
@@ -151,6 +155,7 @@ def _arrays(run: RunData) -> dict[str, np.ndarray]:
         "dh": np.array([v[1] for v in s["dhat"]], dtype=float),
         "dt_ns": np.array([v[0] for v in s["dtrue"]], np.int64), "dt_t": rel([v[0] for v in s["dtrue"]]),
         "d": np.array([v[1] for v in s["dtrue"]], dtype=float),
+        "th_t": rel([v[0] for v in s.get("theta", [])]), "th": np.array([v[1] for v in s.get("theta", [])], float),
     }
 
 
@@ -211,6 +216,12 @@ def compute_metrics(run: RunData, window: tuple[float, float] | None = None) -> 
             d_rms = float(np.sqrt(np.mean(d[sel] ** 2)))
             dist["d_err_rel"] = dist["d_err_rms_N"] / d_rms if d_rms > 0 else math.nan
     m["disturbance"] = dist
+    th = a["th"]
+    m["adaptation"] = {"samples": int(len(th)), "enabled": bool(run.param("controller_node", "adapt", False)),
+                       "theta_first": float(th[0]) if len(th) else math.nan,
+                       "theta_last": float(th[-1]) if len(th) else math.nan,
+                       "theta_min": float(np.min(th)) if len(th) else math.nan,
+                       "theta_max": float(np.max(th)) if len(th) else math.nan}
     m["timing"], latency = _timing(run, a, periods, nominal_ms)
     m["diagnostics"] = run.diagnostics
     m["params_source"] = run.params_source
@@ -313,7 +324,12 @@ def write_figures(run: RunData, m: dict[str, Any], fig: dict, out: Path) -> list
             per["state receipt (recorder)"] = (a["st_t"][1:], np.diff(a["st_log_ns"]) * 1e-6)
     plot_timing(timing, f"Loop timing\n{run.path.name}", per, fig["nominal_ms"], fig["latency"],
                 m["timing"].get("latency_note", ""))
-    return [paper, timing]
+    files = [paper, timing]
+    if len(a["th"]):
+        files.append(out / "adaptation.png")
+        plot_adaptation(files[-1], f"Flow-gain estimate\n{run.path.name}", a["th_t"], a["th"],
+                        (run.param("controller_node", "theta_min"), run.param("controller_node", "theta_max")))
+    return files
 
 
 def _clean(x: Any) -> Any:
@@ -380,6 +396,10 @@ def markdown(m: dict[str, Any]) -> str:
                    ("d_hat_rms_N", "d_hat RMS [N]")):
         if k in m["disturbance"]:
             rows.append((lab, m["disturbance"][k]))
+    ad = m.get("adaptation", {})
+    if ad.get("samples"):
+        rows += [("theta_hat first / last", f"{ad['theta_first']:.5g} / {ad['theta_last']:.5g}"),
+                 ("theta_hat min / max", f"{ad['theta_min']:.5g} / {ad['theta_max']:.5g}")]
     tm = m["timing"]
     if "period_ms" in tm:
         rows += [("rate [Hz]", tm["rate_hz"])] + [(f"period {q} [ms]", v) for q, v in tm["period_ms"].items()]

@@ -1,0 +1,106 @@
+"""Flow-gain adaptation (control/flow_adaptation.py) in the offline closed loop and the controller core."""
+import math
+
+import pytest
+
+from eha_control.config import load_params
+from eha_control.control.design import controller_gains
+from eha_control.control.paper_cases import case_params
+from eha_control.control.controller import TrackingController
+from eha_sim.simulate import metrics, simulate
+
+BASE = case_params("4", load_params())
+
+
+def _run(plant: dict | None = None, ctl: dict | None = None, ref: dict | None = None, duration: float = 6.0):
+    p = {k: dict(v) for k, v in BASE.items()}
+    for k, f in (plant or {}).items():
+        p["plant_node"][k] = p["plant_node"][k] * f
+    p["controller_node"].update(ctl or {})
+    p["reference_node"].update(ref or {})
+    tr = simulate(p, duration)
+    return tr, metrics(tr)
+
+
+def test_converges_to_the_valves_flow_gain():
+    """gamma x0.8 is a flow gain x0.8; alpha x0.8 with gamma x1.15 needs 1.15/0.8 = 1.4375 of the model's
+    flow per unit of velocity: theta_hat ends there, and tracking is back to the nominal order."""
+    tr, m = _run({"gamma": 0.8})
+    assert tr.theta_hat[-1] == pytest.approx(0.8, rel=0.01)
+    assert m["rms_err_mm"] < 0.002
+    tr, m = _run({"alpha": 0.8, "gamma": 1.15})
+    assert tr.theta_hat[-1] == pytest.approx(1.15 / 0.8, rel=0.01)
+    assert m["rms_err_mm"] < 0.002
+
+
+def test_nominal_unchanged():
+    tr, m = _run()
+    assert max(abs(t - 1.0) for t in tr.theta_hat) < 0.01
+    assert m["rms_err_mm"] <= 0.0006
+
+
+def test_stays_within_its_bounds():
+    tr, _ = _run({"gamma": 0.8}, {"theta_min": 0.9})
+    assert min(tr.theta_hat) == 0.9  # projected onto the bound, never below
+    assert all(0.9 <= t <= 2.0 for t in tr.theta_hat)
+
+
+STEP = {"profile": "step", "step_time": 0.5, "step_rise": 0.2}
+
+
+def test_constant_reference_does_not_drift():
+    """A smoothed step, then the piston holds: only the leakage flow beta*x3 is commanded, about 1 % of
+    alpha*adapt_v_min: the dead zone holds theta_hat (without it, 1e-3/s of drift was measured)."""
+    tr, _ = _run(ref=STEP, duration=4.0)
+    # exact model: the step itself moves theta_hat by 0.0021 (measured; the sampled balance's equation
+    # error during the acceleration), the hold by nothing
+    assert max(abs(th - 1.0) for th in tr.theta_hat) < 0.005
+    held = [th for t, th in zip(tr.t, tr.theta_hat) if t >= 1.5]
+    assert len(set(held)) == 1
+    tr, _ = _run({"gamma": 0.8}, ref=STEP, duration=4.0)
+    held = [th for t, th in zip(tr.t, tr.theta_hat) if t >= 1.5]
+    assert len(set(held)) == 1 and 0.8 < held[0] < 1.0  # learnt during the step, held since
+
+
+def _controller(**ctl) -> TrackingController:
+    cp = {**BASE["controller_node"], **ctl}
+    model, gains, _ = controller_gains(cp, 1e-3)
+    return TrackingController(model, gains, 1e-3)
+
+
+def test_held_while_saturated():
+    """A reference far beyond the valve: every command saturates, none teaches (the valve did not get it)."""
+    ctl = _controller()
+    for _ in range(50):
+        ctl.step((0.0, 5.0, 0.0, 0.0), 0.0, 0.0, 0.0, 0.0)
+        assert ctl.saturated
+    assert ctl.theta_hat == 1.0 and ctl.flow.updates == 0 and ctl.flow.held == 50
+
+
+def test_held_after_a_stale_sample():
+    """The node sent 0 mA instead of a step (idle): the next sample has no command to pair with."""
+    ctl = _controller(adapt_v_min=1e-6)  # no dead zone for these few samples (the filter starts at 0)
+    ref = (0.0, 0.01, 0.0, 0.0)
+    ctl.step(ref, 0.0, 0.0, 0.0, 0.0)
+    ctl.step(ref, 1e-5, 0.008, 1e4, 0.0)
+    assert ctl.flow.updates == 1
+    ctl.idle()
+    before = ctl.theta_hat
+    ctl.step(ref, 2e-5, 0.02, 2e4, 0.0)
+    assert ctl.flow.updates == 1 and ctl.theta_hat == before
+    ctl.step(ref, 3e-5, 0.02, 2e4, 0.0)
+    assert ctl.flow.updates == 2
+
+
+def test_off_is_the_law_without_it():
+    """adapt false: theta_hat stays 1 and the currents are those of the law without adaptation."""
+    tr, m = _run({"gamma": 0.8}, {"adapt": False})
+    assert set(tr.theta_hat) == {1.0}
+    assert m["rms_err_mm"] > 0.005  # the flow error the adaptation removes (0.011 mm measured)
+
+
+def test_invalid_bounds_rejected():
+    for bad in ({"theta_min": 1.2}, {"theta_max": 0.9}, {"theta_min": 0.0}):
+        with pytest.raises(ValueError, match="theta_min"):
+            _controller(**bad)
+    assert math.isfinite(_controller().theta_hat)

@@ -1,0 +1,83 @@
+"""Sampled-data design (control/design.py): the exact-ZOH loop, gains derived per model, the bounds."""
+import copy
+import math
+
+import numpy as np
+import pytest
+
+from eha_control.config import load_params
+from eha_control.control.design import controller_gains, design_gains, loop_matrix, poles, zoh
+from eha_control.control.paper_cases import case_params
+from eha_sim.plant import EHAPlant
+
+CP = case_params("4", load_params())["controller_node"]
+DT = 1e-3
+
+
+def _fast_growth(jac: np.ndarray) -> float:
+    """Largest real part [1/s] of the loop's poles faster than 1 /s (the slow e0 pole left out)."""
+    s = poles(jac, DT)
+    return float(max(s.real[np.abs(s) > 1.0]))
+
+
+def test_zoh_is_the_plant_integrator_linearized():
+    """Phi, Gam of the exact hold agree with the simulator's RK4 plant (20 substeps) about rest."""
+    model, _, _ = controller_gains(CP, DT)
+    phi, gam, _ = zoh(model, DT)
+    h = (1e-9, 1e-7, 1.0, 1e-6)  # x1, x2, x3, u [mA]
+
+    def period(x: np.ndarray) -> np.ndarray:
+        pl = EHAPlant(copy.copy(model), 20)
+        pl.reset(*x[:3])
+        pl.advance(float(x[3]), DT)
+        return np.array(pl.state)
+    jac = np.column_stack([(period(np.eye(4)[j] * h[j]) - period(-np.eye(4)[j] * h[j])) / (2 * h[j]) for j in range(4)])
+    # RK4 at 20 substeps carries ~(omega_h h)^4 of error per period on the 914 Hz mode: 3e-4 (Phi) and
+    # 1.6e-3 (Gam) relative measured; the hold itself is exact
+    assert np.allclose(jac[:, :3], phi, rtol=1e-3, atol=1e-3 * np.abs(phi))
+    assert np.allclose(jac[:, 3], gam, rtol=5e-3)
+
+
+def test_nominal_design_is_the_configured_gains_and_stable():
+    """config/eha.yaml's Kd3, Kd2 (the override) are what the design derives for the paper's model."""
+    model, gains, d = controller_gains(CP, DT)
+    assert (gains.Kd3, gains.Kd2) == (float(CP["Kd3"]), float(CP["Kd2"]))
+    assert _fast_growth(loop_matrix(model, gains, float(CP["KP"]), float(CP["KI"]), DT)) < 0.0
+    assert all(math.isfinite(e) for e in d.energy)
+
+
+@pytest.mark.parametrize("change", [{"m": 0.25}, {"m": 1.0}, {"m": 2.0}, {"alpha": 0.7}, {"alpha": 1.3}])
+def test_gains_follow_the_model(change):
+    """The hydraulic mode from 457 Hz to 1.3 kHz: the derived loop is stable; the fixed nominal gains are
+    not for each (the reason the gains follow the model)."""
+    cp = {**CP, **{k: (float(CP[k]) * v if k == "alpha" else v) for k, v in change.items()}}
+    model, gains, d = controller_gains(cp, DT)
+    KP, KI = float(cp["KP"]), float(cp["KI"])
+    assert _fast_growth(loop_matrix(model, gains, KP, KI, DT)) < 0.0
+    for (f, th), e in zip(d.plants, d.energy):  # every plant of the design's set is stable
+        assert math.isfinite(e), (f, th)
+
+
+@pytest.mark.parametrize("change", [{"m": 0.25}, {"alpha": 1.3}])
+def test_nominal_gains_unstable_where_the_mode_moves_past_the_sampling_frequency(change):
+    """m x0.5 (1.3 kHz) and alpha x1.3 (1.04 kHz): the nominal Kd3, Kd2 grow (+1.6, +7.8 1/s measured)."""
+    cp = {**CP, "derive_damping": False, **{k: (float(CP[k]) * v if k == "alpha" else v) for k, v in change.items()}}
+    model, gains, _ = controller_gains(cp, DT)
+    assert _fast_growth(loop_matrix(model, gains, float(CP["KP"]), float(CP["KI"]), DT)) > 0.0
+
+
+def test_stable_with_the_adaptation_frozen_at_either_bound():
+    """Plant = model, theta_hat held at theta_min or theta_max: the loop gain is off by 2x either way."""
+    model, gains, _ = controller_gains(CP, DT)
+    for th in (gains.theta_min, gains.theta_max):
+        jac = loop_matrix(model, gains, float(CP["KP"]), float(CP["KI"]), DT, theta_hat=th)
+        assert np.max(np.abs(np.linalg.eigvals(jac))) < 1.0
+        assert _fast_growth(jac) < 0.0, th
+
+
+def test_no_stable_pair_is_a_clear_error():
+    """A grid without a stabilizing pair (here: only 0, 0 for the 1.29 kHz model): one ValueError naming
+    the mode and the rate."""
+    model, gains, _ = controller_gains({**CP, "m": 0.25}, DT)
+    with pytest.raises(ValueError, match=r"no damping gains .*hydraulic mode 1292 Hz at 1000 Hz"):
+        design_gains(model, gains, float(CP["KP"]), float(CP["KI"]), DT, (0.0,), (0.0,))
