@@ -4,9 +4,9 @@ import math
 import pytest
 
 from eha_control.config import load_params
+from eha_control.control.controller import TrackingController
 from eha_control.control.design import controller_gains
 from eha_control.control.paper_cases import case_params
-from eha_control.control.controller import TrackingController
 from eha_sim.simulate import metrics, simulate
 
 BASE = case_params("4", load_params())
