@@ -3,6 +3,7 @@
 #   scale:  {name: factor}        plant parameter = factor x the model's value
 #   set:    {name: value}         plant parameter = value (model parameters, valve_tau, sensor noise/quantization)
 #   events: [{t: T, scale|set: {...}}]  the same, from simulated time T [s] on (e.g. the supply dropping)
+#   model_too: true               the DOB and the controller get the same model values (plant = model)
 # Names: the model (m, A, k, b, Ps, alpha, beta, gamma, kv), the disturbance (dist_a, dist_m_L, dist_r),
 # valve_tau [s], and the sensors (noise_x1 [m], noise_x2 [m/s], noise_x3 [Pa], quant_x1 [m], quant_x3 [Pa],
 # noise_seed).

@@ -37,7 +37,8 @@ def test_paper_gains_hurwitz_too():
 
 @pytest.mark.parametrize("rate", [1000.0, 10000.0])
 def test_sampled_design_stable(rate):
-    """The hydraulic mode of the sampled closed loop decays at 1 kHz and 10 kHz (measured -0.4, -2.6 1/s)."""
+    """The hydraulic mode of the sampled closed loop decays at 1 kHz and 10 kHz (measured -23, -50 1/s with
+    the damping designed for each rate; -0.4, -2.6 1/s without it)."""
     assert _mode_growth(load_params(), rate) < -0.2
 
 

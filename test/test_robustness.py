@@ -27,7 +27,7 @@ def test_default_variants_cover_the_model_errors_a_rig_has():
     ("variants:\n  low alpha: {scale: {alpah: 0.7}}\n", ("variant 'low alpha'", "'alpah'", "did you mean 'alpha'")),
     ("variants:\n  v: {scale: {alpha: -1}}\n", ("variant 'v'", "alpha must be > 0")),
     ("variants:\n  v: {set: {b: fast}}\n", ("variant 'v'", "b must be a finite number")),
-    ("variants:\n  v: {sclae: {b: 1.0}}\n", ("variant 'v'", "keys are scale, set and events")),
+    ("variants:\n  v: {sclae: {b: 1.0}}\n", ("variant 'v'", "keys are scale, set, events and model_too")),
     ("variants:\n  v: {events: [{scale: {Ps: 0.8}}]}\n", ("variant 'v'", "events[0]", "needs 't: T'")),
     ("- a\n", ("expected 'variants:'",)),
     ("variants: [1\n", ("not valid YAML",)),
@@ -84,3 +84,20 @@ def test_cli_bad_cases_and_variants(tmp_path, capsys):
     assert "unknown case(s) 7" in capsys.readouterr().err
     assert main(["robustness", "--variants", str(tmp_path / "absent.yaml")]) == 2
     assert "no such variant file" in capsys.readouterr().err
+
+
+def test_model_too_variant_changes_the_model_and_the_pi_feed_forward():
+    """model_too: the DOB and the controller get the plant's model values; PI's Kff follows the model."""
+    f_vars = [Variant("m 2 kg", {"m": 2.0}, (), True), Variant("m x2", {"m": 2.0})]
+    exact, mism = (job_params(P, "pi", v) for v in f_vars)
+    assert exact["controller_node"]["m"] == exact["dob_node"]["m"] == exact["plant_node"]["m"] == 2.0
+    assert mism["controller_node"]["m"] == mism["dob_node"]["m"] == P["controller_node"]["m"]
+    c = exact["controller_node"]
+    assert c["pi_Kff"] == pytest.approx(c["alpha"] / (c["gamma"] * c["kv"] * c["Ps"] ** 0.5))
+
+
+def test_model_too_must_be_a_boolean(tmp_path):
+    f = tmp_path / "v.yaml"
+    f.write_text("variants:\n  heavy: {set: {m: 2.0}, model_too: 1}\n")
+    with pytest.raises(ConfigError, match=r"variant 'heavy': model_too must be true or false"):
+        read_variants(f, P)

@@ -47,6 +47,7 @@ class Variant:
     name: str
     plant: dict[str, float]
     events: tuple[tuple[float, dict[str, float]], ...] = ()
+    model_too: bool = False  # the DOB and the controller get the plant's model values as well (plant = model)
 
 
 def _values(where: str, body: Any, base: dict[str, Any]) -> dict[str, float]:
@@ -87,23 +88,38 @@ def read_variants(path: str | os.PathLike, base: dict[str, Any]) -> list[Variant
     for name, body in raw["variants"].items():
         where = f"{path}: variant '{name}'"
         body = body or {}
-        if not isinstance(body, dict) or set(body) - {"scale", "set", "events"}:
+        if not isinstance(body, dict) or set(body) - {"scale", "set", "events", "model_too"}:
             got = sorted(body) if isinstance(body, dict) else repr(body)
-            raise ConfigError(f"{where}: keys are scale, set and events, got {got}")
+            raise ConfigError(f"{where}: keys are scale, set, events and model_too, got {got}")
+        model_too = body.get("model_too", False)
+        if not isinstance(model_too, bool):
+            raise ConfigError(f"{where}: model_too must be true or false, got {model_too!r}")
         events = []
         for k, ev in enumerate(body.get("events") or []):
             t = ev.get("t") if isinstance(ev, dict) else None
             if isinstance(t, bool) or not isinstance(t, (int, float)) or not t >= 0.0:
                 raise ConfigError(f"{where}: events[{k}]: needs 't: T' with T >= 0 [s]")
             events.append((float(t), _values(f"{where}: events[{k}]", ev, base)))
-        out.append(Variant(str(name), _values(where, {k: body.get(k) for k in ("scale", "set")}, base), tuple(events)))
+        out.append(Variant(str(name), _values(where, {k: body.get(k) for k in ("scale", "set")}, base), tuple(events),
+                           model_too))
     return out
 
 
+MODEL_NAMES = ("m", "A", "k", "b", "Ps", "alpha", "beta", "gamma", "kv")  # what model_too hands to the model
+
+
 def job_params(params: dict[str, dict[str, Any]], case: str, variant: Variant) -> dict[str, dict[str, Any]]:
-    """The run's parameters for one job: the case's, with the variant's plant."""
+    """The run's parameters for one job: the case's, with the variant's plant. model_too: the DOB and the
+    controller get the same model values (their damping is then designed for them), and the PI
+    baseline's feed-forward is that model's alpha/(gamma kv sqrt(Ps))."""
     p = case_params(case, copy.deepcopy(params))
     p["plant_node"].update(variant.plant)
+    if variant.model_too:
+        model = {k: v for k, v in variant.plant.items() if k in MODEL_NAMES}
+        for node in ("dob_node", "controller_node"):
+            p[node].update(model)
+        c = p["controller_node"]
+        c["pi_Kff"] = float(c["alpha"]) / (float(c["gamma"]) * float(c["kv"]) * math.sqrt(float(c["Ps"])))
     return p
 
 
@@ -190,7 +206,10 @@ def run_cli(args: argparse.Namespace) -> int:
     names = [v.name for v in variants]
     meta = (f"Offline closed loop at {float(params['controller_node']['rate_hz']):g} Hz, RMS of x1d - x1 over "
             f"{WINDOW_S:g}-{args.duration:g} s; plant per variant ({vfile}), DOB and controller on the model of "
-            f"{args.params or 'config/eha.yaml'}. (sat): |u| at u_max more than {100 * SAT_FRACTION:g} % of the time.")
+            f"{args.params or 'config/eha.yaml'}"
+            + (" (variants with model_too: plant = model, gains designed for it)" if any(v.model_too for v in variants)
+               else "")
+            + f". (sat): |u| at u_max more than {100 * SAT_FRACTION:g} % of the time.")
     md = markdown(rows, names, cases, meta)
     (out / "robustness.md").write_text(md)
     (out / "robustness.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1, default=str))
