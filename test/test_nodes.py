@@ -144,6 +144,49 @@ def _dbl(name: str, v: float) -> Parameter:
     return Parameter(name=name, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=v))
 
 
+def test_realtime_live_model_change_is_designed_off_the_loop(tmp_path):
+    """Realtime: a live change of the model is accepted at once, designed in the worker process, and
+    the new damping reaches the loop (diagnostics) without a missed step being needed for it."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    params = load_params()
+    name = f"controller_node_{uuid.uuid4().hex[:8]}"
+    write_params({name: {**params["controller_node"], "lockstep": False, "rt_priority": 0, "nice": 0}},
+                 tmp_path / "p.yaml")
+    summary = tmp_path / "ctl.json"
+    proc = subprocess.Popen([str(BIN / "controller_node"), "--ros-args", "-r", f"__node:={name}", "--params-file",
+                             str(tmp_path / "p.yaml"), "-p", f"summary_path:={summary}"], env=ENV,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    rclpy.init()
+    node = rclpy.create_node("test_driver_rt")
+    diag: dict[str, str] = {}
+
+    def on_diag(msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            if st.name == "eha/controller":
+                diag.clear()
+                diag.update({kv.key: kv.value for kv in st.values})
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
+    try:
+        sset = node.create_client(SetParameters, f"/{name}/set_parameters")
+        assert sset.wait_for_service(timeout_sec=30)
+        r = _call(node, sset, SetParameters.Request(parameters=[_dbl("m", 1.0)])).results[0]
+        assert r.successful, r.reason
+        want = controller_gains({**params["controller_node"], "m": 1.0}, 1e-3)[1]
+        t_end = time.monotonic() + 60
+        while not (diag.get("designs") == "1" and float(diag["Kd3"]) == want.Kd3 and float(diag["Kd2"]) == want.Kd2):
+            rclpy.spin_once(node, timeout_sec=0.1)
+            assert time.monotonic() < t_end and proc.poll() is None, f"design never arrived: {diag}"
+        assert diag["design_failures"] == "0" and diag["gain_updates"] == "1"
+    finally:
+        node.destroy_node()
+        rclpy.shutdown()
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 0, out
+    assert "designing the damping for the new model" in out and "damping gains designed for the model" in out
+
+
 def test_params_loaded_rejected_and_live_change(controller):
     proc, node, _, name = controller
     get = node.create_client(GetParameters, f"/{name}/get_parameters")
