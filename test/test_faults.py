@@ -157,7 +157,8 @@ def test_killed_node_valve_to_zero_then_resume(graph, probe, victim):
     else:  # the controller saw d_hat go stale and commanded 0 mA itself
         probe.spin_until(lambda: probe.message.get("eha/controller") == "d_hat stale", OUTCOME_WAIT_S,
                             "controller diag")
-        assert float(probe.diag["eha/controller"]["stale_reaction_ms"]) <= REQUIRED_REACTION_MS
+        assert float(probe.diag["eha/controller"]["stale_reaction_ms"]) <= REQUIRED_REACTION_MS, \
+            f"controller {probe.diag['eha/controller']}; dob (last) {probe.diag.get('eha/dob')}"
     # the node comes back: control resumes
     procs[victim] = start_graph(pfile, run_dir, run_dir / "none.mcap", False, nodes=(victim,))[victim]
     n0 = len(probe.applied)
