@@ -125,7 +125,7 @@ class ControllerNode(Node):
             self.loop = DeadlineLoop(self.dt, self.realtime_step)  # run() in common.run drives it
             self.age = Samples()  # age of the state sample when the control step uses it [s]
             self.event = EventLog(self)
-            self.stale_reaction_s = math.nan  # last sample of the stale input -> this fault noticed, latest fault [s]
+            self.stale_reaction_s = math.nan  # last sample of the stale input -> 0 mA, latest fault episode [s]
             prepare_realtime(self, int(self.p["rt_priority"]))
             self.create_timer(1.0, self.publish_diagnostics)
 
@@ -263,10 +263,13 @@ class ControllerNode(Node):
         ref = self.ref_at(s[0])  # the reference at the state's sample time (shared system clock)
         reason = self.stale_inputs(now, s, d, ref)
         if reason != self.fault:
-            if reason:  # a new fault (also one replacing another): how long after its input's last sample
-                self.stale_reaction_s = now - self.input_time(reason, s, d, r)
-                self.event("warning", f"{reason}: commanding 0 mA "
-                                          f"({1e3 * self.stale_reaction_s:.1f} ms after its last sample)")
+            if reason:  # how long after its input's last sample the fault was noticed
+                since = now - self.input_time(reason, s, d, r)
+                if not self.fault:  # the valve goes to 0 mA now: the reaction of this fault episode
+                    self.stale_reaction_s = since
+                # (a fault replacing another one changes nothing at the valve, which is at 0 mA already:
+                # its input may have been lost long before, e.g. a DOB killed during a state stall)
+                self.event("warning", f"{reason}: commanding 0 mA ({1e3 * since:.1f} ms after its last sample)")
             else:
                 self.event("info", f"inputs fresh again ({self.fault} cleared): control resumed")
             self.fault = reason
