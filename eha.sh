@@ -41,6 +41,7 @@ usage: ./eha.sh COMMAND [options]     (every command answers --help)
   replay    play a bag on the ROS graph, or --rerun the DOB and controller over it
   bench     loop timing, latency and cost against same-run baselines
   robustness  the offline closed loop over plant-vs-model variants (config/robustness.yaml)
+  identify    fit the model (7) and the load (6) to a bag: estimates with intervals, a model overlay
   rig       the rig emulator on a CAN bus
   test      the test suite (timing measurements left out; --timing runs only them)
   lint      ruff over the project
@@ -53,7 +54,7 @@ case "$cmd" in
   help|-h|--help) usage; exit 0 ;;
   test)   cd "$here" && exec "$venv/bin/python" -m pytest -n "${EHA_TEST_JOBS:-auto}" --dist loadgroup "$@" ;;
   lint)   cd "$here" && exec "$venv/bin/ruff" check . "$@" ;;
-  run|cases|report|replay|bench|rig|robustness)
+  run|cases|report|replay|bench|rig|robustness|identify)
           exec "$venv/bin/python" -m eha_control.tools.cli "$cmd" "$@" ;;
-  *) echo "eha.sh: unknown command '$cmd' (commands: run cases report replay bench robustness rig test lint help)" >&2; exit 2 ;;
+  *) echo "eha.sh: unknown command '$cmd' (commands: run cases report replay bench robustness identify rig test lint help)" >&2; exit 2 ;;
 esac

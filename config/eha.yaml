@@ -101,7 +101,7 @@ controller_node:
 
 reference_node:
   ros__parameters:
-    profile: "sine"     # sine | step | chirp | multisine
+    profile: "sine"     # sine | step | chirp | multisine | ident (for ./eha.sh identify: docs/identification.md)
     amplitude: 0.008    # [m]
     frequency: 1.0      # sine frequency [Hz]
     step_time: 0.5      # smoothed-step start [s]
@@ -110,6 +110,8 @@ reference_node:
     chirp_f1: 5.0       # chirp end frequency [Hz]
     chirp_T: 6.0        # chirp sweep duration [s]
     multisine_freqs: [0.5, 1.0, 2.0, 3.5]   # [Hz]
+    ident_freqs: [0.5, 2.0, 15.0]            # ident: sines at these frequencies [Hz] ...
+    ident_amplitudes: [0.018, 0.002, 0.0003] # ... of these amplitudes [m]: load angle, velocity, acceleration
     publish_period: 0.01  # realtime: one trajectory message per 10 ms ... [s]
     horizon_margin: 0.006 # ... with points reaching this far beyond the next message (= a stale bound) [s]
                           # (lockstep: one message per /clock, clock_every periods plus this margin long)

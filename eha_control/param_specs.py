@@ -8,7 +8,7 @@ ENUMS: dict[str, tuple[str, ...]] = {
     "estimator": ("dob", "friedland", "none"),
     "law": ("comp", "nocomp", "pi"),
     "flow_velocity": ("desired", "measured"),
-    "profile": ("sine", "step", "chirp", "multisine"),
+    "profile": ("sine", "step", "chirp", "multisine", "ident"),
     "velocity_source": ("estimator", "encoder"),
 }
 
@@ -123,7 +123,7 @@ CONTROLLER = {
     **MIN_SUBSCRIBERS,
 }
 REFERENCE = {
-    "profile": ("sine | step | chirp | multisine", "enum", None, None),
+    "profile": ("sine | step | chirp | multisine | ident", "enum", None, None),
     "amplitude": ("reference amplitude", "m", 0.0, 1.0),
     "frequency": ("sine frequency", "Hz", 0.0, 1000.0),
     "step_time": ("smoothed-step start", "s", 0.0, 1e6),
@@ -132,6 +132,8 @@ REFERENCE = {
     "chirp_f1": ("chirp end frequency", "Hz", 0.0, 1000.0),
     "chirp_T": ("chirp duration", "s", 1e-3, 1e6),
     "multisine_freqs": ("multisine frequencies", "Hz", None, None),
+    "ident_freqs": ("identification profile: sine frequencies", "Hz", None, None),
+    "ident_amplitudes": ("identification profile: sine amplitudes", "m", None, None),
     "rate_hz": ("publication rate", "Hz", 1.0, 20000.0),
     "publish_period": ("realtime: trajectory message period", "s", 1e-4, 1.0),
     "horizon_margin": ("points beyond the next message (tolerated lateness)", "s", 0.0, 1.0),

@@ -16,7 +16,7 @@ TWO_PI = 2.0 * math.pi
 
 @dataclass(frozen=True)
 class Reference:
-    """One reference generator; `profile` is sine | step | chirp | multisine."""
+    """One reference generator; `profile` is sine | step | chirp | multisine | ident."""
 
     profile: str
     amplitude: float  # [m]
@@ -27,12 +27,16 @@ class Reference:
     chirp_f1: float = 5.0  # [Hz]
     chirp_T: float = 6.0  # [s]
     multisine_freqs: tuple[float, ...] = (0.5, 1.0, 2.0, 3.5)  # [Hz]
+    ident_freqs: tuple[float, ...] = (0.5, 2.0, 15.0)  # identification profile: sine frequencies [Hz] ...
+    ident_amplitudes: tuple[float, ...] = (0.018, 0.002, 0.0003)  # ... and their amplitudes [m]
 
     def __post_init__(self) -> None:
         if self.profile not in ENUMS["profile"]:
             raise ValueError(f"unknown reference profile '{self.profile}'")
         if self.step_rise <= 0.0 or self.chirp_T <= 0.0:
             raise ValueError("step_rise and chirp_T must be > 0")
+        if len(self.ident_freqs) != len(self.ident_amplitudes) or not self.ident_freqs:
+            raise ValueError("ident_freqs and ident_amplitudes need the same, non-zero number of entries")
 
     @classmethod
     def from_dict(cls, p: dict[str, Any]) -> Reference:
@@ -42,6 +46,8 @@ class Reference:
             step_rise=float(p.get("step_rise", 0.2)), chirp_f0=float(p.get("chirp_f0", 0.2)),
             chirp_f1=float(p.get("chirp_f1", 5.0)), chirp_T=float(p.get("chirp_T", 6.0)),
             multisine_freqs=tuple(float(f) for f in p.get("multisine_freqs", (0.5, 1.0, 2.0, 3.5))),
+            ident_freqs=tuple(float(f) for f in p.get("ident_freqs", (0.5, 2.0, 15.0))),
+            ident_amplitudes=tuple(float(a) for a in p.get("ident_amplitudes", (0.018, 0.002, 0.0003))),
         )
 
     def sample(self, t: float, dt: float) -> Ref:
@@ -56,6 +62,8 @@ class Reference:
             return _smooth_step(self.amplitude, self.step_time, self.step_rise, t)
         if self.profile == "chirp":
             return _chirp(self, t)
+        if self.profile == "ident":
+            return _ident(self, t)
         n = len(self.multisine_freqs)
         out = [0.0, 0.0, 0.0, 0.0]
         for f in self.multisine_freqs:
@@ -106,6 +114,26 @@ def _chirp(r: Reference, t: float) -> Ref:
     wd = TWO_PI * k if t < r.chirp_T else 0.0
     s, c, a = math.sin(ph), math.cos(ph), r.amplitude
     return a * s, a * c * w, a * (-s * w * w + c * wd), a * (-c * w**3 - 3.0 * s * w * wd)
+
+
+def _ident(r: Reference, t: float) -> Ref:
+    """Identification profile: sines of ident_amplitudes at ident_freqs with Schroeder phases pi*i^2/n
+    (a low crest factor: the peak velocity stays near the sum's RMS), summed.
+
+    What each part is for (docs/identification.md): the slow large one swings the load angle r*x1 over
+    more than a radian (m_L and r apart, not only their product) and reverses the velocity (friction);
+    the middle one adds velocity (the flow gain, b); the fast small one acceleration (m)."""
+    out = [0.0, 0.0, 0.0, 0.0]
+    n = len(r.ident_freqs)
+    for i, (f, a) in enumerate(zip(r.ident_freqs, r.ident_amplitudes)):
+        ph = math.pi * i * i / n
+        w = TWO_PI * f
+        s, c = math.sin(w * t + ph) - math.sin(ph), math.cos(w * t + ph)
+        out[0] += a * s  # starts at x1d = 0
+        out[1] += a * w * c
+        out[2] -= a * w * w * math.sin(w * t + ph)
+        out[3] -= a * w * w * w * c
+    return out[0], out[1], out[2], out[3]
 
 
 SPACING_TOL_S = 1e-6  # trajectory points must be evenly spaced to within this [s]

@@ -42,6 +42,10 @@ def dispatch(argv: list[str]) -> int:
     pl.add_argument("--record", default="", help="--rerun: output bag (default: <bag>-rerun.mcap)")
     bench.add_parser(sub)
     robustness.add_parser(sub)
+    from eha_control.tools import identify
+
+    identify.add_arguments(sub.add_parser("identify", help="fit the model (7) and the load (6) to a bag; "
+                                                           "writes a model overlay and a fit figure"))
     if argv[:1] == ["rig"]:
         from eha_sim.rig_emulator import main as rig_main
 
@@ -67,6 +71,8 @@ def dispatch(argv: list[str]) -> int:
         return bench.run_bench(args)
     if args.cmd == "robustness":
         return robustness.run_cli(args)
+    if args.cmd == "identify":
+        return identify.run_cli(args)
     print(f"eha.sh: '{args.cmd}' is not implemented yet", file=sys.stderr)
     return 2
 

@@ -1,0 +1,66 @@
+"""./eha.sh identify: the fit on data with known parameters, bad bags, the overlay it writes."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from eha_control.config import load_params
+from eha_control.control.paper_cases import case_params
+from eha_control.tools.cli import main
+from eha_control.tools.identify import IdentifyError, fit, overlay
+from eha_sim.simulate import simulate
+
+TRUE = {"alpha": 0.8, "gamma": 1.15, "m": 1.5}  # plant / model, the issue's mismatched plant (and a = 30 N)
+
+
+def _plant_run(profile: str = "ident", duration: float = 6.0, **plant):
+    p = case_params("4", load_params())
+    pp = p["plant_node"]
+    for k, f in TRUE.items():
+        pp[k] = pp[k] * f
+    pp.update(dist_a=30.0, **plant)
+    p["reference_node"]["profile"] = profile
+    tr = simulate(p, duration)
+    t = np.array(tr.t)
+    sel = t >= 0.5
+    sig = {"t": t[sel], "x1": np.array(tr.x1)[sel], "x2": np.array(tr.x2)[sel], "x3": np.array(tr.x3)[sel],
+           "u": np.clip(np.array(tr.u), -10.0, 10.0)[sel]}
+    return sig, p
+
+
+def test_fit_recovers_the_plant_from_the_identification_profile():
+    """Noise-free samples of the mismatched plant under Case 4 with the ident profile: every parameter of
+    (7) and (6) identified, within 1 % (the one-step prediction models what the held current does
+    within a period: the equation-error stage alone put the mass at -0.87 kg)."""
+    sig, p = _plant_run()
+    f = fit(sig, p, 1e-3)
+    pp = p["plant_node"]
+    truth = {"m": pp["m"], "dist_a": 30.0, "dist_m_L": pp["dist_m_L"], "dist_r": pp["dist_r"], "alpha": pp["alpha"],
+             "beta": pp["beta"], "G": pp["gamma"] * pp["kv"]}
+    for name, v in truth.items():
+        e = f.estimates[name]
+        assert e.identifiable, (name, e.why)
+        assert e.value == pytest.approx(v, rel=0.01), name
+        assert e.ci95[0] <= v <= e.ci95[1] or abs(e.value / v - 1) < 1e-6, name
+    assert f.estimates["b"].identifiable and abs(f.estimates["b"].value) < 1.0  # b = 0 N s/m, as ~0
+    ov = overlay(f, p)["controller_node"]["ros__parameters"]
+    assert ov["gamma"] == pytest.approx(pp["gamma"], rel=0.01) and ov["m"] == pytest.approx(pp["m"], rel=0.01)
+
+
+def test_a_still_piston_is_a_clear_error():
+    sig, p = _plant_run("step", duration=1.5, disturbance_enabled=False)
+    sig = {k: v[-700:] for k, v in sig.items()}  # after the step: holding
+    with pytest.raises(IdentifyError, match="hardly moves"):
+        fit(sig, p, 1e-3)
+
+
+def test_bad_bags_one_line_and_exit_2(tmp_path, capsys):
+    assert main(["identify", str(tmp_path / "absent.mcap")]) == 2
+    assert "no such bag" in capsys.readouterr().err
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not an mcap file")
+    assert main(["identify", str(junk)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("eha.sh identify: ") and err.count("\n") == 1
+    assert main(["identify", str(junk), "--window", "3", "1"]) == 2
+    assert "--window needs 0 <= T0 < T1" in capsys.readouterr().err
