@@ -130,15 +130,15 @@ class TrackingController:
         self.saturated = False
         self.flow = FlowAdaptation()  # theta_hat and its estimator's state
         self._dp = model.Ps  # Ps - sgn(u)*x3 of the last tracking step [Pa]
-        self.x3_lp = 0.0  # low-passed e3 of the dynamic pressure feedback [Pa]
-        self.x2_lp = 0.0  # low-passed e2 of the dynamic velocity feedback [m/s]
+        self.e3_lp = 0.0  # low-passed e3 of the dynamic pressure feedback [Pa]
+        self.e2_lp = 0.0  # low-passed e2 of the dynamic velocity feedback [m/s]
 
     def reset(self) -> None:
         self.e0 = 0.0
         self.pi_int = 0.0
         self.d_hat_prev = 0.0
         self.saturated = False
-        self.x3_lp = self.x2_lp = 0.0
+        self.e3_lp = self.e2_lp = 0.0
         self.flow.reset()
 
     @property
@@ -207,11 +207,11 @@ class TrackingController:
         e3 = x3 - x3s
         # the pressure and velocity errors e3, e2 above dpf_hz: the hydraulic mode's ringing, not the
         # motion and the load the law asks for
-        x3_hp, x2_hp = e3 - self.x3_lp, e2 - self.x2_lp
+        e3_hp, e2_hp = e3 - self.e3_lp, e2 - self.e2_lp
         c = 1.0 - math.exp(-2.0 * math.pi * g.dpf_hz * self.dt)
-        self.x3_lp += c * x3_hp
-        self.x2_lp += c * x2_hp
-        damping = g.Kd3 * x3_hp + g.Kd2 * p.alpha * x2_hp  # sampled-data damping of the hydraulic mode [Pa/s]
+        self.e3_lp += c * e3_hp
+        self.e2_lp += c * e2_hp
+        damping = g.Kd3 * e3_hp + g.Kd2 * p.alpha * e2_hp  # sampled-data damping of the hydraulic mode [Pa/s]
         v_flow = v_ff - g.K1v * e1 - g.K0v * e0 if g.flow_velocity == "desired" else x2
         ub = p.alpha * v_flow + p.beta * x3 - g.K3 * e3 + x3s_dot - damping  # u_b of (29)
         s = 1.0 if ub >= 0.0 else -1.0

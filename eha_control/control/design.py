@@ -29,7 +29,7 @@ from eha_control.model.eha import EHAParams
 # d_hat_prev [N], x2_hat [m/s], integ [m]. The maps are linear in them but for the VSC's tanh and the
 # square root, whose curvature these steps keep below 1e-9 relative.
 _DELTA = (1e-9, 1e-7, 1.0, 1e-12, 1e-6, 1e-7, 1e-10, 1.0, 1e-7)
-STATE_NAMES = ("x1", "x2", "x3", "e0", "d_hat_prev", "x2_hat", "integ", "x3_lp", "x2_lp")
+STATE_NAMES = ("x1", "x2", "x3", "e0", "d_hat_prev", "x2_hat", "integ", "e3_lp", "e2_lp")
 
 
 def expm(a: np.ndarray) -> np.ndarray:
@@ -75,14 +75,14 @@ def loop_matrix(model: EHAParams, gains: Gains, KP: float, KI: float, dt: float,
     ref = (0.0, 0.0, 0.0, 0.0)
 
     def one_period(z: np.ndarray) -> np.ndarray:
-        x1, x2, x3, e0, dprev, x2h, integ, x3lp, x2lp = (float(v) for v in z)
+        x1, x2, x3, e0, dprev, x2h, integ, e3lp, e2lp = (float(v) for v in z)
         dob = DisturbanceObserver(model, KP, KI, x2_hat=x2h, integ=integ)
         d_hat = dob.update(x1, x2, x3, dt)
         ctl = TrackingController(model, gains, dt)
-        ctl.e0, ctl.d_hat_prev, ctl.x3_lp, ctl.x2_lp, ctl.flow.theta_hat = e0, dprev, x3lp, x2lp, theta_hat
+        ctl.e0, ctl.d_hat_prev, ctl.e3_lp, ctl.e2_lp, ctl.flow.theta_hat = e0, dprev, e3lp, e2lp, theta_hat
         u = ctl.step(ref, x1, x2, x3, d_hat, adapt=False)
         x_next = phi @ np.array([x1, x2, x3]) + gam * u
-        return np.array([*x_next, ctl.e0, ctl.d_hat_prev, dob.x2_hat, dob.integ, ctl.x3_lp, ctl.x2_lp])
+        return np.array([*x_next, ctl.e0, ctl.d_hat_prev, dob.x2_hat, dob.integ, ctl.e3_lp, ctl.e2_lp])
 
     n = len(_DELTA)
     jac = np.zeros((n, n))
