@@ -55,6 +55,7 @@ MAX_PERIODS = 3000  # stage 2 uses at most this many periods, evenly strided (ea
 R_RANGE = (1.0, 1000.0)  # search range of the load's rate r [rad/m]
 SUBSTEPS = 20  # RK4 steps per period in the one-step prediction (as the simulator's plant)
 LM_ITERATIONS = 30  # Levenberg-Marquardt iterations at most
+NON_NEGATIVE = ("b", "beta")  # may be zero; never negative in the model
 ALL = ("m", "b", "dist_a", "dist_m_L", "dist_r", "alpha", "beta", "G")
 MIN_SAMPLES = 500  # fewer state samples in the window than this: nothing to fit
 MECH = ("m", "b", "dist_a", "dist_m_L", "dist_r")
@@ -352,8 +353,11 @@ def overlay(fit_: Fit, params: dict[str, dict[str, Any]]) -> dict[str, dict[str,
     kv = float(model["kv"])
     vals: dict[str, float] = {}
     for n in ("m", "b", "alpha", "beta"):
-        if e[n].identifiable:
-            vals[n] = e[n].value
+        if e[n].identifiable and (e[n].value > 0.0 or n in NON_NEGATIVE):
+            # a damping or leakage estimated below zero but within its interval of it is zero (the model
+            # does not take negative ones); one significantly below zero is left out
+            if e[n].value >= -1.96 * e[n].se:
+                vals[n] = max(e[n].value, 0.0)
     if e["G"].identifiable:
         vals["gamma"] = e["G"].value / kv
     elif e["G/alpha"].identifiable:
