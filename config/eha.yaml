@@ -87,6 +87,9 @@ controller_node:
     Kd3: -450.0         # dynamic pressure feedback u_b -= Kd3*(e3 - e3_lp), signed [1/s] (derived for this model)
     Kd2: -0.07          # dynamic velocity feedback u_b -= Kd2*alpha*(e2 - e2_lp), signed [-] (derived for this model)
     dpf_hz: 50.0        # corner of the low-passes e3_lp, e2_lp: the feedback acts on what lies above [Hz]
+    command_delay: 4.5e-4 # realtime: a sample's current reaches the valve this long after the sample [s] (sample_delay
+                          # + compute + DDS, 0.42 ms median measured); the design assumes it (a damping designed for 0
+                          # grows at +19 /s at 0.45 ms). Lockstep: 0. ./eha.sh run --mode can: can_bridge_node.tx_offset
     # --- flow-gain adaptation (docs/design.md "Flow-gain adaptation") ---
     adapt: true         # adapt theta_hat, the valve's flow gain relative to the model's (comp and nocomp laws)
     adapt_rate: 5.0     # rate at which theta_hat follows the flow balance while the valve moves oil [1/s]

@@ -28,8 +28,8 @@ from eha_control.model.eha import EHAParams
 # Finite-difference steps per closed-loop state: x1 [m], x2 [m/s], x3 [Pa], e0 [m s],
 # d_hat_prev [N], x2_hat [m/s], integ [m]. The maps are linear in them but for the VSC's tanh and the
 # square root, whose curvature these steps keep below 1e-9 relative.
-_DELTA = (1e-9, 1e-7, 1.0, 1e-12, 1e-6, 1e-7, 1e-10, 1.0, 1e-7)
-STATE_NAMES = ("x1", "x2", "x3", "e0", "d_hat_prev", "x2_hat", "integ", "e3_lp", "e2_lp")
+_DELTA = (1e-9, 1e-7, 1.0, 1e-12, 1e-6, 1e-7, 1e-10, 1.0, 1e-7, 1e-6)
+STATE_NAMES = ("x1", "x2", "x3", "e0", "d_hat_prev", "x2_hat", "integ", "e3_lp", "e2_lp", "u_prev")
 
 
 def expm(a: np.ndarray) -> np.ndarray:
@@ -65,24 +65,39 @@ def zoh(model: EHAParams, dt: float, theta: float = 1.0) -> tuple[np.ndarray, np
     return e[:3, :3], e[:3, 3], e[:3, 4]
 
 
+def zoh_delayed(model: EHAParams, dt: float, delay: float, theta: float = 1.0
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The hold with the command reaching the valve `delay` after the sample (0 <= delay < dt):
+    x_{k+1} = Phi x_k + Gam0 u_k + Gam1 u_{k-1} + Gam_d d_k (u_{k-1} still acts over [0, delay])."""
+    if not 0.0 <= delay < dt:
+        raise ValueError(f"command delay {delay:g} s must lie in [0, {dt:g}) s (one period)")
+    phi, _, gd = zoh(model, dt, theta)
+    e_late, gam_late, _ = zoh(model, dt - delay, theta)
+    if delay == 0.0:
+        return phi, gam_late, np.zeros(3), gd
+    _, gam_early, _ = zoh(model, delay, theta)
+    return phi, gam_late, e_late @ gam_early, gd
+
+
 def loop_matrix(model: EHAParams, gains: Gains, KP: float, KI: float, dt: float, theta: float = 1.0,
-                theta_hat: float = 1.0, plant: EHAParams | None = None) -> np.ndarray:
+                theta_hat: float = 1.0, plant: EHAParams | None = None, delay: float = 0.0) -> np.ndarray:
     """The sampled closed loop z_k -> z_{k+1} about rest, z as STATE_NAMES (DOB in the loop).
 
     `plant` (default: the model) is the truth held by the zero-order hold, theta its flow-gain factor,
-    theta_hat the controller's flow-gain estimate (held fixed: the adaptation is not linearized)."""
-    phi, gam, _ = zoh(plant or model, dt, theta)
+    theta_hat the controller's flow-gain estimate (held fixed: the adaptation is not linearized),
+    `delay` the time from a sample to its current reaching the valve [s]."""
+    phi, gam, gam1, _ = zoh_delayed(plant or model, dt, delay, theta)
     ref = (0.0, 0.0, 0.0, 0.0)
 
     def one_period(z: np.ndarray) -> np.ndarray:
-        x1, x2, x3, e0, dprev, x2h, integ, e3lp, e2lp = (float(v) for v in z)
+        x1, x2, x3, e0, dprev, x2h, integ, e3lp, e2lp, u_prev = (float(v) for v in z)
         dob = DisturbanceObserver(model, KP, KI, x2_hat=x2h, integ=integ)
         d_hat = dob.update(x1, x2, x3, dt)
         ctl = TrackingController(model, gains, dt)
         ctl.e0, ctl.d_hat_prev, ctl.e3_lp, ctl.e2_lp, ctl.flow.theta_hat = e0, dprev, e3lp, e2lp, theta_hat
         u = ctl.step(ref, x1, x2, x3, d_hat, adapt=False)
-        x_next = phi @ np.array([x1, x2, x3]) + gam * u
-        return np.array([*x_next, ctl.e0, ctl.d_hat_prev, dob.x2_hat, dob.integ, ctl.e3_lp, ctl.e2_lp])
+        x_next = phi @ np.array([x1, x2, x3]) + gam * u + gam1 * u_prev
+        return np.array([*x_next, ctl.e0, ctl.d_hat_prev, dob.x2_hat, dob.integ, ctl.e3_lp, ctl.e2_lp, u])
 
     n = len(_DELTA)
     jac = np.zeros((n, n))
@@ -165,7 +180,7 @@ def mass_set(model: EHAParams, dt: float, band: float, points: int = 9,
 @functools.lru_cache(maxsize=64)
 def design_gains(model: EHAParams, base: Gains, KP: float, KI: float, dt: float,
                  kd3_grid: tuple[float, ...] = KD3_GRID, kd2_grid: tuple[float, ...] = KD2_GRID,
-                 bands: tuple[float, ...] = BANDS) -> Design:
+                 bands: tuple[float, ...] = BANDS, delay: float = 0.0) -> Design:
     """Kd3, Kd2 for the model: the pair of the grids with the smallest worst step energy over a plant
     set, the other gains as in `base`. The set: the model with theta_hat anywhere within the bounds of
     `base` (the adaptation frozen at a bound, or a valve off by that factor), and the model with its
@@ -179,7 +194,8 @@ def design_gains(model: EHAParams, base: Gains, KP: float, KI: float, dt: float,
             pl = replace(model, m=model.m * f)
 
             def jac(kd3: float, kd2: float) -> np.ndarray:
-                return loop_matrix(model, base.with_(Kd3=kd3, Kd2=kd2), KP, KI, dt, plant=pl, theta_hat=th)
+                return loop_matrix(model, base.with_(Kd3=kd3, Kd2=kd2), KP, KI, dt, plant=pl, theta_hat=th,
+                                   delay=delay)
             j00 = jac(0.0, 0.0)
             bd = np.zeros(j00.shape[0])
             bd[:3] = zoh(pl, dt)[2]
@@ -206,7 +222,7 @@ def design_gains(model: EHAParams, base: Gains, KP: float, KI: float, dt: float,
         _, b3, b2 = search(plants, near3, near2)  # contains the coarse best: never worse
         gains = base.with_(Kd3=b3, Kd2=b2)
         per = [float(energies(f, th, np.array([b3]), np.array([b2]))[0]) for f, th in plants]
-        jac = loop_matrix(model, gains, KP, KI, dt)
+        jac = loop_matrix(model, gains, KP, KI, dt, delay=delay)
         return Design(gains, plants, tuple(per), tuple(poles(jac, dt)), float(np.max(np.abs(np.linalg.eigvals(jac)))))
     raise ValueError(f"no damping gains Kd3, Kd2 keep the sampled loop stable for the model itself with "
                      f"theta_hat in [{base.theta_min:g}, {base.theta_max:g}] "
@@ -229,11 +245,18 @@ def theta_set(lo: float, hi: float, points: int = 5) -> tuple[float, ...]:
 
 def controller_gains(p: dict[str, Any], dt: float) -> tuple[EHAParams, Gains, Design | None]:
     """The controller's model and gains from its parameters (controller_node's section): with
-    derive_damping, Kd3 and Kd2 come from `design_gains` for this model, else as given (and always
-    for the PI baseline, which has no damping terms)."""
+    derive_damping, Kd3 and Kd2 come from `design_gains` for this model and its command delay, else as
+    given (and always for the PI baseline, which has no damping terms)."""
     model = EHAParams.from_dict({**p, "disturbance_enabled": False})
     gains = Gains.from_dict(p)
     if not bool(p["derive_damping"]) or gains.law == "pi":
         return model, gains, None
-    d = design_gains(model, gains.with_(Kd3=0.0, Kd2=0.0), float(p["KP"]), float(p["KI"]), dt)
+    d = design_gains(model, gains.with_(Kd3=0.0, Kd2=0.0), float(p["KP"]), float(p["KI"]), dt,
+                     delay=command_delay(p))
     return model, d.gains, d
+
+
+def command_delay(p: dict[str, Any]) -> float:
+    """Sample to valve [s] the design assumes: 0 in lockstep (the plant applies each command at its
+    sample instant, as the offline loop does), else the controller's `command_delay`."""
+    return 0.0 if bool(p.get("lockstep", True)) else float(p["command_delay"])

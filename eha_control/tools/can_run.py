@@ -42,6 +42,8 @@ def prepare(args: argparse.Namespace, params: dict[str, dict[str, Any]]) -> str 
         b[gate] = params["plant_node"][gate]
     for node in ("dob_node", "controller_node"):  # the bridge and the emulator are normal-priority processes
         params[node]["rt_priority"] = int(b["chain_rt_priority"])
+    if b["tx_phase_lock"]:  # VALVE_CMD goes out tx_offset after each encoder sample: the delay the design assumes
+        params["controller_node"]["command_delay"] = float(b["tx_offset"])
     if b["interface"] in IN_PROCESS:
         return (f"--can-interface {b['interface']} is in-process only and cannot reach the rig or the emulator; "
                 "use socketcan (can0, vcan0) or udp_multicast inside a private network namespace")
