@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from eha_control.config import load_params
-from eha_control.control.design import controller_gains, design_gains, loop_matrix, poles, zoh
+from eha_control.control.design import command_delay, controller_gains, design_gains, loop_matrix, poles, zoh
 from eha_control.control.paper_cases import case_params
 from eha_sim.plant import EHAPlant
 
@@ -81,3 +81,19 @@ def test_no_stable_pair_is_a_clear_error():
     model, gains, _ = controller_gains({**CP, "m": 0.25}, DT)
     with pytest.raises(ValueError, match=r"no damping gains .*hydraulic mode 1292 Hz at 1000 Hz"):
         design_gains(model, gains, float(CP["KP"]), float(CP["KI"]), DT, (0.0,), (0.0,))
+
+
+def test_the_command_delay_is_designed_for():
+    """Realtime: the current reaches the valve command_delay after the sample. The zero-delay nominal
+    damping grows there (+19 /s measured at 0.45 ms); the design for the delay decays; lockstep and the
+    offline loop design for 0 (the plant applies each command at its sample)."""
+    rt = {**CP, "lockstep": False}
+    assert command_delay(CP) == 0.0 and command_delay(rt) == float(CP["command_delay"]) > 0.0
+    model, g0, _ = controller_gains(CP, DT)
+    _, g_rt, d_rt = controller_gains(rt, DT)
+    KP, KI, tau = float(CP["KP"]), float(CP["KI"]), float(CP["command_delay"])
+    assert _fast_growth(loop_matrix(model, g0, KP, KI, DT, delay=tau)) > 0.0
+    assert _fast_growth(loop_matrix(model, g_rt, KP, KI, DT, delay=tau)) < 0.0
+    assert all(math.isfinite(e) for e in d_rt.energy)
+    with pytest.raises(ValueError, match="command delay"):
+        loop_matrix(model, g0, KP, KI, DT, delay=DT)

@@ -172,7 +172,7 @@ def test_realtime_live_model_change_is_designed_off_the_loop(tmp_path):
         assert sset.wait_for_service(timeout_sec=30)
         r = _call(node, sset, SetParameters.Request(parameters=[_dbl("m", 1.0)])).results[0]
         assert r.successful, r.reason
-        want = controller_gains({**params["controller_node"], "m": 1.0}, 1e-3)[1]
+        want = controller_gains({**params["controller_node"], "lockstep": False, "m": 1.0}, 1e-3)[1]  # as it runs
         t_end = time.monotonic() + 60
         while not (diag.get("designs") == "1" and float(diag["Kd3"]) == want.Kd3 and float(diag["Kd2"]) == want.Kd2):
             rclpy.spin_once(node, timeout_sec=0.1)
