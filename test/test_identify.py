@@ -64,3 +64,22 @@ def test_bad_bags_one_line_and_exit_2(tmp_path, capsys):
     assert err.startswith("eha.sh identify: ") and err.count("\n") == 1
     assert main(["identify", str(junk), "--window", "3", "1"]) == 2
     assert "--window needs 0 <= T0 < T1" in capsys.readouterr().err
+
+
+def test_the_overlay_is_read_back_by_run_and_rerun(tmp_path):
+    """The overlay identify writes is a params file `run` (load_params) and `replay --rerun` take."""
+    from pathlib import Path
+
+    from eha_control.config import load_params
+    from eha_control.tools.identify import write_overlay
+
+    sig, p = _plant_run(duration=3.0)
+    f = fit(sig, p, 1e-3)
+    out = Path(tmp_path) / "model.yaml"
+    write_overlay(f, p, out, "test")
+    q = load_params(out)  # what ./eha.sh run --params and replay --rerun --params do first
+    for node in ("dob_node", "controller_node"):
+        assert q[node]["m"] == pytest.approx(p["plant_node"]["m"], rel=0.01)
+        assert q[node]["gamma"] == pytest.approx(p["plant_node"]["gamma"], rel=0.01)
+    assert q["plant_node"]["m"] == load_params()["plant_node"]["m"]  # the plant is not the overlay's
+    assert "# The load (6) identified with it" in out.read_text()

@@ -223,3 +223,16 @@ def test_replay_node_keeps_the_recorded_timing(lockstep_bag, tmp_path):
     assert s["wall_s"] == pytest.approx(span / rate, rel=0.2)
     recv = got["/eha/state"]
     assert recv[-1][0] - recv[0][0] == pytest.approx(span / rate, rel=0.4)
+
+
+def test_identify_a_lockstep_bag_and_rerun_with_its_model(lockstep_bag, tmp_path, capsys):
+    """./eha.sh identify on a recorded bag (the paper's sine: some parameters are not identifiable from
+    it, and the command says so) writes an overlay replay --rerun takes."""
+    from eha_control.tools.cli import main
+
+    ov = tmp_path / "model.yaml"
+    assert main(["identify", str(lockstep_bag), "--out", str(ov)]) == 0
+    out = capsys.readouterr().out
+    assert "| m [kg] |" in out and ov.is_file() and ov.with_suffix(".png").read_bytes()[:4] == b"\x89PNG"
+    res = rerun(lockstep_bag, ov)
+    assert res.compare["states"] > 0 and res.compare["u_samples"] > 0
