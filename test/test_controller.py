@@ -59,3 +59,22 @@ def test_invalid_gains_rejected_with_reason(bad):
     with pytest.raises(ValueError) as err:
         Gains.from_dict({**load_params()["controller_node"], **bad})
     assert str(err.value)
+
+
+def test_no_wind_up_of_e0_while_saturated():
+    """e0 drives K0v's flow: while the current sits at u_max in the direction the error asks for, it
+    is held (a CAN run with 60 % of the encoder frames missing wound up into the stroke limit)."""
+    from eha_control.control.controller import TrackingController
+    from eha_control.control.design import controller_gains
+
+    model, gains, _ = controller_gains(load_params()["controller_node"], 1e-3)
+    ctl = TrackingController(model, gains, 1e-3)
+    ref = (0.02, 0.0, 0.0, 0.0)  # 20 mm ahead: u at +u_max, e1 < 0
+    ctl.step(ref, 0.0, 0.0, 0.0, 0.0)
+    assert ctl.saturated
+    e0 = ctl.e0
+    for _ in range(10):
+        ctl.step(ref, 0.0, 0.0, 0.0, 0.0)
+    assert ctl.e0 == e0  # held
+    ctl.step((-0.02, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, 0.0)  # the error reverses: integrating unwinds
+    assert ctl.e0 > e0

@@ -130,6 +130,7 @@ class TrackingController:
         self.saturated = False
         self.flow = FlowAdaptation()  # theta_hat and its estimator's state
         self._dp = model.Ps  # Ps - sgn(u)*x3 of the last tracking step [Pa]
+        self._u_last = 0.0  # the last current sent [mA]
         self.e3_lp = 0.0  # low-passed e3 of the dynamic pressure feedback [Pa]
         self.e2_lp = 0.0  # low-passed e2 of the dynamic velocity feedback [m/s]
 
@@ -138,6 +139,7 @@ class TrackingController:
         self.pi_int = 0.0
         self.d_hat_prev = 0.0
         self.saturated = False
+        self._u_last = 0.0
         self.e3_lp = self.e2_lp = 0.0
         self.flow.reset()
 
@@ -163,6 +165,7 @@ class TrackingController:
             u = self._tracking(ref, x1, x2, x3, d_hat)
         out = _clamp(u, g.u_max)
         self.saturated = out != u
+        self._u_last = out
         if g.law != "pi" and g.adapt > 0.0:
             self.flow.commanded(x2, x3, p.g * math.sqrt(self._dp) * out, not self.saturated)
         return out
@@ -218,7 +221,10 @@ class TrackingController:
         dp = p.Ps - s * x3
         # Remark 3: keep the square root away from zero.
         dp = dp if dp > 1e-3 * p.Ps else 1e-3 * p.Ps
-        self.e0 = e0 + self.dt * e1
+        # conditional integration: no wind-up of e0 (it drives K0v's flow and K0's force) while the current
+        # saturates in the direction the error asks for (u grows with -e1)
+        if not (self.saturated and self._u_last * e1 < 0.0):
+            self.e0 = e0 + self.dt * e1
         self._dp = dp
         return ub / (self.flow.theta_hat * p.g * math.sqrt(dp))
 
