@@ -129,6 +129,7 @@ class TrackingController:
         self.d_hat_prev = 0.0
         self.saturated = False
         self.flow = FlowAdaptation()  # theta_hat and its estimator's state
+        self.set_gains(gains)
         self._dp = model.Ps  # Ps - sgn(u)*x3 of the last tracking step [Pa]
         self._u_last = 0.0  # the last current sent [mA]
         self.e3_lp = 0.0  # low-passed e3 of the dynamic pressure feedback [Pa]
@@ -152,6 +153,8 @@ class TrackingController:
         """Swap the whole gain set at once (called between two steps); theta_hat kept within the new bounds."""
         self.gains = gains
         self.flow.clamp(gains.theta_min, gains.theta_max)
+        self._c_dpf = filter_coefficient(gains.dpf_hz, self.dt)  # the damping's low-pass, per step [-]
+        self._c_adapt = filter_coefficient(gains.adapt_filter_hz, self.dt)  # the flow balance's [-]
 
     def step(self, ref: Ref, x1: float, x2: float, x3: float, d_hat: float, adapt: bool = True) -> float:
         """The current for this sample [mA]; adapt=False holds theta_hat (as does a saturated last step)."""
@@ -160,7 +163,7 @@ class TrackingController:
             u = self._pi(ref, x1)
         else:
             if g.adapt > 0.0:
-                self.flow.observe(x2, x3, p.alpha, p.beta, self.dt, filter_coefficient(g.adapt_filter_hz, self.dt),
+                self.flow.observe(x2, x3, p.alpha, p.beta, self.dt, self._c_adapt,
                                   g.adapt_rate, p.alpha * g.adapt_v_min, g.theta_min, g.theta_max, adapt)
             u = self._tracking(ref, x1, x2, x3, d_hat)
         out = _clamp(u, g.u_max)
@@ -211,9 +214,8 @@ class TrackingController:
         # the pressure and velocity errors e3, e2 above dpf_hz: the hydraulic mode's ringing, not the
         # motion and the load the law asks for
         e3_hp, e2_hp = e3 - self.e3_lp, e2 - self.e2_lp
-        c = 1.0 - math.exp(-2.0 * math.pi * g.dpf_hz * self.dt)
-        self.e3_lp += c * e3_hp
-        self.e2_lp += c * e2_hp
+        self.e3_lp += self._c_dpf * e3_hp
+        self.e2_lp += self._c_dpf * e2_hp
         damping = g.Kd3 * e3_hp + g.Kd2 * p.alpha * e2_hp  # sampled-data damping of the hydraulic mode [Pa/s]
         v_flow = v_ff - g.K1v * e1 - g.K0v * e0 if g.flow_velocity == "desired" else x2
         ub = p.alpha * v_flow + p.beta * x3 - g.K3 * e3 + x3s_dot - damping  # u_b of (29)
