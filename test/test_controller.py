@@ -4,23 +4,25 @@ import pytest
 
 from eha_control.config import load_params
 from eha_control.control.controller import Gains, error_dynamics_hurwitz
-from eha_control.control.design import controller_gains
-from eha_control.model.eha import EHAParams
-from eha_sim.linearize import closed_loop_jacobian
+from eha_control.control.design import STATE_NAMES, controller_gains, loop_matrix, poles
 
 LITERAL = "config/paper_literal.yaml"
 
 
-def _mode_growth(params, rate: float) -> float:
-    """Largest real part [1/s] of the oscillatory closed-loop poles (the hydraulic mode), the gains as
-    the controller gets them at this rate (derive_damping designs the damping for it)."""
+def _loop(params, rate: float) -> np.ndarray:
+    """The sampled closed loop (plant = model, DOB left out: KP = KI = 0, so d_hat = 0), the gains as the
+    controller gets them at this rate (derive_damping designs the damping for it)."""
     cp = {**params["controller_node"], "law": "nocomp", "rate_hz": rate}
-    pp = {**params["plant_node"], "disturbance_enabled": False}
-    p = EHAParams.from_dict(pp)
-    sub = max(1, int(round(int(pp["substeps"]) * 1000.0 / rate)))
-    ev = np.linalg.eigvals(closed_loop_jacobian(p, p, controller_gains(cp, 1.0 / rate)[1], 1.0 / rate, sub))
-    s = np.log(ev.astype(complex)) * rate
-    return max(z.real for z in s if abs(z.imag) > 1.0)
+    model, gains, _ = controller_gains(cp, 1.0 / rate)
+    jac = loop_matrix(model, gains, 0.0, 0.0, 1.0 / rate)
+    # the idle DOB's own states (they integrate, feeding nothing back) are not part of this loop
+    keep = [i for i, n in enumerate(STATE_NAMES) if n not in ("x2_hat", "integ")]
+    return jac[np.ix_(keep, keep)]
+
+
+def _mode_growth(params, rate: float) -> float:
+    """Largest real part [1/s] of the oscillatory closed-loop poles (the hydraulic mode)."""
+    return max(z.real for z in poles(_loop(params, rate), 1.0 / rate) if abs(z.imag) > 1.0)
 
 
 def test_default_error_dynamics_hurwitz():
@@ -37,8 +39,8 @@ def test_paper_gains_hurwitz_too():
 
 @pytest.mark.parametrize("rate", [1000.0, 10000.0])
 def test_sampled_design_stable(rate):
-    """The hydraulic mode of the sampled closed loop decays at 1 kHz and 10 kHz (measured -23, -50 1/s with
-    the damping designed for each rate; -0.4, -2.6 1/s without it)."""
+    """The hydraulic mode of the sampled closed loop decays at 1 kHz and 10 kHz (measured -17.6, -52.9 1/s
+    with the damping designed for each rate; -0.4, -2.6 1/s without it)."""
     assert _mode_growth(load_params(), rate) < -0.2
 
 
@@ -46,11 +48,7 @@ def test_literal_law_unstable_at_1khz_stable_at_10khz():
     """The measured-x2 cancellation sampled at 1 kHz grows at ~+103 1/s; at 10 kHz it works."""
     lit = load_params(LITERAL)
     assert _mode_growth(lit, 1000.0) > 50.0
-    jac = closed_loop_jacobian(
-        EHAParams.from_dict({**lit["plant_node"], "disturbance_enabled": False}),
-        EHAParams.from_dict({**lit["plant_node"], "disturbance_enabled": False}),
-        Gains.from_dict({**lit["controller_node"], "law": "nocomp"}), 1e-4, 2)
-    assert np.max(np.abs(np.linalg.eigvals(jac))) < 1.0
+    assert np.max(np.abs(np.linalg.eigvals(_loop(lit, 10000.0)))) < 1.0
 
 
 @pytest.mark.parametrize("bad", [{"K3": -1.0}, {"K1": float("nan")}, {"u_max": 0.0}, {"law": "magic"},
