@@ -96,3 +96,19 @@ def test_replaced_parameters_take_effect():
     ref.advance(1.0, DT)
     assert b.state == ref.state and b.state != a.state
     assert abs(b.x2) < abs(a.x2)  # 10x the mass accelerates less in the second period
+
+
+def test_rhs_arrays_is_the_model():
+    """The array form identify fits with evaluates (7) with (6) as derivatives() does."""
+    import numpy as np
+
+    from eha_control.model.eha import EHAParams, derivatives, rhs_arrays
+
+    p = EHAParams(m=0.75, A=5.058e-4, k=10.0, b=3.0, Ps=2.1e7, alpha=3.2e10, beta=2.1, gamma=7.2e9, kv=1.333e-5,
+                  dist_a=30.0, dist_m_L=294.0, dist_r=62.83, disturbance_enabled=True)
+    rng = np.random.default_rng(1)
+    x1, x2, x3, u = rng.normal(0, 0.01, 50), rng.normal(0, 0.05, 50), rng.normal(0, 1e6, 50), rng.normal(0, 3, 50)
+    arr = rhs_arrays(p.m, p.A, p.k, p.b, p.Ps, p.alpha, p.beta, p.g, p.dist_a, p.dist_m_L, p.dist_r, x1, x2, x3, u)
+    for i in range(50):
+        want = derivatives(p, x1[i], x2[i], x3[i], u[i])
+        assert [float(v[i]) for v in arr] == pytest.approx(want, rel=1e-12)

@@ -81,6 +81,17 @@ def make_rhs(p: EHAParams) -> Callable[[float, float, float, float], tuple[float
     return f
 
 
+def rhs_arrays(m: float, A: float, k: float, b: float, Ps: float, alpha: float, beta: float, g: float,
+               a: float, m_L: float, r: float, x1: Any, x2: Any, x3: Any, u: Any) -> tuple[Any, Any, Any]:
+    """The right-hand side of (7) with (6) for numpy arrays of states and currents (one evaluation per
+    element), the parameters given one by one: what a fit that varies them evaluates (`identify`)."""
+    import numpy as np
+
+    d = a * np.sign(x2) + m_L * np.sin(r * x1)
+    flow = g * np.sqrt(np.maximum(Ps - np.sign(u) * x3, 0.0)) * u
+    return x2, (-k * x1 - b * x2 + A * x3 - d) / m, -alpha * x2 - beta * x3 + flow
+
+
 def derivatives(p: EHAParams, x1: float, x2: float, x3: float, u: float) -> tuple[float, float, float]:
     """Right-hand side of (7) for spool current u [mA] (one evaluation of `make_rhs(p)`)."""
     return make_rhs(p)(x1, x2, x3, u)

@@ -47,6 +47,7 @@ import yaml
 
 from eha_control.bag.mcap_io import read_bag_info
 from eha_control.bag.metrics import bag_params, load_series
+from eha_control.model.eha import rhs_arrays
 
 SMOOTH_S = 0.005  # Gaussian smoothing sigma [s]
 MAX_REL_SE = 0.05  # standard error above 5 % of the estimate: not identifiable from this bag
@@ -88,7 +89,6 @@ class Fit:
     samples: int = 0
     window_s: tuple[float, float] = (0.0, 0.0)
     residual_rms: dict[str, float] = field(default_factory=dict)  # per equation, in its units
-    stage1: dict[str, Estimate] = field(default_factory=dict)  # the equation-error estimates (start values)
     series: dict[str, np.ndarray] = field(default_factory=dict)  # for the figure: t, measured, predicted
 
 
@@ -260,8 +260,7 @@ def fit(sig: dict[str, np.ndarray], params: dict[str, dict[str, Any]], dt: float
     alpha0 = float(model["alpha"])
     th0 = np.array([float(model["m"]), max(float(model.get("b", 0.0)), 1.0), e1["dist_a"].value,
                     e1["dist_m_L"].value, e1["dist_r"].value, alpha0, float(model["beta"]), ratio * alpha0])
-    th, cov, rms = prediction_fit(sig, th0, A, Ps, dt)
-    out.stage1 = dict(out.estimates)
+    th, cov, rms = prediction_fit(sig, th0, A, Ps, dt, float(model.get("k", 0.0)))  # k: the run's
     f_rms = float(np.std(A * x3))
     floor = {"b": FLOOR_FORCE * f_rms / max(float(np.std(x2)), 1e-12),
              "beta": FLOOR_FORCE * float(np.std(alpha0 * x2)) / max(float(np.std(x3)), 1e-12)}
@@ -276,16 +275,13 @@ def fit(sig: dict[str, np.ndarray], params: dict[str, dict[str, Any]], dt: float
 
 
 def predict(th: np.ndarray, x1: np.ndarray, x2: np.ndarray, x3: np.ndarray, u: np.ndarray, A: float,
-            Ps: float, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            Ps: float, dt: float, k: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One-step predictions of every sample from the one before, th = ALL's values (the model's rhs,
     vectorized over all periods)."""
     m, b, a, mL, r, alpha, beta, G = th
-    su = np.sign(u)
-    gu = G * u
 
     def f(y1: np.ndarray, y2: np.ndarray, y3: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        d = a * np.sign(y2) + mL * np.sin(r * y1)
-        return y2, (-b * y2 + A * y3 - d) / m, -alpha * y2 - beta * y3 + gu * np.sqrt(np.maximum(Ps - su * y3, 0.0))
+        return rhs_arrays(m, A, k, b, Ps, alpha, beta, G, a, mL, r, y1, y2, y3, u)
     h = dt / SUBSTEPS
     y1, y2, y3 = x1.copy(), x2.copy(), x3.copy()
     for _ in range(SUBSTEPS):
@@ -299,7 +295,7 @@ def predict(th: np.ndarray, x1: np.ndarray, x2: np.ndarray, x3: np.ndarray, u: n
     return y1, y2, y3
 
 
-def prediction_fit(sig: dict[str, np.ndarray], th0: np.ndarray, A: float, Ps: float, dt: float
+def prediction_fit(sig: dict[str, np.ndarray], th0: np.ndarray, A: float, Ps: float, dt: float, k: float = 0.0
                    ) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
     """Levenberg-Marquardt on the scaled one-step residuals; estimates, covariance, residual RMS."""
     x1, x2, x3, u = sig["x1"], sig["x2"], sig["x3"], sig["u"]
@@ -310,7 +306,7 @@ def prediction_fit(sig: dict[str, np.ndarray], th0: np.ndarray, A: float, Ps: fl
     pscale = np.where(np.abs(th0) > 0, np.abs(th0), 1.0)  # parameters relative to the start
 
     def res(z: np.ndarray) -> np.ndarray:
-        pred = predict(z * pscale, *now, A, Ps, dt)
+        pred = predict(z * pscale, *now, A, Ps, dt, k)
         return np.concatenate([(p - y) / s for p, y, s in zip(pred, nxt, scale)])
     z = np.ones(len(th0))
     r0 = res(z)
