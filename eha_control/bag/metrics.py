@@ -138,3 +138,14 @@ def bag_params(bag: str | Path, info: dict[str, Any] | None = None) -> tuple[dic
     if params is None:
         return None, "none recorded in the bag"
     return params, " over ".join(used)
+
+
+def theta_of_diagnostics(msg: Any) -> dict[int, float]:
+    """{state stamp [ns]: theta_hat} of controller_node in one DiagnosticArray (empty for any other)."""
+    out = {}
+    for st in msg.status:
+        if st.name == "eha/controller":
+            kv = {v.key: v.value for v in st.values}
+            if "theta_hat" in kv and "theta_stamp_ns" in kv:
+                out[int(float(kv["theta_stamp_ns"]))] = float(kv["theta_hat"])
+    return out

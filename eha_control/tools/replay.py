@@ -37,7 +37,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
 from eha_control.bag.mcap_io import BagWriter, read_bag_info, read_messages
-from eha_control.bag.metrics import TOPIC_SIM_DISTURBANCE, bag_params
+from eha_control.bag.metrics import TOPIC_SIM_DISTURBANCE, bag_params, theta_of_diagnostics
 from eha_control.config import load_params, overlay_params, write_params
 from eha_control.control.controller import TrackingController
 from eha_control.control.design import controller_gains
@@ -125,7 +125,7 @@ def rerun(bag: str | Path, overlay: str | Path | None = None) -> RerunResult:
             elif topic == TOPIC_VALVE:
                 rec_u.append((log_ns, msg.data))
             else:
-                rec_theta.update(_theta_of(msg))
+                rec_theta.update(theta_of_diagnostics(msg))
         except (IndexError, ValueError):
             res.skipped["malformed"] += 1
     ref_keys = sorted(refs)
@@ -164,17 +164,6 @@ def rerun(bag: str | Path, overlay: str | Path | None = None) -> RerunResult:
     res.compare = _compare(res, rec_dhat, rec_u, len(states), lockstep and res.skipped["duplicate"] == 0)
     res.compare.update(_compare_theta(res, rec_theta))
     return res
-
-
-def _theta_of(msg: Any) -> dict[int, float]:
-    """{state stamp: theta_hat} from a DiagnosticArray of controller_node (empty for any other)."""
-    out = {}
-    for st in msg.status:
-        if st.name == "eha/controller":
-            kv = {v.key: v.value for v in st.values}
-            if "theta_hat" in kv and "theta_stamp_ns" in kv:
-                out[int(float(kv["theta_stamp_ns"]))] = float(kv["theta_hat"])
-    return out
 
 
 def _compare_theta(res: RerunResult, rec_theta: dict[int, float]) -> dict[str, Any]:

@@ -30,6 +30,7 @@ from eha_control.bag.metrics import (
     default_window,
     error_stats,
     load_series,
+    theta_of_diagnostics,
     tracking_errors,
 )
 from eha_control.control.paper_cases import CASE_TITLES
@@ -82,10 +83,8 @@ def load_run(path: str | Path) -> RunData:
     series["theta"] = []  # (state stamp [ns], theta_hat) from controller_node's diagnostics
     if counts.get("/diagnostics", 0):
         for _topic, _type, _log, msg in read_messages(p, topics=["/diagnostics"]):
+            series["theta"].extend(theta_of_diagnostics(msg).items())
             for st in msg.status:
-                kv = {v.key: v.value for v in st.values}
-                if st.name == "eha/controller" and "theta_hat" in kv and "theta_stamp_ns" in kv:
-                    series["theta"].append((int(float(kv["theta_stamp_ns"])), float(kv["theta_hat"])))
                 diags[st.name] = {"level": str(int.from_bytes(st.level, "little") if isinstance(st.level, bytes)
                                                else st.level), "message": st.message,
                                   **{kv.key: kv.value for kv in st.values}}

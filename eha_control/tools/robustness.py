@@ -30,6 +30,7 @@ from matplotlib.figure import Figure
 from eha_control.config import ConfigError, config_file, load_params
 from eha_control.control.paper_cases import CASES, case_params
 from eha_control.model.eha import EHAParams
+from eha_control.param_specs import MODEL
 from eha_control.tools.errors import positive_float, positive_int
 from eha_sim.plant import SensorModel
 from eha_sim.simulate import metrics, simulate
@@ -105,7 +106,7 @@ def read_variants(path: str | os.PathLike, base: dict[str, Any]) -> list[Variant
     return out
 
 
-MODEL_NAMES = ("m", "A", "k", "b", "Ps", "alpha", "beta", "gamma", "kv")  # what model_too hands to the model
+MODEL_NAMES = tuple(n for n in MODEL if n != "rate_hz")  # the model (7): what model_too hands to the model
 
 
 def job_params(params: dict[str, dict[str, Any]], case: str, variant: Variant) -> dict[str, dict[str, Any]]:
