@@ -133,19 +133,13 @@ class ControllerNode(Node):
         """Validate the whole gain set; swap it in one assignment, between two steps. With derive_damping
         the damping is designed for the new model first (realtime: in the worker, swapped when done)."""
         try:
-            gains = Gains.from_dict(new)
-            model = EHAParams.from_dict({**new, "disturbance_enabled": False})
+            Gains.from_dict(new)  # a bad gain set is refused before any design starts
+            EHAParams.from_dict({**new, "disturbance_enabled": False})
+            if self.lockstep or not bool(new["derive_damping"]):
+                self._swap(*controller_gains(new, self.dt))
+                return None
         except (TypeError, ValueError) as exc:
             return str(exc)
-        if not bool(new["derive_damping"]):
-            self._swap(model, gains, None)
-            return None
-        if self.lockstep:
-            try:
-                self._swap(*controller_gains(new, self.dt))
-            except ValueError as exc:
-                return str(exc)
-            return None
         if self.pool is None:
             self.pool = ProcessPoolExecutor(1, multiprocessing.get_context("spawn"), initializer=_design_worker_init)
         if self.pending is not None:
