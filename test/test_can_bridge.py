@@ -11,6 +11,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 import uuid
 from collections.abc import Callable, Iterator
@@ -426,6 +427,39 @@ def test_threads_send_every_frame_and_leave_the_valve_neutral() -> None:
     assert emu.cmd_mA == 0.0 and not emu.cmd_enable  # neutral frames at stop
 
 
+def test_a_failing_callback_stops_the_io_thread_with_the_valve_neutral_and_says_why() -> None:
+    """An exception in the I/O thread (here the state callback's) is not lost with the thread: the valve
+    gets its neutral frames, `io_error` says why, and the error is logged."""
+    ch = f"eha_bridge_{uuid.uuid4().hex}"
+    emu_bus = can.Bus(interface="virtual", channel=ch)
+    emu = RigEmulator(emu_bus, {"disturbance_enabled": False}, codec=CODEC)
+    th = threading.Thread(target=emu.run, kwargs={"duration": 1.0}, daemon=True)
+    th.start()
+    logged: list[tuple[str, str]] = []
+    guard = ValveGuard(LIMITS)
+    seen: list[StateSample] = []
+
+    def on_state(s: StateSample) -> None:
+        seen.append(s)
+        guard.command(0.5, bridge.clock())
+        if len(seen) == 50:
+            raise RuntimeError("callback failed")
+
+    bridge = CanBridge(lambda: can.Bus(interface="virtual", channel=ch), CODEC, guard, on_state=on_state,
+                       log=lambda level, text: logged.append((level, text)))
+    bridge.start()
+    th.join()
+    bridge._thread.join(timeout=5.0)
+    try:
+        assert not bridge._thread.is_alive() and len(seen) == 50
+        assert bridge.snapshot()["io_error"] == "CAN I/O thread stopped: RuntimeError: callback failed"
+        assert ("error", "CAN I/O thread stopped: RuntimeError: callback failed; valve sent to neutral") in logged
+        assert emu.cmd_mA == 0.0 and not emu.cmd_enable
+    finally:
+        bridge.stop()
+        emu_bus.shutdown()
+
+
 @pytest.mark.timing
 def test_threads_run_at_rate_and_lock_to_the_encoder() -> None:
     """The rates of the two threads of one process (one GIL, shared cores): a measurement of the machine."""
@@ -484,6 +518,8 @@ def test_node_in_process_topics_params_and_summary(tmp_path: Path) -> None:
                 time.sleep(0.02)
             return cond()
 
+        for level in ("warn", "info", "error", "info"):  # one node logs at every level, from one method
+            node.log(level, f"log check at {level}")
         assert wait_for(lambda: len(got["state"]) > 300 and 1.0 in got["applied"][-50:])
         m = got["state"][-1]
         assert m.name == ["piston"] and abs(m.header.stamp.sec - time.time()) < 5  # system-clock stamps

@@ -26,7 +26,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from eha_control.bag.mcap_io import read_bag_info, read_messages
 from eha_control.config import load_params, write_params
 from eha_control.control.paper_cases import case_params
-from eha_control.nodes.common import EHA_QOS, LATCHED_QOS, TOPIC_RECORDER_READY, make_executor
+from eha_control.nodes.common import EHA_QOS, EVENT_LOG_INTERVAL_S, LATCHED_QOS, TOPIC_RECORDER_READY, make_executor
 from eha_control.nodes.polled import PolledInputs
 from eha_control.tools.graph import start_graph, stop
 
@@ -116,7 +116,9 @@ GRAPH = ("dob_node", "controller_node", "reference_node", "plant_node")
 @pytest.fixture()
 def graph(tmp_path):
     pfile = realtime_params(tmp_path)
-    procs = start_graph(pfile, tmp_path, tmp_path / "none.mcap", False, nodes=GRAPH)
+    # info level: the fault tests check the "resumed" lines too (an info line after a warning from one
+    # call site is what rclpy refuses)
+    procs = start_graph(pfile, tmp_path, tmp_path / "none.mcap", False, nodes=GRAPH, log_level="info")
     yield procs, pfile, tmp_path
     stop(procs, tuple(procs))
 
@@ -143,8 +145,9 @@ def test_killed_node_valve_to_zero_then_resume(graph, probe, victim):
     t_zero = next(t for t, u in probe.applied if t > t_kill and u == 0.0)
     bound = (WATCHDOG_S if victim == "controller_node" else STATE_TIMEOUT_S) + PERIOD_S
     assert 1e3 * bound < REQUIRED_REACTION_MS, "the configured timeouts cannot meet the 10 ms requirement"
-    # ... and the applied current stays at 0 while the node is gone
-    t_hold = time.monotonic() + 0.3
+    # ... and the applied current stays at 0 while the node is gone; longer than the event log's interval,
+    # so that the "resumed" line after the fault's warning is logged, not suppressed
+    t_hold = time.monotonic() + EVENT_LOG_INTERVAL_S + 0.2
     probe.spin_until(lambda: time.monotonic() > t_hold, 2.0, "hold")
     late = [(round(1e3 * (t - t_zero), 1), u) for t, u in probe.applied if t > t_zero + 0.005 and u != 0.0]
     assert not late, late[:10]
@@ -160,7 +163,7 @@ def test_killed_node_valve_to_zero_then_resume(graph, probe, victim):
         assert float(probe.diag["eha/controller"]["stale_reaction_ms"]) <= REQUIRED_REACTION_MS, \
             f"controller {probe.diag['eha/controller']}; dob (last) {probe.diag.get('eha/dob')}"
     # the node comes back: control resumes
-    procs[victim] = start_graph(pfile, run_dir, run_dir / "none.mcap", False, nodes=(victim,))[victim]
+    procs[victim] = start_graph(pfile, run_dir, run_dir / "none.mcap", False, nodes=(victim,), log_level="info")[victim]
     n0 = len(probe.applied)
     try:
         probe.spin_until(lambda: sum(1 for _, u in probe.applied[n0:] if u != 0.0) > 200, 30.0, "resumed control")
@@ -171,6 +174,42 @@ def test_killed_node_valve_to_zero_then_resume(graph, probe, victim):
                              f"dob: {probe.diag.get('eha/dob')}; {victim} log: {log}") from None
     if victim == "controller_node":
         probe.spin_until(lambda: probe.diag.get("eha/plant", {}).get("watchdog") == "ok", OUTCOME_WAIT_S, "watchdog ok")
+    else:
+        probe.spin_until(lambda: probe.message.get("eha/controller") == "ok", OUTCOME_WAIT_S, "controller ok")
+    # the node that logged the fault logged its end too, and lives on
+    watcher = "plant_node" if victim == "controller_node" else "controller_node"
+    assert procs[watcher].poll() is None
+    resumed = "valve commands resumed" if victim == "controller_node" else "control resumed"
+    assert resumed in (run_dir / f"{watcher}.log").read_text()
+
+
+def test_commands_queued_in_a_stalled_plant_do_not_rearm_its_watchdog(graph, probe):
+    """The plant process stalls (SIGSTOP) while the controller still sends, and the controller dies: when
+    the plant runs again, the commands queued for it are older than the watchdog allows. They are counted
+    stale, not applied: the valve goes to 0 mA and stays there (a command counts from when it was sent)."""
+    procs, _pfile, _run_dir = graph
+    _running(probe)
+    plant = procs["plant_node"]
+    plant.send_signal(signal.SIGSTOP)
+    try:
+        time.sleep(0.5 * STATE_TIMEOUT_S)  # the controller's state is still fresh: non-zero commands queue up
+        procs["controller_node"].kill()
+        t_kill = time.monotonic()
+        procs["controller_node"].wait()
+        time.sleep(10 * WATCHDOG_S)
+    finally:
+        plant.send_signal(signal.SIGCONT)
+    probe.spin_until(lambda: probe.applied and probe.applied[-1][1] == 0.0 and probe.applied[-1][0] > t_kill,
+                     OUTCOME_WAIT_S, "0 mA applied")
+    t_hold = time.monotonic() + 0.3
+    probe.spin_until(lambda: time.monotonic() > t_hold, 2.0, "hold")
+    # after the first 0 mA (a current the plant computed before SIGSTOP may be published after SIGCONT)
+    t_zero = next(t for t, u in probe.applied if t > t_kill and u == 0.0)
+    after = [(round(1e3 * (t - t_zero), 1), u) for t, u in probe.applied if t > t_zero and u != 0.0]
+    assert not after, after[:10]
+    probe.spin_until(lambda: float(probe.diag.get("eha/plant", {}).get("valve_stale", "0")) > 0.0,
+                     OUTCOME_WAIT_S, "plant diag")
+    assert probe.diag["eha/plant"]["watchdog"] == "tripped"
 
 
 def test_stale_state_commands_zero(graph, probe):

@@ -6,6 +6,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 import uuid
 from pathlib import Path
@@ -112,6 +113,8 @@ def controller(tmp_path):
     proc = subprocess.Popen([str(BIN / "controller_node"), "--ros-args", "-r", f"__node:={name}",
                              "--params-file", str(pfile), "-p", f"summary_path:={summary}"], env=ENV,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    out = Output(proc)
+    out.wait_for(CONSTRUCTED)
     rclpy.init()
     node = rclpy.create_node("test_driver")
     yield proc, node, summary, name
@@ -120,6 +123,38 @@ def controller(tmp_path):
     if proc.poll() is None:
         proc.kill()
         proc.wait()
+
+
+# the controller's last line in its constructor: from here on it spins (services answered within a period)
+CONSTRUCTED = "damping gains designed for the model"
+START_GUARD_S = 300.0  # a hang guard, not a timing bound: a starved 2-core machine is slow, not wrong
+
+
+class Output:
+    """A node process' combined output, read by a thread (the pipe never fills), searchable."""
+
+    def __init__(self, proc: subprocess.Popen) -> None:
+        self.proc = proc
+        self.lines: list[str] = []
+        self.thread = threading.Thread(target=self._read, daemon=True)
+        self.thread.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            self.lines.append(line)
+
+    def text(self) -> str:
+        return "".join(self.lines)
+
+    def wait_for(self, what: str) -> float:
+        """Seconds until a line contains `what`; fails if the process exits first (with its output)."""
+        t0 = time.monotonic()
+        while not any(what in line for line in self.lines):
+            alive = self.proc.poll() is None or self.thread.is_alive()
+            assert alive, f"exited ({self.proc.returncode}):\n{self.text()}"
+            assert time.monotonic() - t0 < START_GUARD_S, f"no {what!r} after {START_GUARD_S} s:\n{self.text()}"
+            time.sleep(0.02)
+        return time.monotonic() - t0
 
 
 def _call(node, cli, req, timeout=10.0, attempts=3):
@@ -157,6 +192,8 @@ def test_realtime_live_model_change_is_designed_off_the_loop(tmp_path):
     proc = subprocess.Popen([str(BIN / "controller_node"), "--ros-args", "-r", f"__node:={name}", "--params-file",
                              str(tmp_path / "p.yaml"), "-p", f"summary_path:={summary}"], env=ENV,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    out = Output(proc)
+    out.wait_for(CONSTRUCTED)
     rclpy.init()
     node = rclpy.create_node("test_driver_rt")
     diag: dict[str, str] = {}
@@ -182,9 +219,11 @@ def test_realtime_live_model_change_is_designed_off_the_loop(tmp_path):
         node.destroy_node()
         rclpy.shutdown()
         proc.send_signal(signal.SIGINT)
-        out, _ = proc.communicate(timeout=30)
-    assert proc.returncode == 0, out
-    assert "designing the damping for the new model" in out and "damping gains designed for the model" in out
+        proc.wait(timeout=30)
+        out.thread.join(timeout=10)
+    text = out.text()
+    assert proc.returncode == 0, text
+    assert "designing the damping for the new model" in text and "damping gains designed for the model" in text
 
 
 def test_params_loaded_rejected_and_live_change(controller):
@@ -277,3 +316,22 @@ def test_bad_params_file_fails_with_reason(tmp_path):
                        capture_output=True, text=True, timeout=30)
     assert r.returncode != 0
     assert "K3" in r.stdout + r.stderr
+
+
+def test_event_log_and_log_at_take_every_level_from_one_call_site():
+    """rclpy raises when one call site logs at a second severity; the loops' EventLog and the bridge's
+    log callback pass every level through one function, so each level needs a site of its own (a
+    controller died at its first "control resumed" after a warning)."""
+    from eha_control.nodes.common import EventLog, log_at
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        node = rclpy.create_node("event_log_test", context=ctx)
+        event = EventLog(node, min_interval=0.0)
+        for level in ("warning", "info", "error", "info", "warning"):
+            event(level, f"event at {level}")
+            log_at(node.get_logger(), level, f"line at {level}")
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)

@@ -204,6 +204,7 @@ class CanBridge:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.missed_deadlines = 0
+        self.io_error = ""  # why the I/O thread stopped ("" = running or stopped on request)
         self.before_tx: Callable[[float], None] | None = None  # hook run right before each VALVE_CMD
 
     # ----- bus lifecycle ----------------------------------------------------------------------
@@ -446,8 +447,18 @@ class CanBridge:
         """Open the bus and start the I/O thread (receive, and VALVE_CMD at rate_hz on deadlines)."""
         self.open()
         self._stop.clear()
-        self._thread = threading.Thread(target=self.run_loop, name="can_io", daemon=True)
+        self._thread = threading.Thread(target=self._run_thread, name="can_io", daemon=True)
         self._thread.start()
+
+    def _run_thread(self) -> None:
+        """`run_loop` as the I/O thread: an exception in it (a callback's) stops the I/O, sends the valve
+        to neutral and is reported (`io_error`), never lost with the thread."""
+        try:
+            self.run_loop()
+        except Exception as exc:  # noqa: BLE001 - any failure of the loop must reach the operator
+            self.io_error = f"CAN I/O thread stopped: {type(exc).__name__}: {exc}"
+            self.stop()
+            self.log("error", f"{self.io_error}; valve sent to neutral")
 
     def request_stop(self) -> None:
         """Make `run_loop` return after the current iteration (thread safe)."""
@@ -518,6 +529,7 @@ class CanBridge:
         out["applied_mA"] = self.last_applied
         out["guard_status"] = self.last_status.name or str(int(self.last_status))
         out["guard_fault"] = self.guard.fault
+        out["io_error"] = self.io_error
         out.update({f"guard_{k}": v for k, v in self.guard.counts.items()})
         for k in ("applied_mA", "status_bits", "state", "cmd_age_ms", "bad_frames", "bus_off_count"):
             if k in self.driver:

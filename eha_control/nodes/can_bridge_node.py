@@ -40,6 +40,7 @@ from eha_control.nodes.common import (
     ReadyRoles,
     declare_params,
     diagnostics,
+    log_at,
     make_param_callback,
     run,
     write_summary,
@@ -127,8 +128,7 @@ class CanBridgeNode(Node):
                                f"({codec.dbc_path.name}, I/O in a {where})")
 
     def log(self, level: str, text: str) -> None:
-        lg = self.get_logger()
-        (lg.warning if level == "warn" else lg.error if level == "error" else lg.info)(text)
+        log_at(self.get_logger(), level, text)
 
     def apply_params(self, new: dict) -> str | None:
         try:
@@ -227,6 +227,8 @@ class CanBridgeNode(Node):
         st = self.last_status
         if snap.get("guard_fault"):
             return 2, snap["guard_fault"]
+        if snap.get("io_error"):
+            return 2, snap["io_error"]
         if snap.get("io_process_alive") is False:
             return 2, "CAN I/O process exited"
         if snap.get("driver_state") == DriverState.FAULT:
@@ -251,6 +253,8 @@ class CanBridgeNode(Node):
         if not final:
             self.get_logger().error("CAN I/O process sent no final counters; the summary has its last 1 Hz ones")
         snap["final_counters"] = final
+        if snap.get("io_error"):
+            self.exit_code = 1  # the I/O stopped on its own: the run is not a clean one
         span = (self.t_last - self.t_first) if self.t_first is not None and self.t_last is not None else 0.0
         write_summary(self.p["summary_path"], {
             "node": "can_bridge_node",
@@ -259,7 +263,7 @@ class CanBridgeNode(Node):
             "frames": {"valve_sent": snap.get("valve_sent"),
                        "received": {k: snap.get(f"rx_{k}") for k in ("encoder", "pressures", "supply", "status")},
                        "lost": {k: snap.get(f"lost_{k}") for k in ("encoder", "pressures", "supply", "status")}},
-            "fault": snap.get("guard_fault", ""), "sim_time_s": span, "loop_wall_s": span})
+            "fault": snap.get("guard_fault", "") or snap.get("io_error", ""), "sim_time_s": span, "loop_wall_s": span})
 
 
 def main(args: list[str] | None = None) -> None:

@@ -148,6 +148,21 @@ def make_param_callback(node: Node, specs: dict[str, tuple], current: dict[str, 
     return cb
 
 
+def log_at(logger: Any, level: str, text: str) -> None:
+    """Log `text` at `level` ("info", "warn"/"warning", "error"), each level from a call site of its own.
+
+    rclpy keys a log call's context by its call site and raises ValueError ("Logger severity cannot be
+    changed between calls") when one site logs at a second severity: `getattr(logger, level)(text)`
+    killed a node at its first "resumed" line after a warning.
+    """
+    if level in ("warn", "warning"):
+        logger.warning(text)
+    elif level == "error":
+        logger.error(text)
+    else:
+        logger.info(text)
+
+
 class EventLog:
     """At most one log line per `min_interval` (rclpy logging costs ~100 us: too much inside a 1 kHz
     loop when a fault flaps); suppressed lines are counted and the count is given with the next one."""
@@ -165,7 +180,7 @@ class EventLog:
             return
         if self.suppressed:
             text += f" ({self.suppressed} similar events not logged)"
-        getattr(self.logger, level)(text)
+        log_at(self.logger, level, text)
         self.last, self.suppressed = now, 0
 
 
@@ -299,8 +314,10 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
     The node may define `loop` (a DeadlineLoop that then owns the thread and serves callbacks
     between its steps), `poll()` (a node with polled inputs: waits for and takes them, at most
     SERVICE_PERIOD_S at a time; the executor then serves timers and parameter services),
-    `inputs` (its PolledInputs, destroyed with it), `drain(serve)` (called after a stop, before
-    on_shutdown: e.g. the recorder takes in what is still queued) and `on_shutdown()`.
+    `serve_inputs(timeout)` (between a loop's steps: waits for and takes polled inputs; the executor
+    then serves what is due without waiting), `inputs` (its PolledInputs, destroyed with it),
+    `drain(serve)` (called after a stop, before on_shutdown: e.g. the recorder takes in what is still
+    queued) and `on_shutdown()`.
     """
     stop = StopFlag()
     use_fastdds_profiles()
@@ -330,8 +347,14 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
         if wait_for_readers(node, int(getattr(node, "p", {}).get("min_subscribers", 0)), running):
             announce_ready(node)
 
+        serve_inputs = getattr(node, "serve_inputs", None)
+
         def serve(timeout: float) -> None:
-            executor.spin_once(timeout_sec=timeout)
+            if serve_inputs is None:
+                executor.spin_once(timeout_sec=timeout)
+            else:  # the node waits on its polled inputs; then timers and services that are due
+                serve_inputs(timeout)
+                executor.spin_once(timeout_sec=0.0)
 
         loop = getattr(node, "loop", None)
         poll = getattr(node, "poll", None)

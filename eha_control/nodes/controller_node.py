@@ -263,7 +263,8 @@ class ControllerNode(Node):
                     self.stale_reaction_s = since
                 # (a fault replacing another one changes nothing at the valve, which is at 0 mA already:
                 # its input may have been lost long before, e.g. a DOB killed during a state stall)
-                self.event("warning", f"{reason}: commanding 0 mA ({1e3 * since:.1f} ms after its last sample)")
+                when = "no sample yet" if math.isnan(since) else f"{1e3 * since:.1f} ms after its last sample"
+                self.event("warning", f"{reason}: commanding 0 mA ({when})")
             else:
                 self.event("info", f"inputs fresh again ({self.fault} cleared): control resumed")
             self.fault = reason

@@ -38,6 +38,7 @@ from eha_control.nodes.common import (
     set_stamp,
     write_summary,
 )
+from eha_control.nodes.polled import PolledInputs
 from eha_control.param_specs import PLANT
 from eha_control.rt.loop import DeadlineLoop
 from eha_control.rt.stats import LoopStats, Samples
@@ -64,16 +65,22 @@ class PlantNode(Node):
         self.guard = ValveGuard(guard_limits(self.p))  # watchdog, clamp, stroke-limit stop, NaN rejection
         self.done = False
         self.exit_code = 0
-        self.counts = {"state": 0, "clock": 0, "applied": 0, "valve_rx": 0, "valve_rejected": 0, "retries": 0}
+        self.counts = {"state": 0, "clock": 0, "applied": 0, "valve_rx": 0, "valve_rejected": 0, "valve_stale": 0,
+                       "retries": 0}
         self.t_wall_start = time.monotonic()
         self.loop_wall_s = float("nan")
-        self.t_cmd = math.nan  # monotonic time of the last accepted command (realtime) [s]
+        self.t_cmd = math.nan  # monotonic time the last accepted command was sent (realtime) [s]
         self.stats = LoopStats(self.dt)
         self.pub_state = self.create_publisher(JointState, TOPIC_STATE, EHA_QOS)
         self.pub_applied = self.create_publisher(Float64, TOPIC_APPLIED, EHA_QOS)
         self.pub_clock = self.create_publisher(Clock, "/clock", EHA_QOS) if self.lockstep else None
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(Float64, TOPIC_VALVE, self.on_valve, EHA_QOS)
+        if self.lockstep:
+            self.create_subscription(Float64, TOPIC_VALVE, self.on_valve, EHA_QOS)
+        else:  # polled, for DDS's source timestamp of each command (the events executor gives no message info)
+            self.inputs = PolledInputs(self)  # run() in common destroys them with the node
+            self.sub_valve = self.inputs.add(Float64, TOPIC_VALVE, EHA_QOS, self.on_valve_realtime)
+            self.serve_inputs = self.serve_valve
         self.recorder_ready = False
         self.create_subscription(Bool, TOPIC_RECORDER_READY, self.on_recorder_ready, LATCHED_QOS)
         self.answers = ReadyRoles(self)  # DOB, controller and reference announce that they answer
@@ -95,7 +102,9 @@ class PlantNode(Node):
             self.u_applied = 0.0  # current held on the valve [mA]
             self.k_wait = 0  # loop steps spent waiting for the graph
             self.event = EventLog(self)
-            self.watchdog_reaction_s = math.nan  # last command -> watchdog trip, at the last trip [s]
+            self.watchdog_reaction_s = math.nan  # last command sent -> watchdog trip, at the last trip [s]
+            self.wd_tripped = False  # the watchdog as the last step saw it (its trip and resume are logged)
+            self.clock_offset_ns = time.time_ns() - time.monotonic_ns()  # system clock - monotonic [ns]
             self.t_state_pub = math.nan  # monotonic time of the last state publication [s]
             self.latency = Samples()  # state published -> next command received [s]
             self.loop = DeadlineLoop(self.dt, self.realtime_step)  # run() in common.run drives it
@@ -205,19 +214,11 @@ class PlantNode(Node):
             self.publish_sample(retry=True)
 
     def on_valve(self, msg: Float64) -> None:
-        now = time.monotonic() if not self.lockstep else self.k * self.dt  # the guard's clock [s]
+        now = self.k * self.dt  # lockstep: the guard runs on plant time
         if not self.guard.command(msg.data, now):
             self.counts["valve_rejected"] += 1
             return
         self.counts["valve_rx"] += 1
-        if not self.lockstep:
-            if not self.started:
-                return
-            self.latency.add(now - self.t_state_pub)
-            self.t_cmd = now
-            self.advance_to(now)  # the old current up to now; the new one from now on
-            self.set_applied(self.guarded(now))
-            return
         if not self.started or self.done:
             return
         t0 = time.perf_counter()
@@ -236,6 +237,31 @@ class PlantNode(Node):
             self.publish_diagnostics()
 
     # --- realtime -----------------------------------------------------------------------------
+    def serve_valve(self, timeout: float) -> None:
+        """Between two steps (common.run's `serve_inputs`): wait up to `timeout` for a valve command, take it."""
+        if self.inputs.wait((self.sub_valve,), timeout):
+            self.sub_valve.take_all()
+
+    def on_valve_realtime(self, msg: Float64, info: dict) -> None:
+        """A command counts from when the controller sent it (DDS source timestamp, shared system clock),
+        not from when this loop got to it: after a stall of this process, commands queued before the
+        controller stopped must not re-arm the watchdog they already let trip."""
+        now = time.monotonic()
+        t_sent = min(now, (info["source_timestamp"] - self.clock_offset_ns) * 1e-9)  # a clock step: never future
+        if now - t_sent > self.guard.limits.watchdog_timeout:
+            self.counts["valve_stale"] += 1  # older than the watchdog allows: not a fresh command
+            return
+        if not self.guard.command(msg.data, t_sent):
+            self.counts["valve_rejected"] += 1
+            return
+        self.counts["valve_rx"] += 1
+        if not self.started:
+            return
+        self.latency.add(now - self.t_state_pub)
+        self.t_cmd = t_sent
+        self.advance_to(now)  # the old current up to now; the new one from now on
+        self.set_applied(self.guarded(now))
+
     def advance_to(self, t: float) -> None:
         """Integrate the plant from its last instant to monotonic time t with the held current."""
         if self.t_plant is None:
@@ -258,13 +284,15 @@ class PlantNode(Node):
             return
         t0 = time.perf_counter()
         self.advance_to(now)
-        was_tripped = self.guard.watchdog_active
+        was_tripped = self.wd_tripped
         ua = self.guarded(now)  # watchdog and stroke limit, every period
-        if self.guard.watchdog_active and not was_tripped:
+        # (compared with the previous step's view: a command taken between steps re-arms the guard itself)
+        self.wd_tripped = self.guard.watchdog_active
+        if self.wd_tripped and not was_tripped:
             self.watchdog_reaction_s = now - self.t_cmd
             self.event("warning", f"watchdog: no valve command for {1e3 * self.watchdog_reaction_s:.1f} ms;"
                                   " applying 0 mA")
-        elif was_tripped and not self.guard.watchdog_active:
+        elif was_tripped and not self.wd_tripped:
             self.event("info", "watchdog: valve commands resumed")
         if self.guard.watchdog_active or ua != self.u_applied:
             self.set_applied(ua)

@@ -40,12 +40,12 @@ def run_params(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
 
 
 def start_graph(params_file: Path, run_dir: Path, bag: Path, lockstep: bool, extra_env: dict | None = None,
-                nodes: tuple[str, ...] = GRAPH) -> dict[str, subprocess.Popen]:
+                nodes: tuple[str, ...] = GRAPH, log_level: str = "warn") -> dict[str, subprocess.Popen]:
     env = {**os.environ, **(extra_env or {})}
     procs: dict[str, subprocess.Popen] = {}
     for exe in nodes:
         ros_args = ["--ros-args", "--params-file", str(params_file),
-                    "-p", f"summary_path:={run_dir / (exe + '.json')}", "--log-level", "warn"]
+                    "-p", f"summary_path:={run_dir / (exe + '.json')}", "--log-level", log_level]
         if exe == "recorder_node":
             ros_args += ["-p", f"output:={bag}", "-p", f"params_file:={params_file}"]
         if lockstep and exe not in ("plant_node", "recorder_node"):
