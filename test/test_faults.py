@@ -190,6 +190,8 @@ def test_commands_queued_in_a_stalled_plant_do_not_rearm_its_watchdog(graph, pro
     procs, _pfile, _run_dir = graph
     _running(probe)
     plant = procs["plant_node"]
+    # stale commands before the stall (a loaded machine delivers some later than the watchdog allows)
+    stale0 = float(probe.diag.get("eha/plant", {}).get("valve_stale", "0"))
     plant.send_signal(signal.SIGSTOP)
     try:
         time.sleep(0.5 * STATE_TIMEOUT_S)  # the controller's state is still fresh: non-zero commands queue up
@@ -207,9 +209,9 @@ def test_commands_queued_in_a_stalled_plant_do_not_rearm_its_watchdog(graph, pro
     t_zero = next(t for t, u in probe.applied if t > t_kill and u == 0.0)
     after = [(round(1e3 * (t - t_zero), 1), u) for t, u in probe.applied if t > t_zero and u != 0.0]
     assert not after, after[:10]
-    probe.spin_until(lambda: float(probe.diag.get("eha/plant", {}).get("valve_stale", "0")) > 0.0,
-                     OUTCOME_WAIT_S, "plant diag")
-    assert probe.diag["eha/plant"]["watchdog"] == "tripped"
+    # the controller is gone: the watchdog stays tripped, and the queued commands were counted stale
+    probe.spin_until(lambda: probe.diag.get("eha/plant", {}).get("watchdog") == "tripped"
+                     and float(probe.diag["eha/plant"].get("valve_stale", "0")) > stale0, OUTCOME_WAIT_S, "plant diag")
 
 
 def test_stale_state_commands_zero(graph, probe):

@@ -59,6 +59,8 @@ LM_ITERATIONS = 30  # Levenberg-Marquardt iterations at most
 NON_NEGATIVE = ("b", "beta")  # may be zero; never negative in the model
 ALL = ("m", "b", "dist_a", "dist_m_L", "dist_r", "alpha", "beta", "G")
 MIN_SAMPLES = 500  # fewer state samples in the window than this: nothing to fit
+PAIR_TOLERANCE = 0.3  # two samples are one period apart when their stamps differ by dt within 30 % [-]
+MIN_PAIR_FRACTION = 0.5  # fewer one-period pairs than this fraction of the samples: too many gaps to fit [-]
 MECH = ("m", "b", "dist_a", "dist_m_L", "dist_r")
 PRESS = ("alpha", "beta", "G")
 UNITS = {"m": "kg", "b": "N s/m", "dist_a": "N", "dist_m_L": "N", "dist_r": "rad/m", "alpha": "Pa/m",
@@ -105,7 +107,7 @@ def gaussian_kernels(sigma_samples: float) -> tuple[np.ndarray, np.ndarray]:
     return g, dg
 
 
-def _filt(x: np.ndarray, kern: np.ndarray) -> np.ndarray:
+def filt_valid(x: np.ndarray, kern: np.ndarray) -> np.ndarray:
     """Convolution with a kernel centred on the sample (zero phase), 'valid' part only (no edge artefacts)."""
     return np.convolve(x, kern, mode="valid")
 
@@ -184,11 +186,22 @@ def signals(bag: str | Path, window: tuple[float, float] | None) -> tuple[dict[s
         t, x1, x2, x3, u = t[sel], x1[sel], x2[sel], x3[sel], u[sel]
     if len(t) < MIN_SAMPLES:
         raise IdentifyError(f"{bag}: {len(t)} state samples in the window; at least {MIN_SAMPLES} are needed")
-    gaps = np.diff(t)
-    if np.any(np.abs(gaps - dt) > 0.5 * dt):
-        raise IdentifyError(f"{bag}: {int(np.sum(np.abs(gaps - dt) > 0.5 * dt))} gaps in the state samples "
-                            f"(lost or late): choose a --window without them")
-    return {"t": t, "x1": x1, "x2": x2, "x3": x3, "u": u}, params, dt
+    # a pair of samples one period apart is what stage 2 predicts; lost or bunched frames (a CAN path)
+    # break the grid: only the pairs that are one period apart count, and stage 1 filters each
+    # stretch of consecutive ones
+    pair = np.abs(np.diff(t) - dt) <= PAIR_TOLERANCE * dt
+    if np.mean(pair) < MIN_PAIR_FRACTION:
+        raise IdentifyError(f"{bag}: only {100 * np.mean(pair):.0f} % of the state samples are one period from "
+                            f"the next (lost or late frames; at least {100 * MIN_PAIR_FRACTION:.0f} % are needed): "
+                            f"choose a --window with fewer gaps")
+    return {"t": t, "x1": x1, "x2": x2, "x3": x3, "u": u, "pair": pair}, params, dt
+
+
+def segments(pair: np.ndarray, min_len: int) -> list[slice]:
+    """The stretches of consecutive samples (every neighbour one period away) at least `min_len` long."""
+    breaks = np.flatnonzero(~pair) + 1  # a new stretch starts after each broken pair
+    edges = np.concatenate([[0], breaks, [len(pair) + 1]])
+    return [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]) if b - a >= min_len]
 
 
 def fit(sig: dict[str, np.ndarray], params: dict[str, dict[str, Any]], dt: float) -> Fit:
@@ -202,18 +215,25 @@ def fit(sig: dict[str, np.ndarray], params: dict[str, dict[str, Any]], dt: float
         raise IdentifyError("the piston hardly moves in this window (velocity std < 0.1 mm/s): nothing to fit; "
                             "record a run with the reference profile 'ident'")
     g, dg = gaussian_kernels(SMOOTH_S / dt)
-    n_eff = len(_filt(x1, g)) / (2.0 * math.sqrt(math.pi) * SMOOTH_S / dt)
+    segs = segments(sig.get("pair", np.ones(len(x1) - 1, bool)), 4 * len(g))
+    if not segs:
+        raise IdentifyError(f"no stretch of {4 * len(g)} consecutive samples (every frame one period after the "
+                            "last) in this window: too many gaps to filter")
+
+    def filt(x: np.ndarray, kern: np.ndarray) -> np.ndarray:  # stretch by stretch, concatenated
+        return np.concatenate([filt_valid(x[sl], kern) for sl in segs])
+    n_eff = len(filt(x1, g)) / (2.0 * math.sqrt(math.pi) * SMOOTH_S / dt)
     run = {n: (float(plant[n]) if n in plant else None) for n in (*MECH, "alpha", "beta")}
     if "gamma" in plant:
         run["G"] = float(plant["gamma"]) * float(plant.get("kv", kv))
     out = Fit(samples=len(x1), window_s=(float(sig["t"][0]), float(sig["t"][-1])))
 
     # mechanics, r by golden-section search of the residual (log r), the rest linear
-    y_m = A * _filt(x3, g)
-    base = np.column_stack([_filt(x2, dg) / dt, _filt(x2, g), _filt(np.sign(x2), g)])
+    y_m = A * filt(x3, g)
+    base = np.column_stack([filt(x2, dg) / dt, filt(x2, g), filt(np.sign(x2), g)])
 
     def rss(log_r: float) -> float:
-        cols = np.column_stack([base, _filt(np.sin(math.exp(log_r) * x1), g)])
+        cols = np.column_stack([base, filt(np.sin(math.exp(log_r) * x1), g)])
         p, *_ = np.linalg.lstsq(cols, y_m, rcond=None)
         r_ = y_m - cols @ p
         return float(r_ @ r_)
@@ -225,10 +245,10 @@ def fit(sig: dict[str, np.ndarray], params: dict[str, dict[str, Any]], dt: float
         m1, m2 = lo + 0.382 * (hi - lo), lo + 0.618 * (hi - lo)
         lo, hi = (lo, m2) if rss(m1) < rss(m2) else (m1, hi)
     r = math.exp(0.5 * (lo + hi))
-    cols = np.column_stack([base, _filt(np.sin(r * x1), g)])
+    cols = np.column_stack([base, filt(np.sin(r * x1), g)])
     p, _, rms_m = _lsq(y_m, cols, n_eff)
     # covariance of all five by the Jacobian at the optimum (Gauss-Newton: r enters through m_L sin(r x1))
-    jac = np.column_stack([cols, p[3] * _filt(x1 * np.cos(r * x1), g)])
+    jac = np.column_stack([cols, p[3] * filt(x1 * np.cos(r * x1), g)])
     pm = np.append(p, r)
     out.estimates.update(_judge(MECH, pm, _cov(y_m - cols @ p, jac, n_eff), run,
                                 {"b": FLOOR_FORCE * float(np.std(y_m)) / max(float(np.std(x2)), 1e-12)}))
@@ -237,8 +257,8 @@ def fit(sig: dict[str, np.ndarray], params: dict[str, dict[str, Any]], dt: float
     # pressure: flow term centred on the sample (the current is held over [t_k, t_k+1])
     q = np.sqrt(np.maximum(Ps - np.sign(u) * x3, 0.0)) * u
     q_c = 0.5 * (q + np.concatenate([[q[0]], q[:-1]]))
-    y_p = _filt(x3, dg) / dt
-    cols_p = np.column_stack([-_filt(x2, g), -_filt(x3, g), _filt(q_c, g)])
+    y_p = filt(x3, dg) / dt
+    cols_p = np.column_stack([-filt(x2, g), -filt(x3, g), filt(q_c, g)])
     pp, cov_p, rms_p = _lsq(y_p, cols_p, n_eff)
     out.estimates.update(_judge(PRESS, pp, cov_p, run))
     out.residual_rms["pressure [Pa/s]"] = rms_p
@@ -251,7 +271,8 @@ def fit(sig: dict[str, np.ndarray], params: dict[str, dict[str, Any]], dt: float
     ok = se_r <= MAX_REL_SE * abs(ratio)
     out.estimates["G/alpha"] = Estimate("G/alpha", ratio, se_r, run_ratio, ok,
                                         "" if ok else "too little excitation")
-    tt = sig["t"][len(g) // 2: len(g) // 2 + len(y_m)]
+    half = len(g) // 2
+    tt = np.concatenate([sig["t"][sl][half: len(sig["t"][sl]) - half] for sl in segs])
     out.series = {"t": tt, "force": y_m, "force_fit": cols @ p, "flow": y_p, "flow_fit": cols_p @ pp}
 
     # stage 2: one-step prediction error over the whole model, from stage 1's load, friction and flow
@@ -299,10 +320,11 @@ def prediction_fit(sig: dict[str, np.ndarray], th0: np.ndarray, A: float, Ps: fl
                    ) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
     """Levenberg-Marquardt on the scaled one-step residuals; estimates, covariance, residual RMS."""
     x1, x2, x3, u = sig["x1"], sig["x2"], sig["x3"], sig["u"]
-    stride = max(1, math.ceil((len(x1) - 1) / MAX_PERIODS))
-    now = tuple(v[:-1:stride] for v in (x1, x2, x3, u))
-    nxt = tuple(v[1::stride] for v in (x1, x2, x3))
-    scale = [max(float(np.std(np.diff(v))), 1e-30) for v in (x1, x2, x3)]
+    pairs = np.flatnonzero(sig.get("pair", np.ones(len(x1) - 1, bool)))  # k: samples k and k+1 one period apart
+    pairs = pairs[::max(1, math.ceil(len(pairs) / MAX_PERIODS))]
+    now = tuple(v[pairs] for v in (x1, x2, x3, u))
+    nxt = tuple(v[pairs + 1] for v in (x1, x2, x3))
+    scale = [max(float(np.std(b - a)), 1e-30) for a, b in zip(now, nxt)]
     pscale = np.where(np.abs(th0) > 0, np.abs(th0), 1.0)  # parameters relative to the start
 
     def res(z: np.ndarray) -> np.ndarray:
