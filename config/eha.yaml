@@ -84,6 +84,7 @@ controller_node:
     u_max: 10.0         # commanded |u| limit [mA]
     # --- sampled-data damping of the hydraulic mode (docs/design.md "Gains that follow the model") ---
     derive_damping: true  # Kd3, Kd2 from the model (at start and on a live model change); false: the values below
+    design_nice: 19       # realtime: nice of the worker that designs after a live model change (never competes with the loop)
     Kd3: -450.0         # dynamic pressure feedback u_b -= Kd3*(e3 - e3_lp), signed [1/s] (derived for this model)
     Kd2: -0.07          # dynamic velocity feedback u_b -= Kd2*alpha*(e2 - e2_lp), signed [-] (derived for this model)
     dpf_hz: 50.0        # corner of the low-passes e3_lp, e2_lp: the feedback acts on what lies above [Hz]

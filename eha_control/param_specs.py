@@ -105,6 +105,8 @@ CONTROLLER = {
     "KP": ("DOB proportional gain (the design's DOB)", "N s/m", 0.0, 1e9),
     "KI": ("DOB integral gain (the design's DOB)", "N/m", 0.0, 1e12),
     "derive_damping": ("Kd3, Kd2 from the model's sampled-data design (else as given)", "bool", None, None),
+    "design_nice": ("realtime: nice of the worker process that designs the damping after a live model change "
+                    "(19: it never competes with the loop, and takes longer on a busy machine)", "-", 0, 19),
     "Kd3": ("dynamic pressure feedback on e3 above dpf_hz (signed)", "1/s", -1e6, 1e6),
     "Kd2": ("dynamic velocity feedback on e2 above dpf_hz, times alpha (signed)", "-", -100.0, 100.0),
     "dpf_hz": ("corner of the dynamic feedbacks' low-passes", "Hz", 0.01, 1e4),

@@ -186,8 +186,9 @@ def test_realtime_live_model_change_is_designed_off_the_loop(tmp_path):
 
     params = load_params()
     name = f"controller_node_{uuid.uuid4().hex[:8]}"
-    write_params({name: {**params["controller_node"], "lockstep": False, "rt_priority": 0, "nice": 0}},
-                 tmp_path / "p.yaml")
+    # the design worker at nice 0: at its default 19 beside two busy loops it had not finished in 60 s
+    write_params({name: {**params["controller_node"], "lockstep": False, "rt_priority": 0, "nice": 0,
+                         "design_nice": 0}}, tmp_path / "p.yaml")
     summary = tmp_path / "ctl.json"
     proc = subprocess.Popen([str(BIN / "controller_node"), "--ros-args", "-r", f"__node:={name}", "--params-file",
                              str(tmp_path / "p.yaml"), "-p", f"summary_path:={summary}"], env=ENV,
@@ -210,7 +211,7 @@ def test_realtime_live_model_change_is_designed_off_the_loop(tmp_path):
         r = _call(node, sset, SetParameters.Request(parameters=[_dbl("m", 1.0)])).results[0]
         assert r.successful, r.reason
         want = controller_gains({**params["controller_node"], "lockstep": False, "m": 1.0}, 1e-3)[1]  # as it runs
-        t_end = time.monotonic() + 60
+        t_end = time.monotonic() + START_GUARD_S  # a hang guard
         while not (diag.get("designs") == "1" and float(diag["Kd3"]) == want.Kd3 and float(diag["Kd2"]) == want.Kd2):
             rclpy.spin_once(node, timeout_sec=0.1)
             assert time.monotonic() < t_end and proc.poll() is None, f"design never arrived: {diag}"
@@ -224,6 +225,33 @@ def test_realtime_live_model_change_is_designed_off_the_loop(tmp_path):
     text = out.text()
     assert proc.returncode == 0, text
     assert "designing the damping for the new model" in text and "damping gains designed for the model" in text
+
+
+def test_a_stop_during_a_live_design_does_not_wait_for_it(tmp_path):
+    """SIGINT while the design worker is busy: the node exits at once (exit 0), the worker is terminated."""
+    params = load_params()
+    name = f"controller_node_{uuid.uuid4().hex[:8]}"
+    write_params({name: {**params["controller_node"], "lockstep": False, "rt_priority": 0, "nice": 0}},
+                 tmp_path / "p.yaml")
+    proc = subprocess.Popen([str(BIN / "controller_node"), "--ros-args", "-r", f"__node:={name}", "--params-file",
+                             str(tmp_path / "p.yaml"), "-p", f"summary_path:={tmp_path / 'ctl.json'}"], env=ENV,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    out = Output(proc)
+    out.wait_for(CONSTRUCTED)
+    rclpy.init()
+    node = rclpy.create_node("test_driver_stop")
+    try:
+        sset = node.create_client(SetParameters, f"/{name}/set_parameters")
+        r = _call(node, sset, SetParameters.Request(parameters=[_dbl("m", 1.0)])).results[0]
+        assert r.successful, r.reason
+        out.wait_for("designing the damping for the new model")
+    finally:
+        node.destroy_node()
+        rclpy.shutdown()
+    proc.send_signal(signal.SIGINT)  # the spawned worker is still importing or designing (seconds at nice 19)
+    assert proc.wait(timeout=30) == 0, out.text()
+    out.thread.join(timeout=10)
+    assert "damping gains designed for the model: Kd3 -300" not in out.text()  # m = 1 kg's design never came
 
 
 def test_params_loaded_rejected_and_live_change(controller):

@@ -314,8 +314,9 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
     The node may define `loop` (a DeadlineLoop that then owns the thread and serves callbacks
     between its steps), `poll()` (a node with polled inputs: waits for and takes them, at most
     SERVICE_PERIOD_S at a time; the executor then serves timers and parameter services),
-    `serve_inputs(timeout)` (between a loop's steps: waits for and takes polled inputs; the executor
-    then serves what is due without waiting), `inputs` (its PolledInputs, destroyed with it),
+    `serve_inputs(timeout) -> bool` (between a loop's steps: waits for and takes polled inputs, True
+    if it took one; the executor serves timers and services every SERVICE_PERIOD_S), `inputs` (its
+    PolledInputs, destroyed with it),
     `drain(serve)` (called after a stop, before on_shutdown: e.g. the recorder takes in what is still
     queued) and `on_shutdown()`.
     """
@@ -348,12 +349,18 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
             announce_ready(node)
 
         serve_inputs = getattr(node, "serve_inputs", None)
+        served = [time.monotonic()]
 
         def serve(timeout: float) -> None:
             if serve_inputs is None:
                 executor.spin_once(timeout_sec=timeout)
-            else:  # the node waits on its polled inputs; then timers and services that are due
-                serve_inputs(timeout)
+                return
+            # the node waits on its polled inputs; timers and services every SERVICE_PERIOD_S, right after
+            # an input was handled (furthest from the next deadline), or later if none comes
+            took = serve_inputs(timeout)
+            now = time.monotonic()
+            if now - served[0] >= (SERVICE_PERIOD_S if took else 2.0 * SERVICE_PERIOD_S):
+                served[0] = now
                 executor.spin_once(timeout_sec=0.0)
 
         loop = getattr(node, "loop", None)

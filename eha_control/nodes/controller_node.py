@@ -63,11 +63,12 @@ PHASE_SNAP = 0.25  # phase errors above this fraction of a period ... [-]
 PHASE_PERSIST = 20  # ... for this many samples in a row are corrected at once (the plant's grid moved) [-]
 
 
-def _design_worker_init() -> None:
-    """The design process runs at the lowest priority: it must never compete with the 1 kHz chain."""
+def _design_worker_init(nice: int) -> None:
+    """The design process runs at normal scheduling and `nice` (19 by default): it must never compete with
+    the 1 kHz chain."""
     try:
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        os.nice(19)
+        os.nice(nice)
     except OSError:
         pass
 
@@ -119,7 +120,7 @@ class ControllerNode(Node):
         self.sub_dhat = self.inputs.add(WrenchStamped, TOPIC_DHAT, EHA_QOS, self.on_dhat, raw=True)
         self.sub_ref = self.inputs.add(JointTrajectory, TOPIC_REF, EHA_QOS, self.on_ref, raw=True)
         self.add_on_set_parameters_callback(make_param_callback(
-            self, CONTROLLER, self.p, self.apply_params, fixed=("rate_hz", "lockstep")))
+            self, CONTROLLER, self.p, self.apply_params, fixed=("rate_hz", "lockstep", "design_nice")))
         self.clock_offset_ns = time.time_ns() - time.monotonic_ns()  # system clock - monotonic [ns]
         if not self.lockstep:
             self.loop = DeadlineLoop(self.dt, self.realtime_step)  # run() in common.run drives it
@@ -141,7 +142,8 @@ class ControllerNode(Node):
         except (TypeError, ValueError) as exc:
             return str(exc)
         if self.pool is None:
-            self.pool = ProcessPoolExecutor(1, multiprocessing.get_context("spawn"), initializer=_design_worker_init)
+            self.pool = ProcessPoolExecutor(1, multiprocessing.get_context("spawn"), initializer=_design_worker_init,
+                                            initargs=(int(self.p["design_nice"]),))
         if self.pending is not None:
             self.pending.cancel()  # a newer change supersedes a design not yet started
         self.pending = self.pool.submit(controller_gains, dict(new), self.dt)
@@ -340,8 +342,11 @@ class ControllerNode(Node):
             "node": "controller_node",
             "published": {TOPIC_VALVE: self.counts["published"] + self.counts["republished"]},
             "counts": self.counts, "loop": loop, "adaptation": self.adaptation_values()})
-        if self.pool is not None:
+        if self.pool is not None:  # a design still running is abandoned: the exit must not wait for it
+            workers = list(getattr(self.pool, "_processes", {}).values())  # no public way before Python 3.14
             self.pool.shutdown(wait=False, cancel_futures=True)
+            for w in workers:
+                w.terminate()
 
 
 def main(args: list[str] | None = None) -> None:

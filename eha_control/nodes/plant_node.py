@@ -237,10 +237,10 @@ class PlantNode(Node):
             self.publish_diagnostics()
 
     # --- realtime -----------------------------------------------------------------------------
-    def serve_valve(self, timeout: float) -> None:
-        """Between two steps (common.run's `serve_inputs`): wait up to `timeout` for a valve command, take it."""
-        if self.inputs.wait((self.sub_valve,), timeout):
-            self.sub_valve.take_all()
+    def serve_valve(self, timeout: float) -> bool:
+        """Between two steps (common.run's `serve_inputs`): wait up to `timeout` for valve commands, take
+        them; True if there were any."""
+        return self.inputs.wait((self.sub_valve,), timeout) and self.sub_valve.take_all() > 0
 
     def on_valve_realtime(self, msg: Float64, info: dict) -> None:
         """A command counts from when the controller sent it (DDS source timestamp, shared system clock),
