@@ -167,7 +167,7 @@ def test_killed_node_valve_to_zero_then_resume(graph, probe, victim):
     n0 = len(probe.applied)
     try:
         probe.spin_until(lambda: sum(1 for _, u in probe.applied[n0:] if u != 0.0) > 200, 30.0, "resumed control")
-    except AssertionError as exc:  # say what the graph was doing (1 in ~8 suites, not reproduced alone)
+    except AssertionError as exc:  # say what the graph was doing
         log = (run_dir / f"{victim}.log").read_text()[-2000:]
         raise AssertionError(f"{exc}; restarted {victim} alive: {procs[victim].poll() is None}; "
                              f"controller: {probe.message.get('eha/controller')} {probe.diag.get('eha/controller')}; "
