@@ -7,7 +7,7 @@ import pytest
 from eha_control.config import load_params
 from eha_control.control.paper_cases import case_params
 from eha_control.tools.cli import main
-from eha_control.tools.identify import IdentifyError, fit, overlay
+from eha_control.tools.identify import IdentifyError, fit, one_period_pairs, overlay
 from eha_sim.simulate import simulate
 
 TRUE = {"alpha": 0.8, "gamma": 1.15, "m": 1.5}  # plant / model, the issue's mismatched plant (and a = 30 N)
@@ -45,6 +45,22 @@ def test_fit_recovers_the_plant_from_the_identification_profile():
     assert f.estimates["b"].identifiable and abs(f.estimates["b"].value) < 1.0  # b = 0 N s/m, as ~0
     ov = overlay(f, p)["controller_node"]["ros__parameters"]
     assert ov["gamma"] == pytest.approx(pp["gamma"], rel=0.01) and ov["m"] == pytest.approx(pp["m"], rel=0.01)
+
+
+def test_lost_samples_only_the_pairs_one_period_apart_are_fitted():
+    """A CAN path loses frames: with one sample in 250 gone (and a burst of 20), the fit uses only the pairs
+    one period apart and stage 1 filters each stretch: the same parameters, within 1 %."""
+    sig, p = _plant_run()
+    keep = np.ones(len(sig["t"]), bool)
+    keep[::250] = False
+    keep[2000:2020] = False
+    sig = {k: v[keep] for k, v in sig.items()}
+    sig["pair"] = one_period_pairs(sig["t"], 1e-3)
+    assert 0.99 < np.mean(sig["pair"]) < 1.0
+    f = fit(sig, p, 1e-3)
+    pp = p["plant_node"]
+    for name, v in {"m": pp["m"], "dist_a": 30.0, "alpha": pp["alpha"], "G": pp["gamma"] * pp["kv"]}.items():
+        assert f.estimates[name].identifiable and f.estimates[name].value == pytest.approx(v, rel=0.01), name
 
 
 def test_a_still_piston_is_a_clear_error():

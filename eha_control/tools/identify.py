@@ -189,12 +189,17 @@ def signals(bag: str | Path, window: tuple[float, float] | None) -> tuple[dict[s
     # a pair of samples one period apart is what stage 2 predicts; lost or bunched frames (a CAN path)
     # break the grid: only the pairs that are one period apart count, and stage 1 filters each
     # stretch of consecutive ones
-    pair = np.abs(np.diff(t) - dt) <= PAIR_TOLERANCE * dt
+    pair = one_period_pairs(t, dt)
     if np.mean(pair) < MIN_PAIR_FRACTION:
         raise IdentifyError(f"{bag}: only {100 * np.mean(pair):.0f} % of the state samples are one period from "
                             f"the next (lost or late frames; at least {100 * MIN_PAIR_FRACTION:.0f} % are needed): "
                             f"choose a --window with fewer gaps")
     return {"t": t, "x1": x1, "x2": x2, "x3": x3, "u": u, "pair": pair}, params, dt
+
+
+def one_period_pairs(t: np.ndarray, dt: float) -> np.ndarray:
+    """For each sample but the last: whether the next one is one period later (within PAIR_TOLERANCE)."""
+    return np.abs(np.diff(t) - dt) <= PAIR_TOLERANCE * dt
 
 
 def segments(pair: np.ndarray, min_len: int) -> list[slice]:
