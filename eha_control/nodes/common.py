@@ -316,9 +316,8 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
     SERVICE_PERIOD_S at a time; the executor then serves timers and parameter services),
     `serve_inputs(timeout) -> bool` (between a loop's steps: waits for and takes polled inputs, True
     if it took one; the executor serves timers and services every SERVICE_PERIOD_S), `inputs` (its
-    PolledInputs, destroyed with it),
-    `drain(serve)` (called after a stop, before on_shutdown: e.g. the recorder takes in what is still
-    queued) and `on_shutdown()`.
+    PolledInputs, destroyed with it), `drain(serve)` (called after a stop, before on_shutdown: e.g. the
+    recorder takes in what is still queued) and `on_shutdown()`.
     """
     stop = StopFlag()
     use_fastdds_profiles()
