@@ -100,31 +100,6 @@ def test_recorder_lost_nothing(lockstep_runs):
 
 # --- a single controller node, driven by this test ------------------------------------------------
 
-@pytest.fixture()
-def controller(tmp_path):
-    params = load_params()
-    params["controller_node"]["K1v"] = 90.0  # from the file, not the default
-    pfile = tmp_path / "p.yaml"
-    # A name of its own: a controller_node killed by an earlier test stays in the DDS graph until its
-    # lease expires, and a service client that matched that one first waits for a reply forever.
-    name = f"controller_node_{uuid.uuid4().hex[:8]}"
-    write_params({name: {**params["controller_node"], "lockstep": True}}, pfile)
-    summary = tmp_path / "ctl.json"
-    proc = subprocess.Popen([str(BIN / "controller_node"), "--ros-args", "-r", f"__node:={name}",
-                             "--params-file", str(pfile), "-p", f"summary_path:={summary}"], env=ENV,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    out = Output(proc)
-    out.wait_for(CONSTRUCTED)
-    rclpy.init()
-    node = rclpy.create_node("test_driver")
-    yield proc, node, summary, name
-    node.destroy_node()
-    rclpy.shutdown()
-    if proc.poll() is None:
-        proc.kill()
-        proc.wait()
-
-
 # the controller's last line in its constructor: from here on it spins (services answered within a period)
 CONSTRUCTED = "damping gains designed for the model"
 START_GUARD_S = 300.0  # a hang guard, not a timing bound: a starved 2-core machine is slow, not wrong
@@ -157,6 +132,36 @@ class Output:
         return time.monotonic() - t0
 
 
+def _start_controller(tmp_path: Path, **overrides) -> tuple[subprocess.Popen, Output, str, Path]:
+    """A controller_node process with config/eha.yaml's section and `overrides`, once constructed:
+    (process, its output, node name, summary path).
+
+    A name of its own: a controller_node killed by an earlier test stays in the DDS graph until its
+    lease expires, and a service client that matched that one first waits for a reply forever."""
+    name = f"controller_node_{uuid.uuid4().hex[:8]}"
+    pfile, summary = tmp_path / "p.yaml", tmp_path / "ctl.json"
+    write_params({name: {**load_params()["controller_node"], **overrides}}, pfile)
+    proc = subprocess.Popen([str(BIN / "controller_node"), "--ros-args", "-r", f"__node:={name}",
+                             "--params-file", str(pfile), "-p", f"summary_path:={summary}"], env=ENV,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    out = Output(proc)
+    out.wait_for(CONSTRUCTED)
+    return proc, out, name, summary
+
+
+@pytest.fixture()
+def controller(tmp_path):
+    proc, _out, name, summary = _start_controller(tmp_path, K1v=90.0, lockstep=True)  # K1v: from the file
+    rclpy.init()
+    node = rclpy.create_node("test_driver")
+    yield proc, node, summary, name
+    node.destroy_node()
+    rclpy.shutdown()
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
+
+
 def _call(node, cli, req, timeout=10.0, attempts=3):
     """A service call, sent again if no response comes within timeout / attempts.
 
@@ -185,16 +190,8 @@ def test_realtime_live_model_change_is_designed_off_the_loop(tmp_path):
     from diagnostic_msgs.msg import DiagnosticArray
 
     params = load_params()
-    name = f"controller_node_{uuid.uuid4().hex[:8]}"
     # the design worker at nice 0: at its default 19 beside two busy loops it had not finished in 60 s
-    write_params({name: {**params["controller_node"], "lockstep": False, "rt_priority": 0, "nice": 0,
-                         "design_nice": 0}}, tmp_path / "p.yaml")
-    summary = tmp_path / "ctl.json"
-    proc = subprocess.Popen([str(BIN / "controller_node"), "--ros-args", "-r", f"__node:={name}", "--params-file",
-                             str(tmp_path / "p.yaml"), "-p", f"summary_path:={summary}"], env=ENV,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    out = Output(proc)
-    out.wait_for(CONSTRUCTED)
+    proc, out, name, _ = _start_controller(tmp_path, lockstep=False, rt_priority=0, nice=0, design_nice=0)
     rclpy.init()
     node = rclpy.create_node("test_driver_rt")
     diag: dict[str, str] = {}
@@ -229,15 +226,7 @@ def test_realtime_live_model_change_is_designed_off_the_loop(tmp_path):
 
 def test_a_stop_during_a_live_design_does_not_wait_for_it(tmp_path):
     """SIGINT while the design worker is busy: the node exits at once (exit 0), the worker is terminated."""
-    params = load_params()
-    name = f"controller_node_{uuid.uuid4().hex[:8]}"
-    write_params({name: {**params["controller_node"], "lockstep": False, "rt_priority": 0, "nice": 0}},
-                 tmp_path / "p.yaml")
-    proc = subprocess.Popen([str(BIN / "controller_node"), "--ros-args", "-r", f"__node:={name}", "--params-file",
-                             str(tmp_path / "p.yaml"), "-p", f"summary_path:={tmp_path / 'ctl.json'}"], env=ENV,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    out = Output(proc)
-    out.wait_for(CONSTRUCTED)
+    proc, out, name, _ = _start_controller(tmp_path, lockstep=False, rt_priority=0, nice=0)
     rclpy.init()
     node = rclpy.create_node("test_driver_stop")
     try:
