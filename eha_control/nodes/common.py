@@ -348,9 +348,10 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
             announce_ready(node)
 
         serve_inputs = getattr(node, "serve_inputs", None)
-        served = [time.monotonic()]
+        served = time.monotonic()
 
         def serve(timeout: float) -> None:
+            nonlocal served
             if serve_inputs is None:
                 executor.spin_once(timeout_sec=timeout)
                 return
@@ -358,8 +359,8 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
             # an input was handled (furthest from the next deadline), or later if none comes
             took = serve_inputs(timeout)
             now = time.monotonic()
-            if now - served[0] >= (SERVICE_PERIOD_S if took else 2.0 * SERVICE_PERIOD_S):
-                served[0] = now
+            if now - served >= (SERVICE_PERIOD_S if took else 2.0 * SERVICE_PERIOD_S):
+                served = now
                 executor.spin_once(timeout_sec=0.0)
 
         loop = getattr(node, "loop", None)

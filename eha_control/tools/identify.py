@@ -202,6 +202,11 @@ def one_period_pairs(t: np.ndarray, dt: float) -> np.ndarray:
     return np.abs(np.diff(t) - dt) <= PAIR_TOLERANCE * dt
 
 
+def pair_mask(sig: dict[str, np.ndarray]) -> np.ndarray:
+    """`sig`'s one-period pairs (`signals` gives them; signals without gaps: every pair)."""
+    return sig["pair"] if "pair" in sig else np.ones(len(sig["x1"]) - 1, bool)
+
+
 def segments(pair: np.ndarray, min_len: int) -> list[slice]:
     """The stretches of consecutive samples (every neighbour one period away) at least `min_len` long."""
     breaks = np.flatnonzero(~pair) + 1  # a new stretch starts after each broken pair
@@ -220,7 +225,7 @@ def fit(sig: dict[str, np.ndarray], params: dict[str, dict[str, Any]], dt: float
         raise IdentifyError("the piston hardly moves in this window (velocity std < 0.1 mm/s): nothing to fit; "
                             "record a run with the reference profile 'ident'")
     g, dg = gaussian_kernels(SMOOTH_S / dt)
-    segs = segments(sig.get("pair", np.ones(len(x1) - 1, bool)), 4 * len(g))
+    segs = segments(pair_mask(sig), 4 * len(g))
     if not segs:
         raise IdentifyError(f"no stretch of {4 * len(g)} consecutive samples (every frame one period after the "
                             "last) in this window: too many gaps to filter")
@@ -325,7 +330,7 @@ def prediction_fit(sig: dict[str, np.ndarray], th0: np.ndarray, A: float, Ps: fl
                    ) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
     """Levenberg-Marquardt on the scaled one-step residuals; estimates, covariance, residual RMS."""
     x1, x2, x3, u = sig["x1"], sig["x2"], sig["x3"], sig["u"]
-    pairs = np.flatnonzero(sig.get("pair", np.ones(len(x1) - 1, bool)))  # k: samples k and k+1 one period apart
+    pairs = np.flatnonzero(pair_mask(sig))  # k: samples k and k+1 one period apart
     pairs = pairs[::max(1, math.ceil(len(pairs) / MAX_PERIODS))]
     now = tuple(v[pairs] for v in (x1, x2, x3, u))
     nxt = tuple(v[pairs + 1] for v in (x1, x2, x3))
