@@ -174,7 +174,8 @@ def test_dependency_parser_agrees_with_rosbag2_regex_on_all_installed_msgs():
     share = Path(sys.prefix) / "share"
     files = sorted(share.glob("*/msg/*.msg"))
     if not files:
-        pytest.skip("no installed .msg files under sys.prefix/share")
+        pytest.skip("no ROS .msg definitions under sys.prefix/share to check against "
+                    "(the ros-jazzy-* wheels install them)")
     for f in files:
         pkg, text = f.parts[-3], f.read_text(encoding="utf-8")
         ref = {m if "/" in m else f"{pkg}/{m}" for m in rx.findall(text) if m not in prims}
