@@ -29,10 +29,13 @@ from eha_control.control.design import controller_gains
 from eha_control.control.paper_cases import case_params
 from eha_control.control.reference import jerk_from_points
 from eha_control.nodes.common import EHA_QOS
+from eha_control.nodes.plant_node import LOCKSTEP_RETRY_S
 from eha_sim.simulate import metrics, simulate
 
 BIN = Path(sys.executable).parent
 LOCKSTEP_S = (6.0, 6.0)  # two lockstep runs, long enough for the RMS over 2-6 s
+STALL_S = LOCKSTEP_RETRY_S + 0.3  # a node's stall in the second run: past the plant's lockstep retry time [s]
+STALL_AFTER_S = 0.5  # ... this long after the plant started (mid-run: lockstep runs at most ~2.5x real time) [s]
 ENV = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
 
 
@@ -43,14 +46,44 @@ def _cli(*args: str, timeout: float = 240.0) -> subprocess.CompletedProcess:
 
 @pytest.fixture(scope="module")
 def lockstep_runs(tmp_path_factory):
+    """Two lockstep runs of Case 4; in the second the controller process stalls (SIGSTOP) longer than the
+    plant's retry time: the plant resends its sample, DOB and reference resend their answers, and the
+    controller answers the sample once."""
     d = tmp_path_factory.mktemp("lockstep")
     out = []
     for i, duration in enumerate(LOCKSTEP_S):
         bag = d / f"run{i}.mcap"
-        r = _cli("run", "--case", "4", "--duration", str(duration), "--record", str(bag))
+        if i == 0:
+            r = _cli("run", "--case", "4", "--duration", str(duration), "--record", str(bag))
+        else:
+            r = _stalled_run(bag, duration, "controller_node")
         assert r.returncode == 0, r.stderr + r.stdout
         out.append((bag, json.loads((d / f"run{i}.d" / "summary.json").read_text()), r.stdout))
+    plant = json.loads((d / "run1.d" / "plant_node.json").read_text())
+    assert plant["counts"]["retries"] >= 1  # the stall made the plant resend
     return out
+
+
+def _stalled_run(bag: Path, duration: float, victim: str) -> subprocess.CompletedProcess:
+    """`eha.sh run` with `victim` stopped for STALL_S once the plant has started (its info line)."""
+    cmd = [sys.executable, "-m", "eha_control.tools.cli", "run", "--case", "4", "--duration", str(duration),
+           "--record", str(bag), "--log-level", "info"]
+    run_dir = bag.parent / (bag.stem + ".d")
+    with subprocess.Popen(cmd, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                          cwd=Path(__file__).resolve().parent.parent) as proc:
+        log = run_dir / "plant_node.log"
+        t_end = time.monotonic() + START_GUARD_S  # a hang guard, not a timing bound
+        while not (log.exists() and "graph ready, starting" in log.read_text()):
+            assert proc.poll() is None and time.monotonic() < t_end, "the lockstep graph did not start"
+            time.sleep(0.05)
+        pid = int(subprocess.run(["pgrep", "-f", f"{victim}.*{run_dir}"], capture_output=True, text=True,
+                                 check=True).stdout.split()[0])
+        time.sleep(STALL_AFTER_S)
+        os.kill(pid, signal.SIGSTOP)
+        time.sleep(STALL_S)
+        os.kill(pid, signal.SIGCONT)
+        stdout, stderr = proc.communicate(timeout=240.0)
+    return subprocess.CompletedProcess(cmd, proc.returncode, stdout, stderr)
 
 
 def _numeric(bag: Path) -> dict[str, list]:
@@ -287,19 +320,19 @@ def test_params_loaded_rejected_and_live_change(controller):
         return sub_u[-1]
 
     u1 = drive(1)
-    # the plant's lockstep retry (same state again): the same current is sent again, not recomputed
+    # the plant's lockstep retry (same state again): no second current, which the plant would take
+    # as the answer to its next sample; the next sample is answered once (one writer: in order)
     n = len(sub_u)
     retry = JointState(name=["piston"], position=[1e-4], velocity=[0.01], effort=[50.0])
     retry.header.stamp.sec = 1
     pubs[0].publish(retry)
-    t_end = time.monotonic() + 5
-    while len(sub_u) == n:
-        rclpy.spin_once(node, timeout_sec=0.05)
-        assert time.monotonic() < t_end, "no current for the retried sample"
-    assert sub_u[-1] == u1
     r = _call(node, sset, SetParameters.Request(parameters=[_dbl("K3", 40.0)])).results[0]
     assert r.successful, r.reason
     u2 = drive(2)
+    t_end = time.monotonic() + 0.3  # a late extra current would come after u2: look for one
+    while time.monotonic() < t_end:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    assert sub_u[n:] == [u2]
     p = {**load_params()["controller_node"], "K1v": 90.0}
     model, gains, _ = controller_gains(p, 1e-3)  # the damping designed for these gains, as the node does
     ref = jerk_from_points(0.0, 0.02, 0.1, 0.2, 1e-3)

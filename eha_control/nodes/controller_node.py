@@ -105,9 +105,8 @@ class ControllerNode(Node):
         self.ref_prev: Trajectory | None = None  # the one before: covers states sampled just before `ref` starts
         self.last_done_ns = -1
         self.u_cdr = Float64Cdr()  # /eha/valve_current pre-serialized (no message object per period)
-        self.last_u: bytes | None = None  # the last current sent, CDR (lockstep retries resend it)
         self.counts = {"published": 0, "rejected_state": 0, "rejected_dhat": 0, "rejected_ref": 0,
-                       "stale": 0, "gain_updates": 0, "saturated": 0, "republished": 0, "designs": 0,
+                       "stale": 0, "gain_updates": 0, "saturated": 0, "resent_ignored": 0, "designs": 0,
                        "design_failures": 0}
         self.theta_stamp_ns = 0  # stamp of the state sample of the last step (theta_hat belongs to it)
         self.fault = ""
@@ -127,6 +126,11 @@ class ControllerNode(Node):
             self.age = Samples()  # age of the state sample when the control step uses it [s]
             self.event = EventLog(self)
             self.stale_reaction_s = math.nan  # last sample of the stale input -> 0 mA, latest fault episode [s]
+            # the loop period that ended at that episode's reacting step: the reaction is at most
+            # state_timeout plus this for a stale state (the step before saw it fresh) [s]
+            self.stale_reaction_step_s = math.nan
+            self.reactions = Samples()  # stale_reaction_s of every fault episode [s]
+            self.t_step = math.nan  # monotonic time of the last realtime step [s]
             prepare_realtime(self, int(self.p["rt_priority"]))
             self.create_timer(1.0, self.publish_diagnostics)
 
@@ -174,15 +178,15 @@ class ControllerNode(Node):
             self.counts["rejected_state"] += 1
             return
         x1, x2, f = vals
+        if self.lockstep and t_ns <= self.last_done_ns:
+            # The plant's resend of a sample already answered (after 0.5 s without a current): the
+            # answer is on its way (reliable, matched both ways at the start gate), only late. A second
+            # answer would reach the plant as the answer to its next sample: never answer twice.
+            self.counts["resent_ignored"] += 1
+            return
         t_rx = (info["received_timestamp"] - self.clock_offset_ns) * 1e-9  # reception [s, monotonic]
         self.state = (t_ns, (x1, x2, f / self.ctl.model.A), t_rx)
-        if self.lockstep:
-            if t_ns == self.last_done_ns and self.last_u is not None:
-                # The plant's retry of a sample already answered (it resends after 0.5 s without a
-                # current): the current was lost, send the same one again; never recompute a step.
-                self.pub.publish(self.last_u)
-                self.counts["republished"] += 1
-        else:  # phase lock: the next deadline sample_delay after this sample (filtered, snaps if far off)
+        if not self.lockstep:  # phase lock: the next deadline sample_delay after it (filtered, snaps if far off)
             t_sample = (t_ns - self.clock_offset_ns) * 1e-9
             self.loop.align(t_sample + float(self.p["sample_delay"]), PHASE_GAIN, PHASE_SNAP * self.dt, PHASE_PERSIST)
 
@@ -249,6 +253,7 @@ class ControllerNode(Node):
     # --- realtime -----------------------------------------------------------------------------
     def realtime_step(self, now: float) -> None:
         t0 = time.perf_counter()
+        t_prev, self.t_step = self.t_step, now
         if self.pending is not None and self.pending.done():
             self.take_design()
         self.inputs.take_all()  # what arrived since the last deadline: the latest samples win
@@ -262,7 +267,8 @@ class ControllerNode(Node):
             if reason:  # how long after its input's last sample the fault was noticed
                 since = now - self.input_time(reason, s, d, r)
                 if not self.fault:  # the valve goes to 0 mA now: the reaction of this fault episode
-                    self.stale_reaction_s = since
+                    self.stale_reaction_s, self.stale_reaction_step_s = since, now - t_prev
+                    self.reactions.add(since)
                 # (a fault replacing another one changes nothing at the valve, which is at 0 mA already:
                 # its input may have been lost long before, e.g. a DOB killed during a state stall)
                 when = "no sample yet" if math.isnan(since) else f"{1e3 * since:.1f} ms after its last sample"
@@ -313,8 +319,7 @@ class ControllerNode(Node):
         if not finite(u):  # never reaches the valve
             self.counts["rejected_state"] += 1
             u = 0.0
-        self.last_u = self.u_cdr.serialize(u)
-        self.pub.publish(self.last_u)
+        self.pub.publish(self.u_cdr.serialize(u))
         self.counts["published"] += 1
         self.counts["saturated"] += int(self.ctl.saturated)
 
@@ -330,6 +335,7 @@ class ControllerNode(Node):
         if not self.lockstep:
             vals.update(self.age.summary("state_age"), missed_deadlines=float(self.loop.missed),
                         stale_reaction_ms=1e3 * self.stale_reaction_s,
+                        stale_reaction_step_ms=1e3 * self.stale_reaction_step_s,
                         phase_snaps=float(self.loop.realigned))
         self.pub_diag.publish(diagnostics(self, "eha/controller", vals, 1 if self.fault else 0, self.fault or "ok"))
 
@@ -337,10 +343,11 @@ class ControllerNode(Node):
         loop = self.stats.summary(lifetime=True)
         if not self.lockstep:
             loop.update(self.age.summary("state_age", lifetime=True), missed_deadlines=float(self.loop.missed),
-                        phase_snaps=float(self.loop.realigned))
+                        phase_snaps=float(self.loop.realigned),
+                        **self.reactions.summary("stale_reaction", lifetime=True))
         write_summary(self.p["summary_path"], {
             "node": "controller_node",
-            "published": {TOPIC_VALVE: self.counts["published"] + self.counts["republished"]},
+            "published": {TOPIC_VALVE: self.counts["published"]},
             "counts": self.counts, "loop": loop, "adaptation": self.adaptation_values()})
         if self.pool is not None:  # a design still running is abandoned: the exit must not wait for it
             workers = list(getattr(self.pool, "_processes", {}).values())  # no public way before Python 3.14

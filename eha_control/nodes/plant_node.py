@@ -46,7 +46,9 @@ from eha_sim.plant import EHAPlant, SensorModel
 
 START_SETTLE_S = 0.5  # after discovery, before the first lockstep sample [s]
 GRAPH_POLL_S = 0.05  # graph readiness check period before the start [s]
-LOCKSTEP_RETRY_S = 0.5  # resend the state if no command arrives for this long (answers are resent, not recomputed) [s]
+# resend the state and /clock if no command arrives for this long: the DOB and the reference resend their
+# answer (not recomputed); the controller answers each sample once, so its current is never taken twice [s]
+LOCKSTEP_RETRY_S = 0.5
 
 
 class PlantNode(Node):
@@ -76,10 +78,12 @@ class PlantNode(Node):
         self.pub_clock = self.create_publisher(Clock, "/clock", EHA_QOS) if self.lockstep else None
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         if self.lockstep:
-            self.create_subscription(Float64, TOPIC_VALVE, self.on_valve, EHA_QOS)
+            self.sub_valve = self.create_subscription(Float64, TOPIC_VALVE, self.on_valve, EHA_QOS)
+            self.valve_writers = self.sub_valve.get_publisher_count
         else:  # polled, for DDS's source timestamp of each command (the events executor gives no message info)
             self.inputs = PolledInputs(self)  # run() in common destroys them with the node
             self.sub_valve = self.inputs.add(Float64, TOPIC_VALVE, EHA_QOS, self.on_valve_realtime)
+            self.valve_writers = self.sub_valve.publisher_count
             self.serve_inputs = self.serve_valve
         self.recorder_ready = False
         self.create_subscription(Bool, TOPIC_RECORDER_READY, self.on_recorder_ready, LATCHED_QOS)
@@ -103,6 +107,11 @@ class PlantNode(Node):
             self.k_wait = 0  # loop steps spent waiting for the graph
             self.event = EventLog(self)
             self.watchdog_reaction_s = math.nan  # last command sent -> watchdog trip, at the last trip [s]
+            # the loop period that ended at that trip's step: the reaction is at most watchdog_timeout
+            # plus this (the step before saw the command fresh) [s]
+            self.watchdog_reaction_step_s = math.nan
+            self.reactions = Samples()  # watchdog_reaction_s of every trip [s]
+            self.t_step = math.nan  # monotonic time of the last started step [s]
             self.wd_tripped = False  # the watchdog as the last step saw it (its trip and resume are logged)
             self.clock_offset_ns = time.time_ns() - time.monotonic_ns()  # system clock - monotonic [ns]
             self.t_state_pub = math.nan  # monotonic time of the last state publication [s]
@@ -165,7 +174,8 @@ class PlantNode(Node):
                 "watchdog": "tripped" if self.guard.watchdog_active else "ok"}
         if not self.lockstep:
             vals.update(self.latency.summary("latency"), missed_deadlines=float(self.loop.missed),
-                        watchdog_reaction_ms=1e3 * self.watchdog_reaction_s)
+                        watchdog_reaction_ms=1e3 * self.watchdog_reaction_s,
+                        watchdog_reaction_step_ms=1e3 * self.watchdog_reaction_step_s)
         level = 2 if self.fault else (1 if self.guard.watchdog_active else 0)
         self.pub_diag.publish(diagnostics(self, "eha/plant", vals, level, self.fault or "ok"))
 
@@ -175,9 +185,10 @@ class PlantNode(Node):
     def graph_ready(self, now: float) -> bool:
         """True (once, then `started`) when the graph has been complete for START_SETTLE_S.
 
-        The state and /clock counts are the subscriptions this node's writers have matched (not
-        the graph's view): a volatile sample published before its writer matched a reader never
-        reaches that reader.
+        The state and /clock counts are the subscriptions this node's writers have matched, and the
+        valve count the writers this node's reader has matched (not the graph's view): a volatile
+        sample sent before both sides of a writer-reader pair have matched can be lost, and in lockstep
+        a current is never sent twice (a second answer would be taken for the next sample).
         """
         ready = ((self.recorder_ready or not self.p["wait_for_recorder"])
                  and (self.answers.complete() or not self.p["wait_for_answers"])
@@ -185,7 +196,7 @@ class PlantNode(Node):
                  and (self.pub_clock is None
                       or self.pub_clock.get_subscription_count() >= int(self.p["min_clock_subscribers"]))
                  and (not self.p["wait_for_recorder"] or self.pub_applied.get_subscription_count() >= 1)
-                 and self.count_publishers(TOPIC_VALVE) >= 1 and self.count_publishers(TOPIC_DHAT) >= 1
+                 and self.valve_writers() >= 1 and self.count_publishers(TOPIC_DHAT) >= 1
                  and self.count_publishers(TOPIC_REF) >= 1)
         if not ready:
             self.ready_since = None
@@ -245,10 +256,11 @@ class PlantNode(Node):
     def on_valve_realtime(self, msg: Float64, info: dict) -> None:
         """A command counts from when the controller sent it (DDS source timestamp, shared system clock),
         not from when this loop got to it: after a stall of this process, commands queued before the
-        controller stopped must not re-arm the watchdog they already let trip."""
+        controller stopped must not re-arm the watchdog they already let trip. A non-finite command is
+        counted rejected whatever its age (the count of bad inputs must not depend on this loop's timing)."""
         now = time.monotonic()
         t_sent = min(now, (info["source_timestamp"] - self.clock_offset_ns) * 1e-9)  # a clock step: never future
-        if now - t_sent > self.guard.limits.watchdog_timeout:
+        if now - t_sent > self.guard.limits.watchdog_timeout and math.isfinite(msg.data):
             self.counts["valve_stale"] += 1  # older than the watchdog allows: not a fresh command
             return
         if not self.guard.command(msg.data, t_sent):
@@ -283,13 +295,15 @@ class PlantNode(Node):
             self.k_wait += 1
             return
         t0 = time.perf_counter()
+        t_prev, self.t_step = self.t_step, now
         self.advance_to(now)
         was_tripped = self.wd_tripped
         ua = self.guarded(now)  # watchdog and stroke limit, every period
         # (compared with the previous step's view: a command taken between steps re-arms the guard itself)
         self.wd_tripped = self.guard.watchdog_active
         if self.wd_tripped and not was_tripped:
-            self.watchdog_reaction_s = now - self.t_cmd
+            self.watchdog_reaction_s, self.watchdog_reaction_step_s = now - self.t_cmd, now - t_prev
+            self.reactions.add(self.watchdog_reaction_s)
             self.event("warning", f"watchdog: no valve command for {1e3 * self.watchdog_reaction_s:.1f} ms;"
                                   " applying 0 mA")
         elif was_tripped and not self.wd_tripped:
@@ -317,6 +331,7 @@ class PlantNode(Node):
             "loop": self.stats.summary(lifetime=True), "fault": self.fault,
             "latency": {} if self.lockstep else self.latency.summary("latency", lifetime=True),
             "watchdog_reaction_ms": math.nan if self.lockstep else 1e3 * self.watchdog_reaction_s,
+            "watchdog_reaction": {} if self.lockstep else self.reactions.summary("watchdog_reaction", lifetime=True),
             "sim_time_s": self.k * self.dt, "loop_wall_s": self.loop_wall_s})
 
 

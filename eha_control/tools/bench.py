@@ -9,6 +9,10 @@ Figures (JSON keys; each has a `<key>_n` sample count):
 - latency_p99_ms: state published -> valve current received (plant side, across processes) [ms]
 - lockstep_rtf: simulated / wall seconds of the lockstep graph
 - recorder_lost: messages published but not in the bag, realtime and lockstep runs summed
+- watchdog_reaction_p99_ms: the controller process stopped (SIGSTOP) -> the plant applies 0 mA, from the
+  last command's send time, over `--faults` stops in a realtime graph of its own [ms]
+- stale_reaction_p99_ms: the plant process stopped -> the controller commands 0 mA, from the last
+  state's reception, over `--faults` stops in another realtime graph [ms]
 - wake_cpu_us_default / wake_cpu_us_held: CPU per period of a 1 kHz loop that only sleeps to
   absolute deadlines, before and after this process holds `cpu_dma_latency` (idle CPUs halting
   vs polling; docs/performance.md "Idle states") [us]; `system_cpu_dma_latency_us` is the bound in force
@@ -48,7 +52,7 @@ from eha_control.rt.loop import (
     set_timer_slack,
 )
 from eha_control.rt.stats import LoopStats, percentile
-from eha_control.tools.errors import positive_float
+from eha_control.tools.errors import positive_float, positive_int
 from eha_sim.plant import EHAPlant
 from eha_sim.simulate import simulate
 
@@ -56,6 +60,9 @@ WAKE_PERIODS = 2000  # periods of the wake-cost loop at most (2 s at 1 kHz; fewe
 PROFILE_RATE_HZ = 500  # py-spy sampling rate [Hz]
 BASELINE_START_S = 4.0  # concurrent baselines start this long after the graph (its start-up) [s]
 PROFILED = ("plant_node", "controller_node", "dob_node", "recorder_node")
+FAULT_STOP_S = 0.03  # a fault run's SIGSTOP: past every timeout (watchdog and state: 6 ms in config) [s]
+FAULT_RECOVER_S = 0.3  # ... and the running time after each, for the graph to resume control [s]
+FAULT_START_GUARD_S = 120.0  # a fault run's graph start: a hang guard, not a timing bound [s]
 
 
 def wake_cost(period: float, n: int = WAKE_PERIODS) -> float:
@@ -171,14 +178,20 @@ def loop_figures(prefix: str, stats: LoopStats) -> dict[str, float]:
             f"{prefix}_period_p99_ms_n": s["count"] - 1}
 
 
+def graph_args(bag: Path, realtime: bool, duration: float, params: str | None,
+               log_level: str = "warn") -> argparse.Namespace:
+    """The arguments of `./eha.sh run --case 4` for one bench run."""
+    return argparse.Namespace(case="4", duration=duration, record=str(bag), params=params, mode="sim",
+                              realtime=realtime, lockstep=not realtime, can_interface="virtual", can_channel="eha",
+                              log_level=log_level)
+
+
 def graph_run(out: Path, realtime: bool, duration: float, params: str | None) -> dict[str, Any]:
     """`./eha.sh run` (Case 4) into out/; returns its summary (the same dict the run prints)."""
     from eha_control.tools.graph import run_graph
 
     bag = out / ("realtime.mcap" if realtime else "lockstep.mcap")
-    args = argparse.Namespace(case="4", duration=duration, record=str(bag), params=params, mode="sim",
-                              realtime=realtime, lockstep=not realtime, can_interface="virtual", can_channel="eha")
-    code = run_graph(args)
+    code = run_graph(graph_args(bag, realtime, duration, params))
     if code != 0:
         raise RuntimeError(f"graph run failed ({'realtime' if realtime else 'lockstep'}), exit {code}")
     return json.loads((bag.parent / (bag.stem + ".d") / "summary.json").read_text())
@@ -231,6 +244,57 @@ def lost(summary: dict[str, Any]) -> int:
     return sum(n - summary["bag_counts"].get(t, 0) for t, n in summary["published"].items())
 
 
+def stop_repeatedly(run_dir: Path, victim: str, n: int) -> None:
+    """Once the plant has started: stop `victim` (SIGSTOP) n times for FAULT_STOP_S, FAULT_RECOVER_S apart."""
+    import os
+    import signal
+    import subprocess
+
+    log = run_dir / "plant_node.log"
+    t_end = time.monotonic() + FAULT_START_GUARD_S
+    while not (log.exists() and "graph ready, starting" in log.read_text()):
+        if time.monotonic() > t_end:
+            return  # the run's own failure reports why
+        time.sleep(0.05)
+    time.sleep(FAULT_RECOVER_S)
+    found = subprocess.run(["pgrep", "-f", f"{victim}.*{run_dir}"], capture_output=True, text=True).stdout.split()
+    if not found:
+        return
+    pid = int(found[0])
+    for _ in range(n):
+        os.kill(pid, signal.SIGSTOP)
+        time.sleep(FAULT_STOP_S)
+        os.kill(pid, signal.SIGCONT)
+        time.sleep(FAULT_RECOVER_S)
+
+
+def fault_run(out: Path, victim: str, n: int, params: str | None) -> dict[str, Any]:
+    """A realtime graph whose `victim` is stopped n times; the nodes' summaries (their reaction times)."""
+    from eha_control.tools.graph import run_graph
+
+    bag = out / f"stop-{victim}.mcap"
+    run_dir = bag.parent / (bag.stem + ".d")
+    duration = (n + 2) * (FAULT_STOP_S + FAULT_RECOVER_S)
+    injector = threading.Thread(target=stop_repeatedly, args=(run_dir, victim, n), daemon=True)
+    injector.start()
+    code = run_graph(graph_args(bag, True, duration, params, log_level="info"))  # info: "graph ready"
+    injector.join(timeout=FAULT_START_GUARD_S)
+    # exit 1 is expected when a stop outlasts a node's own limits; the summaries are what is measured
+    if not (run_dir / "plant_node.json").exists() or not (run_dir / "controller_node.json").exists():
+        raise RuntimeError(f"fault run ({victim} stopped) failed, exit {code}")
+    return {n: json.loads((run_dir / f"{n}.json").read_text()) for n in ("plant_node", "controller_node")}
+
+
+def reaction_figures(name: str, summary: dict[str, Any], timeout: float, bare_p99_ms: float) -> dict[str, float]:
+    """`{name}_p50_ms`, `{name}_p99_ms`, `{name}_max_ms`, the count, and the p99's lateness past the
+    timeout as a ratio to the bare loop's p99 period (the same run's baseline)."""
+    r = {k: summary.get(f"{name}_{k}_ms", math.nan) for k in ("p50", "p99", "max")}
+    out = {f"{name}_{k}_ms": v for k, v in r.items()}
+    out[f"{name}_p99_ms_n"] = summary.get(f"{name}_count", 0.0)
+    out[f"ratio_{name}_late_vs_bare"] = (r["p99"] - 1e3 * timeout) / bare_p99_ms
+    return out
+
+
 def run_bench(args: argparse.Namespace) -> int:
     params = load_params(args.params)
     period = 1.0 / float(params["controller_node"]["rate_hz"])
@@ -260,6 +324,8 @@ def run_bench(args: argparse.Namespace) -> int:
             res.update(baseline_process(kind, period, args.duration, sched, out))
         rt = graph_run(out / "measured", True, args.duration, args.params)
         ls = graph_run(out / "measured", False, args.lockstep_duration, args.params)
+        wd = fault_run(out / "faults", "controller_node", args.faults, args.params)["plant_node"]
+        st = fault_run(out / "faults", "plant_node", args.faults, args.params)["controller_node"]
         if args.loaded_baselines:  # again, each in a process of its own at the controller's nice, beside a graph
             span = args.duration - BASELINE_START_S
             loaded: dict[str, Any] = {}
@@ -300,6 +366,10 @@ def run_bench(args: argparse.Namespace) -> int:
         "cpu_s_per_sim_s_realtime": rt.get("cpu_s", math.nan) / max(rt["sim_time_s"], 1e-9),
         "cpu_s_per_sim_s_lockstep": ls.get("cpu_s", math.nan) / max(ls["sim_time_s"], 1e-9),
     })
+    res.update(reaction_figures("watchdog_reaction", wd.get("watchdog_reaction", {}),
+                                float(params["plant_node"]["watchdog_timeout"]), res["bare_period_p99_ms"]))
+    res.update(reaction_figures("stale_reaction", st.get("loop", {}),
+                                float(params["controller_node"]["state_timeout"]), res["bare_period_p99_ms"]))
     res["ratio_period_vs_bare"] = res["period_p99_ms"] / res["bare_period_p99_ms"]
     res["ratio_period_vs_naive_timer"] = res["period_p99_ms"] / res["naive_timer_period_p99_ms"]
     if "bare_loaded_period_p99_ms" in res:
@@ -323,6 +393,8 @@ TARGETS = [  # key, target text, check
     ("latency_p99_ms", "<= 0.5", lambda r: r["latency_p99_ms"] <= 0.5),
     ("lockstep_rtf", ">= 1", lambda r: r["lockstep_rtf"] >= 1.0),
     ("recorder_lost", "= 0", lambda r: r["recorder_lost"] == 0),
+    ("watchdog_reaction_p99_ms", "<= 10", lambda r: r["watchdog_reaction_p99_ms"] <= 10.0),
+    ("stale_reaction_p99_ms", "<= 10", lambda r: r["stale_reaction_p99_ms"] <= 10.0),
 ]
 
 
@@ -338,7 +410,9 @@ def markdown(r: dict[str, Any]) -> str:
                 "period_p50_ms", "period_max_ms", "controller_rate_hz", "plant_rate_hz", "missed_deadlines",
                 "latency_p50_ms", "realtime_rms_err_mm", "lockstep_rms_err_mm", "step_us_p99", "plant_step_us",
                 "cpu_s_per_sim_s_realtime", "cpu_s_per_sim_s_lockstep", "cpu_dma_latency_us",
-                "system_cpu_dma_latency_us", "wake_cpu_us_default", "wake_cpu_us_held"):
+                "system_cpu_dma_latency_us", "wake_cpu_us_default", "wake_cpu_us_held",
+                "watchdog_reaction_p50_ms", "watchdog_reaction_max_ms", "ratio_watchdog_reaction_late_vs_bare",
+                "stale_reaction_p50_ms", "stale_reaction_max_ms", "ratio_stale_reaction_late_vs_bare"):
         if key in r:
             lines.append(f"| {key} | {r[key]:.4g} |")
     return "\n".join(lines) + "\n"
@@ -358,6 +432,8 @@ def add_parser(sub: Any) -> None:
     b.add_argument("--duration", type=positive_float, default=10.0, help="realtime graph and baseline loops [s]")
     b.add_argument("--lockstep-duration", type=positive_float, default=6.0)
     b.add_argument("--params", default=None)
+    b.add_argument("--faults", type=positive_int, default=20,
+                   help="process stops per fault run (controller stopped, then plant stopped)")
     b.add_argument("--keep", default="", help="keep the runs' bags and logs in this directory")
     b.add_argument("--profile", action="store_true", help="an extra realtime run with py-spy profiles of the nodes")
     b.add_argument("--loaded-baselines", action="store_true",

@@ -111,7 +111,8 @@ def run_graph(args: argparse.Namespace) -> int:
     write_params(params, pfile)
     lockstep = not args.realtime
     emulator = can_run.start_emulator(args, params, pfile, run_dir) if can_mode else None
-    procs = start_graph(pfile, run_dir, bag, lockstep, nodes=can_run.graph(GRAPH) if can_mode else GRAPH)
+    procs = start_graph(pfile, run_dir, bag, lockstep, nodes=can_run.graph(GRAPH) if can_mode else GRAPH,
+                        log_level=args.log_level)
     # SIGINT (also when inherited ignored: a run started in the background of a script) and SIGTERM
     # stop the graph like Ctrl-C
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -208,6 +209,8 @@ def add_parser(sub: Any) -> None:
     r.add_argument("--record", default="")
     r.add_argument("--params", default=None)
     r.add_argument("--mode", default="sim", choices=("sim", "can"))
+    r.add_argument("--log-level", default="warn", choices=("debug", "info", "warn", "error"),
+                   help="the nodes' log level (their logs: <bag>.d/<node>.log)")
     g = r.add_mutually_exclusive_group()
     g.add_argument("--lockstep", action="store_true", default=True)
     g.add_argument("--realtime", action="store_true")
