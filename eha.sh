@@ -26,6 +26,7 @@ ensure_venv
 export PATH="$venv/bin:$PATH"
 # DDS stays on loopback; each invocation picks its own domain unless the caller set one.
 export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
+export EHA_DOMAIN_GIVEN="${ROS_DOMAIN_ID:+1}"  # param, topic and live otherwise find a running graph's domain
 export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-$(( ($$ % 100) + 101 ))}"
 export RMW_IMPLEMENTATION="${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
 
@@ -36,6 +37,7 @@ usage: ./eha.sh COMMAND [options]     (every command answers --help)
   run       start the node graph: plant (or CAN bridge), DOB, controller, reference, recorder
             [--case 1|2|3|4|pi] [--duration S] [--record FILE.mcap] [--params FILE.yaml]
             [--mode sim|can] [--lockstep|--realtime] [--can-interface I --can-channel C] [--with-emulator]
+            [--live [--live-port P]] [--log-level L]
   cases     the paper's cases offline (no ROS graph): bags, metrics, figures
   report    figures, loop timing and metrics of a recorded bag
   replay    play a bag on the ROS graph, or --rerun the DOB and controller over it
@@ -43,6 +45,9 @@ usage: ./eha.sh COMMAND [options]     (every command answers --help)
   robustness  the offline closed loop over plant-vs-model variants (config/robustness.yaml)
   identify    fit the model (7) and the load (6) to a bag: estimates with intervals, a model overlay
   rig       the rig emulator on a CAN bus
+  live      serve a running graph (or a replay) to Foxglove: [--port 8765] [--host 127.0.0.1]
+  param     a running node's parameters: list|get|set|dump|load NODE [NAME [VALUE] | FILE]
+  topic     the running graph's topics: list | hz TOPIC | echo TOPIC [--count N]
   test      the test suite (timing measurements left out; --timing runs only them)
   lint      ruff over the project
   help      this text
@@ -54,7 +59,7 @@ case "$cmd" in
   help|-h|--help) usage; exit 0 ;;
   test)   cd "$here" && exec "$venv/bin/python" -m pytest -n "${EHA_TEST_JOBS:-auto}" --dist loadgroup "$@" ;;
   lint)   cd "$here" && exec "$venv/bin/ruff" check . "$@" ;;
-  run|cases|report|replay|bench|rig|robustness|identify)
+  run|cases|report|replay|bench|rig|robustness|identify|live|param|topic)
           exec "$venv/bin/python" -m eha_control.tools.cli "$cmd" "$@" ;;
-  *) echo "eha.sh: unknown command '$cmd' (commands: run cases report replay bench robustness identify rig test lint help)" >&2; exit 2 ;;
+  *) echo "eha.sh: unknown command '$cmd' (commands: run cases report replay bench robustness identify rig live param topic test lint help)" >&2; exit 2 ;;
 esac

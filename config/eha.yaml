@@ -134,6 +134,14 @@ recorder_node:
                         # 1 s lockstep bag lost its last 293 states (the plant exited before DDS repaired them)
     drain_timeout: 5.0  # ... but close after this long at most [s]
 
+live_node:
+  ros__parameters:
+    host: "127.0.0.1"   # the Foxglove WebSocket server binds here: this machine only ("0.0.0.0": every interface)
+    port: 8765          # its TCP port (Foxglove's default; 0 = any free port, printed)
+    poll_period: 0.02   # take what every topic queued every 20 ms and send it (50 wake-ups/s, off the 1 kHz chain) [s]
+    backlog: 8192       # messages buffered per client (8 s of /eha/state); a client further behind loses the oldest
+    nice: 10            # below the chain and the recorder: the view waits, the loop does not
+
 can_bridge_node:
   ros__parameters:
     # --- the bus (the rig: socketcan / can0 at 1 Mbit/s) ---

@@ -68,6 +68,11 @@ def overlay_params(params: dict[str, dict[str, Any]], path: str | os.PathLike) -
     return params
 
 
+def read_overlay(path: str | os.PathLike) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
+    """A params file's `/**` section and node sections, every name, type and range checked (ConfigError)."""
+    return check_overlay(path, *_read(Path(path)))
+
+
 def known_params(defaults: dict[str, dict[str, Any]] | None = None) -> dict[str, dict[str, Any]]:
     """{section: {name: default}} of every parameter a section of a params file may set."""
     defaults = defaults if defaults is not None else _defaults()

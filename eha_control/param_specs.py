@@ -230,5 +230,14 @@ CAN_BRIDGE = {
     **{CAN_NAME_PREFIX + k: (f"DBC name for {k} ('' = absent)", "name", None, None) for k in CAN_NAME_KEYS},
 }
 
+LIVE = {
+    "host": ("address the Foxglove WebSocket server binds to (127.0.0.1: this machine only)", "address", None, None),
+    "port": ("its TCP port (0 = any free one, printed)", "-", 0, 65535),
+    "poll_period": ("take what every topic queued this often, then send it", "s", 1e-3, 1.0),
+    "backlog": ("messages buffered per client; the oldest is dropped when a client falls behind", "-", 16, 1 << 20),
+    "summary_path": ("write a JSON summary here at exit ('' = none)", "path", None, None),
+    **NICE,
+}
+
 NODE_SPECS = {"plant_node": PLANT, "dob_node": DOB, "controller_node": CONTROLLER, "reference_node": REFERENCE,
-              "recorder_node": RECORDER, "can_bridge_node": CAN_BRIDGE}
+              "recorder_node": RECORDER, "can_bridge_node": CAN_BRIDGE, "live_node": LIVE}

@@ -4,8 +4,8 @@ from __future__ import annotations
 import sys
 
 from eha_control.config import ConfigError
-from eha_control.tools import bench, graph, report, robustness
-from eha_control.tools.errors import OneLineParser, positive_float
+from eha_control.tools import bench, graph, param, report, robustness, topic
+from eha_control.tools.errors import OneLineParser, port_number, positive_float
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -42,6 +42,11 @@ def dispatch(argv: list[str]) -> int:
     pl.add_argument("--record", default="", help="--rerun: output bag (default: <bag>-rerun.mcap)")
     bench.add_parser(sub)
     robustness.add_parser(sub)
+    param.add_parser(sub)
+    topic.add_parser(sub)
+    lv = sub.add_parser("live", help="serve a running graph (or a replay) to Foxglove over a WebSocket")
+    lv.add_argument("--port", type=port_number, default=8765)
+    lv.add_argument("--host", default="127.0.0.1", help="the address to bind (default: this machine only)")
     from eha_control.tools import identify
 
     identify.add_arguments(sub.add_parser("identify", help="fit the model (7) and the load (6) to a bag; "
@@ -73,8 +78,27 @@ def dispatch(argv: list[str]) -> int:
         return robustness.run_cli(args)
     if args.cmd == "identify":
         return identify.run_cli(args)
+    if args.cmd == "param":
+        return param.run_cli(args)
+    if args.cmd == "topic":
+        return topic.run_cli(args)
+    if args.cmd == "live":
+        return live(args)
     print(f"eha.sh: '{args.cmd}' is not implemented yet", file=sys.stderr)
     return 2
+
+
+def live(args) -> int:
+    """live_node alone, on the running graph's domain (it replaces this process: Ctrl-C reaches it)."""
+    import os
+
+    from eha_control.tools import registry
+    from eha_control.tools.executables import node_command
+
+    print(f"eha.sh live: {registry.use_running_graph()}", file=sys.stderr, flush=True)
+    cmd = node_command("live_node") + ["--ros-args", "-p", f"port:={args.port}", "-p", f"host:={args.host}"]
+    os.execvpe(cmd[0], cmd, os.environ)
+    return 1  # not reached
 
 
 if __name__ == "__main__":

@@ -14,8 +14,8 @@ from typing import Any
 
 from eha_control.config import load_params, write_params
 from eha_control.control.paper_cases import CASES, case_params
-from eha_control.tools import can_run
-from eha_control.tools.errors import positive_float
+from eha_control.tools import can_run, registry
+from eha_control.tools.errors import port_number, positive_float
 from eha_control.tools.executables import node_command
 
 GRAPH = ("recorder_node", "dob_node", "controller_node", "reference_node", "plant_node")
@@ -107,12 +107,22 @@ def run_graph(args: argparse.Namespace) -> int:
             print(f"eha.sh run: {reason}", file=sys.stderr)
             return 2
     main_node = "can_bridge_node" if can_mode else "plant_node"
+    live = bool(getattr(args, "live", False))
+    if live:
+        params["live_node"]["port"] = int(args.live_port)
+        params["live_node"]["host"] = str(args.live_host)
     pfile = run_dir / "params.yaml"
     write_params(params, pfile)
     lockstep = not args.realtime
     emulator = can_run.start_emulator(args, params, pfile, run_dir) if can_mode else None
-    procs = start_graph(pfile, run_dir, bag, lockstep, nodes=can_run.graph(GRAPH) if can_mode else GRAPH,
-                        log_level=args.log_level)
+    nodes = (can_run.graph(GRAPH) if can_mode else GRAPH) + (("live_node",) if live else ())
+    procs = start_graph(pfile, run_dir, bag, lockstep, nodes=nodes, log_level=args.log_level)
+    registry.announce(bag)
+    print(f"graph on ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}: ./eha.sh param, topic and live in "
+          "another shell find it", flush=True)
+    if live:
+        print(f"live view: ws://{args.live_host}:{args.live_port} (Foxglove: Open connection -> Foxglove "
+              "WebSocket; layout config/foxglove_layout.json)", flush=True)
     # SIGINT (also when inherited ignored: a run started in the background of a script) and SIGTERM
     # stop the graph like Ctrl-C
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -135,7 +145,8 @@ def run_graph(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         failed = "interrupted"
     wall = time.monotonic() - t0
-    stop(procs, (main_node, "controller_node", "dob_node", "reference_node"))
+    registry.withdraw()
+    stop(procs, (main_node, "controller_node", "dob_node", "reference_node", "live_node"))
     # The recorder drains what DDS still holds for it (drain_quiet) before it closes the bag.
     stop(procs, ("recorder_node",))
     if can_mode:
@@ -211,6 +222,9 @@ def add_parser(sub: Any) -> None:
     r.add_argument("--mode", default="sim", choices=("sim", "can"))
     r.add_argument("--log-level", default="warn", choices=("debug", "info", "warn", "error"),
                    help="the nodes' log level (their logs: <bag>.d/<node>.log)")
+    r.add_argument("--live", action="store_true", help="also serve the run to Foxglove (live_node, WebSocket)")
+    r.add_argument("--live-port", type=port_number, default=8765, help="--live: the WebSocket port")
+    r.add_argument("--live-host", default="127.0.0.1", help="--live: the address to bind (default: this machine only)")
     g = r.add_mutually_exclusive_group()
     g.add_argument("--lockstep", action="store_true", default=True)
     g.add_argument("--realtime", action="store_true")

@@ -35,7 +35,6 @@ from eha_control.bag.metrics import (
 )
 from eha_control.control.paper_cases import CASE_TITLES
 from eha_control.tools.errors import OneLineParser
-from eha_control.tools.plots import plot_adaptation, plot_run, plot_timing
 
 # Contract topics the report uses, and what is lost without each.
 NEEDED = {
@@ -308,6 +307,8 @@ def write_figures(run: RunData, m: dict[str, Any], fig: dict, out: Path) -> list
         lines["d"] = (a["dt_t"], a["d"])
     if len(a["u"]):
         lines["u"] = (a["u_t"], a["u"])
+    from eha_control.tools.plots import plot_adaptation, plot_run, plot_timing  # matplotlib: only when drawing
+
     need = {"pos": ["/eha/state", "/eha/reference"], "err": ["/eha/state", "/eha/reference"],
             "force": ["/eha/state"], "dist": ["/eha/disturbance_estimate"], "u": ["/eha/valve_current"]}
     notes = {k: "missing " + ", ".join(t for t in v if t in run.missing) for k, v in need.items()}

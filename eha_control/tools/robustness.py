@@ -24,8 +24,6 @@ from typing import Any
 
 import numpy as np
 import yaml
-from matplotlib.colors import LogNorm
-from matplotlib.figure import Figure
 
 from eha_control.config import ConfigError, config_file, load_params
 from eha_control.control.paper_cases import CASES, case_params
@@ -161,6 +159,9 @@ def markdown(rows: list[dict[str, Any]], variants: list[str], cases: list[str], 
 
 
 def heat_map(rows: list[dict[str, Any]], variants: list[str], cases: list[str], path: Path, title: str) -> None:
+    from matplotlib.colors import LogNorm  # matplotlib: only when drawing (the shell tools start faster)
+    from matplotlib.figure import Figure
+
     by = {(r["variant"], r["case"]): r for r in rows}
     rms = np.array([[by[(v, c)]["rms_err_mm"] for c in cases] for v in variants], dtype=float)
     finite = rms[np.isfinite(rms) & (rms > 0)]

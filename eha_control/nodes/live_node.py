@@ -1,0 +1,83 @@
+"""live_node: a Foxglove WebSocket server (foxglove-sdk) serving the run's topics as they arrive.
+
+Off the 1 kHz chain, in a process of its own at a low priority: every poll_period it takes what its
+raw subscriptions queued and sends the CDR bytes as received, on channels with the topics' `ros2msg`
+schemas (the recorder's definitions), so the Foxglove app decodes them natively. Log times are the
+DDS reception times. The server binds to `host` (127.0.0.1 unless told otherwise) and says where.
+"""
+from __future__ import annotations
+
+import time
+
+import foxglove
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+
+from eha_control.bag.mcap_io import message_definition
+from eha_control.nodes.common import EHA_QOS, declare_params, run, write_summary
+from eha_control.nodes.polled import PolledInputs
+from eha_control.nodes.recorder_node import TOPICS, type_name
+from eha_control.param_specs import LIVE
+
+# /eha/* and /clock as the graph sends them, reliable and deep: a viewer that falls behind is the
+# server's backlog to trim, not the loop's writers to repair; /diagnostics as any subscriber
+LIVE_QOS = QoSProfile(history=EHA_QOS.history, depth=EHA_QOS.depth, reliability=EHA_QOS.reliability,
+                      durability=EHA_QOS.durability)
+SCHEMA_ENCODING = "ros2msg"
+MESSAGE_ENCODING = "cdr"
+
+
+def make_channel(topic: str, msg_type: type, context: foxglove.Context) -> foxglove.Channel:
+    """A Foxglove channel for a ROS topic: CDR messages with the type's concatenated .msg definition."""
+    name = type_name(msg_type)
+    schema = foxglove.Schema(name=name, encoding=SCHEMA_ENCODING, data=message_definition(name).encode())
+    return foxglove.Channel(topic, schema=schema, message_encoding=MESSAGE_ENCODING, context=context)
+
+
+class LiveNode(Node):
+    def __init__(self) -> None:
+        super().__init__("live_node")
+        self.p = declare_params(self, LIVE, "live_node")
+        self.poll_period = float(self.p["poll_period"])
+        self.fg = foxglove.Context()  # this node's channels and server only
+        self.channels = {t: make_channel(t, cls, self.fg) for t, cls in TOPICS.items()}
+        self.sent = {t: 0 for t in TOPICS}
+        host, port = str(self.p["host"]), int(self.p["port"])
+        if not host:
+            raise ValueError("live_node: host is empty (127.0.0.1: this machine only)")
+        try:
+            self.server = foxglove.start_server(name="eha_control", host=host, port=port, context=self.fg,
+                                                message_backlog_size=int(self.p["backlog"]))
+        except RuntimeError as exc:  # e.g. the port is taken
+            raise ValueError(f"live_node: cannot serve on {host}:{port}: {exc}") from None
+        self.inputs = PolledInputs(self)  # run() in common destroys them with the node
+        for topic, cls in TOPICS.items():
+            qos = LIVE_QOS if topic.startswith("/eha") or topic == "/clock" else QoSProfile(depth=100)
+            self.inputs.add(cls, topic, qos, lambda data, info, t=topic: self.send(t, data, info), raw=True)
+        where = f"ws://{host}:{self.server.port}"
+        local = host in ("127.0.0.1", "localhost", "::1")
+        scope = "this machine only" if local else f"open to every client that reaches {host}"
+        self.get_logger().info(f"live view on {where} ({scope}); in Foxglove: Open connection -> Foxglove "
+                                  "WebSocket, then import config/foxglove_layout.json")
+
+    def poll(self) -> None:
+        """Sleep poll_period, then send everything queued, in publication order."""
+        time.sleep(self.poll_period)
+        for sub, data, info in self.inputs.take_batch():
+            self.send(sub.topic, data, info)
+
+    def send(self, topic: str, data: bytes, info: dict) -> None:
+        self.channels[topic].log(data, log_time=int(info["received_timestamp"]))
+        self.sent[topic] += 1
+
+    def on_shutdown(self) -> None:
+        self.server.stop()
+        write_summary(self.p["summary_path"], {"node": "live_node", "sent": self.sent})
+
+
+def main(args: list[str] | None = None) -> None:
+    raise SystemExit(run(LiveNode, args))
+
+
+if __name__ == "__main__":
+    main()

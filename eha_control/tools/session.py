@@ -1,0 +1,48 @@
+"""A short-lived rclpy node for the shell tools (param, topic), on the running graph's domain."""
+from __future__ import annotations
+
+import contextlib
+import sys
+from collections.abc import Iterator
+
+from eha_control.tools import registry
+
+DISCOVERY_S = 3.0  # how long a tool waits for a node, a service or a topic to be discovered [s]
+
+
+class ToolError(Exception):
+    """One line for the user; the tool exits 1."""
+
+
+@contextlib.contextmanager
+def tool_node(name: str, quiet: bool = False) -> Iterator:
+    """An rclpy node on the running graph's domain (a tool is a process of its own), shut down on exit."""
+    line = registry.use_running_graph()  # before rclpy.init: the domain is fixed then
+    if not quiet:
+        print(f"eha.sh: {line}", file=sys.stderr)
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    from eha_control.nodes.common import use_fastdds_profiles
+
+    use_fastdds_profiles()
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node(name, start_parameter_services=False)
+    try:
+        yield node
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def call(node, client, request, timeout: float = DISCOVERY_S):
+    """Call a service and wait for its answer; ToolError if there is none."""
+    import rclpy
+
+    if not client.wait_for_service(timeout_sec=timeout):
+        raise ToolError(f"no service {client.srv_name} (is the node running on this domain?)")
+    fut = client.call_async(request)
+    rclpy.spin_until_future_complete(node, fut, timeout_sec=timeout)
+    if not fut.done() or fut.result() is None:
+        raise ToolError(f"{client.srv_name} did not answer in {timeout:.0f} s")
+    return fut.result()

@@ -1,0 +1,147 @@
+"""./eha.sh topic: list the running graph's topics, measure a topic's rate, print its messages (as `ros2 topic`).
+
+`hz` takes the messages raw (no deserialization) and times them by their DDS reception timestamps, so
+the figure is the rate at which they reached this process, not the rate at which it got to them.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import sys
+import time
+from typing import Any
+
+from eha_control.tools.session import DISCOVERY_S, ToolError, tool_node
+
+HZ_PRINT_S = 1.0  # hz prints a line this often [s]
+
+
+def topic_type(node, topic: str) -> type:
+    """The message class of a topic on the graph (waits up to DISCOVERY_S for discovery)."""
+    import rclpy
+
+    from eha_control.bag.mcap_io import message_class
+
+    t_end = time.monotonic() + DISCOVERY_S
+    while True:
+        types = dict(node.get_topic_names_and_types())
+        if topic in types:
+            return message_class(types[topic][0])
+        if time.monotonic() > t_end:
+            raise ToolError(f"no topic {topic} on this domain (topic list shows what there is)")
+        rclpy.spin_once(node, timeout_sec=0.1)
+
+
+def qos_for(node, topic: str):
+    """Reliable when every publisher is (the /eha topics), else best effort: never incompatible."""
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    pubs = node.get_publishers_info_by_topic(topic)
+    reliable = pubs and all(p.qos_profile.reliability == ReliabilityPolicy.RELIABLE for p in pubs)
+    return QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT)
+
+
+def rate_line(stamps_ns: list[int]) -> str:
+    """`average rate: ... min: ... max: ... std dev: ... window: N` over the reception times."""
+    if len(stamps_ns) < 2:
+        return "no messages yet" if not stamps_ns else "1 message so far"
+    gaps = [(b - a) * 1e-9 for a, b in zip(stamps_ns, stamps_ns[1:])]
+    mean = sum(gaps) / len(gaps)
+    rate = 1.0 / mean if mean > 0 else math.inf
+    return (f"average rate: {rate:.3f} Hz  min: {min(gaps):.6f} s  max: {max(gaps):.6f} s  "
+            f"std dev: {statistics.pstdev(gaps):.6f} s  window: {len(stamps_ns)}")
+
+
+def hz(node, topic: str, window: int, duration: float) -> None:
+    import rclpy
+
+    from eha_control.nodes.polled import PolledInputs
+
+    cls = topic_type(node, topic)
+    inputs = PolledInputs(node)
+    stamps: list[int] = []
+    sub = inputs.add(cls, topic, qos_for(node, topic), lambda _d, info: stamps.append(info["received_timestamp"]),
+                     raw=True)
+    t_end = time.monotonic() + duration if duration > 0 else math.inf
+    t_print = time.monotonic() + HZ_PRINT_S
+    try:
+        while time.monotonic() < t_end:
+            inputs.wait((sub,), 0.05)
+            inputs.take_all()
+            rclpy.spin_once(node, timeout_sec=0)
+            del stamps[:-window]
+            if time.monotonic() >= t_print:
+                print(rate_line(stamps), flush=True)
+                t_print += HZ_PRINT_S
+    finally:
+        inputs.destroy()
+
+
+def to_text(msg: Any, indent: str = "") -> str:
+    """A message as YAML-like text (fields in order; arrays inline)."""
+    lines = []
+    for name in msg.get_fields_and_field_types():
+        v = getattr(msg, name)
+        if hasattr(v, "get_fields_and_field_types"):
+            lines.append(f"{indent}{name}:")
+            lines.append(to_text(v, indent + "  "))
+        elif isinstance(v, (list, tuple)) and v and hasattr(v[0], "get_fields_and_field_types"):
+            lines.append(f"{indent}{name}:")
+            for item in v:
+                body = to_text(item, indent + "  ")
+                lines.append(f"{indent}- " + body.lstrip())
+        else:
+            lines.append(f"{indent}{name}: {list(v) if hasattr(v, 'tolist') or isinstance(v, tuple) else v!r}")
+    return "\n".join(lines)
+
+
+def echo(node, topic: str, count: int) -> None:
+    import rclpy
+
+    cls = topic_type(node, topic)
+    seen = [0]
+
+    def show(msg: Any) -> None:
+        if count and seen[0] >= count:
+            return
+        print(to_text(msg) + "\n---", flush=True)
+        seen[0] += 1
+
+    node.create_subscription(cls, topic, show, qos_for(node, topic))
+    while not count or seen[0] < count:
+        rclpy.spin_once(node, timeout_sec=0.1)
+
+
+def run_cli(args: argparse.Namespace) -> int:
+    try:
+        with tool_node("eha_topic") as node:
+            if args.action == "list":
+                time.sleep(min(DISCOVERY_S, 1.0))  # discovery
+                for name, types in sorted(node.get_topic_names_and_types()):
+                    print(f"{name} [{', '.join(types)}]  publishers {node.count_publishers(name)}, "
+                          f"subscribers {node.count_subscribers(name)}")
+                return 0
+            if not args.topic:
+                raise ToolError(f"topic {args.action} TOPIC: the topic is missing")
+            if args.action == "hz":
+                hz(node, args.topic, args.window, args.duration or 0.0)
+            else:
+                echo(node, args.topic, args.count)
+    except ToolError as exc:
+        print(f"eha.sh topic: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 0
+    return 0
+
+
+def add_parser(sub: Any) -> None:
+    from eha_control.tools.errors import positive_float, positive_int
+
+    p = sub.add_parser("topic", help="list the running graph's topics, a topic's rate (hz) or messages (echo)")
+    p.add_argument("action", choices=("list", "hz", "echo"))
+    p.add_argument("topic", nargs="?", default="")
+    p.add_argument("--window", type=positive_int, default=1000, help="hz: messages the rate is taken over")
+    p.add_argument("--duration", type=positive_float, default=None, help="hz: stop after this long [s]")
+    p.add_argument("--count", type=positive_int, default=0, help="echo: stop after this many messages")

@@ -1,0 +1,176 @@
+"""The live tools against a running realtime graph: the Foxglove WebSocket view (a real client over TCP
+on loopback), `./eha.sh param` and `./eha.sh topic` (real processes over real DDS)."""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import rclpy
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.serialization import deserialize_message
+from sensor_msgs.msg import JointState
+from websockets.sync.client import connect
+
+from eha_control.bag.mcap_io import message_definition, read_messages
+from eha_control.config import load_params, write_params
+from eha_control.nodes.recorder_node import TOPICS, type_name
+from eha_control.tools.graph import GRAPH, run_params, start_graph, stop
+
+REPO = Path(__file__).resolve().parent.parent
+SUBPROTOCOL = "foxglove.sdk.v1"  # what foxglove-sdk's server speaks (the foxglove.websocket.v1 ops, renamed)
+OP_MESSAGE_DATA = 0x01  # binary: opcode u8, subscription id u32, log time u64 (little-endian), payload
+N_STATES = 500  # /eha/state messages the client decodes
+GUARD_S = 120.0  # hang guard for each wait below: a starved machine is slow, not wrong [s]
+ENV = {**os.environ, "EHA_DOMAIN_GIVEN": "1"}  # the tools use this test's ROS_DOMAIN_ID
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _cli(*args: str, timeout: float = GUARD_S) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "eha_control.tools.cli", *args], env=ENV, capture_output=True,
+                          text=True, timeout=timeout, cwd=REPO)
+
+
+@pytest.fixture()
+def live_graph(tmp_path):
+    """`./eha.sh run --realtime --live` with the plant running until stopped, recording."""
+    args = argparse.Namespace(case="4", realtime=True, duration=1.0, params=None)
+    params = run_params(args)
+    params["plant_node"]["duration"] = 0.0
+    port = _free_port()
+    params["live_node"]["port"] = port
+    pfile = tmp_path / "params.yaml"
+    write_params(params, pfile)
+    bag = tmp_path / "live.mcap"
+    procs = start_graph(pfile, tmp_path, bag, False, nodes=GRAPH + ("live_node",), log_level="info")
+    yield procs, port, bag, tmp_path
+    stop(procs, tuple(n for n in procs if n != "recorder_node"))
+    stop(procs, ("recorder_node",))
+
+
+def _connect(port: int):
+    t_end = time.monotonic() + GUARD_S
+    while True:
+        try:
+            return connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], open_timeout=5)
+        except OSError:
+            assert time.monotonic() < t_end, "the live server never accepted a connection"
+            time.sleep(0.2)
+
+
+def _channels(ws) -> dict[str, dict]:
+    """The advertised channels by topic, once every topic of the run is advertised."""
+    chans: dict[str, dict] = {}
+    t_end = time.monotonic() + GUARD_S
+    while not set(TOPICS) <= set(chans):
+        msg = ws.recv(timeout=GUARD_S)
+        if isinstance(msg, str):
+            m = json.loads(msg)
+            if m["op"] == "advertise":
+                chans.update({c["topic"]: c for c in m["channels"]})
+        assert time.monotonic() < t_end, f"advertised only {sorted(chans)}"
+    return chans
+
+
+def _states(ws, channel_id: int) -> list[tuple[int, tuple[float, float, float]]]:
+    """Subscribe to /eha/state and decode N_STATES messages with rclpy's deserializer: (stamp, x1, x2, f)."""
+    ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": channel_id}]}))
+    out = []
+    while len(out) < N_STATES:
+        msg = ws.recv(timeout=GUARD_S)
+        if isinstance(msg, bytes) and msg[0] == OP_MESSAGE_DATA:
+            sub_id, _log_ns = struct.unpack_from("<IQ", msg, 1)
+            assert sub_id == 7
+            st = deserialize_message(msg[13:], JointState)
+            out.append((st.header.stamp.sec * 1_000_000_000 + st.header.stamp.nanosec,
+                        (st.position[0], st.velocity[0], st.effort[0])))
+    return out
+
+
+def _wait_for_k3(value: float) -> None:
+    """Until the controller's diagnostics (which the recorder records) carry K3 = value."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node("live_test_diag", context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    seen: list[str] = []
+
+    def on_diag(msg: DiagnosticArray) -> None:
+        seen.extend(kv.value for st in msg.status if st.name == "eha/controller" for kv in st.values
+                    if kv.key == "K3")
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 100)
+    try:
+        t_end = time.monotonic() + GUARD_S
+        while not seen or float(seen[-1]) != value:
+            ex.spin_once(timeout_sec=0.1)
+            assert time.monotonic() < t_end, f"controller diagnostics K3: {seen[-5:]}"
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+
+
+def test_live_view_param_and_topic_tools_on_a_running_graph(live_graph, tmp_path):
+    procs, port, bag, run_dir = live_graph
+    # --- the Foxglove view: every topic advertised with its ros2msg schema; /eha/state decoded
+    with _connect(port) as ws:
+        chans = _channels(ws)
+        for topic, cls in TOPICS.items():
+            c = chans[topic]
+            assert (c["encoding"], c["schemaEncoding"], c["schemaName"]) == ("cdr", "ros2msg", type_name(cls))
+            assert c["schema"] == message_definition(type_name(cls))
+        states = _states(ws, chans["/eha/state"]["id"])
+    stamps = [t for t, _ in states]
+    assert stamps == sorted(set(stamps))  # in order, none twice
+    # --- parameters from the shell: a change the node accepts, one it refuses with its reason
+    r = _cli("param", "set", "controller_node", "K3", "20")
+    assert r.returncode == 0 and "K3 = 20.0" in r.stdout, r.stderr
+    r = _cli("param", "set", "controller_node", "K3", "-1")
+    assert r.returncode == 1 and "refused" in r.stderr and "K3" in r.stderr, r.stderr
+    assert _cli("param", "get", "controller_node", "K3").stdout.strip() == "20.0"
+    _wait_for_k3(20.0)
+    dumped = tmp_path / "dump.yaml"
+    r = _cli("param", "dump", "controller_node", str(dumped))
+    assert r.returncode == 0, r.stderr
+    assert load_params(str(dumped))["controller_node"]["K3"] == 20.0  # what `./eha.sh run --params` reads
+    assert "K3" in _cli("param", "list", "controller_node").stdout.split()
+    # --- topics from the shell
+    r = _cli("topic", "list")
+    assert "/eha/state [sensor_msgs/msg/JointState]" in r.stdout, r.stdout + r.stderr
+    r = _cli("topic", "hz", "/eha/state", "--duration", "3")
+    assert r.returncode == 0 and "average rate:" in r.stdout, r.stdout + r.stderr
+    stop(procs, tuple(n for n in procs if n != "recorder_node"))
+    stop(procs, ("recorder_node",))
+    assert all(p.returncode == 0 for p in procs.values()), {n: p.returncode for n, p in procs.items()}
+    # the client got every state the graph published between its first and its last one
+    recorded = []
+    k3 = []
+    for topic, _t, _log, msg in read_messages(bag, topics=["/eha/state", "/diagnostics"]):
+        if topic == "/eha/state":
+            t = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            if stamps[0] <= t <= stamps[-1]:
+                recorded.append((t, (msg.position[0], msg.velocity[0], msg.effort[0])))
+        else:
+            k3 += [float(kv.value) for st in msg.status if st.name == "eha/controller" for kv in st.values
+                   if kv.key == "K3"]
+    assert recorded == states
+    assert k3[0] != 20.0 and 20.0 in k3  # the change, visible in the bag
+    summary = json.loads((run_dir / "live_node.json").read_text())
+    assert summary["sent"]["/eha/state"] >= N_STATES
+    assert yaml.safe_load(dumped.read_text())["controller_node"]["ros__parameters"]["K3"] == 20.0
