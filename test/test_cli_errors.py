@@ -126,3 +126,17 @@ def test_eha_sh_help_and_unknown_command():
     r = subprocess.run([str(REPO / "eha.sh"), "run", "--params", "/nonexistent.yaml"], capture_output=True,
                        text=True, timeout=120)
     assert r.returncode == 2 and r.stderr.strip() == "eha.sh run: /nonexistent.yaml: no such parameters file"
+
+
+@pytest.mark.parametrize("argv, needles, code", [
+    (["param", "set", "no_such_node", "K3", "20"], ("no node 'no_such_node' answers on ROS_DOMAIN_ID=",), 1),
+    (["param", "frobnicate", "controller_node"], ("invalid choice",), 2),
+    (["topic", "hz"], ("the topic is missing",), 1),
+    (["topic", "echo", "/no/such/topic", "--count", "1"], ("no topic /no/such/topic on ROS_DOMAIN_ID=",), 1),
+    (["live", "--port", "70000"], ("not a port number",), 2),
+    (["run", "--live", "--live-port", "http"], ("not a port number",), 2),
+])
+def test_live_tools_bad_input(capsys, monkeypatch, argv, needles, code):
+    """No graph on this test's domain: the tools say where they looked, in one line."""
+    monkeypatch.setenv("EHA_DOMAIN_GIVEN", "1")
+    _fails(argv, capsys, *needles, code=code)

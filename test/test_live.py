@@ -174,3 +174,16 @@ def test_live_view_param_and_topic_tools_on_a_running_graph(live_graph, tmp_path
     summary = json.loads((run_dir / "live_node.json").read_text())
     assert summary["sent"]["/eha/state"] >= N_STATES
     assert yaml.safe_load(dumped.read_text())["controller_node"]["ros__parameters"]["K3"] == 20.0
+
+
+def test_foxglove_layout_file_is_the_generated_layout():
+    """config/foxglove_layout.json is what eha_control.tools.layout builds (python -m ... rewrites it),
+    and every topic its panels plot is one the live view serves (or its user script's output)."""
+    import re
+
+    from eha_control.tools.layout import ERROR_TOPIC, LAYOUT_FILE, layout_json
+
+    text = LAYOUT_FILE.read_text()
+    assert text == layout_json()
+    paths = re.findall(r'"value":"(/[^".\[]+)', text)
+    assert paths and set(paths) <= set(TOPICS) | {ERROR_TOPIC}, paths

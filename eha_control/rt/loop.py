@@ -36,13 +36,17 @@ def set_realtime_priority(priority: int) -> str:
 
     All of them, not only the loop's: a 1 kHz node's messages pass through its DDS threads, which
     a FIFO loop thread would otherwise delay (measured: docs/performance.md, "Tried and not adopted").
+    With SCHED_RESET_ON_FORK: a process these threads start (the controller's design worker) begins at
+    normal scheduling, not as a FIFO peer of the chain (its start-up imported for a second at FIFO 10:
+    86 ms loop stalls, and the recorder at FIFO 5 lost 3910 states). Threads still inherit FIFO.
     '' on success, else why not (needs CAP_SYS_NICE; not Linux).
     """
     if priority <= 0:
         return "disabled"
     try:
+        policy = os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0)
         for tid in os.listdir("/proc/self/task"):
-            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
+            os.sched_setscheduler(int(tid), policy, os.sched_param(priority))
         return ""
     except (OSError, AttributeError) as exc:
         return str(exc)

@@ -13,7 +13,7 @@ from typing import Any
 
 import yaml
 
-from eha_control.tools.session import ToolError, call, tool_node
+from eha_control.tools.session import ToolError, call, tool_node, where
 
 # rcl_interfaces/msg/ParameterType
 NOT_SET, BOOL, INTEGER, DOUBLE, STRING = 0, 1, 2, 3, 4
@@ -63,7 +63,7 @@ class Remote:
         self.get_cli = node.create_client(GetParameters, f"{base}/get_parameters")
         self.set_cli = node.create_client(SetParametersAtomically, f"{base}/set_parameters_atomically")
         if not self.list_cli.wait_for_service(timeout_sec=3.0):
-            raise ToolError(f"no node '{self.name}' answers on this domain (is the graph running?)")
+            raise ToolError(f"no node '{self.name}' answers on {where()}")
 
     def names(self) -> list[str]:
         from rcl_interfaces.srv import ListParameters

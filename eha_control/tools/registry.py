@@ -71,8 +71,8 @@ def use_running_graph() -> str:
         return f"ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')} (yours)"
     graphs = running_graphs()
     if not graphs:
-        return (f"ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}: no running ./eha.sh run found "
-                "(set ROS_DOMAIN_ID to reach another graph)")
+        return (f"ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')} (no ./eha.sh run is running; "
+                "set ROS_DOMAIN_ID to reach another graph)")
     os.environ["ROS_DOMAIN_ID"] = str(graphs[0]["domain"])
     more = f"; {len(graphs) - 1} more running" if len(graphs) > 1 else ""
     return f"ROS_DOMAIN_ID={graphs[0]['domain']} (the run recording {graphs[0]['bag']}{more})"

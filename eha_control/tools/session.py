@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import contextlib
-import sys
 from collections.abc import Iterator
 
 from eha_control.tools import registry
@@ -14,12 +13,17 @@ class ToolError(Exception):
     """One line for the user; the tool exits 1."""
 
 
+DOMAIN = [""]  # which domain the tool uses and why (for the error that finds nothing there)
+
+
+def where() -> str:
+    return DOMAIN[0]
+
+
 @contextlib.contextmanager
-def tool_node(name: str, quiet: bool = False) -> Iterator:
+def tool_node(name: str) -> Iterator:
     """An rclpy node on the running graph's domain (a tool is a process of its own), shut down on exit."""
-    line = registry.use_running_graph()  # before rclpy.init: the domain is fixed then
-    if not quiet:
-        print(f"eha.sh: {line}", file=sys.stderr)
+    DOMAIN[0] = registry.use_running_graph()  # before rclpy.init: the domain is fixed then
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
@@ -40,7 +44,7 @@ def call(node, client, request, timeout: float = DISCOVERY_S):
     import rclpy
 
     if not client.wait_for_service(timeout_sec=timeout):
-        raise ToolError(f"no service {client.srv_name} (is the node running on this domain?)")
+        raise ToolError(f"no service {client.srv_name} on {where()}")
     fut = client.call_async(request)
     rclpy.spin_until_future_complete(node, fut, timeout_sec=timeout)
     if not fut.done() or fut.result() is None:

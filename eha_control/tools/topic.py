@@ -12,7 +12,7 @@ import sys
 import time
 from typing import Any
 
-from eha_control.tools.session import DISCOVERY_S, ToolError, tool_node
+from eha_control.tools.session import DISCOVERY_S, ToolError, tool_node, where
 
 HZ_PRINT_S = 1.0  # hz prints a line this often [s]
 
@@ -29,8 +29,26 @@ def topic_type(node, topic: str) -> type:
         if topic in types:
             return message_class(types[topic][0])
         if time.monotonic() > t_end:
-            raise ToolError(f"no topic {topic} on this domain (topic list shows what there is)")
+            raise ToolError(f"no topic {topic} on {where()} (topic list shows what there is)")
         rclpy.spin_once(node, timeout_sec=0.1)
+
+
+OWN_TOPICS = {"/parameter_events", "/rosout"}  # every node has them, this tool's own included
+SETTLED_S = 1.0  # topic list: the graph counts as discovered once its topics stay the same this long [s]
+
+
+def discovered_topics(node) -> list[tuple[str, list[str]]]:
+    """The graph's topics once discovery has settled (or after DISCOVERY_S), sorted."""
+    t_end = time.monotonic() + DISCOVERY_S
+    last, since = None, time.monotonic()
+    while time.monotonic() < t_end:
+        now = sorted((n, list(t)) for n, t in node.get_topic_names_and_types())
+        if now != last:
+            last, since = now, time.monotonic()
+        elif {n for n, _ in now} - OWN_TOPICS and time.monotonic() - since >= SETTLED_S:
+            break
+        time.sleep(0.1)
+    return last or []
 
 
 def qos_for(node, topic: str):
@@ -117,8 +135,7 @@ def run_cli(args: argparse.Namespace) -> int:
     try:
         with tool_node("eha_topic") as node:
             if args.action == "list":
-                time.sleep(min(DISCOVERY_S, 1.0))  # discovery
-                for name, types in sorted(node.get_topic_names_and_types()):
+                for name, types in discovered_topics(node):
                     print(f"{name} [{', '.join(types)}]  publishers {node.count_publishers(name)}, "
                           f"subscribers {node.count_subscribers(name)}")
                 return 0

@@ -1,0 +1,33 @@
+"""Realtime scheduling: the FIFO threads of a node never hand FIFO on to a process they start."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+CHILD = "import os; print(os.sched_getscheduler(0), os.getpriority(os.PRIO_PROCESS, 0))"
+PARENT = f"""
+import os, subprocess, sys
+from eha_control.rt.loop import set_nice, set_realtime_priority
+why = set_realtime_priority(1) or set_nice(-5)
+if why:
+    print("refused", why)
+    raise SystemExit(0)
+print("parent", os.sched_getscheduler(0) & ~os.SCHED_RESET_ON_FORK)
+print("child", subprocess.run([sys.executable, "-c", {CHILD!r}], capture_output=True, text=True).stdout.strip())
+"""
+
+
+def test_a_process_started_by_a_fifo_node_runs_at_normal_scheduling():
+    """The controller's design worker is such a process: it imported for a second at FIFO 10 beside the
+    chain before its initializer lowered it (86 ms loop stalls, a recorder at FIFO 5 lost 3910 states)."""
+    r = subprocess.run([sys.executable, "-c", PARENT], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    if r.stdout.startswith("refused"):
+        pytest.skip(f"SCHED_FIFO refused on this machine ({r.stdout.strip()}): nothing to hand on")
+    lines = dict(line.split(" ", 1) for line in r.stdout.strip().splitlines())
+    assert int(lines["parent"]) == os.SCHED_FIFO
+    policy, nice = (int(x) for x in lines["child"].split())
+    assert (policy, nice) == (os.SCHED_OTHER, 0)  # reset on fork: normal scheduling, nice 0
