@@ -44,6 +44,19 @@ def _cli(*args: str, timeout: float = GUARD_S) -> subprocess.CompletedProcess:
                           text=True, timeout=timeout, cwd=REPO)
 
 
+def _main(capsys, code: int, *args: str) -> tuple[str, str]:
+    """The CLI's entry point in this process: its exit code must be `code`; (stdout, stderr)."""
+    from eha_control.tools.cli import main
+
+    capsys.readouterr()
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("EHA_DOMAIN_GIVEN", "1")
+        rc = main(list(args))
+    out, err = capsys.readouterr()
+    assert rc == code, (args, out, err)
+    return out, err
+
+
 @pytest.fixture()
 def live_graph(tmp_path):
     """`./eha.sh run --realtime --live` with the plant running until stopped, recording."""
@@ -126,7 +139,7 @@ def _wait_for_k3(value: float) -> None:
         rclpy.shutdown(context=ctx)
 
 
-def test_live_view_param_and_topic_tools_on_a_running_graph(live_graph, tmp_path):
+def test_live_view_param_and_topic_tools_on_a_running_graph(live_graph, tmp_path, capsys):
     procs, port, bag, run_dir = live_graph
     # --- the Foxglove view: every topic advertised with its ros2msg schema; /eha/state decoded
     with _connect(port) as ws:
@@ -138,21 +151,22 @@ def test_live_view_param_and_topic_tools_on_a_running_graph(live_graph, tmp_path
         states = _states(ws, chans["/eha/state"]["id"])
     stamps = [t for t, _ in states]
     assert stamps == sorted(set(stamps))  # in order, none twice
-    # --- parameters from the shell: a change the node accepts, one it refuses with its reason
+    # --- parameters from the shell: a change the node accepts, one it refuses with its reason (the first
+    # as its own process, the rest through the same entry point in this one: on two cores beside a FIFO
+    # graph, each process's start-up took 6-25 s)
     r = _cli("param", "set", "controller_node", "K3", "20")
     assert r.returncode == 0 and "K3 = 20.0" in r.stdout, r.stderr
-    r = _cli("param", "set", "controller_node", "K3", "-1")
-    assert r.returncode == 1 and "refused" in r.stderr and "K3" in r.stderr, r.stderr
-    assert _cli("param", "get", "controller_node", "K3").stdout.strip() == "20.0"
+    out, err = _main(capsys, 1, "param", "set", "controller_node", "K3", "-1")
+    assert "refused" in err and "K3" in err, err
+    assert _main(capsys, 0, "param", "get", "controller_node", "K3")[0].strip() == "20.0"
     _wait_for_k3(20.0)
     dumped = tmp_path / "dump.yaml"
-    r = _cli("param", "dump", "controller_node", str(dumped))
-    assert r.returncode == 0, r.stderr
+    _main(capsys, 0, "param", "dump", "controller_node", str(dumped))
     assert load_params(str(dumped))["controller_node"]["K3"] == 20.0  # what `./eha.sh run --params` reads
-    assert "K3" in _cli("param", "list", "controller_node").stdout.split()
+    assert "K3" in _main(capsys, 0, "param", "list", "controller_node")[0].split()
     # --- topics from the shell
-    r = _cli("topic", "list")
-    assert "/eha/state [sensor_msgs/msg/JointState]" in r.stdout, r.stdout + r.stderr
+    out, err = _main(capsys, 0, "topic", "list")
+    assert "/eha/state [sensor_msgs/msg/JointState]" in out, out + err
     r = _cli("topic", "hz", "/eha/state", "--duration", "3")
     assert r.returncode == 0 and "average rate:" in r.stdout, r.stdout + r.stderr
     stop(procs, tuple(n for n in procs if n != "recorder_node"))
