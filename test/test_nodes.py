@@ -76,7 +76,7 @@ def _stalled_run(bag: Path, duration: float, victim: str) -> subprocess.Complete
         while not (log.exists() and "graph ready, starting" in log.read_text()):
             assert proc.poll() is None and time.monotonic() < t_end, "the lockstep graph did not start"
             time.sleep(0.05)
-        pid = int(subprocess.run(["pgrep", "-f", f"{victim}.*{run_dir}"], capture_output=True, text=True,
+        pid = int(subprocess.run(["pgrep", "-f", f"{victim} --ros-args .*{run_dir}/"], capture_output=True, text=True,
                                  check=True).stdout.split()[0])
         time.sleep(STALL_AFTER_S)
         os.kill(pid, signal.SIGSTOP)

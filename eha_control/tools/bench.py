@@ -62,6 +62,7 @@ BASELINE_START_S = 4.0  # concurrent baselines start this long after the graph (
 PROFILED = ("plant_node", "controller_node", "dob_node", "recorder_node")
 FAULT_STOP_S = 0.03  # a fault run's SIGSTOP: past every timeout (watchdog and state: 6 ms in config) [s]
 FAULT_RECOVER_S = 0.3  # ... and the running time after each, for the graph to resume control [s]
+FAULT_RUNS = {"controller_node": "watchdog_reaction", "plant_node": "stale_reaction"}  # victim: figure
 FAULT_START_GUARD_S = 120.0  # a fault run's graph start: a hang guard, not a timing bound [s]
 
 
@@ -257,7 +258,9 @@ def stop_repeatedly(run_dir: Path, victim: str, n: int) -> None:
             return  # the run's own failure reports why
         time.sleep(0.05)
     time.sleep(FAULT_RECOVER_S)
-    found = subprocess.run(["pgrep", "-f", f"{victim}.*{run_dir}"], capture_output=True, text=True).stdout.split()
+    # the node's own command line: its executable, then --ros-args ... with this run's directory
+    found = subprocess.run(["pgrep", "-f", f"{victim} --ros-args .*{run_dir}/"], capture_output=True,
+                           text=True).stdout.split()
     if not found:
         return
     pid = int(found[0])
@@ -272,7 +275,7 @@ def fault_run(out: Path, victim: str, n: int, params: str | None) -> dict[str, A
     """A realtime graph whose `victim` is stopped n times; the nodes' summaries (their reaction times)."""
     from eha_control.tools.graph import run_graph
 
-    bag = out / f"stop-{victim}.mcap"
+    bag = out / f"{FAULT_RUNS[victim]}.mcap"  # named by what it measures: a node's name would match pgrep
     run_dir = bag.parent / (bag.stem + ".d")
     duration = (n + 2) * (FAULT_STOP_S + FAULT_RECOVER_S)
     injector = threading.Thread(target=stop_repeatedly, args=(run_dir, victim, n), daemon=True)
