@@ -121,8 +121,10 @@ def run_graph(args: argparse.Namespace) -> int:
     print(f"graph on ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}: ./eha.sh param, topic and live in "
           "another shell find it", flush=True)
     if live:
-        print(f"live view: ws://{args.live_host}:{args.live_port} (Foxglove: Open connection -> Foxglove "
-              "WebSocket; layout config/foxglove_layout.json)", flush=True)
+        scope = "this machine only" if args.live_host in ("127.0.0.1", "localhost", "::1") else \
+            f"OPEN to every client that reaches {args.live_host}"
+        print(f"live view: ws://{args.live_host}:{args.live_port}, {scope} (Foxglove: Open connection -> "
+              "Foxglove WebSocket; layout config/foxglove_layout.json)", flush=True)
     # SIGINT (also when inherited ignored: a run started in the background of a script) and SIGTERM
     # stop the graph like Ctrl-C
     for sig in (signal.SIGINT, signal.SIGTERM):
