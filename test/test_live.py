@@ -30,6 +30,7 @@ SUBPROTOCOL = "foxglove.sdk.v1"  # what foxglove-sdk's server speaks (the foxglo
 OP_MESSAGE_DATA = 0x01  # binary: opcode u8, subscription id u32, log time u64 (little-endian), payload
 N_STATES = 500  # /eha/state messages the client decodes
 GUARD_S = 120.0  # hang guard for each wait below: a starved machine is slow, not wrong [s]
+DESIGN_GUARD_S = 300.0  # ... for a live design (spawning its worker imports for seconds on a starved machine) [s]
 ENV = {**os.environ, "EHA_DOMAIN_GIVEN": "1"}  # the tools use this test's ROS_DOMAIN_ID
 
 
@@ -63,6 +64,9 @@ def live_graph(tmp_path):
     args = argparse.Namespace(case="4", realtime=True, duration=1.0, params=None)
     params = run_params(args)
     params["plant_node"]["duration"] = 0.0
+    # a gain change takes effect when the damping designed for it is done: the design worker at its default
+    # nice 19 beside two busy loops had not finished in 120 s (the tools are what is tested here)
+    params["controller_node"]["design_nice"] = 0
     port = _free_port()
     params["live_node"]["port"] = port
     pfile = tmp_path / "params.yaml"
@@ -114,7 +118,8 @@ def _states(ws, channel_id: int) -> list[tuple[int, tuple[float, float, float]]]
 
 
 def _wait_for_k3(value: float) -> None:
-    """Until the controller's diagnostics (which the recorder records) carry K3 = value."""
+    """Until the controller's diagnostics (which the recorder records) carry K3 = value: the gains in use,
+    swapped in when the damping designed for them is done (in the controller's worker process)."""
     from rclpy.executors import SingleThreadedExecutor
 
     ctx = rclpy.Context()
@@ -129,7 +134,7 @@ def _wait_for_k3(value: float) -> None:
                     if kv.key == "K3")
     node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 100)
     try:
-        t_end = time.monotonic() + GUARD_S
+        t_end = time.monotonic() + DESIGN_GUARD_S
         while not seen or float(seen[-1]) != value:
             ex.spin_once(timeout_sec=0.1)
             assert time.monotonic() < t_end, f"controller diagnostics K3: {seen[-5:]}"
@@ -172,7 +177,8 @@ def test_live_view_param_and_topic_tools_on_a_running_graph(live_graph, tmp_path
     stop(procs, tuple(n for n in procs if n != "recorder_node"))
     stop(procs, ("recorder_node",))
     assert all(p.returncode == 0 for p in procs.values()), {n: p.returncode for n, p in procs.items()}
-    # the client got every state the graph published between its first and its last one
+    # what the client decoded is what the graph published, bit for bit, in order (a view starved by a
+    # loaded machine may lose some: the live node counts what its queue lost)
     recorded = []
     k3 = []
     for topic, _t, _log, msg in read_messages(bag, topics=["/eha/state", "/diagnostics"]):
@@ -183,9 +189,10 @@ def test_live_view_param_and_topic_tools_on_a_running_graph(live_graph, tmp_path
         else:
             k3 += [float(kv.value) for st in msg.status if st.name == "eha/controller" for kv in st.values
                    if kv.key == "K3"]
-    assert recorded == states
-    assert k3[0] != 20.0 and 20.0 in k3  # the change, visible in the bag
+    by_stamp = dict(recorded)
+    assert all(by_stamp.get(t) == v for t, v in states), "a decoded state differs from the recorded one"
     summary = json.loads((run_dir / "live_node.json").read_text())
+    assert k3[0] != 20.0 and 20.0 in k3  # the change, visible in the bag
     assert summary["sent"]["/eha/state"] >= N_STATES
     assert yaml.safe_load(dumped.read_text())["controller_node"]["ros__parameters"]["K3"] == 20.0
 

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import math
 import multiprocessing
-import os
 import time
 from concurrent.futures import Future, ProcessPoolExecutor
 from typing import Any
@@ -55,22 +54,12 @@ from eha_control.nodes.common import (
 )
 from eha_control.nodes.polled import PolledInputs
 from eha_control.param_specs import CONTROLLER
-from eha_control.rt.loop import DeadlineLoop
+from eha_control.rt.loop import DeadlineLoop, background_process
 from eha_control.rt.stats import LoopStats, Samples
 
 PHASE_GAIN = 0.05  # phase-lock filter gain per sample (time constant 20 samples) [-]
 PHASE_SNAP = 0.25  # phase errors above this fraction of a period ... [-]
 PHASE_PERSIST = 20  # ... for this many samples in a row are corrected at once (the plant's grid moved) [-]
-
-
-def _design_worker_init(nice: int) -> None:
-    """The design process runs at normal scheduling and `nice` (19 by default): it must never compete with
-    the 1 kHz chain."""
-    try:
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        os.nice(nice)
-    except OSError:
-        pass
 
 
 def design_line(d: Design | None, gains: Gains) -> str:
@@ -146,7 +135,7 @@ class ControllerNode(Node):
         except (TypeError, ValueError) as exc:
             return str(exc)
         if self.pool is None:
-            self.pool = ProcessPoolExecutor(1, multiprocessing.get_context("spawn"), initializer=_design_worker_init,
+            self.pool = ProcessPoolExecutor(1, multiprocessing.get_context("spawn"), initializer=background_process,
                                             initargs=(int(self.p["design_nice"]),))
         if self.pending is not None:
             self.pending.cancel()  # a newer change supersedes a design not yet started

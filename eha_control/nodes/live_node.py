@@ -19,9 +19,9 @@ from eha_control.nodes.polled import PolledInputs
 from eha_control.nodes.recorder_node import TOPICS, type_name
 from eha_control.param_specs import LIVE
 
-# /eha/* and /clock as the graph sends them, reliable and deep: a viewer that falls behind is the
-# server's backlog to trim, not the loop's writers to repair; /diagnostics as any subscriber
-LIVE_QOS = QoSProfile(history=EHA_QOS.history, depth=EHA_QOS.depth, reliability=EHA_QOS.reliability,
+# /eha/* and /clock as the graph sends them, reliable, 10 s deep (as the recorder): a view that falls
+# further behind loses the oldest, counted from the gaps in the writers' sequence numbers
+LIVE_QOS = QoSProfile(history=EHA_QOS.history, depth=10_000, reliability=EHA_QOS.reliability,
                       durability=EHA_QOS.durability)
 SCHEMA_ENCODING = "ros2msg"
 MESSAGE_ENCODING = "cdr"
@@ -42,6 +42,8 @@ class LiveNode(Node):
         self.fg = foxglove.Context()  # this node's channels and server only
         self.channels = {t: make_channel(t, cls, self.fg) for t, cls in TOPICS.items()}
         self.sent = {t: 0 for t in TOPICS}
+        self.dropped = {t: 0 for t in TOPICS}  # lost before this node took them (its queue overflowed)
+        self.last_seq: dict[str, int] = {}  # the last publication sequence number per topic
         host, port = str(self.p["host"]), int(self.p["port"])
         if not host:
             raise ValueError("live_node: host is empty (127.0.0.1: this machine only)")
@@ -69,10 +71,18 @@ class LiveNode(Node):
     def send(self, topic: str, data: bytes, info: dict) -> None:
         self.channels[topic].log(data, log_time=int(info["received_timestamp"]))
         self.sent[topic] += 1
+        seq, last = int(info.get("publication_sequence_number", 0)), self.last_seq.get(topic)
+        if last is not None and seq > last + 1:  # one writer per topic: a gap is what was lost
+            self.dropped[topic] += seq - last - 1  # (another writer's numbers going back are not counted)
+        self.last_seq[topic] = seq
 
     def on_shutdown(self) -> None:
         self.server.stop()
-        write_summary(self.p["summary_path"], {"node": "live_node", "sent": self.sent})
+        lost = {t: n for t, n in self.dropped.items() if n}
+        if lost:
+            lines = ", ".join(f"{t} {n}" for t, n in lost.items())
+            self.get_logger().warning(f"live view fell behind and lost {lines}")
+        write_summary(self.p["summary_path"], {"node": "live_node", "sent": self.sent, "dropped": self.dropped})
 
 
 def main(args: list[str] | None = None) -> None:

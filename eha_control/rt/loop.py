@@ -52,6 +52,17 @@ def set_realtime_priority(priority: int) -> str:
         return str(exc)
 
 
+def background_process(nice: int) -> None:
+    """Initializer of a worker process (the controller's design worker): normal scheduling at `nice`
+    (19 by default), never a peer of the 1 kHz chain. Lives here, not in a node module, so that the
+    spawned worker imports no rclpy before it runs."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        os.nice(nice)
+    except OSError:
+        pass
+
+
 def set_nice(nice: int) -> str:
     """Nice value of every thread of this process (Linux sets it per thread; new threads inherit it).
 
