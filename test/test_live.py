@@ -24,10 +24,9 @@ from eha_control.bag.mcap_io import message_definition, read_messages
 from eha_control.config import load_params, write_params
 from eha_control.nodes.recorder_node import TOPICS, type_name
 from eha_control.tools.graph import GRAPH, run_params, start_graph, stop
+from eha_control.tools.live_probe import OP_MESSAGE_DATA, SUBPROTOCOL
 
 REPO = Path(__file__).resolve().parent.parent
-SUBPROTOCOL = "foxglove.sdk.v1"  # what foxglove-sdk's server speaks (the foxglove.websocket.v1 ops, renamed)
-OP_MESSAGE_DATA = 0x01  # binary: opcode u8, subscription id u32, log time u64 (little-endian), payload
 N_STATES = 500  # /eha/state messages the client decodes
 GUARD_S = 120.0  # hang guard for each wait below: a starved machine is slow, not wrong [s]
 DESIGN_GUARD_S = 300.0  # ... for a live design (spawning its worker imports for seconds on a starved machine) [s]
