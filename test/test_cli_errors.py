@@ -129,10 +129,12 @@ def test_eha_sh_help_and_unknown_command():
 
 
 @pytest.mark.parametrize("argv, needles, code", [
-    (["param", "set", "no_such_node", "K3", "20"], ("no node 'no_such_node' answers on ROS_DOMAIN_ID=",), 1),
+    (["param", "set", "no_such_node", "K3", "20", "--wait", "1"], ("no node 'no_such_node' answers on ROS_DOMAIN_ID=",),
+     1),
     (["param", "frobnicate", "controller_node"], ("invalid choice",), 2),
     (["topic", "hz"], ("the topic is missing",), 1),
-    (["topic", "echo", "/no/such/topic", "--count", "1"], ("no topic /no/such/topic on ROS_DOMAIN_ID=",), 1),
+    (["topic", "echo", "/no/such/topic", "--count", "1", "--wait", "1"], ("no topic /no/such/topic on ROS_DOMAIN_ID=",),
+     1),
     (["live", "--port", "70000"], ("not a port number",), 2),
     (["run", "--live", "--live-port", "http"], ("not a port number",), 2),
 ])

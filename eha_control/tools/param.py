@@ -13,7 +13,7 @@ from typing import Any
 
 import yaml
 
-from eha_control.tools.session import ToolError, call, tool_node, where
+from eha_control.tools.session import DEFAULT_WAIT_S, WAIT, ToolError, call, tool_node, wait_s, where
 
 # rcl_interfaces/msg/ParameterType
 NOT_SET, BOOL, INTEGER, DOUBLE, STRING = 0, 1, 2, 3, 4
@@ -62,7 +62,7 @@ class Remote:
         self.list_cli = node.create_client(ListParameters, f"{base}/list_parameters")
         self.get_cli = node.create_client(GetParameters, f"{base}/get_parameters")
         self.set_cli = node.create_client(SetParametersAtomically, f"{base}/set_parameters_atomically")
-        if not self.list_cli.wait_for_service(timeout_sec=3.0):
+        if not self.list_cli.wait_for_service(timeout_sec=wait_s()):
             raise ToolError(f"no node '{self.name}' answers on {where()}")
 
     def names(self) -> list[str]:
@@ -101,6 +101,7 @@ def parse_value(text: str) -> Any:
 
 
 def run_cli(args: argparse.Namespace) -> int:
+    WAIT[0] = args.wait
     try:
         with tool_node("eha_param") as node:
             remote = Remote(node, args.node)
@@ -151,8 +152,12 @@ def file_values(path: Path, node: str) -> dict[str, Any]:
 
 
 def add_parser(sub: Any) -> None:
+    from eha_control.tools.errors import positive_float
+
     p = sub.add_parser("param", help="list, get, set, dump or load a running node's parameters")
     p.add_argument("action", choices=("list", "get", "set", "dump", "load"))
     p.add_argument("node", help="node name, e.g. controller_node")
     p.add_argument("name", nargs="?", default="", help="parameter (get, set), output file (dump), params file (load)")
     p.add_argument("value", nargs="?", default=None, help="set: the value, as in a params file")
+    p.add_argument("--wait", type=positive_float, default=DEFAULT_WAIT_S,
+                   help="how long to wait for the node and its answer [s]")

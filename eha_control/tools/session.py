@@ -6,7 +6,12 @@ from collections.abc import Iterator
 
 from eha_control.tools import registry
 
-DISCOVERY_S = 3.0  # how long a tool waits for a node, a service or a topic to be discovered [s]
+DEFAULT_WAIT_S = 10.0  # how long a tool waits for a node, a service or a topic, and for an answer [s]
+WAIT = [DEFAULT_WAIT_S]  # this invocation's (--wait): discovery on a busy machine can take seconds
+
+
+def wait_s() -> float:
+    return WAIT[0]
 
 
 class ToolError(Exception):
@@ -39,10 +44,11 @@ def tool_node(name: str) -> Iterator:
         rclpy.try_shutdown()
 
 
-def call(node, client, request, timeout: float = DISCOVERY_S):
-    """Call a service and wait for its answer; ToolError if there is none."""
+def call(node, client, request):
+    """Call a service and wait (up to wait_s()) for it and its answer; ToolError if there is none."""
     import rclpy
 
+    timeout = wait_s()
     if not client.wait_for_service(timeout_sec=timeout):
         raise ToolError(f"no service {client.srv_name} on {where()}")
     fut = client.call_async(request)

@@ -12,18 +12,18 @@ import sys
 import time
 from typing import Any
 
-from eha_control.tools.session import DISCOVERY_S, ToolError, tool_node, where
+from eha_control.tools.session import DEFAULT_WAIT_S, WAIT, ToolError, tool_node, wait_s, where
 
 HZ_PRINT_S = 1.0  # hz prints a line this often [s]
 
 
 def topic_type(node, topic: str) -> type:
-    """The message class of a topic on the graph (waits up to DISCOVERY_S for discovery)."""
+    """The message class of a topic on the graph (waits up to wait_s() for discovery)."""
     import rclpy
 
     from eha_control.bag.mcap_io import message_class
 
-    t_end = time.monotonic() + DISCOVERY_S
+    t_end = time.monotonic() + wait_s()
     while True:
         types = dict(node.get_topic_names_and_types())
         if topic in types:
@@ -38,8 +38,8 @@ SETTLED_S = 1.0  # topic list: the graph counts as discovered once its topics st
 
 
 def discovered_topics(node) -> list[tuple[str, list[str]]]:
-    """The graph's topics once discovery has settled (or after DISCOVERY_S), sorted."""
-    t_end = time.monotonic() + DISCOVERY_S
+    """The graph's topics once discovery has settled (or after wait_s()), sorted."""
+    t_end = time.monotonic() + wait_s()
     last, since = None, time.monotonic()
     while time.monotonic() < t_end:
         now = sorted((n, list(t)) for n, t in node.get_topic_names_and_types())
@@ -132,6 +132,7 @@ def echo(node, topic: str, count: int) -> None:
 
 
 def run_cli(args: argparse.Namespace) -> int:
+    WAIT[0] = args.wait
     try:
         with tool_node("eha_topic") as node:
             if args.action == "list":
@@ -162,3 +163,4 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--window", type=positive_int, default=1000, help="hz: messages the rate is taken over")
     p.add_argument("--duration", type=positive_float, default=None, help="hz: stop after this long [s]")
     p.add_argument("--count", type=positive_int, default=0, help="echo: stop after this many messages")
+    p.add_argument("--wait", type=positive_float, default=DEFAULT_WAIT_S, help="how long to wait for the topic [s]")
