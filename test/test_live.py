@@ -179,7 +179,8 @@ def test_live_view_param_and_topic_tools_on_a_running_graph(live_graph, tmp_path
     # what the client decoded is what the graph published, bit for bit, in order (a view starved by a
     # loaded machine may lose some: the live node counts what its queue lost)
     recorded = []
-    k3 = []
+    k3: list[float] = []
+    live_diag: list = []
     for topic, _t, _log, msg in read_messages(bag, topics=["/eha/state", "/diagnostics"]):
         if topic == "/eha/state":
             t = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
@@ -188,11 +189,13 @@ def test_live_view_param_and_topic_tools_on_a_running_graph(live_graph, tmp_path
         else:
             k3 += [float(kv.value) for st in msg.status if st.name == "eha/controller" for kv in st.values
                    if kv.key == "K3"]
+            live_diag += [st for st in msg.status if st.name == "eha/live"]
     by_stamp = dict(recorded)
     assert all(by_stamp.get(t) == v for t, v in states), "a decoded state differs from the recorded one"
     summary = json.loads((run_dir / "live_node.json").read_text())
     assert k3[0] != 20.0 and 20.0 in k3  # the change, visible in the bag
     assert summary["sent"]["/eha/state"] >= N_STATES
+    assert live_diag  # the live node's own diagnostics (sent and lost per topic) are in the bag
     assert yaml.safe_load(dumped.read_text())["controller_node"]["ros__parameters"]["K3"] == 20.0
 
 

@@ -10,11 +10,12 @@ from __future__ import annotations
 import time
 
 import foxglove
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
 from eha_control.bag.mcap_io import message_definition
-from eha_control.nodes.common import EHA_QOS, declare_params, run, write_summary
+from eha_control.nodes.common import EHA_QOS, declare_params, diagnostics, run, write_summary
 from eha_control.nodes.polled import PolledInputs
 from eha_control.nodes.recorder_node import TOPICS, type_name
 from eha_control.param_specs import LIVE
@@ -23,6 +24,7 @@ from eha_control.param_specs import LIVE
 # further behind loses the oldest, counted from the gaps in the writers' sequence numbers
 LIVE_QOS = QoSProfile(history=EHA_QOS.history, depth=10_000, reliability=EHA_QOS.reliability,
                       durability=EHA_QOS.durability)
+DIAG_PERIOD_S = 1.0  # /diagnostics of this node (sent and lost per topic) [s]
 SCHEMA_ENCODING = "ros2msg"
 MESSAGE_ENCODING = "cdr"
 
@@ -59,6 +61,8 @@ class LiveNode(Node):
         where = f"ws://{host}:{self.server.port}"
         local = host in ("127.0.0.1", "localhost", "::1")
         scope = "this machine only" if local else f"open to every client that reaches {host}"
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_timer(DIAG_PERIOD_S, self.publish_diagnostics)
         self.get_logger().info(f"live view on {where} ({scope}); in Foxglove: Open connection -> Foxglove "
                                   "WebSocket, then import config/foxglove_layout.json")
 
@@ -75,6 +79,14 @@ class LiveNode(Node):
         if last is not None and seq > last + 1:  # one writer per topic: a gap is what was lost
             self.dropped[topic] += seq - last - 1  # (another writer's numbers going back are not counted)
         self.last_seq[topic] = seq
+
+    def publish_diagnostics(self) -> None:
+        """What was sent and what the queues lost, per topic; WARN once anything was lost."""
+        vals = {**{f"sent {t}": float(n) for t, n in self.sent.items()},
+                **{f"dropped {t}": float(n) for t, n in self.dropped.items()}}
+        lost = sum(self.dropped.values())
+        self.pub_diag.publish(diagnostics(self, "eha/live", vals, 1 if lost else 0,
+                                          f"fell behind: {lost} messages lost" if lost else "ok"))
 
     def on_shutdown(self) -> None:
         self.server.stop()
