@@ -168,6 +168,12 @@ def test_live_view_param_and_topic_tools_on_a_running_graph(live_graph, tmp_path
     _main(capsys, 0, "param", "dump", "controller_node", str(dumped))
     assert load_params(str(dumped))["controller_node"]["K3"] == 20.0  # what `./eha.sh run --params` reads
     assert "K3" in _main(capsys, 0, "param", "list", "controller_node")[0].split()
+    edited = yaml.safe_load(dumped.read_text())
+    edited["controller_node"]["ros__parameters"]["K3"] = 25.0
+    (tmp_path / "edited.yaml").write_text(yaml.safe_dump(edited))
+    out, _ = _main(capsys, 0, "param", "load", "controller_node", str(tmp_path / "edited.yaml"))
+    assert "1 parameters changed" in out, out  # the rest, fixed ones included, already as in the file
+    assert _main(capsys, 0, "param", "get", "controller_node", "K3")[0].strip() == "25.0"
     # --- topics from the shell
     out, err = _main(capsys, 0, "topic", "list")
     assert "/eha/state [sensor_msgs/msg/JointState]" in out, out + err

@@ -131,7 +131,8 @@ def make_param_callback(node: Node, specs: dict[str, tuple], current: dict[str, 
     def cb(params: list) -> SetParametersResult:
         new = dict(current)
         for p in params:
-            if p.name in fixed or p.name in START_ONLY:
+            if (p.name in fixed or p.name in START_ONLY) and p.value != current.get(p.name):
+                # (the same value passes: a dumped params file loads back)
                 return SetParametersResult(successful=False, reason=f"{p.name} cannot change at run time")
             if p.name in specs:
                 reason = check_value(specs[p.name], p.name, p.value)

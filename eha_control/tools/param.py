@@ -132,8 +132,12 @@ def run_cli(args: argparse.Namespace) -> int:
                 if not args.name:
                     raise ToolError("param load NODE FILE: the file is missing")
                 values = file_values(Path(args.name), remote.name)
-                remote.set(values)
-                print(f"{remote.name}: {len(values)} parameters set from {args.name}")
+                now = {n: v for n, (_, v) in remote.get(list(values)).items()}
+                changed = {n: v for n, v in values.items() if now.get(n) != v}
+                if changed:
+                    remote.set(changed)  # one change: the node validates them as a set
+                print(f"{remote.name}: {len(changed)} parameters changed from {args.name}"
+                      f" ({len(values) - len(changed)} already as in the file)")
     except ToolError as exc:
         print(f"eha.sh param: {exc}", file=sys.stderr)
         return 1
