@@ -202,6 +202,7 @@ def test_live_view_param_and_topic_tools_on_a_running_graph(live_graph, tmp_path
     assert k3[0] != 20.0 and 20.0 in k3  # the change, visible in the bag
     assert summary["sent"]["/eha/state"] >= N_STATES
     assert live_diag  # the live node's own diagnostics (sent and lost per topic) are in the bag
+    assert summary["dropped"]["/diagnostics"] == 0  # several writers: no loss is inferred from their numbers
     assert yaml.safe_load(dumped.read_text())["controller_node"]["ros__parameters"]["K3"] == 20.0
 
 

@@ -69,15 +69,19 @@ class LiveNode(Node):
     def poll(self) -> None:
         """Sleep poll_period, then send everything queued, in publication order."""
         time.sleep(self.poll_period)
-        for sub, data, info in self.inputs.take_batch():
-            self.send(sub.topic, data, info)
+        batch = self.inputs.take_batch()
+        # losses are counted where a topic has one writer: the info carries no writer id, and the
+        # sequence numbers of several writers interleave (/diagnostics always has several)
+        single = {sub.topic for sub in {id(b[0]): b[0] for b in batch}.values() if sub.publisher_count() == 1}
+        for sub, data, info in batch:
+            self.send(sub.topic, data, info, sub.topic in single)
 
-    def send(self, topic: str, data: bytes, info: dict) -> None:
+    def send(self, topic: str, data: bytes, info: dict, one_writer: bool = False) -> None:
         self.channels[topic].log(data, log_time=int(info["received_timestamp"]))
         self.sent[topic] += 1
         seq, last = int(info.get("publication_sequence_number", 0)), self.last_seq.get(topic)
-        if last is not None and seq > last + 1:  # one writer per topic: a gap is what was lost
-            self.dropped[topic] += seq - last - 1  # (another writer's numbers going back are not counted)
+        if one_writer and last is not None and seq > last + 1:  # a gap in one writer's numbers: lost
+            self.dropped[topic] += seq - last - 1
         self.last_seq[topic] = seq
 
     def publish_diagnostics(self) -> None:
