@@ -37,7 +37,7 @@ def pytest_collection_modifyitems(config, items):
             it.add_marker(pytest.mark.xdist_group("realtime"))
 
 
-def pytest_sessionfinish(session, exitstatus):
+def pytest_sessionfinish(exitstatus):
     _EXIT_STATUS[0] = int(exitstatus)
 
 

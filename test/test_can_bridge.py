@@ -567,7 +567,7 @@ def _netns_skip_reason() -> str | None:
     if os.geteuid() != 0:
         return "needs root to create a private network namespace (udp_multicast must not leave loopback)"
     if shutil.which("ip") is None:
-        return "iproute2 'ip' not found"
+        return "needs iproute2's 'ip' to create a network namespace (not on PATH)"
     try:
         import msgpack  # noqa: F401  (python-can's udp_multicast needs it)
     except ImportError:
@@ -587,7 +587,7 @@ def netns() -> Iterator[str]:
         r = subprocess.run(c, capture_output=True, text=True)
         if r.returncode != 0:
             subprocess.run(["ip", "netns", "del", name], capture_output=True)
-            pytest.skip(f"'{' '.join(c)}' failed: {r.stderr.strip()}")
+            pytest.skip(f"needs root for a network namespace: '{' '.join(c)}' failed: {r.stderr.strip()}")
     yield name
     subprocess.run(["ip", "netns", "del", name], capture_output=True)
 

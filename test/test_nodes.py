@@ -30,6 +30,7 @@ from eha_control.control.paper_cases import case_params
 from eha_control.control.reference import jerk_from_points
 from eha_control.nodes.common import EHA_QOS
 from eha_control.nodes.plant_node import LOCKSTEP_RETRY_S
+from eha_control.tools.graph import node_pid, plant_started
 from eha_sim.simulate import metrics, simulate
 
 BIN = Path(sys.executable).parent
@@ -71,13 +72,12 @@ def _stalled_run(bag: Path, duration: float, victim: str) -> subprocess.Complete
     run_dir = bag.parent / (bag.stem + ".d")
     with subprocess.Popen(cmd, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                           cwd=Path(__file__).resolve().parent.parent) as proc:
-        log = run_dir / "plant_node.log"
         t_end = time.monotonic() + START_GUARD_S  # a hang guard, not a timing bound
-        while not (log.exists() and "graph ready, starting" in log.read_text()):
+        while not plant_started(run_dir):
             assert proc.poll() is None and time.monotonic() < t_end, "the lockstep graph did not start"
             time.sleep(0.05)
-        pid = int(subprocess.run(["pgrep", "-f", f"{victim} --ros-args .*{run_dir}/"], capture_output=True, text=True,
-                                 check=True).stdout.split()[0])
+        pid = node_pid(run_dir, victim)
+        assert pid is not None, f"no {victim} process of {run_dir}"
         time.sleep(STALL_AFTER_S)
         os.kill(pid, signal.SIGSTOP)
         time.sleep(STALL_S)

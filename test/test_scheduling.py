@@ -26,7 +26,7 @@ def test_a_process_started_by_a_fifo_node_runs_at_normal_scheduling():
     r = subprocess.run([sys.executable, "-c", PARENT], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     if r.stdout.startswith("refused"):
-        pytest.skip(f"SCHED_FIFO refused on this machine ({r.stdout.strip()}): nothing to hand on")
+        pytest.skip(f"needs root or CAP_SYS_NICE to set SCHED_FIFO (refused: {r.stdout.strip()[8:]})")
     lines = dict(line.split(" ", 1) for line in r.stdout.strip().splitlines())
     assert int(lines["parent"]) == os.SCHED_FIFO
     policy, nice = (int(x) for x in lines["child"].split())

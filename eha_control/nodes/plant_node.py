@@ -207,7 +207,7 @@ class PlantNode(Node):
             return False
         self.started = True
         self.t_wall_start = time.monotonic()
-        self.get_logger().info("graph ready, starting")
+        self.get_logger().info("graph ready, starting")  # tools.graph.PLANT_STARTED waits for this line
         return True
 
     # --- lockstep -----------------------------------------------------------------------------

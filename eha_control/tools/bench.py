@@ -184,7 +184,7 @@ def graph_args(bag: Path, realtime: bool, duration: float, params: str | None,
     """The arguments of `./eha.sh run --case 4` for one bench run."""
     return argparse.Namespace(case="4", duration=duration, record=str(bag), params=params, mode="sim",
                               realtime=realtime, lockstep=not realtime, can_interface="virtual", can_channel="eha",
-                              log_level=log_level)
+                              log_level=log_level, live=False)
 
 
 def graph_run(out: Path, realtime: bool, duration: float, params: str | None) -> dict[str, Any]:
@@ -249,21 +249,18 @@ def stop_repeatedly(run_dir: Path, victim: str, n: int) -> None:
     """Once the plant has started: stop `victim` (SIGSTOP) n times for FAULT_STOP_S, FAULT_RECOVER_S apart."""
     import os
     import signal
-    import subprocess
 
-    log = run_dir / "plant_node.log"
+    from eha_control.tools.graph import node_pid, plant_started
+
     t_end = time.monotonic() + FAULT_START_GUARD_S
-    while not (log.exists() and "graph ready, starting" in log.read_text()):
+    while not plant_started(run_dir):
         if time.monotonic() > t_end:
             return  # the run's own failure reports why
         time.sleep(0.05)
     time.sleep(FAULT_RECOVER_S)
-    # the node's own command line: its executable, then --ros-args ... with this run's directory
-    found = subprocess.run(["pgrep", "-f", f"{victim} --ros-args .*{run_dir}/"], capture_output=True,
-                           text=True).stdout.split()
-    if not found:
+    pid = node_pid(run_dir, victim)
+    if pid is None:
         return
-    pid = int(found[0])
     for _ in range(n):
         os.kill(pid, signal.SIGSTOP)
         time.sleep(FAULT_STOP_S)

@@ -55,6 +55,22 @@ def start_graph(params_file: Path, run_dir: Path, bag: Path, lockstep: bool, ext
     return procs
 
 
+PLANT_STARTED = "graph ready, starting"  # plant_node's info line when its first sample goes out
+
+
+def plant_started(run_dir: Path) -> bool:
+    """The run's plant has started (its log, at info level, has PLANT_STARTED)."""
+    log = run_dir / "plant_node.log"
+    return log.exists() and PLANT_STARTED in log.read_text()
+
+
+def node_pid(run_dir: Path, exe: str) -> int | None:
+    """The pid of the run's `exe`: its command line is the executable, then --ros-args with run_dir's files."""
+    found = subprocess.run(["pgrep", "-f", f"{exe} --ros-args .*{run_dir}/"], capture_output=True,
+                           text=True).stdout.split()
+    return int(found[0]) if found else None
+
+
 def stop(procs: dict[str, subprocess.Popen], names: tuple[str, ...]) -> None:
     for n in names:
         if n in procs and procs[n].poll() is None:
@@ -107,7 +123,7 @@ def run_graph(args: argparse.Namespace) -> int:
             print(f"eha.sh run: {reason}", file=sys.stderr)
             return 2
     main_node = "can_bridge_node" if can_mode else "plant_node"
-    live = bool(getattr(args, "live", False))
+    live = args.live
     if live:
         params["live_node"]["port"] = int(args.live_port)
         params["live_node"]["host"] = str(args.live_host)

@@ -13,7 +13,7 @@ from typing import Any
 
 import yaml
 
-from eha_control.tools.session import DEFAULT_WAIT_S, WAIT, ToolError, call, tool_node, wait_s, where
+from eha_control.tools.remote import DEFAULT_WAIT_S, WAIT, ToolError, call, tool_node, wait_s, where
 
 # rcl_interfaces/msg/ParameterType
 NOT_SET, BOOL, INTEGER, DOUBLE, STRING = 0, 1, 2, 3, 4

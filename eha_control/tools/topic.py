@@ -12,7 +12,7 @@ import sys
 import time
 from typing import Any
 
-from eha_control.tools.session import DEFAULT_WAIT_S, WAIT, ToolError, tool_node, wait_s, where
+from eha_control.tools.remote import DEFAULT_WAIT_S, WAIT, ToolError, tool_node, wait_s, where
 
 HZ_PRINT_S = 1.0  # hz prints a line this often [s]
 
@@ -72,8 +72,6 @@ def rate_line(stamps_ns: list[int]) -> str:
 
 
 def hz(node, topic: str, window: int, duration: float) -> None:
-    import rclpy
-
     from eha_control.nodes.polled import PolledInputs
 
     cls = topic_type(node, topic)
@@ -86,8 +84,7 @@ def hz(node, topic: str, window: int, duration: float) -> None:
     try:
         while time.monotonic() < t_end:
             inputs.wait((sub,), 0.05)
-            inputs.take_all()
-            rclpy.spin_once(node, timeout_sec=0)
+            inputs.take_all()  # polled: nothing for an executor to serve
             del stamps[:-window]
             if time.monotonic() >= t_print:
                 print(rate_line(stamps), flush=True)

@@ -1,4 +1,4 @@
-"""A short-lived rclpy node for the shell tools (param, topic), on the running graph's domain."""
+"""Reaching a running graph from the shell tools (param, topic): a short-lived rclpy node on its domain."""
 from __future__ import annotations
 
 import contextlib
