@@ -79,14 +79,22 @@ def hz(node, topic: str, window: int, duration: float) -> None:
     stamps: list[int] = []
     sub = inputs.add(cls, topic, qos_for(node, topic), lambda _d, info: stamps.append(info["received_timestamp"]),
                      raw=True)
-    t_end = time.monotonic() + duration if duration > 0 else math.inf
-    t_print = time.monotonic() + HZ_PRINT_S
+    # the duration counts from the first message: matching a new reader to the writer can take seconds
+    t_first_by = time.monotonic() + wait_s()
+    t_end = math.inf
+    t_print = math.inf
     try:
         while time.monotonic() < t_end:
             inputs.wait((sub,), 0.05)
             inputs.take_all()  # polled: nothing for an executor to serve
             del stamps[:-window]
-            if time.monotonic() >= t_print:
+            now = time.monotonic()
+            if stamps and t_print == math.inf:
+                t_end = now + duration if duration > 0 else math.inf
+                t_print = now + HZ_PRINT_S
+            elif not stamps and now > t_first_by:
+                raise ToolError(f"no message on {topic} in {wait_s():g} s")
+            if now >= t_print:
                 print(rate_line(stamps), flush=True)
                 t_print += HZ_PRINT_S
     finally:
@@ -158,6 +166,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument("action", choices=("list", "hz", "echo"))
     p.add_argument("topic", nargs="?", default="")
     p.add_argument("--window", type=positive_int, default=1000, help="hz: messages the rate is taken over")
-    p.add_argument("--duration", type=positive_float, default=None, help="hz: stop after this long [s]")
+    p.add_argument("--duration", type=positive_float, default=None,
+                   help="hz: stop this long after the first message [s]")
     p.add_argument("--count", type=positive_int, default=0, help="echo: stop after this many messages")
     p.add_argument("--wait", type=positive_float, default=DEFAULT_WAIT_S, help="how long to wait for the topic [s]")
