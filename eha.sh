@@ -12,14 +12,14 @@ py="${EHA_PYTHON:-python3.11}"
 command -v "$py" >/dev/null 2>&1 || py=python3
 
 ensure_venv() {
-  local stamp="$venv/.eha-installed"
-  if [ -f "$stamp" ] && cmp -s "$stamp" "$here/requirements.txt"; then return 0; fi
+  local stamp="$venv/.eha-installed"  # what was installed: requirements.txt and setup.py (its executables)
+  if [ -f "$stamp" ] && cat "$here/requirements.txt" "$here/setup.py" | cmp -s "$stamp" -; then return 0; fi
   echo "eha.sh: setting up $venv (first use; pinned dependencies from requirements.txt)" >&2
   [ -x "$venv/bin/python" ] || "$py" -m venv "$venv"
   "$venv/bin/python" -m pip install -q pip==26.3.1 setuptools==79.0.1 wheel==0.48.0 >&2  # pinned; colcon-core needs setuptools < 80
   "$venv/bin/python" -m pip install -q -r "$here/requirements.txt" >&2
   "$venv/bin/python" -m pip install -q --no-deps -e "$here" >&2
-  cp "$here/requirements.txt" "$stamp"
+  cat "$here/requirements.txt" "$here/setup.py" > "$stamp"
 }
 
 ensure_venv

@@ -29,6 +29,7 @@ setup(
             "reference_node = eha_control.nodes.reference_node:main",
             "recorder_node = eha_control.nodes.recorder_node:main",
             "live_node = eha_control.nodes.live_node:main",
+            "chain_node = eha_control.nodes.chain_node:main",
             "replay_node = eha_control.nodes.replay_node:main",
             "report = eha_control.tools.report:main",
             "can_bridge_node = eha_control.nodes.can_bridge_node:main",

@@ -142,6 +142,16 @@ live_node:
     backlog: 8192       # messages buffered per client (8 s of /eha/state); a client further behind loses the oldest
     nice: 10            # below the chain and the recorder: the view waits, the loop does not
 
+chain_node:
+  ros__parameters:
+    # ./eha.sh run --compose, or ros2 run eha_control chain_node: the 1 kHz chain's nodes in one process
+    # (docs/design.md "Composed chain"); each member keeps its own section below and above
+    members: ["plant_node", "dob_node", "controller_node"]  # --mode can: can_bridge_node in place of plant_node
+    rt_priority: 10     # realtime: SCHED_FIFO priority of all the process's threads (as the members' own, which
+                        # the chain does not use: one thread runs them all)
+    nice: -10           # nice of the process's threads: the 1 kHz chain first (needs CAP_SYS_NICE; logged if refused)
+    fault_inject: ""    # tests only: "dob_node:N" makes the DOB's N-th step raise (the chain must end at 0 mA)
+
 can_bridge_node:
   ros__parameters:
     # --- the bus (the rig: socketcan / can0 at 1 Mbit/s) ---

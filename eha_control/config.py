@@ -104,13 +104,16 @@ def _checked(where: str, name: str, value: Any, default: Any, node: str) -> Any:
         ok = isinstance(value, int)
     elif isinstance(default, str):
         ok = isinstance(value, str)
+    elif isinstance(default, list) and default and isinstance(default[0], str):
+        ok = isinstance(value, list) and all(isinstance(v, str) for v in value)
     elif isinstance(default, list):
         ok = isinstance(value, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
         value = [float(v) for v in value] if ok and default and isinstance(default[0], float) else value
     else:
         ok = True
     if not ok:
-        want = "a list of numbers" if isinstance(default, list) else _TYPE_NAMES.get(type(default), "")
+        want = (("a list of strings" if default and isinstance(default[0], str) else "a list of numbers")
+                if isinstance(default, list) else _TYPE_NAMES.get(type(default), ""))
         raise ConfigError(f"{where}: {name} must be {want} (as in config/eha.yaml), got {value!r}")
     spec = NODE_SPECS.get(node, {}).get(name)
     reason = check_value(spec, name, value) if spec is not None else None

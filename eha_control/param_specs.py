@@ -239,5 +239,18 @@ LIVE = {
     **NICE,
 }
 
+CHAIN = {
+    "members": ("nodes held in this process: plant_node | can_bridge_node, dob_node, controller_node "
+                "[, reference_node]", "names", None, None),
+    "rt_priority": ("realtime: SCHED_FIFO priority of all the process's threads, 0 = normal scheduling "
+                    "(the members' own rt_priority is not used)", "-", 0, 98),
+    **NICE,
+    **CPU_DMA,
+    "summary_path": ("write a JSON summary here at exit ('' = none)", "path", None, None),
+    "fault_inject": ("test of the fault path: 'dob_node:N' or 'controller_node:N' makes that member's N-th step "
+                     "raise ('' = none)", "-", None, None),
+}
+
 NODE_SPECS = {"plant_node": PLANT, "dob_node": DOB, "controller_node": CONTROLLER, "reference_node": REFERENCE,
-              "recorder_node": RECORDER, "can_bridge_node": CAN_BRIDGE, "live_node": LIVE}
+              "recorder_node": RECORDER, "can_bridge_node": CAN_BRIDGE, "live_node": LIVE,
+              "chain_node": CHAIN}

@@ -72,7 +72,9 @@ def bus_kwargs(p: dict[str, Any]) -> dict[str, Any]:
 
 
 class CanBridgeNode(Node):
-    def __init__(self) -> None:
+    def __init__(self, composed: bool = False) -> None:
+        """`composed`: held by chain_node, which takes the valve currents right after its controller's step
+        (pump()) instead of this node's poll()."""
         super().__init__("can_bridge_node")
         self.p = declare_params(self, CAN_BRIDGE, "can_bridge_node")
         if bool(self.p["lockstep"]):
@@ -198,6 +200,10 @@ class CanBridgeNode(Node):
         """Wait (at most SERVICE_PERIOD_S) for valve commands and hand them to the I/O."""
         if self.inputs.wait((self.sub_valve,), SERVICE_PERIOD_S):
             self.sub_valve.take_all()
+
+    def pump(self) -> bool:
+        """Composed: hand the valve currents queued now to the I/O; True if there were any."""
+        return self.sub_valve.take_all() > 0
 
     def on_valve(self, data: bytes, info: dict) -> None:
         """A command, fresh from its DDS reception time (the guard's watchdog counts from there)."""

@@ -197,7 +197,7 @@ def diagnostics(node: Node, name: str, values: dict[str, Any], level: int = 0, m
 def write_summary(path: str, data: dict[str, Any]) -> None:
     """The node's end-of-run JSON, with the CPU time the process used (all threads) [s]."""
     if path:
-        data = {**data, "cpu_s": time.process_time()}
+        data = {**data, "cpu_s": time.process_time(), "pid": os.getpid()}
         with open(path, "w") as f:
             json.dump(data, f, indent=1, default=float)
 
@@ -309,8 +309,100 @@ def wait_all_acked(node: Node, timeout_s: float) -> list[str]:
     return pending
 
 
+def process_settings(node: Node) -> None:
+    """The node's `nice` and `cpu_dma_latency` for this process (each refusal logged)."""
+    p = getattr(node, "p", {})
+    nice = int(p.get("nice", 0))
+    if nice:
+        why = set_nice(nice)
+        if why:
+            node.get_logger().warning(f"nice {nice} not applied ({why})")
+    dma = int(p.get("cpu_dma_latency", -1))
+    why = hold_cpu_dma_latency(dma)
+    if why:
+        node.get_logger().warning(f"cpu_dma_latency {dma} us not held ({why}): idle CPUs halt, wake-ups cost more")
+
+
+def pass_start_gate(node: Node, running: Callable[[], bool]) -> None:
+    """wait_for_readers with the node's min_subscribers, then announce_ready (unless stopped first)."""
+    if wait_for_readers(node, int(getattr(node, "p", {}).get("min_subscribers", 0)), running):
+        announce_ready(node)
+
+
+def shut_down(nodes: list[Node], executor: Any) -> int:
+    """on_shutdown of every node, wait for readers to acknowledge, stop the executor, destroy; exit code."""
+    code = 0
+    for node in nodes:
+        try:
+            node.on_shutdown()
+        except Exception as exc:  # noqa: BLE001 - report, never hide a failing shutdown
+            print(f"error during shutdown of {node.get_name()}: {exc}", file=sys.stderr)
+            code = 1
+    # Keep the DDS participant until the readers have everything: under load a recorder was
+    # seconds behind and runs lost their last 0.7-1.5 s (docs/performance.md "Fast DDS profile"; measured).
+    if rclpy.ok():
+        for node in nodes:
+            # nothing answers services any more: a node lingering here (a reader killed without
+            # unmatching keeps it the whole timeout) must not shadow its successor's services
+            for srv in list(node.services):
+                node.destroy_service(srv)
+        end = time.monotonic() + EXIT_ACK_TIMEOUT_S
+        for node in nodes:
+            pending = wait_all_acked(node, max(0.0, end - time.monotonic()))
+            if pending:
+                print(f"warning: readers did not acknowledge every sample of {', '.join(pending)} "
+                      f"within {EXIT_ACK_TIMEOUT_S:.0f} s", file=sys.stderr)
+    if executor is not None:  # stop the executor before its nodes go (rclpy teardown order)
+        executor.shutdown(timeout_sec=EXECUTOR_SHUTDOWN_S)
+    for node in nodes:
+        inputs = getattr(node, "inputs", None)
+        if inputs is not None:  # polled subscriptions hold the node's handle
+            inputs.destroy()
+        node.destroy_node()
+    return code
+
+
+def ros_main(build: Callable[[list[Node]], None], body: Callable[[list[Node], Any, Callable[[], bool]], int],
+             args: list[str] | None = None) -> int:
+    """rclpy main of a process holding nodes on one executor: `build(nodes)` appends them as it creates them
+    (one that fails half-way still shuts down those before it), then `body(nodes, executor, running)` runs
+    until SIGINT/SIGTERM (or it returns its exit code), then shut_down; bad parameters are one line, exit 2."""
+    stop = StopFlag()
+    use_fastdds_profiles()
+    rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, stop)
+    nodes: list[Node] = []
+    executor = None
+    code = 0
+
+    def running() -> bool:
+        return not stop and rclpy.ok() and not any(getattr(n, "done", False) for n in nodes)
+
+    try:
+        build(nodes)
+        executor = make_executor()
+        for node in nodes:
+            executor.add_node(node)
+        code = body(nodes, executor, running)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ValueError, ParameterException) as exc:  # bad parameters: say why and fail
+        print(f"error: {exc}", file=sys.stderr)
+        code = 2
+    except Exception:  # a signal during start-up invalidates the context: that is a stop, not an error
+        if rclpy.ok() and not stop:
+            raise
+    finally:
+        closed = shut_down(nodes, executor)
+        code = code or closed
+        if rclpy.ok():
+            rclpy.shutdown()
+    return code
+
+
 def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
-    """rclpy main: build the node, spin until SIGINT/SIGTERM or node.done, drain, then shut down cleanly.
+    """rclpy main of one node: build it, spin until SIGINT/SIGTERM or node.done, drain, then shut down cleanly.
 
     The node may define `loop` (a DeadlineLoop that then owns the thread and serves callbacks
     between its steps), `poll()` (a node with polled inputs: waits for and takes them, at most
@@ -320,34 +412,14 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
     PolledInputs, destroyed with it), `drain(serve)` (called after a stop, before on_shutdown: e.g. the
     recorder takes in what is still queued) and `on_shutdown()`.
     """
-    stop = StopFlag()
-    use_fastdds_profiles()
-    rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, stop)
-    node = None
-    executor = None
-    code = 0
 
-    def running() -> bool:
-        return not stop and rclpy.ok() and not getattr(node, "done", False)
+    def build(nodes: list[Node]) -> None:
+        nodes.append(node_factory())
+        process_settings(nodes[0])
 
-    try:
-        node = node_factory()
-        nice = int(getattr(node, "p", {}).get("nice", 0))
-        if nice:
-            why = set_nice(nice)
-            if why:
-                node.get_logger().warning(f"nice {nice} not applied ({why})")
-        dma = int(getattr(node, "p", {}).get("cpu_dma_latency", -1))
-        why = hold_cpu_dma_latency(dma)
-        if why:
-            node.get_logger().warning(f"cpu_dma_latency {dma} us not held ({why}): idle CPUs halt, wake-ups cost more")
-        executor = make_executor()
-        executor.add_node(node)
-        if wait_for_readers(node, int(getattr(node, "p", {}).get("min_subscribers", 0)), running):
-            announce_ready(node)
-
+    def body(nodes: list[Node], executor: Any, running: Callable[[], bool]) -> int:
+        node = nodes[0]
+        pass_start_gate(node, running)
         serve_inputs = getattr(node, "serve_inputs", None)
         served = time.monotonic()
 
@@ -375,39 +447,6 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
             serve(SPIN_POLL_S)
         if hasattr(node, "drain") and rclpy.ok():
             node.drain(serve)
-        code = int(getattr(node, "exit_code", 0))
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ValueError, ParameterException) as exc:  # bad parameters: say why and fail
-        print(f"error: {exc}", file=sys.stderr)
-        code = 2
-    except Exception:  # a signal during start-up invalidates the context: that is a stop, not an error
-        if rclpy.ok() and not stop:
-            raise
-    finally:
-        if node is not None:
-            try:
-                node.on_shutdown()
-            except Exception as exc:  # noqa: BLE001 - report, never hide a failing shutdown
-                print(f"error during shutdown: {exc}", file=sys.stderr)
-                code = code or 1
-            # Keep the DDS participant until the readers have everything: under load a recorder was
-            # seconds behind and runs lost their last 0.7-1.5 s (docs/performance.md "Fast DDS profile"; measured).
-            if rclpy.ok():
-                # nothing answers services any more: a node lingering here (a reader killed without
-                # unmatching keeps it the whole timeout) must not shadow its successor's services
-                for srv in list(node.services):
-                    node.destroy_service(srv)
-                pending = wait_all_acked(node, EXIT_ACK_TIMEOUT_S)
-                if pending:
-                    print(f"warning: readers did not acknowledge every sample of {', '.join(pending)} "
-                          f"within {EXIT_ACK_TIMEOUT_S:.0f} s", file=sys.stderr)
-            if executor is not None:  # stop the executor before its node goes (rclpy teardown order)
-                executor.shutdown(timeout_sec=EXECUTOR_SHUTDOWN_S)
-            inputs = getattr(node, "inputs", None)
-            if inputs is not None:  # polled subscriptions hold the node's handle
-                inputs.destroy()
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return code
+        return int(getattr(node, "exit_code", 0))
+
+    return ros_main(build, body, args)

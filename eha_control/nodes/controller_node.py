@@ -77,8 +77,11 @@ def design_line(d: Design | None, gains: Gains) -> str:
 class ControllerNode(Node):
     ready_role = "controller"  # announced on /eha/ready once the start gate passed (common.announce_ready)
 
-    def __init__(self) -> None:
+    def __init__(self, composed: bool = False) -> None:
+        """`composed`: held by chain_node, which steps it right after each state's d_hat (no deadline loop
+        of its own, no phase lock) and sets the scheduling."""
         super().__init__("controller_node")
+        self.composed = composed
         self.p = declare_params(self, CONTROLLER, "controller_node")
         self.dt = 1.0 / float(self.p["rate_hz"])
         model, gains, design = controller_gains(self.p, self.dt)  # ValueError: run() says it in one line
@@ -120,7 +123,9 @@ class ControllerNode(Node):
             self.stale_reaction_step_s = math.nan
             self.reactions = Samples()  # stale_reaction_s of every fault episode [s]
             self.t_step = math.nan  # monotonic time of the last realtime step [s]
-            prepare_realtime(self, int(self.p["rt_priority"]))
+            self.stepped_ns = -1  # stamp of the state sample the last realtime step used [ns]
+            if not composed:
+                prepare_realtime(self, int(self.p["rt_priority"]))
             self.create_timer(1.0, self.publish_diagnostics)
 
     def apply_params(self, new: dict) -> str | None:
@@ -175,7 +180,8 @@ class ControllerNode(Node):
             return
         t_rx = (info["received_timestamp"] - self.clock_offset_ns) * 1e-9  # reception [s, monotonic]
         self.state = (t_ns, (x1, x2, f / self.ctl.model.A), t_rx)
-        if not self.lockstep:  # phase lock: the next deadline sample_delay after it (filtered, snaps if far off)
+        if not self.lockstep and not self.composed:  # phase lock: the next deadline sample_delay after it
+            # (filtered, snaps if far off)
             t_sample = (t_ns - self.clock_offset_ns) * 1e-9
             self.loop.align(t_sample + float(self.p["sample_delay"]), PHASE_GAIN, PHASE_SNAP * self.dt, PHASE_PERSIST)
 
@@ -200,6 +206,23 @@ class ControllerNode(Node):
         if self.ref is None or traj.t0_ns != self.ref.t0_ns:  # a resent message replaces, not shifts
             self.ref_prev = self.ref
         self.ref = traj
+
+    # --- composed (chain_node) ------------------------------------------------------------------
+    def pump(self) -> bool:
+        """Lockstep: take what is queued and answer the sample if it is complete; True if anything was taken."""
+        took = self.inputs.take_all() > 0
+        self.lockstep_try()
+        return took
+
+    def step_on_state(self, now: float) -> bool:
+        """Realtime: a control step when a state newer than the last step's is queued, or when a period
+        passed without one (a stale state then commands 0 mA as in the node's own loop); True if stepped."""
+        self.inputs.take_all()
+        fresh = self.state is not None and self.state[0] > self.stepped_ns
+        if not fresh and not now - self.t_step >= self.dt:  # (t_step NaN before the first step: no step)
+            return False
+        self.realtime_step(now)
+        return True
 
     # --- lockstep -----------------------------------------------------------------------------
     def poll(self) -> None:
@@ -249,6 +272,7 @@ class ControllerNode(Node):
         s, d, r = self.state, self.dhat, self.ref
         if s is None:  # nothing to control yet (the plant's watchdog holds its valve at 0 mA)
             return
+        self.stepped_ns = s[0]
         self.age.add(now - (s[0] - self.clock_offset_ns) * 1e-9)
         ref = self.ref_at(s[0])  # the reference at the state's sample time (shared system clock)
         reason = self.stale_inputs(now, s, d, ref)

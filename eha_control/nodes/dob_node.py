@@ -40,7 +40,8 @@ from eha_control.rt.stats import LoopStats
 class DobNode(Node):
     ready_role = "dob"  # announced on /eha/ready once the start gate passed (common.announce_ready)
 
-    def __init__(self) -> None:
+    def __init__(self, composed: bool = False) -> None:
+        """`composed`: held by chain_node, which calls pump() right after each state and sets the scheduling."""
         super().__init__("dob_node")
         self.p = declare_params(self, DOB, "dob_node")
         self.model = EHAParams.from_dict({**self.p, "disturbance_enabled": False})
@@ -60,7 +61,7 @@ class DobNode(Node):
             self, DOB, self.p, self.apply_params, fixed=("rate_hz", "lockstep", "estimator")))
         self.dhat_cdr = WrenchStampedCdr("piston")  # /eha/disturbance_estimate as ready CDR bytes
         self.last_msg = b""  # the last d_hat sent (a lockstep retry resends it)
-        if not self.lockstep:
+        if not self.lockstep and not composed:
             prepare_realtime(self, int(self.p["rt_priority"]))
 
     def apply_params(self, new: dict) -> str | None:
@@ -79,12 +80,16 @@ class DobNode(Node):
 
     def poll(self) -> None:
         """Wait (at most SERVICE_PERIOD_S) for states; answer all that are queued."""
-        if not self.inputs.wait((self.sub_state,), SERVICE_PERIOD_S):
-            return
-        self.sub_state.take_all()
+        if self.inputs.wait((self.sub_state,), SERVICE_PERIOD_S):
+            self.pump()
+
+    def pump(self) -> bool:
+        """Answer every state queued now (realtime: publish the newest d_hat); True if there was one."""
+        took = self.sub_state.take_all() > 0
         if self.pending:
             self.publish(self.pending)
             self.pending = b""
+        return took
 
     def publish(self, msg: bytes) -> None:
         self.pub.publish(msg)

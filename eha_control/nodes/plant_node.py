@@ -52,7 +52,9 @@ LOCKSTEP_RETRY_S = 0.5
 
 
 class PlantNode(Node):
-    def __init__(self) -> None:
+    def __init__(self, composed: bool = False) -> None:
+        """`composed`: held by chain_node (nodes/chain_node.py), which runs it with the DOB and the controller:
+        the valve current is a polled input in both modes, and the chain sets the scheduling."""
         super().__init__("plant_node")
         self.p = declare_params(self, PLANT, "plant_node")
         self.params = EHAParams.from_dict(self.p)
@@ -77,9 +79,13 @@ class PlantNode(Node):
         self.pub_applied = self.create_publisher(Float64, TOPIC_APPLIED, EHA_QOS)
         self.pub_clock = self.create_publisher(Clock, "/clock", EHA_QOS) if self.lockstep else None
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        if self.lockstep:
+        if self.lockstep and not composed:
             self.sub_valve = self.create_subscription(Float64, TOPIC_VALVE, self.on_valve, EHA_QOS)
             self.valve_writers = self.sub_valve.get_publisher_count
+        elif self.lockstep:  # the chain takes the current right after its controller published it
+            self.inputs = PolledInputs(self)
+            self.sub_valve = self.inputs.add(Float64, TOPIC_VALVE, EHA_QOS, lambda msg, _info: self.on_valve(msg))
+            self.valve_writers = self.sub_valve.publisher_count
         else:  # polled, for DDS's source timestamp of each command (the events executor gives no message info)
             self.inputs = PolledInputs(self)  # run() in common destroys them with the node
             self.sub_valve = self.inputs.add(Float64, TOPIC_VALVE, EHA_QOS, self.on_valve_realtime)
@@ -117,7 +123,8 @@ class PlantNode(Node):
             self.t_state_pub = math.nan  # monotonic time of the last state publication [s]
             self.latency = Samples()  # state published -> next command received [s]
             self.loop = DeadlineLoop(self.dt, self.realtime_step)  # run() in common.run drives it
-            prepare_realtime(self, int(self.p["rt_priority"]))
+            if not composed:
+                prepare_realtime(self, int(self.p["rt_priority"]))
             self.create_timer(1.0, self.publish_diagnostics)
 
     # --- parameters ---------------------------------------------------------------------------
@@ -248,6 +255,10 @@ class PlantNode(Node):
             self.publish_diagnostics()
 
     # --- realtime -----------------------------------------------------------------------------
+    def pump(self) -> bool:
+        """Composed: take and apply the valve currents queued now (lockstep: the next period starts); True if any."""
+        return self.sub_valve.take_all() > 0
+
     def serve_valve(self, timeout: float) -> bool:
         """Between two steps (common.run's `serve_inputs`): wait up to `timeout` for valve commands, take
         them; True if there were any."""

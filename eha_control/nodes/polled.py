@@ -52,13 +52,34 @@ class Polled:
         return self.handle.get_publisher_count()
 
 
+class Waiter:
+    """One reusable rcl wait set: block until one of some polled subscriptions (of any nodes of one
+    context: chain_node waits across its members) has a message."""
+
+    def __init__(self, context: Any, capacity: int) -> None:
+        self.capacity = capacity
+        self._ws = _rclpy.WaitSet(capacity, 0, 0, 0, 0, 0, context.handle)
+
+    def wait(self, subs: Iterable[Polled], timeout_s: float) -> bool:
+        """True when one of `subs` has a message, False once `timeout_s` passed without one."""
+        ws = self._ws
+        ws.clear_entities()
+        for s in subs:
+            ws.add_subscription(s.handle)
+        ws.wait(max(0, int(timeout_s * 1e9)))
+        return bool(ws.get_ready_entities("subscription"))
+
+    def destroy(self) -> None:
+        self._ws.destroy_when_not_in_use()
+
+
 class PolledInputs:
     """A node's polled subscriptions, with one reusable wait set to block until one has data."""
 
     def __init__(self, node: Node) -> None:
         self.node = node
         self.subs: list[Polled] = []
-        self._ws: Any = None
+        self._waiter: Waiter | None = None
 
     def add(self, msg_type: type, topic: str, qos: QoSProfile, handler: Handler, raw: bool = False) -> Polled:
         check_is_valid_msg_type(msg_type)
@@ -67,7 +88,9 @@ class PolledInputs:
             handle = _rclpy.Subscription(self.node.handle, msg_type, name, qos.get_c_qos_profile())
         sub = Polled(name, msg_type, raw, handler, handle)
         self.subs.append(sub)
-        self._ws = None  # rebuilt for the new size on the next wait
+        if self._waiter is not None:  # rebuilt for the new size on the next wait
+            self._waiter.destroy()
+            self._waiter = None
         return sub
 
     def take_all(self) -> int:
@@ -85,21 +108,15 @@ class PolledInputs:
 
     def wait(self, subs: Iterable[Polled], timeout_s: float) -> bool:
         """Block until one of `subs` has a message (True) or `timeout_s` passes (False)."""
-        subs = list(subs)
-        if self._ws is None:
-            self._ws = _rclpy.WaitSet(len(self.subs), 0, 0, 0, 0, 0, self.node.context.handle)
-        ws = self._ws
-        ws.clear_entities()
-        for s in subs:
-            ws.add_subscription(s.handle)
-        ws.wait(max(0, int(timeout_s * 1e9)))
-        return bool(ws.get_ready_entities("subscription"))
+        if self._waiter is None:
+            self._waiter = Waiter(self.node.context, len(self.subs))
+        return self._waiter.wait(subs, timeout_s)
 
     def destroy(self) -> None:
         """Before the node is destroyed (the subscriptions hold its handle)."""
         for s in self.subs:
             s.handle.destroy_when_not_in_use()
         self.subs.clear()
-        if self._ws is not None:
-            self._ws.destroy_when_not_in_use()
-            self._ws = None
+        if self._waiter is not None:
+            self._waiter.destroy()
+            self._waiter = None

@@ -33,7 +33,8 @@ from eha_control.param_specs import REFERENCE
 class ReferenceNode(Node):
     ready_role = "reference"  # announced on /eha/ready once the start gate passed (common.announce_ready)
 
-    def __init__(self) -> None:
+    def __init__(self, composed: bool = False) -> None:
+        """`composed`: held by chain_node, which sets the scheduling."""
         super().__init__("reference_node")
         self.p = declare_params(self, REFERENCE, "reference_node")
         self.ref = Reference.from_dict(self.p)
@@ -61,7 +62,8 @@ class ReferenceNode(Node):
             self.sub = self.create_subscription(JointState, TOPIC_STATE, self.on_state, EHA_QOS)
             self.create_timer(float(self.p["publish_period"]), self.on_timer)
             # a trajectory later than horizon_margin is a stale reference (0 mA): not behind the FIFO chain
-            prepare_realtime(self, int(self.p["rt_priority"]))
+            if not composed:
+                prepare_realtime(self, int(self.p["rt_priority"]))
 
     def apply_params(self, new: dict) -> str | None:
         try:

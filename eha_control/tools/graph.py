@@ -19,7 +19,26 @@ from eha_control.tools.errors import port_number, positive_float
 from eha_control.tools.executables import node_command
 
 GRAPH = ("recorder_node", "dob_node", "controller_node", "reference_node", "plant_node")
+CHAIN = "chain_node"  # --compose: the source, DOB and controller in one process (nodes/chain_node.py)
+CHAIN_MEMBERS = ("plant_node", "dob_node", "controller_node")
 STOP_TIMEOUT_S = 10.0
+
+
+def compose(params: dict[str, dict[str, Any]], nodes: tuple[str, ...], run_dir: Path,
+            lockstep: bool) -> tuple[str, ...]:
+    """The graph `nodes` with its source (plant or bridge), DOB and controller held by chain_node.
+
+    One process shares one command line, so what start_graph gives each node with `-p` (its summary
+    file; use_sim_time in lockstep) goes into the params file, per node.
+    """
+    source = "can_bridge_node" if "can_bridge_node" in nodes else "plant_node"
+    members = (source,) + CHAIN_MEMBERS[1:]
+    params.setdefault(CHAIN, {})["members"] = list(members)
+    for exe in members + (CHAIN,):
+        params[exe]["summary_path"] = str(run_dir / f"{exe}.json")
+        if lockstep and exe in CHAIN_MEMBERS[1:]:
+            params[exe]["use_sim_time"] = True
+    return tuple(n for n in nodes if n not in members) + (CHAIN,)
 
 
 def run_params(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
@@ -44,11 +63,12 @@ def start_graph(params_file: Path, run_dir: Path, bag: Path, lockstep: bool, ext
     env = {**os.environ, **(extra_env or {})}
     procs: dict[str, subprocess.Popen] = {}
     for exe in nodes:
-        ros_args = ["--ros-args", "--params-file", str(params_file),
-                    "-p", f"summary_path:={run_dir / (exe + '.json')}", "--log-level", log_level]
+        ros_args = ["--ros-args", "--params-file", str(params_file), "--log-level", log_level]
+        if exe != CHAIN:  # (its members' and its own are in the params file: compose())
+            ros_args += ["-p", f"summary_path:={run_dir / (exe + '.json')}"]
         if exe == "recorder_node":
             ros_args += ["-p", f"output:={bag}", "-p", f"params_file:={params_file}"]
-        if lockstep and exe not in ("plant_node", "recorder_node"):
+        if lockstep and exe not in ("plant_node", "recorder_node", CHAIN):
             ros_args += ["-p", "use_sim_time:=true"]
         log = open(run_dir / f"{exe}.log", "w")
         procs[exe] = subprocess.Popen(node_command(exe) + ros_args, env=env, stdout=log, stderr=subprocess.STDOUT)
@@ -59,9 +79,9 @@ PLANT_STARTED = "graph ready, starting"  # plant_node's info line when its first
 
 
 def plant_started(run_dir: Path) -> bool:
-    """The run's plant has started (its log, at info level, has PLANT_STARTED)."""
-    log = run_dir / "plant_node.log"
-    return log.exists() and PLANT_STARTED in log.read_text()
+    """The run's plant has started (its log, or the chain's that holds it, at info level, has PLANT_STARTED)."""
+    logs = (run_dir / "plant_node.log", run_dir / f"{CHAIN}.log")
+    return any(log.exists() and PLANT_STARTED in log.read_text() for log in logs)
 
 
 def node_pid(run_dir: Path, exe: str) -> int | None:
@@ -123,15 +143,17 @@ def run_graph(args: argparse.Namespace) -> int:
             print(f"eha.sh run: {reason}", file=sys.stderr)
             return 2
     main_node = "can_bridge_node" if can_mode else "plant_node"
+    nodes = (can_run.graph(GRAPH) if can_mode else GRAPH) + (("live_node",) if args.live else ())
+    lockstep = not args.realtime
+    if args.compose:
+        nodes, main_node = compose(params, nodes, run_dir, lockstep), CHAIN
     live = args.live
     if live:
         params["live_node"]["port"] = int(args.live_port)
         params["live_node"]["host"] = str(args.live_host)
     pfile = run_dir / "params.yaml"
     write_params(params, pfile)
-    lockstep = not args.realtime
     emulator = can_run.start_emulator(args, params, pfile, run_dir) if can_mode else None
-    nodes = (can_run.graph(GRAPH) if can_mode else GRAPH) + (("live_node",) if live else ())
     procs = start_graph(pfile, run_dir, bag, lockstep, nodes=nodes, log_level=args.log_level)
     registry.announce(bag)
     print(f"graph on ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}: ./eha.sh param, topic and live in "
@@ -164,7 +186,7 @@ def run_graph(args: argparse.Namespace) -> int:
         failed = "interrupted"
     wall = time.monotonic() - t0
     registry.withdraw()
-    stop(procs, (main_node, "controller_node", "dob_node", "reference_node", "live_node"))
+    stop(procs, (main_node, "controller_node", "dob_node", "reference_node", "live_node", CHAIN))
     # The recorder drains what DDS still holds for it (drain_quiet) before it closes the bag.
     stop(procs, ("recorder_node",))
     if can_mode:
@@ -207,9 +229,18 @@ def run_summary(bag: Path, run_dir: Path, wall: float) -> dict[str, Any]:
             "rtf": sim_t / loop_wall if loop_wall > 0 else math.nan,
             **m, "controller_loop": ctl, "latency": plant.get("latency", {}),
             "plant_rate_hz": plant.get("loop", {}).get("rate_hz", math.nan),
-            "cpu_s": sum(n.get("cpu_s", 0.0) for n in nodes.values()),
+            "cpu_s": process_cpu_s(nodes.values()),
             "bag_counts": {t: v["count"] for t, v in info["topics"].items()},
             "published": {t: c for n in nodes.values() for t, c in n.get("published", {}).items()}}
+
+
+def process_cpu_s(summaries: Any) -> float:
+    """CPU time of the run's processes [s]: the nodes of one process (chain_node's) report it once each."""
+    per_pid: dict[Any, float] = {}
+    for i, n in enumerate(summaries):
+        key = n.get("pid", f"node{i}")
+        per_pid[key] = max(per_pid.get(key, 0.0), float(n.get("cpu_s", 0.0)))
+    return sum(per_pid.values())
 
 
 def print_summary(s: dict[str, Any]) -> None:
@@ -240,6 +271,8 @@ def add_parser(sub: Any) -> None:
     r.add_argument("--mode", default="sim", choices=("sim", "can"))
     r.add_argument("--log-level", default="warn", choices=("debug", "info", "warn", "error"),
                    help="the nodes' log level (their logs: <bag>.d/<node>.log)")
+    r.add_argument("--compose", action="store_true",
+                   help="the plant (or CAN bridge), DOB and controller in one process: chain_node (docs/design.md)")
     r.add_argument("--live", action="store_true", help="also serve the run to Foxglove (live_node, WebSocket)")
     r.add_argument("--live-port", type=port_number, default=8765, help="--live: the WebSocket port")
     r.add_argument("--live-host", default="127.0.0.1", help="--live: the address to bind (default: this machine only)")

@@ -1,0 +1,256 @@
+"""chain_node: the 1 kHz chain's nodes in one process (plant_node or can_bridge_node, dob_node,
+controller_node; reference_node if asked), on one thread and one executor.
+
+Each member is the very node that runs alone under `ros2 run` (its name, parameters, services, topics
+and QoS), so the recorder, replay, report and every ROS tool see the same graph, and every topic is
+still published. What the chain changes is who runs them: Fast DDS delivers a sample to a reader of
+the same process inside publish() (publish + take: 14 us median, measured), so the chain takes each
+member's polled inputs right after the member before it published, and a state goes read -> DOB ->
+control -> write without a wake-up between the steps (docs/design.md "Composed chain").
+
+Lockstep: a pass over the members is one period (the DOB answers the state, the controller the state,
+d_hat and reference, the plant the current, which publishes the next state). Realtime sim: the plant's
+deadline loop steps, and each of its steps runs the DOB, the controller and the plant's taking of the
+current. CAN: the bridge publishes each encoder sample from its I/O thread; the chain wakes on it.
+
+Faults: an exception in the DOB, the controller or the reference latches a fault: the controller
+publishes 0 mA at once and is stepped no more, the valve's watchdog (plant, CAN I/O child, driver)
+holds 0 mA, /diagnostics says ERROR, a lockstep run ends, and the process exits 1. An exception in the
+plant or the bridge ends the process (the CAN I/O child then sends 0 mA on its own, docs/faults.md).
+"""
+from __future__ import annotations
+
+import time
+import traceback
+from typing import Any, Callable
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.node import Node
+
+from eha_control.nodes.common import (
+    SERVICE_PERIOD_S,
+    declare_params,
+    diagnostics,
+    pass_start_gate,
+    prepare_realtime,
+    process_settings,
+    ros_main,
+    warm_up_logging,
+    write_summary,
+)
+from eha_control.nodes.polled import Polled, Waiter
+from eha_control.param_specs import CHAIN
+
+SOURCES = ("plant_node", "can_bridge_node")  # the member that reads the actuator and writes its valve
+REQUIRED = ("dob_node", "controller_node")
+OPTIONAL = ("reference_node",)
+DIAG_PERIOD_S = 1.0  # the chain's own /diagnostics [s]
+
+
+def member_factory(name: str) -> Callable[[], Node]:
+    """The composed constructor of a member node (imported only when held: a rig has no simulator)."""
+    if name == "plant_node":
+        from eha_control.nodes.plant_node import PlantNode as cls
+    elif name == "can_bridge_node":
+        from eha_control.nodes.can_bridge_node import CanBridgeNode as cls
+    elif name == "dob_node":
+        from eha_control.nodes.dob_node import DobNode as cls
+    elif name == "controller_node":
+        from eha_control.nodes.controller_node import ControllerNode as cls
+    else:
+        from eha_control.nodes.reference_node import ReferenceNode as cls
+    return lambda: cls(composed=True)
+
+
+def check_members(members: list[str]) -> list[str]:
+    """The members in chain order (source, DOB, controller, reference); ValueError with the reason."""
+    known = SOURCES + REQUIRED + OPTIONAL
+    bad = [m for m in members if m not in known]
+    if bad:
+        raise ValueError(f"chain_node: members {bad} are not chain nodes ({', '.join(known)})")
+    if len(set(members)) != len(members):
+        raise ValueError(f"chain_node: members {members} name a node twice")
+    sources = [m for m in members if m in SOURCES]
+    if len(sources) != 1 or any(m not in members for m in REQUIRED):
+        raise ValueError(f"chain_node: members {members} must hold one of {' | '.join(SOURCES)} and "
+                         f"{', '.join(REQUIRED)}")
+    return [m for m in known if m in members]
+
+
+class ChainNode(Node):
+    """The chain's own node: its parameters (members, scheduling), faults and /diagnostics."""
+
+    def __init__(self) -> None:
+        super().__init__("chain_node")
+        self.p = declare_params(self, CHAIN, "chain_node")
+        self.members = check_members(list(self.p["members"]))
+        self.fault = ""  # "<member>: <exception>" once a member's step raised (latched)
+        self.exit_code = 0
+        self.done = False
+        self.counts = {"passes": 0, "member_faults": 0, "waits": 0}
+        self.inject = parse_inject(str(self.p["fault_inject"]), self.members)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_timer(DIAG_PERIOD_S, self.publish_diagnostics)
+
+    def publish_diagnostics(self) -> None:
+        vals = {"members": " ".join(self.members), **{k: float(v) for k, v in self.counts.items()}}
+        self.pub_diag.publish(diagnostics(self, "eha/chain", vals, 2 if self.fault else 0, self.fault or "ok"))
+
+    def on_shutdown(self) -> None:
+        write_summary(self.p["summary_path"], {"node": "chain_node", "members": self.members, "fault": self.fault,
+                                               "counts": self.counts, "published": {}})
+
+
+def parse_inject(spec: str, members: list[str]) -> tuple[str, int] | None:
+    """fault_inject 'member:N' (a test of the fault path: that member's step raises at its N-th pass)."""
+    if not spec:
+        return None
+    name, _, n = spec.partition(":")
+    if name not in members or name in SOURCES or not n.isdigit():
+        raise ValueError(f"chain_node: fault_inject {spec!r} is not '<dob_node|controller_node|reference_node>:N'")
+    return name, int(n)
+
+
+class InjectedFault(RuntimeError):
+    """Raised by fault_inject in place of a member's step."""
+
+
+class Chain:
+    """Runs the members: one pass = the DOB, then the controller, then the source, each on what is queued."""
+
+    def __init__(self, head: ChainNode, members: dict[str, Node], executor: Any) -> None:
+        self.head = head
+        self.executor = executor
+        self.src = members.get("plant_node") or members["can_bridge_node"]
+        self.dob = members["dob_node"]
+        self.ctl = members["controller_node"]
+        self.ref = members.get("reference_node")
+        self.lockstep = bool(self.src.p["lockstep"])
+        self.dt = float(self.ctl.dt)
+        subs: list[Polled] = [s for m in members.values() for s in getattr(getattr(m, "inputs", None), "subs", ())]
+        self.waiter = Waiter(head.context, len(subs))
+        self.subs = subs
+        self.served = time.monotonic()
+        self.passes = {"dob_node": 0, "controller_node": 0}
+
+    # --- one pass --------------------------------------------------------------------------------
+    def guarded(self, name: str, step: Callable[[], bool]) -> bool:
+        """A member's step; an exception latches the chain's fault (0 mA) instead of ending the loop."""
+        if self.head.fault:
+            return False
+        try:
+            self.passes[name] = self.passes.get(name, 0) + 1
+            inj = self.head.inject
+            if inj is not None and inj[0] == name and self.passes[name] == inj[1]:
+                raise InjectedFault(f"fault_inject at pass {inj[1]}")
+            return step()
+        except Exception as exc:  # noqa: BLE001 - any failure of a member's code is a fault, never a dead loop
+            self.fail(name, exc)
+            return False
+
+    def fail(self, name: str, exc: BaseException) -> None:
+        h = self.head
+        h.fault = f"{name}: {type(exc).__name__}: {exc}"
+        h.counts["member_faults"] += 1
+        h.exit_code = 1
+        try:  # 0 mA now, not only when the valve's watchdog runs out
+            self.ctl.publish_u(0.0)
+        except Exception:  # noqa: BLE001 - the watchdog still holds 0 mA
+            pass
+        h.get_logger().error(f"{h.fault}; commanding 0 mA, the chain steps no DOB or controller any more\n"
+                             + "".join(traceback.format_exception(exc)).rstrip())
+        h.publish_diagnostics()
+        if self.lockstep:  # simulation time cannot go on without a controller
+            h.done = True
+
+    def answer(self, now: float | None) -> bool:
+        """The DOB and the controller on what is queued (realtime: `now`); True if anything was taken."""
+        took = self.guarded("dob_node", self.dob.pump)
+        if now is None:
+            took |= self.guarded("controller_node", self.ctl.pump)
+        else:
+            took |= self.guarded("controller_node", lambda: self.ctl.step_on_state(time.monotonic()))
+        self.head.counts["passes"] += 1
+        return took
+
+    def serve(self, timeout: float = 0.0) -> None:
+        """Timers, services and the executor's subscriptions (the reference's /clock)."""
+        self.served = time.monotonic()
+        self.executor.spin_once(timeout_sec=timeout)
+
+    def serve_due(self) -> None:
+        if time.monotonic() - self.served >= SERVICE_PERIOD_S:
+            self.serve()
+
+    # --- the three drivers ---------------------------------------------------------------------
+    def run_lockstep(self, running: Callable[[], bool]) -> None:
+        while running():
+            took = self.answer(None)
+            took |= self.src.pump()  # the current: the plant advances and publishes the next state
+            if took:
+                self.serve_due()
+                continue
+            self.serve()  # nothing to do on what is queued: perhaps a /clock for the reference, a timer
+            if not self.answer(None) and not self.src.pump():
+                self.head.counts["waits"] += 1
+                self.waiter.wait(self.subs, SERVICE_PERIOD_S)
+
+    def run_realtime_sim(self, running: Callable[[], bool]) -> None:
+        plant = self.src
+        self.ctl.loop = plant.loop  # its diagnostics report the loop that steps it
+
+        def step(now: float) -> None:
+            plant.realtime_step(now)  # the state of this period ...
+            self.answer(now)  # ... its d_hat and its current ...
+            plant.pump()  # ... applied from now on
+
+        plant.loop.step = step
+        warm_up_logging()
+        plant.loop.run(self.serve, running)
+
+    def run_can(self, running: Callable[[], bool]) -> None:
+        bridge = self.src
+        waits = [self.dob.sub_state]  # the bridge's I/O thread publishes it: delivered here inside publish()
+        warm_up_logging()
+        while running():
+            self.waiter.wait(waits, self.dt)
+            self.answer(time.monotonic())
+            bridge.pump()
+            self.serve_due()
+
+
+def main(args: list[str] | None = None) -> None:
+    members: dict[str, Node] = {}
+
+    def build(nodes: list[Node]) -> None:
+        head = ChainNode()
+        nodes.append(head)
+        for name in head.members:
+            members[name] = member_factory(name)()
+            nodes.append(members[name])
+        process_settings(head)
+        src = members.get("plant_node") or members["can_bridge_node"]
+        if not bool(src.p["lockstep"]):  # every thread of the process, DDS's included (after they exist)
+            prepare_realtime(head, int(head.p["rt_priority"]))
+
+    def body(nodes: list[Node], executor: Any, running: Callable[[], bool]) -> int:
+        head = nodes[0]
+        for node in nodes[1:]:  # DOB, controller, reference: matched both ways, then announced
+            pass_start_gate(node, running)
+        chain = Chain(head, members, executor)
+        try:
+            if "can_bridge_node" in members:
+                chain.run_can(running)
+            elif chain.lockstep:
+                chain.run_lockstep(running)
+            else:
+                chain.run_realtime_sim(running)
+        finally:
+            chain.waiter.destroy()
+        return max(int(getattr(n, "exit_code", 0)) for n in nodes)
+
+    raise SystemExit(ros_main(build, body, args))
+
+
+if __name__ == "__main__":
+    main()
