@@ -251,6 +251,26 @@ CHAIN = {
                      "raise ('' = none)", "-", None, None),
 }
 
+CHAIN_SOURCES = ("plant_node", "can_bridge_node")  # the member that reads the actuator and writes its valve
+CHAIN_REQUIRED = ("dob_node", "controller_node")
+CHAIN_OPTIONAL = ("reference_node",)
+
+
+def check_members(members: list[str]) -> list[str]:
+    """chain_node's members in chain order (source, DOB, controller, reference); ValueError with the reason."""
+    known = CHAIN_SOURCES + CHAIN_REQUIRED + CHAIN_OPTIONAL
+    bad = [m for m in members if m not in known]
+    if bad:
+        raise ValueError(f"chain_node: members {bad} are not chain nodes ({', '.join(known)})")
+    if len(set(members)) != len(members):
+        raise ValueError(f"chain_node: members {members} name a node twice")
+    sources = [m for m in members if m in CHAIN_SOURCES]
+    if len(sources) != 1 or any(m not in members for m in CHAIN_REQUIRED):
+        raise ValueError(f"chain_node: members {members} must hold one of {' | '.join(CHAIN_SOURCES)} and "
+                         f"{', '.join(CHAIN_REQUIRED)}")
+    return [m for m in known if m in members]
+
+
 NODE_SPECS = {"plant_node": PLANT, "dob_node": DOB, "controller_node": CONTROLLER, "reference_node": REFERENCE,
               "recorder_node": RECORDER, "can_bridge_node": CAN_BRIDGE, "live_node": LIVE,
               "chain_node": CHAIN}

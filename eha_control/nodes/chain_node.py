@@ -39,12 +39,10 @@ from eha_control.nodes.common import (
     write_summary,
 )
 from eha_control.nodes.polled import Polled, Waiter
-from eha_control.param_specs import CHAIN
+from eha_control.param_specs import CHAIN, CHAIN_SOURCES, check_members
 
-SOURCES = ("plant_node", "can_bridge_node")  # the member that reads the actuator and writes its valve
-REQUIRED = ("dob_node", "controller_node")
-OPTIONAL = ("reference_node",)
 DIAG_PERIOD_S = 1.0  # the chain's own /diagnostics [s]
+SERVE_EVENTS_MAX = 8  # lockstep, nothing queued for the chain: executor events served before it waits [-]
 
 
 def member_factory(name: str) -> Callable[[], Node]:
@@ -60,21 +58,6 @@ def member_factory(name: str) -> Callable[[], Node]:
     else:
         from eha_control.nodes.reference_node import ReferenceNode as cls
     return lambda: cls(composed=True)
-
-
-def check_members(members: list[str]) -> list[str]:
-    """The members in chain order (source, DOB, controller, reference); ValueError with the reason."""
-    known = SOURCES + REQUIRED + OPTIONAL
-    bad = [m for m in members if m not in known]
-    if bad:
-        raise ValueError(f"chain_node: members {bad} are not chain nodes ({', '.join(known)})")
-    if len(set(members)) != len(members):
-        raise ValueError(f"chain_node: members {members} name a node twice")
-    sources = [m for m in members if m in SOURCES]
-    if len(sources) != 1 or any(m not in members for m in REQUIRED):
-        raise ValueError(f"chain_node: members {members} must hold one of {' | '.join(SOURCES)} and "
-                         f"{', '.join(REQUIRED)}")
-    return [m for m in known if m in members]
 
 
 class ChainNode(Node):
@@ -106,7 +89,7 @@ def parse_inject(spec: str, members: list[str]) -> tuple[str, int] | None:
     if not spec:
         return None
     name, _, n = spec.partition(":")
-    if name not in members or name in SOURCES or not n.isdigit():
+    if name not in members or name in CHAIN_SOURCES or not n.isdigit():
         raise ValueError(f"chain_node: fault_inject {spec!r} is not '<dob_node|controller_node|reference_node>:N'")
     return name, int(n)
 
@@ -190,10 +173,18 @@ class Chain:
             if took:
                 self.serve_due()
                 continue
-            self.serve()  # nothing to do on what is queued: perhaps a /clock for the reference, a timer
-            if not self.answer(None) and not self.src.pump():
+            if not self.serve_until_progress():
                 self.head.counts["waits"] += 1
                 self.waiter.wait(self.subs, SERVICE_PERIOD_S)
+
+    def serve_until_progress(self) -> bool:
+        """Nothing to do on what is queued: the executor's events one at a time (a /clock to the reference and
+        to the members' sim-time clocks, a timer), until a pass takes something; False if none did."""
+        for _ in range(SERVE_EVENTS_MAX):
+            self.serve()
+            if self.answer(None) | self.src.pump():
+                return True
+        return False
 
     def run_realtime_sim(self, running: Callable[[], bool]) -> None:
         plant = self.src

@@ -215,11 +215,12 @@ class ControllerNode(Node):
         return took
 
     def step_on_state(self, now: float) -> bool:
-        """Realtime: a control step when a state newer than the last step's is queued, or when a period
-        passed without one (a stale state then commands 0 mA as in the node's own loop); True if stepped."""
+        """Realtime: a control step when a state newer than the last step's is queued, or when none came
+        for state_timeout (that step finds the state stale: 0 mA and the fault, as the node's own loop
+        would); True if stepped. One step per sample: the step rate is the sample rate."""
         self.inputs.take_all()
         fresh = self.state is not None and self.state[0] > self.stepped_ns
-        if not fresh and not now - self.t_step >= self.dt:  # (t_step NaN before the first step: no step)
+        if not fresh and not now - self.t_step >= float(self.p["state_timeout"]):  # (t_step NaN: no step yet)
             return False
         self.realtime_step(now)
         return True

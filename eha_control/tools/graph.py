@@ -14,29 +14,30 @@ from typing import Any
 
 from eha_control.config import load_params, write_params
 from eha_control.control.paper_cases import CASES, case_params
+from eha_control.param_specs import CHAIN_SOURCES, check_members
 from eha_control.tools import can_run, registry
 from eha_control.tools.errors import port_number, positive_float
 from eha_control.tools.executables import node_command
 
 GRAPH = ("recorder_node", "dob_node", "controller_node", "reference_node", "plant_node")
-CHAIN = "chain_node"  # --compose: the source, DOB and controller in one process (nodes/chain_node.py)
-CHAIN_MEMBERS = ("plant_node", "dob_node", "controller_node")
+CHAIN = "chain_node"  # --compose: the source, DOB and controller (and reference) in one process (nodes/chain_node.py)
 STOP_TIMEOUT_S = 10.0
 
 
 def compose(params: dict[str, dict[str, Any]], nodes: tuple[str, ...], run_dir: Path,
             lockstep: bool) -> tuple[str, ...]:
-    """The graph `nodes` with its source (plant or bridge), DOB and controller held by chain_node.
+    """The graph `nodes` with chain_node holding its `members` (params; the source is the mode's: plant_node,
+    or can_bridge_node in place of it). ValueError: the members are not a chain.
 
     One process shares one command line, so what start_graph gives each node with `-p` (its summary
     file; use_sim_time in lockstep) goes into the params file, per node.
     """
     source = "can_bridge_node" if "can_bridge_node" in nodes else "plant_node"
-    members = (source,) + CHAIN_MEMBERS[1:]
-    params.setdefault(CHAIN, {})["members"] = list(members)
-    for exe in members + (CHAIN,):
+    members = check_members([source if m in CHAIN_SOURCES else m for m in params[CHAIN]["members"]])
+    params[CHAIN]["members"] = members
+    for exe in members + [CHAIN]:
         params[exe]["summary_path"] = str(run_dir / f"{exe}.json")
-        if lockstep and exe in CHAIN_MEMBERS[1:]:
+        if lockstep and exe not in CHAIN_SOURCES + (CHAIN,):
             params[exe]["use_sim_time"] = True
     return tuple(n for n in nodes if n not in members) + (CHAIN,)
 
@@ -146,7 +147,11 @@ def run_graph(args: argparse.Namespace) -> int:
     nodes = (can_run.graph(GRAPH) if can_mode else GRAPH) + (("live_node",) if args.live else ())
     lockstep = not args.realtime
     if args.compose:
-        nodes, main_node = compose(params, nodes, run_dir, lockstep), CHAIN
+        try:
+            nodes, main_node = compose(params, nodes, run_dir, lockstep), CHAIN
+        except ValueError as exc:
+            print(f"eha.sh run: {exc}", file=sys.stderr)
+            return 2
     live = args.live
     if live:
         params["live_node"]["port"] = int(args.live_port)
