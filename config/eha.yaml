@@ -150,7 +150,7 @@ chain_node:
     rt_priority: 10     # realtime: SCHED_FIFO priority of all the process's threads (as the members' own, which
                         # the chain does not use: one thread runs them all)
     nice: -10           # nice of the process's threads: the 1 kHz chain first (needs CAP_SYS_NICE; logged if refused)
-    fault_inject: ""    # tests only: "dob_node:N" makes the DOB's N-th step raise (the chain must end at 0 mA)
+    fault_inject: ""    # tests only: "dob_node:N": the DOB raises once it answered N samples (the chain must end at 0 mA)
 
 can_bridge_node:
   ros__parameters:

@@ -247,8 +247,8 @@ CHAIN = {
     **NICE,
     **CPU_DMA,
     "summary_path": ("write a JSON summary here at exit ('' = none)", "path", None, None),
-    "fault_inject": ("test of the fault path: 'dob_node:N' or 'controller_node:N' makes that member's N-th step "
-                     "raise ('' = none)", "-", None, None),
+    "fault_inject": ("test of the fault path: 'dob_node:N' or 'controller_node:N': that member's step raises once "
+                     "it answered N samples ('' = none)", "-", None, None),
 }
 
 CHAIN_SOURCES = ("plant_node", "can_bridge_node")  # the member that reads the actuator and writes its valve

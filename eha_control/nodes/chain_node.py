@@ -39,7 +39,7 @@ from eha_control.nodes.common import (
     write_summary,
 )
 from eha_control.nodes.polled import Polled, Waiter
-from eha_control.param_specs import CHAIN, CHAIN_SOURCES, check_members
+from eha_control.param_specs import CHAIN, check_members
 
 DIAG_PERIOD_S = 1.0  # the chain's own /diagnostics [s]
 SERVE_EVENTS_MAX = 8  # lockstep, nothing queued for the chain: executor events served before it waits [-]
@@ -85,12 +85,12 @@ class ChainNode(Node):
 
 
 def parse_inject(spec: str, members: list[str]) -> tuple[str, int] | None:
-    """fault_inject 'member:N' (a test of the fault path: that member's step raises at its N-th pass)."""
+    """fault_inject 'member:N' (a test of the fault path: that member's step raises once it answered N samples)."""
     if not spec:
         return None
     name, _, n = spec.partition(":")
-    if name not in members or name in CHAIN_SOURCES or not n.isdigit():
-        raise ValueError(f"chain_node: fault_inject {spec!r} is not '<dob_node|controller_node|reference_node>:N'")
+    if name not in ("dob_node", "controller_node") or name not in members or not n.isdigit():
+        raise ValueError(f"chain_node: fault_inject {spec!r} is not 'dob_node:N' or 'controller_node:N'")
     return name, int(n)
 
 
@@ -114,7 +114,6 @@ class Chain:
         self.waiter = Waiter(head.context, len(subs))
         self.subs = subs
         self.served = time.monotonic()
-        self.passes = {"dob_node": 0, "controller_node": 0}
 
     # --- one pass --------------------------------------------------------------------------------
     def guarded(self, name: str, step: Callable[[], bool]) -> bool:
@@ -122,14 +121,17 @@ class Chain:
         if self.head.fault:
             return False
         try:
-            self.passes[name] = self.passes.get(name, 0) + 1
             inj = self.head.inject
-            if inj is not None and inj[0] == name and self.passes[name] == inj[1]:
-                raise InjectedFault(f"fault_inject at pass {inj[1]}")
+            if inj is not None and inj[0] == name and self.answered(name) >= inj[1]:
+                raise InjectedFault(f"fault_inject after {inj[1]} answers")
             return step()
         except Exception as exc:  # noqa: BLE001 - any failure of a member's code is a fault, never a dead loop
             self.fail(name, exc)
             return False
+
+    def answered(self, name: str) -> int:
+        """Samples the member has answered so far (fault_inject counts these)."""
+        return self.dob.counts["answered"] if name == "dob_node" else self.ctl.counts["published"]
 
     def fail(self, name: str, exc: BaseException) -> None:
         h = self.head

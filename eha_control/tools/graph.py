@@ -33,7 +33,7 @@ def compose(params: dict[str, dict[str, Any]], nodes: tuple[str, ...], run_dir: 
     file; use_sim_time in lockstep) goes into the params file, per node.
     """
     source = "can_bridge_node" if "can_bridge_node" in nodes else "plant_node"
-    members = check_members([source if m in CHAIN_SOURCES else m for m in params[CHAIN]["members"]])
+    members = [source if m in CHAIN_SOURCES else m for m in check_members(list(params[CHAIN]["members"]))]
     params[CHAIN]["members"] = members
     for exe in members + [CHAIN]:
         params[exe]["summary_path"] = str(run_dir / f"{exe}.json")
