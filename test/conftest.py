@@ -14,7 +14,7 @@ _worker = os.environ.get("PYTEST_XDIST_WORKER", "")  # gw0, gw1, ...
 os.environ["ROS_DOMAIN_ID"] = str(1 + (_base + 41 * int(_worker[2:] or 0)) % 230) if _worker else str(_base)
 
 REALTIME_MODULES = ("test_faults", "test_polled", "test_can_bridge", "test_bench", "test_idle_states",
-                    "test_dds_profile", "test_live")
+                    "test_dds_profile", "test_live", "test_chain_realtime")
 
 
 _EXIT_STATUS = [0]

@@ -35,6 +35,9 @@ def compose(params: dict[str, dict[str, Any]], nodes: tuple[str, ...], run_dir: 
     source = "can_bridge_node" if "can_bridge_node" in nodes else "plant_node"
     members = [source if m in CHAIN_SOURCES else m for m in check_members(list(params[CHAIN]["members"]))]
     params[CHAIN]["members"] = members
+    if source == "can_bridge_node":  # the scheduling can mode gives the DOB and the controller (can_run.prepare)
+        params[CHAIN]["rt_priority"] = int(params[source]["chain_rt_priority"])
+        params[CHAIN]["nice"] = int(params[source]["nice"])
     for exe in members + [CHAIN]:
         params[exe]["summary_path"] = str(run_dir / f"{exe}.json")
         if lockstep and exe not in CHAIN_SOURCES + (CHAIN,):
