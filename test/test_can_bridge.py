@@ -37,6 +37,7 @@ from eha_control.control.observer import make_estimator
 from eha_control.control.paper_cases import case_params
 from eha_control.control.reference import Reference
 from eha_control.param_specs import CAN_BRIDGE, CAN_NAME_KEYS, CAN_NAME_PREFIX, EXTRA_DEFAULTS
+from eha_control.tools.graph import node_pid
 from eha_sim.rig_emulator import RigEmulator
 from eha_sim.simulate import metrics, simulate
 
@@ -600,12 +601,12 @@ def _env() -> dict[str, str]:
     return {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "PATH": f"{BIN}:{os.environ['PATH']}"}
 
 
-def _can_run(netns: str, tmp_path: Path, duration: float) -> dict:
+def _can_run(netns: str, tmp_path: Path, duration: float, *extra: str) -> dict:
     """./eha.sh run --mode can --with-emulator in the namespace: the run's summary.json."""
     bag = tmp_path / "can.mcap"
     r = subprocess.run(["ip", "netns", "exec", netns, sys.executable, "-m", "eha_control.tools.cli", "run",
                         "--mode", "can", "--case", "4", "--duration", str(duration), "--with-emulator",
-                        "--can-interface", "udp_multicast", "--can-channel", _group(), "--record", str(bag)],
+                        "--can-interface", "udp_multicast", "--can-channel", _group(), "--record", str(bag), *extra],
                        env=_env(), cwd=ROOT, capture_output=True, text=True, timeout=120 + 10 * duration)
     assert r.returncode == 0, r.stdout + r.stderr
     s = json.loads((tmp_path / "can.d" / "summary.json").read_text())
@@ -614,10 +615,13 @@ def _can_run(netns: str, tmp_path: Path, duration: float) -> dict:
     return s
 
 
-def test_graph_over_udp_multicast_in_netns(netns: str, tmp_path: Path) -> None:
-    """./eha.sh run --mode can --with-emulator: separate processes, frame counters of both sides agree,
-    nothing lost, everything published recorded (the run exits 0 only then)."""
-    s = _can_run(netns, tmp_path, 2.0)
+@pytest.mark.parametrize("compose", [False, True], ids=["separate", "composed"])
+def test_graph_over_udp_multicast_in_netns(netns: str, tmp_path: Path, compose: bool) -> None:
+    """./eha.sh run --mode can --with-emulator, separate processes or --compose (bridge, DOB and controller
+    in chain_node): frame counters of both sides agree, nothing lost, everything published recorded (the
+    run exits 0 only then)."""
+    s = _can_run(netns, tmp_path, 2.0, *(("--compose",) if compose else ()))
+    assert (tmp_path / "can.d" / "chain_node.log").exists() == compose
     can_s = s["can"]
     b, e = can_s["bridge"], can_s["emulator"]
     assert json.loads((tmp_path / "can.d" / "can_bridge_node.json").read_text())["can"]["final_counters"]
@@ -638,6 +642,71 @@ def test_graph_over_udp_multicast_tracks_in_netns(netns: str, tmp_path: Path) ->
     0 mA burst costs ~0.2 mm over a 1 s window, so 0.5 mm fails a starved or broken loop, not one stall."""
     s = _can_run(netns, tmp_path, 3.0)
     assert s["rms_err_mm"] < 0.5, json.dumps(s["can"])
+
+
+OBSERVER = """
+import json, sys, time
+import can
+from eha_control.canbus.codec import RigCodec
+codec, out, t_end = RigCodec(), open(sys.argv[2], "w", buffering=1), time.monotonic() + float(sys.argv[3])
+with can.Bus(interface="udp_multicast", channel=sys.argv[1], receive_own_messages=False) as bus:
+    print("listening", flush=True)
+    while time.monotonic() < t_end:
+        msg = bus.recv(0.05)
+        d = codec.decode(msg) if msg is not None else None
+        if d is not None and d[0] == "valve":
+            out.write(json.dumps([time.monotonic(), d[1]["current_mA"], d[1].get("enable", True)]) + "\\n")
+"""
+KILL_AFTER_S = 1.0  # the chain runs this long (after its first state) before its SIGKILL [s]
+OBSERVE_S = 30.0  # the bus observer's lifetime [s]
+
+
+def test_killed_chain_leaves_the_valve_at_zero_in_netns(netns: str, tmp_path: Path) -> None:
+    """SIGKILL of the composed chain (bridge, DOB, controller in one process): its CAN I/O child sends 0 mA,
+    then disables the driver, and no current reaches the bus after that; the run fails and says which
+    process died. The time from the kill to the first 0 mA frame is printed (the 10 ms bound
+    is the watchdog's design, measured in docs/faults.md, not asserted here)."""
+    group = _group()
+    frames = tmp_path / "frames.jsonl"
+    obs = subprocess.Popen(["ip", "netns", "exec", netns, sys.executable, "-c", OBSERVER, group, str(frames),
+                            str(OBSERVE_S)], env=_env(), stdout=subprocess.PIPE, text=True, cwd=ROOT)
+    assert obs.stdout.readline().strip() == "listening"
+    bag = tmp_path / "kill.mcap"
+    run_dir = tmp_path / "kill.d"
+    run = subprocess.Popen(["ip", "netns", "exec", netns, sys.executable, "-m", "eha_control.tools.cli", "run",
+                            "--mode", "can", "--compose", "--case", "4", "--duration", "20", "--with-emulator",
+                            "--can-interface", "udp_multicast", "--can-channel", group, "--record", str(bag),
+                            "--log-level", "info"], env=_env(), cwd=ROOT, stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True)
+    try:
+        t_end = time.monotonic() + 120.0  # a hang guard
+        log = run_dir / "chain_node.log"
+        while not (log.exists() and "graph ready: publishing /eha/state" in log.read_text()):
+            assert run.poll() is None and time.monotonic() < t_end, run.stderr.read() if run.poll() else ""
+            time.sleep(0.05)
+        time.sleep(KILL_AFTER_S)
+        pid = node_pid(run_dir, "chain_node")
+        assert pid is not None
+        os.kill(pid, signal.SIGKILL)
+        t_kill = time.monotonic()
+        _out, err = run.communicate(timeout=60)
+    finally:
+        if run.poll() is None:
+            run.kill()
+        obs.terminate()
+        obs.wait(timeout=10)
+    assert run.returncode == 1 and "chain_node exited with code -9" in err, err
+    rows = [json.loads(line) for line in frames.read_text().splitlines()]
+    before = [r for r in rows if r[0] < t_kill]
+    after = [r for r in rows if r[0] >= t_kill]
+    assert any(r[1] != 0.0 for r in before)  # the chain was driving the valve
+    # the I/O child's watchdog (no command for watchdog_timeout) or its pipe's end (the kernel closes a dead
+    # process's files after unmapping its memory: ~9 ms here for the chain), whichever comes first
+    zero = next(i for i, r in enumerate(after) if r[1] == 0.0)
+    assert all(r[1] == 0.0 for r in after[zero:])  # nothing but 0 mA after the first 0 mA frame
+    assert not after[-1][2]  # ... and the child's last frames disable the driver (neutral)
+    print(f"SIGKILL -> first 0 mA frame on the bus: {1e3 * (after[zero][0] - t_kill):.2f} ms; "
+          f"{zero} frames between")
 
 
 def test_bridge_node_rides_through_rig_bus_off_in_netns(netns: str, tmp_path: Path) -> None:
