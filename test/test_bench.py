@@ -12,7 +12,8 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 KEYS = ("step_us_median", "plant_rtf", "period_p99_ms", "bare_period_p99_ms", "naive_timer_period_p99_ms",
-        "latency_p99_ms", "lockstep_rtf", "recorder_lost")
+        "latency_p99_ms", "lockstep_rtf", "recorder_lost", "composed_latency_p99_ms", "composed_controller_rate_hz",
+        "composed_lockstep_rtf", "lockstep_bit_exact")
 # A stop's reaction exists only if the watching node's loop ran while the other was stopped (30 ms): on a
 # starved machine it may not have, and the figure's count says so
 REACTIONS = ("watchdog_reaction_p99_ms", "stale_reaction_p99_ms")
@@ -21,7 +22,7 @@ REACTIONS = ("watchdog_reaction_p99_ms", "stale_reaction_p99_ms")
 def test_bench_writes_every_figure_with_its_sample_count(tmp_path):
     out = tmp_path / "bench.json"
     r = subprocess.run([sys.executable, "-m", "eha_control.tools.cli", "bench", "--json", str(out), "--duration", "1",
-                        "--lockstep-duration", "0.5", "--faults", "2"], capture_output=True, text=True, timeout=300,
+                        "--lockstep-duration", "0.5", "--faults", "2", "--rounds", "1"], capture_output=True, text=True, timeout=300,
                        cwd=REPO)
     assert r.returncode == 0, r.stderr[-3000:] + r.stdout[-2000:]
     res = json.loads(out.read_text())
@@ -30,5 +31,6 @@ def test_bench_writes_every_figure_with_its_sample_count(tmp_path):
         assert res[f"{key}_n"] > 0, f"{key} has no sample count"
     for key in REACTIONS:
         assert res[f"{key}_n"] >= 0 and (math.isfinite(res[key]) or res[f"{key}_n"] == 0), key
+    assert res["lockstep_bit_exact"] == 1.0  # the composed chain computes what the separate nodes compute
     md = out.with_suffix(".md").read_text()
     assert all(key in md for key in KEYS + REACTIONS) and "| figure | value | samples | target | met |" in md

@@ -9,9 +9,10 @@ from pathlib import Path
 
 import pytest
 import yaml
-from test_nodes import ENV, _cli, _numeric
+from test_nodes import ENV, _cli
 
 from eha_control.bag.mcap_io import read_messages
+from eha_control.bag.metrics import chain_rows
 from eha_control.tools.executables import node_command
 
 DURATION_S = 2.0  # each lockstep run [s simulated]
@@ -46,7 +47,7 @@ def test_composed_lockstep_equals_separate_bit_for_bit(tmp_path, separate_run, m
     extra = ("--params", str(_params(tmp_path, {"members": members}))) if members else ()
     r, s = _run(bag, "--compose", *extra)
     assert r.returncode == 0, r.stderr + r.stdout
-    want, got = _numeric(separate_run), _numeric(bag)
+    want, got = chain_rows(separate_run), chain_rows(bag)
     for topic in want:
         assert len(got[topic]) == len(want[topic]) == int(DURATION_S * 1000) + 1, topic
         assert got[topic] == want[topic], topic

@@ -21,8 +21,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from eha_control.bag.mcap_io import read_messages
-from eha_control.bag.metrics import tracking_metrics
+from eha_control.bag.metrics import chain_rows, tracking_metrics
 from eha_control.config import load_params, write_params
 from eha_control.control.controller import TrackingController
 from eha_control.control.design import controller_gains
@@ -86,24 +85,6 @@ def _stalled_run(bag: Path, duration: float, victim: str) -> subprocess.Complete
     return subprocess.CompletedProcess(cmd, proc.returncode, stdout, stderr)
 
 
-def _numeric(bag: Path) -> dict[str, list]:
-    """Per topic, the numbers in the order the topic's one publisher sent them (stamps included for
-    stamped topics; the current's log time can differ by a period between runs, as its arrival at the
-    recorder races the next state's), with consecutive repeats (a lockstep retry's resent answers) once."""
-    rows: dict[str, list] = {"/eha/state": [], "/eha/disturbance_estimate": [], "/eha/valve_current": []}
-    for topic, _t, _log, msg in read_messages(bag, topics=list(rows)):
-        if topic == "/eha/state":
-            st = msg.header.stamp
-            row = (st.sec, st.nanosec, msg.position[0], msg.velocity[0], msg.effort[0])
-        elif topic == "/eha/disturbance_estimate":
-            row = (msg.header.stamp.sec, msg.header.stamp.nanosec, msg.wrench.force.x)
-        else:
-            row = (msg.data,)
-        if not rows[topic] or rows[topic][-1] != row:
-            rows[topic].append(row)
-    return rows
-
-
 def test_lockstep_matches_offline_case4(lockstep_runs):
     offline = metrics(simulate(case_params("4", load_params()), 6.0))
     bag, summary, _ = lockstep_runs[0]
@@ -115,7 +96,7 @@ def test_lockstep_matches_offline_case4(lockstep_runs):
 
 def test_lockstep_deterministic(lockstep_runs):
     """Same numbers, run after run (a lockstep retry resends identical answers: counted once)."""
-    a, b = (_numeric(bag) for bag, _, _ in lockstep_runs)
+    a, b = (chain_rows(bag) for bag, _, _ in lockstep_runs)
     assert len(a["/eha/state"]) > 6000 and len(b["/eha/state"]) > 6000  # one state per period, unique stamps
     for t in a:  # the first difference, not a diff of 6000 rows (which pytest takes minutes to compute)
         k = next((i for i, (x, y) in enumerate(zip(a[t], b[t])) if x != y), min(len(a[t]), len(b[t])))

@@ -149,3 +149,25 @@ def theta_of_diagnostics(msg: Any) -> dict[int, float]:
             if "theta_hat" in kv and "theta_stamp_ns" in kv:
                 out[int(float(kv["theta_stamp_ns"]))] = float(kv["theta_hat"])
     return out
+
+
+CHAIN_TOPICS = ("/eha/state", "/eha/disturbance_estimate", "/eha/valve_current")
+
+
+def chain_rows(bag: str | Path) -> dict[str, list[tuple]]:
+    """Per topic of the chain (state, d_hat, current), its numbers in the order the topic's one publisher
+    sent them (stamps included for the stamped topics; a current's log time can differ by a period between
+    runs, as its arrival at the recorder races the next state's), consecutive repeats (a lockstep retry's
+    resent answers) once. Two runs computed the same, bit for bit, when these are equal."""
+    rows: dict[str, list[tuple]] = {t: [] for t in CHAIN_TOPICS}
+    for topic, _t, _log, msg in read_messages(bag, topics=list(CHAIN_TOPICS)):
+        if topic == "/eha/state":
+            st = msg.header.stamp
+            row: tuple = (st.sec, st.nanosec, msg.position[0], msg.velocity[0], msg.effort[0])
+        elif topic == "/eha/disturbance_estimate":
+            row = (msg.header.stamp.sec, msg.header.stamp.nanosec, msg.wrench.force.x)
+        else:
+            row = (msg.data,)
+        if not rows[topic] or rows[topic][-1] != row:
+            rows[topic].append(row)
+    return rows

@@ -222,7 +222,7 @@ class ControllerNode(Node):
         fresh = self.state is not None and self.state[0] > self.stepped_ns
         if not fresh and not now - self.t_step >= float(self.p["state_timeout"]):  # (t_step NaN: no step yet)
             return False
-        self.realtime_step(now)
+        self.realtime_step(now, taken=True)
         return True
 
     # --- lockstep -----------------------------------------------------------------------------
@@ -264,12 +264,14 @@ class ControllerNode(Node):
             self.publish_diagnostics()
 
     # --- realtime -----------------------------------------------------------------------------
-    def realtime_step(self, now: float) -> None:
+    def realtime_step(self, now: float, taken: bool = False) -> None:
+        """One control step on the latest samples (`taken`: the caller has just taken what was queued)."""
         t0 = time.perf_counter()
         t_prev, self.t_step = self.t_step, now
         if self.pending is not None and self.pending.done():
             self.take_design()
-        self.inputs.take_all()  # what arrived since the last deadline: the latest samples win
+        if not taken:
+            self.inputs.take_all()  # what arrived since the last deadline: the latest samples win
         s, d, r = self.state, self.dhat, self.ref
         if s is None:  # nothing to control yet (the plant's watchdog holds its valve at 0 mA)
             return

@@ -9,6 +9,10 @@ Figures (JSON keys; each has a `<key>_n` sample count):
 - latency_p99_ms: state published -> valve current received (plant side, across processes) [ms]
 - lockstep_rtf: simulated / wall seconds of the lockstep graph
 - recorder_lost: messages published but not in the bag, realtime and lockstep runs summed
+- composed_*: the same figures of the composed chain (`run --compose`: plant, DOB and controller in
+  chain_node), from runs alternated with the separate ones (`--rounds` of each; p99s and rates are the
+  medians over the rounds); ratio_*_composed_vs_separate compare them, and lockstep_bit_exact is 1 when
+  the composed lockstep run's states, d_hat and currents equal the separate run's bit for bit
 - watchdog_reaction_p99_ms: the controller process stopped (SIGSTOP) -> the plant applies 0 mA, from the
   last command's send time, over `--faults` stops in a realtime graph of its own [ms]
 - stale_reaction_p99_ms: the plant process stopped -> the controller commands 0 mA, from the last
@@ -180,22 +184,82 @@ def loop_figures(prefix: str, stats: LoopStats) -> dict[str, float]:
 
 
 def graph_args(bag: Path, realtime: bool, duration: float, params: str | None,
-               log_level: str = "warn") -> argparse.Namespace:
+               log_level: str = "warn", compose: bool = False) -> argparse.Namespace:
     """The arguments of `./eha.sh run --case 4` for one bench run."""
     return argparse.Namespace(case="4", duration=duration, record=str(bag), params=params, mode="sim",
                               realtime=realtime, lockstep=not realtime, can_interface="virtual", can_channel="eha",
-                              log_level=log_level, live=False)
+                              log_level=log_level, live=False, compose=compose)
 
 
-def graph_run(out: Path, realtime: bool, duration: float, params: str | None) -> dict[str, Any]:
+def graph_run(out: Path, realtime: bool, duration: float, params: str | None, compose: bool = False,
+              tag: str = "") -> dict[str, Any]:
     """`./eha.sh run` (Case 4) into out/; returns its summary (the same dict the run prints)."""
     from eha_control.tools.graph import run_graph
 
-    bag = out / ("realtime.mcap" if realtime else "lockstep.mcap")
-    code = run_graph(graph_args(bag, realtime, duration, params))
+    name = ("realtime" if realtime else "lockstep") + ("-composed" if compose else "") + tag
+    bag = out / f"{name}.mcap"
+    code = run_graph(graph_args(bag, realtime, duration, params, compose=compose))
     if code != 0:
-        raise RuntimeError(f"graph run failed ({'realtime' if realtime else 'lockstep'}), exit {code}")
+        raise RuntimeError(f"graph run failed ({name}), exit {code}")
     return json.loads((bag.parent / (bag.stem + ".d") / "summary.json").read_text())
+
+
+def realtime_figures(runs: list[dict[str, Any]]) -> dict[str, float]:
+    """Controller period, rate and latency of realtime runs: the medians over the runs of each run's figure."""
+
+    def med(get: Any) -> float:
+        return statistics.median(get(r) for r in runs)
+
+    return {
+        "period_p99_ms": med(lambda r: r["controller_loop"]["period_p99_ms"]),
+        "period_p50_ms": med(lambda r: r["controller_loop"]["period_p50_ms"]),
+        "period_max_ms": med(lambda r: r["controller_loop"]["period_max_ms"]),
+        "controller_rate_hz": med(lambda r: r["controller_loop"]["rate_hz"]),
+        "period_p99_ms_n": sum(r["controller_loop"]["count"] - 1 for r in runs),
+        "controller_rate_hz_n": sum(r["controller_loop"]["count"] for r in runs),
+        "missed_deadlines": sum(r["controller_loop"].get("missed_deadlines", math.nan) for r in runs),
+        "latency_p99_ms": med(lambda r: r["latency"].get("latency_p99_ms", math.nan)),
+        "latency_p50_ms": med(lambda r: r["latency"].get("latency_p50_ms", math.nan)),
+        "latency_p99_ms_n": sum(r["latency"].get("latency_count", 0) for r in runs),
+        "realtime_rms_err_mm": med(lambda r: r["rms_err_mm"]),
+        "plant_rate_hz": med(lambda r: r.get("plant_rate_hz", math.nan)),
+        "cpu_s_per_sim_s_realtime": med(lambda r: r.get("cpu_s", math.nan) / max(r["sim_time_s"], 1e-9)),
+    }
+
+
+def lockstep_figures(runs: list[dict[str, Any]], period: float) -> dict[str, float]:
+    return {"lockstep_rtf": statistics.median(r["rtf"] for r in runs),
+            "lockstep_rtf_n": sum(r["sim_time_s"] / period for r in runs),
+            "lockstep_rms_err_mm": statistics.median(r["rms_err_mm"] for r in runs),
+            "cpu_s_per_sim_s_lockstep": statistics.median(r.get("cpu_s", math.nan) / max(r["sim_time_s"], 1e-9)
+                                                          for r in runs)}
+
+
+def composed_figures(out: Path, args: argparse.Namespace, period: float) -> dict[str, Any]:
+    """Separate and composed graphs, alternated: realtime then lockstep, `args.rounds` of each; the figures
+    of both (the composed ones prefixed composed_), their ratios, and whether the lockstep runs are bit-exact."""
+    from eha_control.bag.metrics import chain_rows
+
+    runs: dict[tuple[bool, bool], list[dict[str, Any]]] = {}
+    for realtime in (True, False):
+        duration = args.duration if realtime else args.lockstep_duration
+        for i in range(args.rounds):
+            for compose in (False, True):
+                runs.setdefault((realtime, compose), []).append(
+                    graph_run(out, realtime, duration, args.params, compose, tag=f"-{i}"))
+    res: dict[str, Any] = {**realtime_figures(runs[True, False]), **lockstep_figures(runs[False, False], period)}
+    comp = {**realtime_figures(runs[True, True]), **lockstep_figures(runs[False, True], period)}
+    res.update({f"composed_{k}": v for k, v in comp.items()})
+    for key in ("latency_p99_ms", "latency_p50_ms", "cpu_s_per_sim_s_realtime", "cpu_s_per_sim_s_lockstep",
+                "lockstep_rtf"):
+        res[f"ratio_{key}_composed_vs_separate"] = comp[key] / res[key]
+    res["recorder_lost"] = sum(lost(r) for rs in runs.values() for r in rs)
+    res["recorder_lost_n"] = sum(sum(r["published"].values()) for rs in runs.values() for r in rs)
+    a, b = (chain_rows(runs[False, c][0]["bag"]) for c in (False, True))
+    res["lockstep_bit_exact"] = float(a == b)
+    res["lockstep_bit_exact_n"] = sum(len(v) for v in a.values())
+    res["_runs"] = runs  # (for a caller that wants the summaries)
+    return res
 
 
 def profile_nodes(out: Path, nodes: tuple[str, ...], duration: float, rate: int = PROFILE_RATE_HZ) -> dict[str, str]:
@@ -322,8 +386,8 @@ def run_bench(args: argparse.Namespace) -> int:
         # The baselines run alone, in this run, right before the graph: the reference for the ratios.
         for kind in ("bare", "naive_timer"):
             res.update(baseline_process(kind, period, args.duration, sched, out))
-        rt = graph_run(out / "measured", True, args.duration, args.params)
-        ls = graph_run(out / "measured", False, args.lockstep_duration, args.params)
+        graphs = composed_figures(out / "measured", args, period)
+        graphs.pop("_runs")
         wd = fault_run(out / "faults", "controller_node", args.faults, args.params)["plant_node"]
         st = fault_run(out / "faults", "plant_node", args.faults, args.params)["controller_node"]
         if args.loaded_baselines:  # again, each in a process of its own at the controller's nice, beside a graph
@@ -350,22 +414,7 @@ def run_bench(args: argparse.Namespace) -> int:
             for n, table in prof.items():
                 print(f"## profile: {n} (realtime graph)\n{table}")
                 (Path(args.json).parent / f"profile-{n}.md").write_text(table)
-    ctl = rt["controller_loop"]
-    res.update({
-        "period_p99_ms": ctl["period_p99_ms"], "period_p50_ms": ctl["period_p50_ms"],
-        "period_max_ms": ctl["period_max_ms"], "controller_rate_hz": ctl["rate_hz"],
-        "period_p99_ms_n": ctl["count"] - 1, "missed_deadlines": ctl.get("missed_deadlines", math.nan),
-        "latency_p99_ms": rt["latency"].get("latency_p99_ms", math.nan),
-        "latency_p50_ms": rt["latency"].get("latency_p50_ms", math.nan),
-        "latency_p99_ms_n": rt["latency"].get("latency_count", 0),
-        "realtime_rms_err_mm": rt["rms_err_mm"], "plant_rate_hz": rt.get("plant_rate_hz", math.nan),
-        "lockstep_rtf": ls["rtf"], "lockstep_rtf_n": ls["sim_time_s"] / period,
-        "lockstep_rms_err_mm": ls["rms_err_mm"],
-        "recorder_lost": lost(rt) + lost(ls), "recorder_lost_n": sum(rt["published"].values())
-        + sum(ls["published"].values()),
-        "cpu_s_per_sim_s_realtime": rt.get("cpu_s", math.nan) / max(rt["sim_time_s"], 1e-9),
-        "cpu_s_per_sim_s_lockstep": ls.get("cpu_s", math.nan) / max(ls["sim_time_s"], 1e-9),
-    })
+    res.update(graphs)
     res.update(reaction_figures("watchdog_reaction", wd.get("watchdog_reaction", {}),
                                 float(params["plant_node"]["watchdog_timeout"]), res["bare_period_p99_ms"]))
     res.update(reaction_figures("stale_reaction", st.get("loop", {}),
@@ -392,6 +441,10 @@ TARGETS = [  # key, target text, check
     ("period_p99_ms", "<= 0.5 x naive_timer_period_p99_ms", lambda r: r["ratio_period_vs_naive_timer"] <= 0.5),
     ("latency_p99_ms", "<= 0.5", lambda r: r["latency_p99_ms"] <= 0.5),
     ("lockstep_rtf", ">= 1", lambda r: r["lockstep_rtf"] >= 1.0),
+    ("composed_latency_p99_ms", "<= 0.5", lambda r: r["composed_latency_p99_ms"] <= 0.5),
+    ("composed_controller_rate_hz", "1000 +- 10", lambda r: abs(r["composed_controller_rate_hz"] - 1000.0) <= 10.0),
+    ("composed_lockstep_rtf", ">= 2", lambda r: r["composed_lockstep_rtf"] >= 2.0),
+    ("lockstep_bit_exact", "= 1 (composed = separate)", lambda r: r["lockstep_bit_exact"] == 1.0),
     ("recorder_lost", "= 0", lambda r: r["recorder_lost"] == 0),
     ("watchdog_reaction_p99_ms", "<= 10", lambda r: r["watchdog_reaction_p99_ms"] <= 10.0),
     ("stale_reaction_p99_ms", "<= 10", lambda r: r["stale_reaction_p99_ms"] <= 10.0),
@@ -409,7 +462,13 @@ def markdown(r: dict[str, Any]) -> str:
                 "ratio_period_vs_bare_loaded", "ratio_period_vs_naive_timer_loaded",
                 "period_p50_ms", "period_max_ms", "controller_rate_hz", "plant_rate_hz", "missed_deadlines",
                 "latency_p50_ms", "realtime_rms_err_mm", "lockstep_rms_err_mm", "step_us_p99", "plant_step_us",
-                "cpu_s_per_sim_s_realtime", "cpu_s_per_sim_s_lockstep", "cpu_dma_latency_us",
+                "cpu_s_per_sim_s_realtime", "cpu_s_per_sim_s_lockstep", "composed_period_p99_ms",
+                "composed_latency_p50_ms", "composed_missed_deadlines", "composed_realtime_rms_err_mm",
+                "composed_cpu_s_per_sim_s_realtime", "composed_cpu_s_per_sim_s_lockstep",
+                "ratio_latency_p99_ms_composed_vs_separate", "ratio_latency_p50_ms_composed_vs_separate",
+                "ratio_cpu_s_per_sim_s_realtime_composed_vs_separate",
+                "ratio_cpu_s_per_sim_s_lockstep_composed_vs_separate", "ratio_lockstep_rtf_composed_vs_separate",
+                "cpu_dma_latency_us",
                 "system_cpu_dma_latency_us", "wake_cpu_us_default", "wake_cpu_us_held",
                 "watchdog_reaction_p50_ms", "watchdog_reaction_max_ms", "ratio_watchdog_reaction_late_vs_bare",
                 "stale_reaction_p50_ms", "stale_reaction_max_ms", "ratio_stale_reaction_late_vs_bare"):
@@ -434,6 +493,8 @@ def add_parser(sub: Any) -> None:
     b.add_argument("--params", default=None)
     b.add_argument("--faults", type=positive_int, default=20,
                    help="process stops per fault run (controller stopped, then plant stopped)")
+    b.add_argument("--rounds", type=positive_int, default=2,
+                   help="realtime and lockstep runs of each of the separate and the composed graph, alternated")
     b.add_argument("--keep", default="", help="keep the runs' bags and logs in this directory")
     b.add_argument("--profile", action="store_true", help="an extra realtime run with py-spy profiles of the nodes")
     b.add_argument("--loaded-baselines", action="store_true",
