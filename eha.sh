@@ -37,7 +37,7 @@ usage: ./eha.sh COMMAND [options]     (every command answers --help)
   run       start the node graph: plant (or CAN bridge), DOB, controller, reference, recorder
             [--case 1|2|3|4|pi] [--duration S] [--record FILE.mcap] [--params FILE.yaml]
             [--mode sim|can] [--lockstep|--realtime] [--can-interface I --can-channel C] [--with-emulator]
-            [--live [--live-port P]] [--log-level L]
+            [--compose] [--live [--live-port P]] [--log-level L]
   cases     the paper's cases offline (no ROS graph): bags, metrics, figures
   report    figures, loop timing and metrics of a recorded bag
   replay    play a bag on the ROS graph, or --rerun the DOB and controller over it

@@ -29,8 +29,8 @@ def compose(params: dict[str, dict[str, Any]], nodes: tuple[str, ...], run_dir: 
     """The graph `nodes` with chain_node holding its `members` (params; the source is the mode's: plant_node,
     or can_bridge_node in place of it). ValueError: the members are not a chain.
 
-    One process shares one command line, so what start_graph gives each node with `-p` (its summary
-    file; use_sim_time in lockstep) goes into the params file, per node.
+    One process shares one command line, where a plain `-p` reaches every member: what start_graph gives
+    each node with `-p` (its summary file; use_sim_time in lockstep) goes into the params file, per node.
     """
     source = "can_bridge_node" if "can_bridge_node" in nodes else "plant_node"
     members = [source if m in CHAIN_SOURCES else m for m in check_members(list(params[CHAIN]["members"]))]
