@@ -22,8 +22,8 @@ REACTIONS = ("watchdog_reaction_p99_ms", "stale_reaction_p99_ms")
 def test_bench_writes_every_figure_with_its_sample_count(tmp_path):
     out = tmp_path / "bench.json"
     r = subprocess.run([sys.executable, "-m", "eha_control.tools.cli", "bench", "--json", str(out), "--duration", "1",
-                        "--lockstep-duration", "0.5", "--faults", "2", "--rounds", "1"], capture_output=True, text=True, timeout=300,
-                       cwd=REPO)
+                        "--lockstep-duration", "0.5", "--faults", "2", "--rounds", "1"], capture_output=True, text=True,
+                       timeout=300, cwd=REPO)
     assert r.returncode == 0, r.stderr[-3000:] + r.stdout[-2000:]
     res = json.loads(out.read_text())
     for key in KEYS:

@@ -13,10 +13,11 @@ d_hat and reference, the plant the current, which publishes the next state). Rea
 deadline loop steps, and each of its steps runs the DOB, the controller and the plant's taking of the
 current. CAN: the bridge publishes each encoder sample from its I/O thread; the chain wakes on it.
 
-Faults: an exception in the DOB, the controller or the reference latches a fault: the controller
-publishes 0 mA at once and is stepped no more, the valve's watchdog (plant, CAN I/O child, driver)
-holds 0 mA, /diagnostics says ERROR, a lockstep run ends, and the process exits 1. An exception in the
-plant or the bridge ends the process (the CAN I/O child then sends 0 mA on its own, docs/faults.md).
+Faults: an exception in the DOB's or the controller's step latches a fault: the controller publishes
+0 mA at once and neither is stepped again, the valve's watchdog (plant, CAN I/O child, driver) holds
+0 mA, /diagnostics says ERROR, a lockstep run ends, and the process exits 1. An exception in the plant,
+the bridge or a callback the executor runs (timers, services, a composed reference) ends the process
+(the CAN I/O child then sends 0 mA on its own, docs/faults.md).
 """
 from __future__ import annotations
 
@@ -107,7 +108,6 @@ class Chain:
         self.src = members.get("plant_node") or members["can_bridge_node"]
         self.dob = members["dob_node"]
         self.ctl = members["controller_node"]
-        self.ref = members.get("reference_node")
         self.lockstep = bool(self.src.p["lockstep"])
         self.dt = float(self.ctl.dt)
         subs: list[Polled] = [s for m in members.values() for s in getattr(getattr(m, "inputs", None), "subs", ())]
