@@ -81,6 +81,21 @@ def test_rig_side_never_imports_the_simulator():
             assert not sim, f"{mod} reaches {sim}"
 
 
+def test_chain_node_on_the_rig_imports_no_simulator():
+    """chain_node loads its members by name (`MEMBER_CLASSES`, which the import graph above cannot see): with
+    eha_sim unavailable the rig's members load and the simulated plant does not."""
+    import subprocess
+    import sys
+
+    code = ("import sys; sys.modules['eha_sim'] = None\n"
+            "from eha_control.nodes.chain_node import MEMBER_CLASSES, member_class\n"
+            "for m in ('can_bridge_node', 'dob_node', 'controller_node', 'reference_node'): member_class(m)\n"
+            "assert not any(k.startswith('eha_sim.') for k in sys.modules)\n"
+            "try:\n    member_class('plant_node')\nexcept ImportError:\n    print('no simulator')\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert r.returncode == 0 and r.stdout.strip() == "no simulator", r.stderr
+
+
 def test_every_module_says_what_it_is_for():
     for pkg in PACKAGES:
         for path in (ROOT / pkg).rglob("*.py"):

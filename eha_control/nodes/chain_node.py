@@ -21,6 +21,7 @@ the bridge or a callback the executor runs (timers, services, a composed referen
 """
 from __future__ import annotations
 
+import importlib
 import time
 import traceback
 from typing import Any, Callable
@@ -46,18 +47,26 @@ DIAG_PERIOD_S = 1.0  # the chain's own /diagnostics [s]
 SERVE_EVENTS_MAX = 8  # lockstep, nothing queued for the chain: executor events served before it waits [-]
 
 
+# Each member by name, as a component container loads its components: imported only when held, so a chain of
+# can_bridge_node, dob_node and controller_node on the rig PC needs no simulator (test_layout.py checks it)
+MEMBER_CLASSES = {
+    "plant_node": "eha_control.nodes.plant_node:PlantNode",
+    "can_bridge_node": "eha_control.nodes.can_bridge_node:CanBridgeNode",
+    "dob_node": "eha_control.nodes.dob_node:DobNode",
+    "controller_node": "eha_control.nodes.controller_node:ControllerNode",
+    "reference_node": "eha_control.nodes.reference_node:ReferenceNode",
+}
+
+
+def member_class(name: str) -> type[Node]:
+    """The node class of a member (its module imported now)."""
+    module, _, cls = MEMBER_CLASSES[name].partition(":")
+    return getattr(importlib.import_module(module), cls)
+
+
 def member_factory(name: str) -> Callable[[], Node]:
-    """The composed constructor of a member node (imported only when held: a rig has no simulator)."""
-    if name == "plant_node":
-        from eha_control.nodes.plant_node import PlantNode as cls
-    elif name == "can_bridge_node":
-        from eha_control.nodes.can_bridge_node import CanBridgeNode as cls
-    elif name == "dob_node":
-        from eha_control.nodes.dob_node import DobNode as cls
-    elif name == "controller_node":
-        from eha_control.nodes.controller_node import ControllerNode as cls
-    else:
-        from eha_control.nodes.reference_node import ReferenceNode as cls
+    """The composed constructor of a member node."""
+    cls = member_class(name)
     return lambda: cls(composed=True)
 
 
