@@ -19,6 +19,9 @@ import time
 from typing import Callable
 
 SPIN_MARGIN_S = 3.0e-5  # busy-wait the last 30 us before a deadline (measured: docs/performance.md, "Tried")
+# A SCHED_FIFO thread that runs this long without blocking is broken (a loop blocks every period): Linux then
+# sends SIGXCPU, which ends the process (RLIMIT_RTTIME, as RealtimeKit requires of real-time clients) [s]
+RT_CPU_LIMIT_S = 5.0
 PR_SET_TIMERSLACK = 29  # prctl option (linux/prctl.h)
 
 
@@ -31,7 +34,7 @@ def set_timer_slack(ns: int = 1) -> bool:
         return False
 
 
-def set_realtime_priority(priority: int) -> str:
+def set_realtime_priority(priority: int, cpu_limit_s: float = RT_CPU_LIMIT_S) -> str:
     """SCHED_FIFO at `priority` for every thread of this process (threads started later inherit it).
 
     All of them, not only the loop's: a 1 kHz node's messages pass through its DDS threads, which
@@ -39,16 +42,26 @@ def set_realtime_priority(priority: int) -> str:
     With SCHED_RESET_ON_FORK: a process these threads start (the controller's design worker) begins at
     normal scheduling, not as a FIFO peer of the chain (its start-up imported for a second at FIFO 10:
     86 ms loop stalls, and the recorder at FIFO 5 lost 3910 states). Threads still inherit FIFO.
-    '' on success, else why not (needs CAP_SYS_NICE; not Linux).
+    And RLIMIT_RTTIME: a thread that spins `cpu_limit_s` without blocking ends the process (SIGXCPU; the
+    valve's watchdog then applies 0 mA) instead of holding a CPU from everything below it; a lower limit
+    already set is kept. '' on success, else why not (needs CAP_SYS_NICE; not Linux).
     """
     if priority <= 0:
         return "disabled"
     try:
+        import resource
+
+        soft, hard = resource.getrlimit(resource.RLIMIT_RTTIME)
+        want = int(cpu_limit_s * 1e6)  # [us]
+        infinite = resource.RLIM_INFINITY
+        if soft == infinite or soft > want:
+            new_hard = hard if hard != infinite and hard < want + 1_000_000 else want + 1_000_000
+            resource.setrlimit(resource.RLIMIT_RTTIME, (min(want, new_hard), new_hard))
         policy = os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0)
         for tid in os.listdir("/proc/self/task"):
             os.sched_setscheduler(int(tid), policy, os.sched_param(priority))
         return ""
-    except (OSError, AttributeError) as exc:
+    except (OSError, AttributeError, ValueError, ImportError) as exc:
         return str(exc)
 
 
