@@ -17,13 +17,14 @@ KEYS = ("step_us_median", "plant_rtf", "period_p99_ms", "bare_period_p99_ms", "n
 # A stop's reaction exists only if the watching node's loop ran while the other was stopped (30 ms): on a
 # starved machine it may not have, and the figure's count says so
 REACTIONS = ("watchdog_reaction_p99_ms", "stale_reaction_p99_ms")
+KILLS = "chain_kill_zero_p99_ms"  # the killed chain on CAN: measured where a network namespace can be made (root)
 
 
 def test_bench_writes_every_figure_with_its_sample_count(tmp_path):
     out = tmp_path / "bench.json"
     r = subprocess.run([sys.executable, "-m", "eha_control.tools.cli", "bench", "--json", str(out), "--duration", "1",
-                        "--lockstep-duration", "0.5", "--faults", "2", "--rounds", "1"], capture_output=True, text=True,
-                       timeout=300, cwd=REPO)
+                        "--lockstep-duration", "0.5", "--faults", "2", "--rounds", "1", "--can-kills", "1"],
+                       capture_output=True, text=True, timeout=300, cwd=REPO)
     assert r.returncode == 0, r.stderr[-3000:] + r.stdout[-2000:]
     res = json.loads(out.read_text())
     for key in KEYS:
@@ -31,6 +32,8 @@ def test_bench_writes_every_figure_with_its_sample_count(tmp_path):
         assert res[f"{key}_n"] > 0, f"{key} has no sample count"
     for key in REACTIONS:
         assert res[f"{key}_n"] >= 0 and (math.isfinite(res[key]) or res[f"{key}_n"] == 0), key
+    assert (res[f"{KILLS}_n"] == 1 and math.isfinite(res[KILLS])) or (res[f"{KILLS}_n"] == 0 and
+                                                                       "chain_kill_skipped" in res), res.get(KILLS)
     assert res["lockstep_bit_exact"] == 1.0  # the composed chain computes what the separate nodes compute
     md = out.with_suffix(".md").read_text()
     assert all(key in md for key in KEYS + REACTIONS) and "| figure | value | samples | target | met |" in md

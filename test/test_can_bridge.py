@@ -7,7 +7,6 @@ import json
 import math
 import os
 import random
-import shutil
 import signal
 import subprocess
 import sys
@@ -37,7 +36,7 @@ from eha_control.control.observer import make_estimator
 from eha_control.control.paper_cases import case_params
 from eha_control.control.reference import Reference
 from eha_control.param_specs import CAN_BRIDGE, CAN_NAME_KEYS, CAN_NAME_PREFIX, EXTRA_DEFAULTS
-from eha_control.tools.graph import node_pid
+from eha_control.tools import netns as netns_tools
 from eha_sim.rig_emulator import RigEmulator
 from eha_sim.simulate import metrics, simulate
 
@@ -564,41 +563,20 @@ ROOT = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
 
 
-def _netns_skip_reason() -> str | None:
-    if os.geteuid() != 0:
-        return "needs root to create a private network namespace (udp_multicast must not leave loopback)"
-    if shutil.which("ip") is None:
-        return "needs iproute2's 'ip' to create a network namespace (not on PATH)"
-    try:
-        import msgpack  # noqa: F401  (python-can's udp_multicast needs it)
-    except ImportError:
-        return "msgpack not installed (python-can udp_multicast needs it)"
-    return None
-
-
 @pytest.fixture(scope="module")
 def netns() -> Iterator[str]:
-    reason = _netns_skip_reason()
+    reason = netns_tools.unavailable()
     if reason:
         pytest.skip(reason)
-    name = f"ehatest{os.getpid()}"
-    cmds = [["ip", "netns", "add", name], ["ip", "netns", "exec", name, "ip", "link", "set", "lo", "up"],
-            ["ip", "netns", "exec", name, "ip", "route", "add", "224.0.0.0/4", "dev", "lo"]]
-    for c in cmds:
-        r = subprocess.run(c, capture_output=True, text=True)
-        if r.returncode != 0:
-            subprocess.run(["ip", "netns", "del", name], capture_output=True)
-            pytest.skip(f"needs root for a network namespace: '{' '.join(c)}' failed: {r.stderr.strip()}")
-    yield name
-    subprocess.run(["ip", "netns", "del", name], capture_output=True)
+    try:
+        with netns_tools.namespace(f"ehatest{os.getpid()}") as name:
+            yield name
+    except RuntimeError as exc:
+        pytest.skip(f"needs root for a network namespace: {exc}")
 
 
-def _group() -> str:
-    return f"239.74.{random.randint(0, 255)}.{random.randint(1, 254)}"
-
-
-def _env() -> dict[str, str]:
-    return {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "PATH": f"{BIN}:{os.environ['PATH']}"}
+_group = netns_tools.group
+_env = netns_tools.env
 
 
 def _can_run(netns: str, tmp_path: Path, duration: float, *extra: str) -> dict:
@@ -644,69 +622,20 @@ def test_graph_over_udp_multicast_tracks_in_netns(netns: str, tmp_path: Path) ->
     assert s["rms_err_mm"] < 0.5, json.dumps(s["can"])
 
 
-OBSERVER = """
-import json, sys, time
-import can
-from eha_control.canbus.codec import RigCodec
-codec, out, t_end = RigCodec(), open(sys.argv[2], "w", buffering=1), time.monotonic() + float(sys.argv[3])
-with can.Bus(interface="udp_multicast", channel=sys.argv[1], receive_own_messages=False) as bus:
-    print("listening", flush=True)
-    while time.monotonic() < t_end:
-        msg = bus.recv(0.05)
-        d = codec.decode(msg) if msg is not None else None
-        if d is not None and d[0] == "valve":
-            out.write(json.dumps([time.monotonic(), d[1]["current_mA"], d[1].get("enable", True)]) + "\\n")
-"""
-KILL_AFTER_S = 1.0  # the chain runs this long (after its first state) before its SIGKILL [s]
-OBSERVE_S = 30.0  # the bus observer's lifetime [s]
-
-
 def test_killed_chain_leaves_the_valve_at_zero_in_netns(netns: str, tmp_path: Path) -> None:
     """SIGKILL of the composed chain (bridge, DOB, controller in one process): its CAN I/O child sends 0 mA,
     then disables the driver, and no current reaches the bus after that; the run fails and says which
-    process died. The time from the kill to the first 0 mA frame is printed (the 10 ms bound
-    is the watchdog's design, measured in docs/faults.md, not asserted here)."""
-    group = _group()
-    frames = tmp_path / "frames.jsonl"
-    obs = subprocess.Popen(["ip", "netns", "exec", netns, sys.executable, "-c", OBSERVER, group, str(frames),
-                            str(OBSERVE_S)], env=_env(), stdout=subprocess.PIPE, text=True, cwd=ROOT)
-    assert obs.stdout.readline().strip() == "listening"
-    bag = tmp_path / "kill.mcap"
-    run_dir = tmp_path / "kill.d"
-    run = subprocess.Popen(["ip", "netns", "exec", netns, sys.executable, "-m", "eha_control.tools.cli", "run",
-                            "--mode", "can", "--compose", "--case", "4", "--duration", "20", "--with-emulator",
-                            "--can-interface", "udp_multicast", "--can-channel", group, "--record", str(bag),
-                            "--log-level", "info"], env=_env(), cwd=ROOT, stdout=subprocess.PIPE,
-                           stderr=subprocess.PIPE, text=True)
-    try:
-        t_end = time.monotonic() + 120.0  # a hang guard
-        log = run_dir / "chain_node.log"
-        while not (log.exists() and "graph ready: publishing /eha/state" in log.read_text()):
-            assert run.poll() is None and time.monotonic() < t_end, run.stderr.read() if run.poll() else ""
-            time.sleep(0.05)
-        time.sleep(KILL_AFTER_S)
-        pid = node_pid(run_dir, "chain_node")
-        assert pid is not None
-        os.kill(pid, signal.SIGKILL)
-        t_kill = time.monotonic()
-        _out, err = run.communicate(timeout=60)
-    finally:
-        if run.poll() is None:
-            run.kill()
-        obs.terminate()
-        obs.wait(timeout=10)
-    assert run.returncode == 1 and "chain_node exited with code -9" in err, err
-    rows = [json.loads(line) for line in frames.read_text().splitlines()]
-    before = [r for r in rows if r[0] < t_kill]
-    after = [r for r in rows if r[0] >= t_kill]
-    assert any(r[1] != 0.0 for r in before)  # the chain was driving the valve
+    process died. The time from the kill to the first 0 mA frame is `./eha.sh bench`'s chain_kill_zero
+    figure (the same trial), not asserted here."""
+    trial = netns_tools.kill_trial(netns, tmp_path / "kill.d")
+    assert trial.returncode == 1 and "chain_node exited with code -9" in trial.stderr, trial.stderr
+    assert any(r[1] != 0.0 for r in trial.before)  # the chain was driving the valve
     # the I/O child's watchdog (no command for watchdog_timeout) or its pipe's end (the kernel closes a dead
-    # process's files after unmapping its memory: ~9 ms here for the chain), whichever comes first
-    zero = next(i for i, r in enumerate(after) if r[1] == 0.0)
-    assert all(r[1] == 0.0 for r in after[zero:])  # nothing but 0 mA after the first 0 mA frame
-    assert not after[-1][2]  # ... and the child's last frames disable the driver (neutral)
-    print(f"SIGKILL -> first 0 mA frame on the bus: {1e3 * (after[zero][0] - t_kill):.2f} ms; "
-          f"{zero} frames between")
+    # process's files after unmapping its memory: 9 ms once for the chain), whichever comes first
+    zero = trial.zero_index()
+    assert zero is not None, trial.after[-5:]
+    assert all(r[1] == 0.0 for r in trial.after[zero:])  # nothing but 0 mA after the first 0 mA frame
+    assert not trial.after[-1][2]  # ... and the child's last frames disable the driver (neutral)
 
 
 def test_bridge_node_rides_through_rig_bus_off_in_netns(netns: str, tmp_path: Path) -> None:

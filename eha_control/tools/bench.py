@@ -17,6 +17,9 @@ Figures (JSON keys; each has a `<key>_n` sample count):
   last command's send time, over `--faults` stops in a realtime graph of its own [ms]
 - stale_reaction_p99_ms: the plant process stopped -> the controller commands 0 mA, from the last
   state's reception, over `--faults` stops in another realtime graph [ms]
+- chain_kill_zero_p99_ms: the composed chain on CAN (bridge, DOB, controller; udp_multicast with the rig
+  emulator in a network namespace of its own) SIGKILLed -> the first 0 mA VALVE_CMD frame on the bus, over
+  `--can-kills` runs (root only: NaN with `chain_kill_skipped` saying why otherwise) [ms]
 - wake_cpu_us_default / wake_cpu_us_held: CPU per period of a 1 kHz loop that only sleeps to
   absolute deadlines, before and after this process holds `cpu_dma_latency` (idle CPUs halting
   vs polling; docs/performance.md "Idle states") [us]; `system_cpu_dma_latency_us` is the bound in force
@@ -32,6 +35,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import statistics
 import struct
 import sys
@@ -56,7 +60,7 @@ from eha_control.rt.loop import (
     set_timer_slack,
 )
 from eha_control.rt.stats import LoopStats, percentile
-from eha_control.tools.errors import positive_float, positive_int
+from eha_control.tools.errors import nonnegative_int, positive_float, positive_int
 from eha_sim.plant import EHAPlant
 from eha_sim.simulate import simulate
 
@@ -349,6 +353,29 @@ def fault_run(out: Path, victim: str, n: int, params: str | None) -> dict[str, A
     return {n: json.loads((run_dir / f"{n}.json").read_text()) for n in ("plant_node", "controller_node")}
 
 
+def chain_kill_figures(out: Path, n: int, params: str | None) -> dict[str, Any]:
+    """`n` killed-chain trials on CAN (tools/netns.py): the kill -> first 0 mA frame, p50/p99/max [ms]."""
+    from eha_control.tools import netns
+
+    nan = float("nan")
+    res: dict[str, Any] = {"chain_kill_zero_p50_ms": nan, "chain_kill_zero_p99_ms": nan,
+                           "chain_kill_zero_max_ms": nan, "chain_kill_zero_p99_ms_n": 0}
+    why = netns.unavailable() if n > 0 else "--can-kills 0"
+    if why:
+        res["chain_kill_skipped"] = why
+        return res
+    times = []
+    with netns.namespace(f"ehabench{os.getpid()}") as ns:
+        for i in range(n):
+            trial = netns.kill_trial(ns, out / f"kill-{i}.d", params)
+            if trial.zero_index() is None or any(r[1] != 0.0 for r in trial.after[trial.zero_index():]):
+                raise RuntimeError(f"killed chain {i}: the valve did not stay at 0 mA: {trial.after[-5:]}")
+            times.append(trial.zero_ms())
+    res.update({"chain_kill_zero_p50_ms": percentile(times, 50), "chain_kill_zero_p99_ms": percentile(times, 99),
+                "chain_kill_zero_max_ms": max(times), "chain_kill_zero_p99_ms_n": len(times)})
+    return res
+
+
 def reaction_figures(name: str, summary: dict[str, Any], timeout: float, bare_p99_ms: float) -> dict[str, float]:
     """`{name}_p50_ms`, `{name}_p99_ms`, `{name}_max_ms`, the count, and the p99's lateness past the
     timeout as a ratio to the bare loop's p99 period (the same run's baseline)."""
@@ -390,6 +417,7 @@ def run_bench(args: argparse.Namespace) -> int:
         graphs.pop("_runs")
         wd = fault_run(out / "faults", "controller_node", args.faults, args.params)["plant_node"]
         st = fault_run(out / "faults", "plant_node", args.faults, args.params)["controller_node"]
+        res.update(chain_kill_figures(out / "kills", args.can_kills, args.params))
         if args.loaded_baselines:  # again, each in a process of its own at the controller's nice, beside a graph
             span = args.duration - BASELINE_START_S
             loaded: dict[str, Any] = {}
@@ -448,13 +476,17 @@ TARGETS = [  # key, target text, check
     ("recorder_lost", "= 0", lambda r: r["recorder_lost"] == 0),
     ("watchdog_reaction_p99_ms", "<= 10", lambda r: r["watchdog_reaction_p99_ms"] <= 10.0),
     ("stale_reaction_p99_ms", "<= 10", lambda r: r["stale_reaction_p99_ms"] <= 10.0),
+    ("chain_kill_zero_p99_ms", "<= 10", lambda r: r["chain_kill_zero_p99_ms"] <= 10.0),
 ]
 
 
 def markdown(r: dict[str, Any]) -> str:
     lines = [f"Benchmark on {r['machine']}", "", "| figure | value | samples | target | met |", "|---|---|---|---|---|"]
     for key, text, ok in TARGETS:
-        lines.append(f"| {key} | {r[key]:.4g} | {r.get(key + '_n', '')} | {text} | {'yes' if ok(r) else 'NO'} |")
+        met = "yes" if ok(r) else "NO"
+        if key == "chain_kill_zero_p99_ms" and "chain_kill_skipped" in r:
+            met = f"not measured: {r['chain_kill_skipped']}"
+        lines.append(f"| {key} | {r[key]:.4g} | {r.get(key + '_n', '')} | {text} | {met} |")
     lines += ["", "| more | value |", "|---|---|"]
     for key in ("bare_period_p99_ms", "naive_timer_period_p99_ms", "ratio_period_vs_bare",
                 "ratio_period_vs_naive_timer", "bare_rate_hz", "naive_timer_rate_hz",
@@ -471,7 +503,8 @@ def markdown(r: dict[str, Any]) -> str:
                 "cpu_dma_latency_us",
                 "system_cpu_dma_latency_us", "wake_cpu_us_default", "wake_cpu_us_held",
                 "watchdog_reaction_p50_ms", "watchdog_reaction_max_ms", "ratio_watchdog_reaction_late_vs_bare",
-                "stale_reaction_p50_ms", "stale_reaction_max_ms", "ratio_stale_reaction_late_vs_bare"):
+                "stale_reaction_p50_ms", "stale_reaction_max_ms", "ratio_stale_reaction_late_vs_bare",
+                "chain_kill_zero_p50_ms", "chain_kill_zero_max_ms"):
         if key in r:
             lines.append(f"| {key} | {r[key]:.4g} |")
     return "\n".join(lines) + "\n"
@@ -493,6 +526,8 @@ def add_parser(sub: Any) -> None:
     b.add_argument("--params", default=None)
     b.add_argument("--faults", type=positive_int, default=20,
                    help="process stops per fault run (controller stopped, then plant stopped)")
+    b.add_argument("--can-kills", type=nonnegative_int, default=5,
+                   help="SIGKILLs of the composed chain on CAN, each in a run of its own (root: a network namespace)")
     b.add_argument("--rounds", type=positive_int, default=2,
                    help="realtime and lockstep runs of each of the separate and the composed graph, alternated")
     b.add_argument("--keep", default="", help="keep the runs' bags and logs in this directory")

@@ -1,0 +1,160 @@
+"""CAN graphs on python-can's udp_multicast inside a private network namespace (root only), and the
+killed-chain trial that `./eha.sh bench` times and the tests check.
+
+udp_multicast may not leave loopback (DESIGN.md): the namespace has only `lo`, up, with 224.0.0.0/4
+routed to it. `watch_valve` records every VALVE_CMD frame on the bus with the monotonic time it was
+received (a process of its own inside the namespace; Linux's monotonic clock is the same everywhere).
+"""
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+KILL_AFTER_S = 1.0  # a trial's chain runs this long after its first state before the SIGKILL [s]
+WATCH_S = 60.0  # the valve watcher's lifetime at most [s]
+START_GUARD_S = 120.0  # a trial's graph start: a hang guard, not a timing bound [s]
+STARTED = "graph ready: publishing /eha/state"  # can_bridge_node's info line at its start gate
+
+
+def unavailable() -> str | None:
+    """Why no namespace can be made here (None when one can)."""
+    if os.geteuid() != 0:
+        return "needs root to create a private network namespace (udp_multicast must not leave loopback)"
+    if shutil.which("ip") is None:
+        return "needs iproute2's 'ip' to create a network namespace (not on PATH)"
+    try:
+        import msgpack  # noqa: F401  (python-can's udp_multicast needs it)
+    except ImportError:
+        return "msgpack not installed (python-can udp_multicast needs it)"
+    return None
+
+
+@contextlib.contextmanager
+def namespace(name: str) -> Iterator[str]:
+    """A namespace `name` with loopback up and multicast routed to it, deleted at the end; RuntimeError
+    with the failing command if it cannot be made."""
+    cmds = [["ip", "netns", "add", name], ["ip", "netns", "exec", name, "ip", "link", "set", "lo", "up"],
+            ["ip", "netns", "exec", name, "ip", "route", "add", "224.0.0.0/4", "dev", "lo"]]
+    try:
+        for c in cmds:
+            r = subprocess.run(c, capture_output=True, text=True)
+            if r.returncode != 0:
+                raise RuntimeError(f"'{' '.join(c)}' failed: {r.stderr.strip()}")
+        yield name
+    finally:
+        subprocess.run(["ip", "netns", "del", name], capture_output=True)
+
+
+def group() -> str:
+    """A random multicast group: runs one after another do not hear each other's late frames."""
+    return f"239.74.{random.randint(0, 255)}.{random.randint(1, 254)}"
+
+
+def env() -> dict[str, str]:
+    bin_dir = str(Path(sys.executable).parent)
+    return {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "PATH": f"{bin_dir}:{os.environ['PATH']}"}
+
+
+def watch_valve(ns: str, grp: str, out: Path, seconds: float = WATCH_S) -> subprocess.Popen:
+    """Start the VALVE_CMD watcher in `ns` (JSON lines [monotonic s, current mA, enable] to `out`); returns
+    once it listens."""
+    proc = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m", "eha_control.tools.netns", "watch",
+                             grp, str(out), str(seconds)], env=env(), stdout=subprocess.PIPE, text=True)
+    line = proc.stdout.readline().strip() if proc.stdout is not None else ""
+    if line != "listening":
+        proc.kill()
+        raise RuntimeError(f"the valve watcher did not start ({line!r})")
+    return proc
+
+
+def _watch(grp: str, out: str, seconds: float) -> None:
+    import can
+
+    from eha_control.canbus.codec import RigCodec
+
+    codec, t_end = RigCodec(), time.monotonic() + seconds
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))  # flushes `out` on the way
+    with open(out, "w", buffering=1) as f, can.Bus(interface="udp_multicast", channel=grp,
+                                                   receive_own_messages=False) as bus:
+        print("listening", flush=True)
+        while time.monotonic() < t_end:
+            msg = bus.recv(0.05)
+            d = codec.decode(msg) if msg is not None else None
+            if d is not None and d[0] == "valve":
+                f.write(json.dumps([time.monotonic(), d[1]["current_mA"], bool(d[1].get("enable", True))]) + "\n")
+
+
+@dataclass
+class KillTrial:
+    """A composed CAN graph whose chain process was SIGKILLed: what the bus carried before and after."""
+
+    t_kill: float  # monotonic time of the SIGKILL [s]
+    before: list[list]  # VALVE_CMD frames [t, mA, enable] received before it
+    after: list[list]  # ... and after it
+    returncode: int  # of `./eha.sh run`
+    stderr: str
+
+    def zero_index(self) -> int | None:
+        """Index in `after` of the first 0 mA frame (None if none came)."""
+        return next((i for i, r in enumerate(self.after) if r[1] == 0.0), None)
+
+    def zero_ms(self) -> float:
+        """The kill -> the first 0 mA frame on the bus [ms] (NaN if none came)."""
+        i = self.zero_index()
+        return float("nan") if i is None else 1e3 * (self.after[i][0] - self.t_kill)
+
+
+def kill_trial(ns: str, run_dir: Path, params: str | None = None) -> KillTrial:
+    """`./eha.sh run --mode can --compose --with-emulator` in `ns`, SIGKILL of its chain_node KILL_AFTER_S
+    after the first state, the VALVE_CMD frames around it. `run_dir` is the run's <bag>.d."""
+    from eha_control.tools.graph import node_pid
+
+    grp = group()
+    run_dir.parent.mkdir(parents=True, exist_ok=True)
+    frames = run_dir.parent / f"{run_dir.name}.frames.jsonl"
+    bag = run_dir.parent / (run_dir.name.removesuffix(".d") + ".mcap")
+    watcher = watch_valve(ns, grp, frames)
+    cmd = ["ip", "netns", "exec", ns, sys.executable, "-m", "eha_control.tools.cli", "run", "--mode", "can",
+           "--compose", "--case", "4", "--duration", "30", "--with-emulator", "--can-interface", "udp_multicast",
+           "--can-channel", grp, "--record", str(bag), "--log-level", "info"] + (["--params", params] if params else [])
+    run = subprocess.Popen(cmd, env=env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        t_end = time.monotonic() + START_GUARD_S
+        log = run_dir / "chain_node.log"
+        while not (log.exists() and STARTED in log.read_text()):
+            if run.poll() is not None or time.monotonic() > t_end:
+                raise RuntimeError(f"the composed CAN graph did not start: {run.stderr.read() if run.poll() else ''}")
+            time.sleep(0.05)
+        time.sleep(KILL_AFTER_S)
+        pid = node_pid(run_dir, "chain_node")
+        if pid is None:
+            raise RuntimeError(f"no chain_node process of {run_dir}")
+        os.kill(pid, signal.SIGKILL)
+        t_kill = time.monotonic()
+        _out, err = run.communicate(timeout=60)
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+        watcher.terminate()
+        watcher.wait(timeout=10)
+    rows = [json.loads(line) for line in frames.read_text().splitlines()]
+    return KillTrial(t_kill, [r for r in rows if r[0] < t_kill], [r for r in rows if r[0] >= t_kill],
+                     run.returncode, err)
+
+
+if __name__ == "__main__":  # the watcher: python -m eha_control.tools.netns watch GROUP OUT SECONDS
+    if len(sys.argv) != 5 or sys.argv[1] != "watch":
+        print("usage: python -m eha_control.tools.netns watch GROUP OUT SECONDS", file=sys.stderr)
+        raise SystemExit(2)
+    _watch(sys.argv[2], sys.argv[3], float(sys.argv[4]))
