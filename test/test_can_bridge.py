@@ -623,19 +623,17 @@ def test_graph_over_udp_multicast_tracks_in_netns(netns: str, tmp_path: Path) ->
 
 
 def test_killed_chain_leaves_the_valve_at_zero_in_netns(netns: str, tmp_path: Path) -> None:
-    """SIGKILL of the composed chain (bridge, DOB, controller in one process): its CAN I/O child sends 0 mA,
-    then disables the driver, and no current reaches the bus after that; the run fails and says which
-    process died. The time from the kill to the first 0 mA frame is `./eha.sh bench`'s chain_kill_zero
-    figure (the same trial), not asserted here."""
+    """SIGKILL of the composed chain (bridge, DOB, controller in one process): its CAN I/O child settles the
+    bus at 0 mA, then disables the driver; the run fails and says which process died. The time from the
+    kill to the settling is `./eha.sh bench`'s chain_kill_zero figure (the same trial), not asserted here."""
     trial = netns_tools.kill_trial(netns, tmp_path / "kill.d")
     assert trial.returncode == 1 and "chain_node exited with code -9" in trial.stderr, trial.stderr
     assert any(r[1] != 0.0 for r in trial.before)  # the chain was driving the valve
     # the I/O child's watchdog (no command for watchdog_timeout) or its pipe's end (the kernel closes a dead
-    # process's files after unmapping its memory: 9 ms once for the chain), whichever comes first
-    zero = trial.zero_index()
-    assert zero is not None, trial.after[-5:]
-    assert all(r[1] == 0.0 for r in trial.after[zero:])  # nothing but 0 mA after the first 0 mA frame
-    assert not trial.after[-1][2]  # ... and the child's last frames disable the driver (neutral)
+    # process's files after unmapping its memory: 9 ms once for the chain), whichever comes first, settles
+    # the bus at 0 mA for good, and the child's last frames disable the driver (neutral)
+    assert trial.safe(), trial.after[-5:]
+    assert trial.settled_index() < len(trial.after) - 1  # more than the one last frame: a held 0 mA
 
 
 def test_bridge_node_rides_through_rig_bus_off_in_netns(netns: str, tmp_path: Path) -> None:

@@ -18,8 +18,9 @@ Figures (JSON keys; each has a `<key>_n` sample count):
 - stale_reaction_p99_ms: the plant process stopped -> the controller commands 0 mA, from the last
   state's reception, over `--faults` stops in another realtime graph [ms]
 - chain_kill_zero_p99_ms: the composed chain on CAN (bridge, DOB, controller; udp_multicast with the rig
-  emulator in a network namespace of its own) SIGKILLed -> the first 0 mA VALVE_CMD frame on the bus, over
-  `--can-kills` runs (root only: NaN with `chain_kill_skipped` saying why otherwise) [ms]
+  emulator in a network namespace of its own) SIGKILLed -> the VALVE_CMD frames on the bus settle at 0 mA,
+  over `--can-kills` runs (root only: NaN with `chain_kill_skipped` saying why otherwise) [ms];
+  chain_kill_unsafe counts the runs whose bus did not settle at 0 mA with the driver disabled
 - wake_cpu_us_default / wake_cpu_us_held: CPU per period of a 1 kHz loop that only sleeps to
   absolute deadlines, before and after this process holds `cpu_dma_latency` (idle CPUs halting
   vs polling; docs/performance.md "Idle states") [us]; `system_cpu_dma_latency_us` is the bound in force
@@ -359,7 +360,7 @@ def chain_kill_figures(out: Path, n: int, params: str | None) -> dict[str, Any]:
 
     nan = float("nan")
     res: dict[str, Any] = {"chain_kill_zero_p50_ms": nan, "chain_kill_zero_p99_ms": nan,
-                           "chain_kill_zero_max_ms": nan, "chain_kill_zero_p99_ms_n": 0}
+                           "chain_kill_zero_max_ms": nan, "chain_kill_zero_p99_ms_n": 0, "chain_kill_unsafe": 0}
     why = netns.unavailable() if n > 0 else "--can-kills 0"
     if why:
         res["chain_kill_skipped"] = why
@@ -368,11 +369,15 @@ def chain_kill_figures(out: Path, n: int, params: str | None) -> dict[str, Any]:
     with netns.namespace(f"ehabench{os.getpid()}") as ns:
         for i in range(n):
             trial = netns.kill_trial(ns, out / f"kill-{i}.d", params)
-            if trial.zero_index() is None or any(r[1] != 0.0 for r in trial.after[trial.zero_index():]):
-                raise RuntimeError(f"killed chain {i}: the valve did not stay at 0 mA: {trial.after[-5:]}")
+            if not trial.safe():  # counted and said, never dropped
+                res["chain_kill_unsafe"] += 1
+                print(f"bench: killed chain {i}: the bus did not settle at 0 mA, driver disabled: "
+                      f"{trial.after[-3:]}", file=sys.stderr)
+                continue
             times.append(trial.zero_ms())
-    res.update({"chain_kill_zero_p50_ms": percentile(times, 50), "chain_kill_zero_p99_ms": percentile(times, 99),
-                "chain_kill_zero_max_ms": max(times), "chain_kill_zero_p99_ms_n": len(times)})
+    if times:
+        res.update({"chain_kill_zero_p50_ms": percentile(times, 50), "chain_kill_zero_p99_ms": percentile(times, 99),
+                    "chain_kill_zero_max_ms": max(times), "chain_kill_zero_p99_ms_n": len(times)})
     return res
 
 
@@ -477,6 +482,7 @@ TARGETS = [  # key, target text, check
     ("watchdog_reaction_p99_ms", "<= 10", lambda r: r["watchdog_reaction_p99_ms"] <= 10.0),
     ("stale_reaction_p99_ms", "<= 10", lambda r: r["stale_reaction_p99_ms"] <= 10.0),
     ("chain_kill_zero_p99_ms", "<= 10", lambda r: r["chain_kill_zero_p99_ms"] <= 10.0),
+    ("chain_kill_unsafe", "= 0", lambda r: r["chain_kill_unsafe"] == 0),
 ]
 
 
@@ -484,7 +490,7 @@ def markdown(r: dict[str, Any]) -> str:
     lines = [f"Benchmark on {r['machine']}", "", "| figure | value | samples | target | met |", "|---|---|---|---|---|"]
     for key, text, ok in TARGETS:
         met = "yes" if ok(r) else "NO"
-        if key == "chain_kill_zero_p99_ms" and "chain_kill_skipped" in r:
+        if key.startswith("chain_kill") and "chain_kill_skipped" in r:
             met = f"not measured: {r['chain_kill_skipped']}"
         lines.append(f"| {key} | {r[key]:.4g} | {r.get(key + '_n', '')} | {text} | {met} |")
     lines += ["", "| more | value |", "|---|---|"]

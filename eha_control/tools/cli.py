@@ -73,7 +73,11 @@ def dispatch(argv: list[str]) -> int:
 
         return play_cli(args)
     if args.cmd == "bench":
-        return bench.run_bench(args)
+        try:
+            return bench.run_bench(args)
+        except RuntimeError as exc:  # a run of the bench failed: which one and why, in one line
+            print(f"eha.sh bench: {exc}", file=sys.stderr)
+            return 1
     if args.cmd == "robustness":
         return robustness.run_cli(args)
     if args.cmd == "identify":

@@ -104,13 +104,24 @@ class KillTrial:
     returncode: int  # of `./eha.sh run`
     stderr: str
 
-    def zero_index(self) -> int | None:
-        """Index in `after` of the first 0 mA frame (None if none came)."""
-        return next((i for i, r in enumerate(self.after) if r[1] == 0.0), None)
+    def settled_index(self) -> int | None:
+        """Index in `after` of the first frame from which the bus carried only 0 mA (None if the last frame
+        after the kill was not 0 mA). Not simply the first 0 mA frame: the chain may have commanded 0 mA
+        itself just before (a stale input), and currents it sent before it died still reach the I/O child."""
+        if not self.after or self.after[-1][1] != 0.0:
+            return None
+        i = len(self.after)
+        while i > 0 and self.after[i - 1][1] == 0.0:
+            i -= 1
+        return i
+
+    def safe(self) -> bool:
+        """The bus settled at 0 mA and its last frames disable the driver."""
+        return self.settled_index() is not None and not self.after[-1][2]
 
     def zero_ms(self) -> float:
-        """The kill -> the first 0 mA frame on the bus [ms] (NaN if none came)."""
-        i = self.zero_index()
+        """The kill -> the bus settled at 0 mA [ms] (NaN if it did not)."""
+        i = self.settled_index()
         return float("nan") if i is None else 1e3 * (self.after[i][0] - self.t_kill)
 
 
