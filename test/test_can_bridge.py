@@ -575,17 +575,14 @@ def netns() -> Iterator[str]:
         pytest.skip(f"needs root for a network namespace: {exc}")
 
 
-_group = netns_tools.group
-_env = netns_tools.env
-
-
 def _can_run(netns: str, tmp_path: Path, duration: float, *extra: str) -> dict:
     """./eha.sh run --mode can --with-emulator in the namespace: the run's summary.json."""
     bag = tmp_path / "can.mcap"
     r = subprocess.run(["ip", "netns", "exec", netns, sys.executable, "-m", "eha_control.tools.cli", "run",
                         "--mode", "can", "--case", "4", "--duration", str(duration), "--with-emulator",
-                        "--can-interface", "udp_multicast", "--can-channel", _group(), "--record", str(bag), *extra],
-                       env=_env(), cwd=ROOT, capture_output=True, text=True, timeout=120 + 10 * duration)
+                        "--can-interface", "udp_multicast", "--can-channel", netns_tools.group(), "--record", str(bag),
+                        *extra],
+                       env=netns_tools.env(), cwd=ROOT, capture_output=True, text=True, timeout=120 + 10 * duration)
     assert r.returncode == 0, r.stdout + r.stderr
     s = json.loads((tmp_path / "can.d" / "summary.json").read_text())
     emu_log = (tmp_path / "can.d" / "rig_emulator.log").read_text()[-3000:]
@@ -638,9 +635,9 @@ def test_killed_chain_leaves_the_valve_at_zero_in_netns(netns: str, tmp_path: Pa
 
 def test_bridge_node_rides_through_rig_bus_off_in_netns(netns: str, tmp_path: Path) -> None:
     """Bridge node and emulator processes; the emulator goes bus-off for 0.3 s; the bridge resumes."""
-    group = _group()
+    group = netns_tools.group()
     emu_json, br_json, br_log = tmp_path / "emu.json", tmp_path / "bridge.json", tmp_path / "bridge.log"
-    env = {**_env(), "ROS_DOMAIN_ID": str(100 + os.getpid() % 100)}
+    env = {**netns_tools.env(), "ROS_DOMAIN_ID": str(100 + os.getpid() % 100)}
     with open(br_log, "w") as log:
         br = subprocess.Popen(["ip", "netns", "exec", netns, str(BIN / "can_bridge_node"), "--ros-args",
                                "-p", "interface:=udp_multicast", "-p", f"channel:={group}",

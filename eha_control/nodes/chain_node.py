@@ -157,15 +157,16 @@ class Chain:
         if self.lockstep:  # simulation time cannot go on without a controller
             h.done = True
 
-    def answer(self, now: float | None) -> bool:
-        """The DOB and the controller on what is queued (realtime: `now`); True if anything was taken."""
+    def answer(self, realtime: bool) -> bool:
+        """The DOB and the controller on what is queued (realtime: a control step per new state, at the time
+        it runs); True if anything was taken."""
         took = self.guarded("dob_node", self.dob.pump)
-        if now is None:
-            took |= self.guarded("controller_node", self.ctl.pump)
-        else:
-            took |= self.guarded("controller_node", lambda: self.ctl.step_on_state(time.monotonic()))
+        took |= self.guarded("controller_node", self.control_now if realtime else self.ctl.pump)
         self.head.counts["passes"] += 1
         return took
+
+    def control_now(self) -> bool:
+        return self.ctl.step_on_state(time.monotonic())
 
     def serve(self, timeout: float = 0.0) -> None:
         """Timers, services and the executor's subscriptions (the reference's /clock)."""
@@ -179,7 +180,7 @@ class Chain:
     # --- the three drivers ---------------------------------------------------------------------
     def run_lockstep(self, running: Callable[[], bool]) -> None:
         while running():
-            took = self.answer(None)
+            took = self.answer(False)
             took |= self.src.pump()  # the current: the plant advances and publishes the next state
             if took:
                 self.serve_due()
@@ -193,7 +194,7 @@ class Chain:
         to the members' sim-time clocks, a timer), until a pass takes something; False if none did."""
         for _ in range(SERVE_EVENTS_MAX):
             self.serve()
-            if self.answer(None) | self.src.pump():
+            if self.answer(False) | self.src.pump():
                 return True
         return False
 
@@ -203,7 +204,7 @@ class Chain:
 
         def step(now: float) -> None:
             plant.realtime_step(now)  # the state of this period ...
-            self.answer(now)  # ... its d_hat and its current ...
+            self.answer(True)  # ... its d_hat and its current ...
             plant.pump()  # ... applied from now on
 
         plant.loop.step = step
@@ -216,7 +217,7 @@ class Chain:
         warm_up_logging()
         while running():
             self.waiter.wait(waits, self.dt)
-            self.answer(time.monotonic())
+            self.answer(True)
             bridge.pump()
             self.serve_due()
 

@@ -72,7 +72,8 @@ class LiveNode(Node):
         batch = self.inputs.take_batch()
         # losses are counted where a topic has one writer: the info carries no writer id, and the
         # sequence numbers of several writers interleave (/diagnostics always has several)
-        single = {sub.topic for sub in {id(b[0]): b[0] for b in batch}.values() if sub.publisher_count() == 1}
+        subs = {sub.topic: sub for sub, _data, _info in batch}
+        single = {topic for topic, sub in subs.items() if sub.publisher_count() == 1}
         for sub, data, info in batch:
             self.send(sub.topic, data, info, sub.topic in single)
 

@@ -263,7 +263,6 @@ def composed_figures(out: Path, args: argparse.Namespace, period: float) -> dict
     a, b = (chain_rows(runs[False, c][0]["bag"]) for c in (False, True))
     res["lockstep_bit_exact"] = float(a == b)
     res["lockstep_bit_exact_n"] = sum(len(v) for v in a.values())
-    res["_runs"] = runs  # (for a caller that wants the summaries)
     return res
 
 
@@ -419,7 +418,6 @@ def run_bench(args: argparse.Namespace) -> int:
         for kind in ("bare", "naive_timer"):
             res.update(baseline_process(kind, period, args.duration, sched, out))
         graphs = composed_figures(out / "measured", args, period)
-        graphs.pop("_runs")
         wd = fault_run(out / "faults", "controller_node", args.faults, args.params)["plant_node"]
         st = fault_run(out / "faults", "plant_node", args.faults, args.params)["controller_node"]
         res.update(chain_kill_figures(out / "kills", args.can_kills, args.params))
