@@ -37,15 +37,31 @@ OWN_TOPICS = {"/parameter_events", "/rosout"}  # every node has them, this tool'
 SETTLED_S = 1.0  # topic list: the graph counts as discovered once its topics stay the same this long [s]
 
 
+def nodes_discovered(node) -> bool:
+    """Every node the graph names has its writers discovered: the node names come with a participant's
+    discovery, its endpoints one by one after it, and every rclpy node writes /rosout (a busy machine's
+    `topic list` once printed one reader of the recorder's and nothing else, after a second without change)."""
+    for name, ns in node.get_node_names_and_namespaces():
+        try:
+            pubs = node.get_publisher_names_and_types_by_node(name, ns)
+        except Exception:  # noqa: BLE001 - the node went meanwhile (NodeNameNonExistentError): not settled
+            return False
+        if not any(topic == "/rosout" for topic, _types in pubs):
+            return False
+    return True
+
+
 def discovered_topics(node) -> list[tuple[str, list[str]]]:
-    """The graph's topics once discovery has settled (or after wait_s()), sorted."""
+    """The graph's topics once discovery has settled (or after wait_s()), sorted: unchanged for SETTLED_S,
+    with the writers of every node discovered."""
     t_end = time.monotonic() + wait_s()
     last, since = None, time.monotonic()
     while time.monotonic() < t_end:
         now = sorted((n, list(t)) for n, t in node.get_topic_names_and_types())
         if now != last:
             last, since = now, time.monotonic()
-        elif {n for n, _ in now} - OWN_TOPICS and time.monotonic() - since >= SETTLED_S:
+        elif ({n for n, _ in now} - OWN_TOPICS and time.monotonic() - since >= SETTLED_S
+              and nodes_discovered(node)):
             break
         time.sleep(0.1)
     return last or []
