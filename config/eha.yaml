@@ -175,14 +175,17 @@ can_bridge_node:
     rx_buffer_bytes: 4194304  # socket receive buffer (socketcan, udp_multicast): ~1 s of frames, not ~50 ms [bytes]
     rt_priority: 50         # SCHED_FIFO priority of the CAN I/O process (no DDS threads in it; 0 = normal; needs CAP_SYS_NICE)
     io_process: true        # CAN I/O (rx, guard, 1 kHz VALVE_CMD) in a child process: never waits for rclpy's GIL
-    chain_rt_priority: 0    # ./eha.sh run --mode can sets dob_node's and controller_node's rt_priority to this: this
-                            # node runs at normal priority, and a FIFO DOB/controller pre-empted it and the emulator
-                            # (RMS median 0.23 mm over 5 runs at FIFO 10, 0.048-0.082 mm over 4 at 0; docs/performance.md)
+    chain_rt_priority: 10   # ./eha.sh run --mode can sets dob_node's, controller_node's and chain_node's rt_priority to
+                            # this: the 1 kHz chain above the recorder and reference (5), below its I/O child (50)
+                            # and the emulator (60); at 0 a normal-priority process cost the chain its rate
+                            # (docs/performance.md "CAN: cost and priorities")
     nice: 0                 # nice of this node's threads (not the I/O child's). -10 for this node and the emulator
                             # measured no better: RMS <= 0.1 mm in 8 of 12 runs, against 12 of 15 at 0 (docs/performance.md)
     tx_phase_lock: true     # VALVE_CMD deadlines follow the ENCODER frames: a constant one-sample command delay
     tx_offset: 0.0008       # locked: VALVE_CMD 0.8 ms after each encoder frame (controller answers at ~0.4-0.6 ms) [s]
     tx_phase_gain: 0.05     # locked: phase error corrected per frame (time constant ~20 frames)
+    pair_timeout: 0.0003    # an encoder sample waits this long for the PRESSURES frame after it (the rig sends them
+                            # back to back, ~20 us apart), else it goes with the latest pressures [s]
     # --- valve guard (the driver has its own watchdog and limit as well) ---
     watchdog_timeout: 0.006 # no fresh valve command for this long -> 0 mA [s] (checked each period: 0 mA within 7 ms)
     current_limit: 10.0     # applied |u| clamp [mA]
@@ -227,8 +230,9 @@ rig_emulator:
   ros__parameters:
     # not a ROS node: eha_sim/rig_emulator.py reads plant_node (physics, sensors, watchdog_timeout, current_limit,
     # stroke_limit), then this section: the emulator's own settings below, or plant_node's keys to differ from it
-    rt_priority: 0          # SCHED_FIFO priority of the emulator loop (0 = normal). FIFO keeps the emulated physics on
-                            # time, but on 2 cores FIFO emulator + FIFO CAN I/O starve the ROS nodes (docs/performance.md)
+    rt_priority: 60         # SCHED_FIFO priority of the emulator loop (0 = normal): above everything of the product,
+                            # as physics is: an emulator that runs late bunches its frames and the run measures the
+                            # fixture (its overruns are counted and shown in the run summary)
     nice: 0                 # nice of the emulator process (see can_bridge_node: nice)
     drop_rate: 0.0          # fraction of sensor frames (ENCODER, PRESSURES, SUPPLY) not sent [-]
     latency_steps: 0        # sensor frames are sent this many steps after sampling [-]

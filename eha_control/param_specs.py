@@ -217,6 +217,8 @@ CAN_BRIDGE = {
     "tx_phase_lock": ("VALVE_CMD deadlines follow the ENCODER frames", "bool", None, None),
     "tx_offset": ("locked: VALVE_CMD this long after each encoder frame", "s", 0.0, 1.0),
     "tx_phase_gain": ("locked: fraction of the phase error corrected per frame", "-", 0.0, 1.0),
+    "pair_timeout": ("an encoder sample waits this long for its PRESSURES frame, then goes with the latest", "s",
+                     0.0, 0.001),
     "watchdog_timeout": ("no fresh valve command for this long -> 0 mA", "s", 1e-4, 10.0),
     "current_limit": ("applied |u| clamp", "mA", 0.0, 100.0),
     "stroke_limit": ("|x1| beyond this latches a safe stop (0 = off)", "m", 0.0, 10.0),

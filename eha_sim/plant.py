@@ -4,16 +4,27 @@ State x = (x1, x2, x3): piston position [m], velocity [m/s], load pressure [Pa].
 Input u: servo-valve current [mA], held constant over a control period (zero-order hold).
 The hydraulic mode sqrt(alpha*A/m) ~ 5.7e3 rad/s is nearly undamped, so the plant takes
 `substeps` RK4 steps per period; test_plant.py measures that choice against a fine reference.
+`advance` runs the numba kernel of eha_sim.kernel; `advance_python` is the same integration in plain
+Python (with eha_control.model.eha.make_rhs), the reference test_plant.py compares the kernel with.
 """
 from __future__ import annotations
 
 import math
+import operator
 import random
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 from eha_control.model.eha import EHAParams, make_rhs
+from eha_sim.kernel import advance_kernel
+
+
+def kernel_params(p: EHAParams) -> tuple[float | bool, ...]:
+    """The parameters `advance_kernel` takes after (x1, x2, x3, i_valve, u, dt, n), in its order."""
+    return (float(p.m), float(p.A), float(p.k), float(p.b), float(p.Ps), float(p.alpha), float(p.beta),
+            float(p.g), bool(p.disturbance_enabled), float(p.dist_a), float(p.dist_m_L), float(p.dist_r),
+            float(p.valve_tau))
 
 
 @dataclass
@@ -32,6 +43,7 @@ class EHAPlant:
         if self.substeps < 1:
             raise ValueError("substeps must be >= 1")
         self._rhs_of: tuple[EHAParams, Callable[..., tuple[float, float, float]]] | None = None
+        self._kernel_of: tuple[EHAParams, tuple[float | bool, ...]] | None = None
 
     @property
     def state(self) -> tuple[float, float, float]:
@@ -41,7 +53,20 @@ class EHAPlant:
         self.x1, self.x2, self.x3, self.i_valve, self.t = x1, x2, x3, 0.0, 0.0
 
     def advance(self, u: float, dt: float, substeps: int | None = None) -> None:
-        """Integrate (7) over dt with u held (ZOH), `substeps` RK4 steps (default: the plant's)."""
+        """Integrate (7) over dt with u held (ZOH), `substeps` RK4 steps (default: the plant's).
+
+        The numba kernel: `advance_python`'s arithmetic in the same order (test_plant.py compares them).
+        """
+        p = self.p
+        if self._kernel_of is None or self._kernel_of[0] is not p:  # p may be replaced (plant_node's live parameters)
+            self._kernel_of = (p, kernel_params(p))
+        n = self.substeps if substeps is None else operator.index(substeps)  # a float is a TypeError, as in range()
+        self.x1, self.x2, self.x3, self.i_valve = advance_kernel(
+            self.x1, self.x2, self.x3, self.i_valve, float(u), float(dt), n, *self._kernel_of[1])
+        self.t += dt
+
+    def advance_python(self, u: float, dt: float, substeps: int | None = None) -> None:
+        """`advance` in plain Python with `make_rhs`: the reference the numba kernel is tested against."""
         p = self.p
         if self._rhs_of is None or self._rhs_of[0] is not p:  # p may be replaced (plant_node's live parameters)
             self._rhs_of = (p, make_rhs(p))

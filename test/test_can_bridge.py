@@ -236,7 +236,7 @@ def test_closed_loop_case4_over_virtual_can_matches_offline() -> None:
         b, e = r.bridge.snapshot(), r.emu.stats
         assert b["valve_sent"] == e["valve_cmds"] == 3000 and e["cmd_gaps"] == 0 and e["stale_cmds"] == 0
         assert b["rx_encoder"] == r.emu.sent_by_kind["encoder"] - 1 == 3000
-        assert b["states"] == 3000 and b["states_superseded"] == 0  # one state per period, x3 of the same period
+        assert b["states"] == 3000 and b["states_unpaired"] == 0  # one state per period, x3 of the same period
         assert all(b[f"lost_{k}"] == 0 for k in ("encoder", "pressures", "status", "supply"))
         assert b["rx_supply"] == 300
         assert b["crc_errors"] == b["unknown_frames"] == b["bus_off_events"] == 0

@@ -1,5 +1,8 @@
 """Plant integrator accuracy: the chosen RK4 step against a 20x finer reference solution."""
+import ast
 import math
+from dataclasses import replace
+from pathlib import Path
 
 import pytest
 
@@ -112,3 +115,60 @@ def test_rhs_arrays_is_the_model():
     for i in range(50):
         want = derivatives(p, x1[i], x2[i], x3[i], u[i])
         assert [float(v[i]) for v in arr] == pytest.approx(want, rel=1e-12)
+
+
+def _kernel_vs_python(p: EHAParams, currents, substeps: int, dt: float, start=(0.0, 0.0, 0.0)) -> tuple[int, int]:
+    """Advance two plants with the same currents, `advance` (numba) and `advance_python` (the reference),
+    asserting after every period that (x1, x2, x3, i_valve) are identical. Returns (periods, clamped periods)."""
+    fast, ref = EHAPlant(p, substeps), EHAPlant(p, substeps)
+    fast.reset(*start)
+    ref.reset(*start)
+    clamped = 0
+    for k, u in enumerate(currents):
+        fast.advance(u, dt)
+        ref.advance_python(u, dt)
+        got, want = (fast.x1, fast.x2, fast.x3, fast.i_valve), (ref.x1, ref.x2, ref.x3, ref.i_valve)
+        assert got == want, f"period {k}: numba {got} != python {want}"
+        clamped += abs(ref.x3) == p.Ps
+    assert fast.t == ref.t
+    return len(currents), clamped
+
+
+# The numba kernel (eha_sim.kernel) repeats the Python arithmetic in the same order without fastmath (no FMA
+# contraction); sin is the same libm call and sqrt is correctly rounded in both, so the two are bit-identical:
+# measured max difference 0.0 on every input below (and on 3 s sine inputs, lag and disturbance on and off).
+# Any difference would mean the arithmetic changed, not rounding noise, so equality is what is asserted.
+@pytest.mark.parametrize("case", ["1", "4"])
+@pytest.mark.parametrize("valve_tau", [0.0, 1e-3])
+def test_kernel_is_the_python_reference_on_closed_loop_currents(case_inputs, case, valve_tau):
+    """The 2 s closed-loop currents of Case 1 (no disturbance) and Case 4 (sgn friction and sin load)."""
+    p, u, n = case_inputs[case]
+    assert p.disturbance_enabled == (case == "4")
+    _kernel_vs_python(replace(p, valve_tau=valve_tau), u, n, DT)
+
+
+@pytest.mark.parametrize("dist", [False, True])
+@pytest.mark.parametrize("valve_tau", [0.0, 2e-3])
+def test_kernel_is_the_python_reference_on_sine_current(dist, valve_tau):
+    p = replace(EHAParams.from_dict(load_params()["plant_node"]), disturbance_enabled=dist, valve_tau=valve_tau)
+    u = [math.sin(2 * math.pi * 3.0 * k * DT) + 0.3 * math.sin(2 * math.pi * 17.0 * k * DT) for k in range(3000)]
+    _kernel_vs_python(p, u, 20, DT)
+
+
+@pytest.mark.parametrize("valve_tau", [0.0, 1e-3])
+def test_kernel_is_the_python_reference_through_the_supply_clamp(valve_tau):
+    """One RK4 step per call, so a period ending at |x3| = Ps is a step the clamp cut (measured: 3 of 4000)."""
+    p = replace(EHAParams.from_dict(load_params()["plant_node"]), valve_tau=valve_tau)
+    u = [(10.0 if (k // 1000) % 2 == 0 else -10.0) for k in range(4000)]
+    _, clamped = _kernel_vs_python(p, u, 1, 5e-5, start=(0.0, -3.0, 0.9 * p.Ps))
+    assert clamped > 0
+
+
+def test_eha_control_never_imports_numba():
+    """numba is the simulator's (eha_sim) dependency; the rig side's code must not need it."""
+    root = Path(__file__).resolve().parent.parent / "eha_control"
+    for path in root.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else (
+                [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            assert not any(n == "numba" or n.startswith("numba.") for n in names), path

@@ -6,11 +6,13 @@ bus-off or a bus error, by the `open_bus` factory), a `RigCodec` and a `ValveGua
 - receive side (`poll`): every frame is decoded and accounted (per kind, rolling-counter gaps and
   repeats, CRC/DLC/range errors, unknown IDs, error frames, own echoes). Each ENCODER frame gives a
   sample: x1 from the encoder, x2 from the `VelocityEstimator` on x1 (or the encoder's velocity
-  signal), stamped with the frame's receive time (system clock). `poll` drains what is queued and
-  then emits the newest sample as a `StateSample` with x3 = PA - PB from the latest PRESSURES frame
-  (so the pressures sent right after the encoder frame are used); samples superseded within one
-  drain are counted, not published: after a stall the bridge catches up instead of publishing a
-  backlog of old states. DRIVER_STATUS and SUPPLY are kept for diagnostics.
+  signal), stamped with the frame's receive time (system clock). Every sample is emitted, in order,
+  as a `StateSample` with x3 = PA - PB: paired with the first PRESSURES frame that arrives after
+  it, or, when the next ENCODER frame (a bunch) or `pair_timeout` comes first, with the latest
+  pressures (`states_unpaired` counts those). Nothing is dropped for being old: the DOB, the
+  velocity estimator and the flow adaptation need each sample, and the controller steps on each
+  in order (the newest command is what the next VALVE_CMD carries). DRIVER_STATUS and SUPPLY are
+  kept for diagnostics.
 - transmit side (`tx_step`): the guard's output goes out as one VALVE_CMD per period with a rolling
   counter; enable = 0 while the guard has a latched fault and on shutdown (the valve to neutral).
 - `start()` runs both on ONE thread: an absolute-deadline loop (deadlines t0 + k T, missed ones
@@ -69,6 +71,7 @@ class BridgeConfig:
     tx_phase_lock: bool = True  # VALVE_CMD deadlines follow the ENCODER frames (else a free-running grid)
     tx_offset: float = 0.0008  # locked: deadline this long after each encoder frame's arrival [s]
     tx_phase_gain: float = 0.05  # locked: fraction of the phase error corrected per encoder frame
+    pair_timeout: float = 0.0003  # an encoder sample waits this long for its PRESSURES frame [s]
 
     @classmethod
     def from_dict(cls, p: dict[str, Any]) -> BridgeConfig:
@@ -175,7 +178,7 @@ class CanBridge:
             "dlc_errors": 0, "range_errors": 0, "remote_frames": 0, "unknown_frames": 0, "error_frames": 0,
             "echo_frames": 0, "bus_errors": 0, "bus_off_events": 0, "controller_restarts": 0, "reopens": 0,
             "open_failures": 0, "silence_resets": 0, "states": 0, "state_no_pressure": 0, "sensor_timeouts": 0,
-            "stamp_fallbacks": 0, "estimator_resets": 0, "states_superseded": 0, "driver_watchdog": 0,
+            "stamp_fallbacks": 0, "estimator_resets": 0, "states_unpaired": 0, "driver_watchdog": 0,
             "driver_faults": 0, "driver_bus_off_reports": 0,
         }
         self.x1: float | None = None
@@ -197,7 +200,8 @@ class CanBridge:
         self._backoff = self.cfg.reopen_backoff
         self._last_state_poll = -math.inf
         self.sensor_stale = True
-        self._pending: tuple[int, float, float] | None = None  # newest (stamp_ns, x1, x2) not yet emitted
+        self._pending: tuple[int, float, float] | None = None  # (stamp_ns, x1, x2) waiting for its pressures
+        self._t_pending = math.inf  # monotonic arrival of the pending sample's encoder frame
         self.t_sample = -math.inf  # monotonic arrival time of the last ENCODER frame
         self.n_samples = 0
         self.phase_error_us = math.nan  # running mean |TX phase error| vs tx_offset after the encoder frame [us]
@@ -252,10 +256,11 @@ class CanBridge:
         return self.bus is not None
 
     # ----- receive ----------------------------------------------------------------------------
-    def poll(self, timeout: float = 0.0, max_frames: int = 1000) -> int:
-        """Handle queued frames (waiting up to `timeout` for the first), emit the newest state, supervise.
+    def poll(self, timeout: float = 0.0, max_frames: int = 1000, flush: bool = True) -> int:
+        """Handle queued frames (waiting up to `timeout` for the first), emit their states, supervise.
 
-        Returns the number of frames handled.
+        `flush`: a sample still waiting for its pressures is emitted now with the latest ones (else only
+        once `pair_timeout` has passed). Returns the number of frames handled.
         """
         n = 0
         now = self.clock()
@@ -274,7 +279,8 @@ class CanBridge:
                 self.handle_frame(msg, self.clock())
                 n += 1
                 t = 0.0
-        self._flush_state()
+        if self._pending is not None and (flush or self.clock() - self._t_pending >= self.cfg.pair_timeout):
+            self._flush_state()
         self.supervise(self.clock())
         if self._reset_reason:
             self._service_bus(self.clock())
@@ -306,6 +312,8 @@ class CanBridge:
             self._encoder(msg, f, lost, now)
         elif kind == "pressures":
             self.x3, self._t_prs = f["x3"], now
+            if self._pending is not None:  # the pressures of the pending encoder sample
+                self._flush_state(paired=True)
         elif kind == "status":
             self._status(f)
         else:
@@ -354,15 +362,21 @@ class CanBridge:
             ts = wall
         self.t_sample = now - (wall - ts)  # the frame's arrival on the monotonic clock
         self.n_samples += 1
-        if self._pending is not None:
-            self.counts["states_superseded"] += 1
-        self._pending = (int(round(ts * 1e9)), x1, x2)
+        if self._pending is not None:  # a bunch: the previous sample's pressures did not come in between
+            self._flush_state()
+        self._pending, self._t_pending = (int(round(ts * 1e9)), x1, x2), now
 
-    def _flush_state(self) -> None:
-        """Emit the newest encoder sample with the latest pressures (if they are fresh)."""
-        p, self._pending = self._pending, None
+    @property
+    def pair_deadline(self) -> float:
+        """Monotonic time by which the pending sample is emitted without its own pressures (inf: none)."""
+        return self._t_pending + self.cfg.pair_timeout if self._pending is not None else math.inf
+
+    def _flush_state(self, paired: bool = False) -> None:
+        """Emit the pending encoder sample with the latest pressures (if they are fresh)."""
+        p, self._pending, self._t_pending = self._pending, None, math.inf
         if p is None:
             return
+        self.counts["states_unpaired"] += not paired
         if self.x3 is None or self.clock() - self._t_prs > self.cfg.sensor_timeout:
             self.counts["state_no_pressure"] += 1
             return
@@ -490,7 +504,7 @@ class CanBridge:
                 self._stop.wait(min(deadline - now, IDLE_S))
                 continue
             n = self.n_samples
-            self.poll(timeout=deadline - now, max_frames=RX_BATCH)
+            self.poll(timeout=max(0.0, min(deadline, self.pair_deadline) - now), max_frames=RX_BATCH, flush=False)
             if self.cfg.tx_phase_lock and self.n_samples != n:
                 e = phase_error(self.t_sample + self.cfg.tx_offset, deadline, period)
                 err_us = 1e6 * abs(e)

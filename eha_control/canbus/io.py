@@ -12,6 +12,14 @@ back through the `on_state` / `on_applied` callbacks.
   TX loop fell to ~620 Hz in the full graph). Commands go down and samples come up a pipe as small
   binary records; the child reads pending commands right before each VALVE_CMD. Both processes use
   the same monotonic clock (Linux CLOCK_MONOTONIC is system wide).
+
+Records up the pipe: every state sample, in order, carries the applied currents of the VALVE_CMD
+frames sent since the previous one (one write and one wake-up of the node per period, not two);
+without states, applied currents go up on their own every `APPLIED_BATCH` frames. The node takes
+them either on a reader thread of its own (`reader=True`, the node alone) or, held by chain_node,
+in the chain's own thread (`drain()` when `fileno()` is readable): then a state is read, published,
+answered by the DOB and the controller, and its current written down, with no thread hand-over.
+Nothing is dropped on the way: every state and every applied current reaches `on_state` / `on_applied`.
 """
 from __future__ import annotations
 
@@ -37,12 +45,14 @@ from eha_control.rt.loop import set_realtime_priority
 
 SNAPSHOT_PERIOD_S = 1.0  # child -> node counters for /diagnostics
 STOP_TIMEOUT_S = 5.0
-READ_BATCH = 64  # records taken at once by the node's reader thread
+READ_BATCH = 64  # records taken at once by `drain`
+APPLIED_BATCH = 8  # without states, applied currents go up the pipe this many at a time
+READER_POLL_S = 0.05  # the reader thread looks this often whether the owner has taken over [s]
 _STATE = struct.Struct("<qddd")  # stamp_ns, x1, x2, x3
 _APPLIED = struct.Struct("<dI")  # u [mA], GuardStatus bits
 _CMD = struct.Struct("<dd")  # u [mA], monotonic time [s]
 _LIMITS = struct.Struct("<dddd")  # GuardLimits fields in order
-# record tags
+# record tags: a state record is the state then the applied currents before it; an applied record only those
 T_STATE, T_APPLIED, T_LOG, T_SNAP, T_FINAL = b"S", b"A", b"L", b"N", b"F"
 T_CMD, T_LIMITS, T_CLEAR, T_QUIT = b"U", b"G", b"C", b"Q"
 
@@ -103,6 +113,7 @@ def _child_main(conn: Any, bus_kwargs: dict[str, Any], dbc: str | None, names: d
         signal.signal(sig, signal.SIG_IGN)
 
     running: list[CanBridge] = []
+    applied: list[bytes] = []  # applied currents not yet sent up
 
     def send(rec: bytes) -> None:
         try:
@@ -112,10 +123,18 @@ def _child_main(conn: Any, bus_kwargs: dict[str, Any], dbc: str | None, names: d
                 b.request_stop()
 
     def on_state(s: StateSample) -> None:
-        send(T_STATE + _STATE.pack(*s))
+        send(b"".join((T_STATE, _STATE.pack(*s), *applied)))
+        applied.clear()
 
     def on_applied(u: float, status: GuardStatus) -> None:
-        send(T_APPLIED + _APPLIED.pack(u, int(status)))
+        applied.append(_APPLIED.pack(u, int(status)))
+        if len(applied) >= APPLIED_BATCH:
+            flush_applied()
+
+    def flush_applied() -> None:
+        if applied:
+            send(b"".join((T_APPLIED, *applied)))
+            applied.clear()
 
     def log(level: str, text: str) -> None:
         send(T_LOG + json.dumps([level, text]).encode())
@@ -161,34 +180,63 @@ def _child_main(conn: Any, bus_kwargs: dict[str, Any], dbc: str | None, names: d
         bridge.run_loop()
     finally:
         bridge.stop()
+        flush_applied()
         final = {**bridge.snapshot(lifetime=True), "io_cpu_s": time.process_time()}
         send(T_FINAL + json.dumps(final, default=float).encode())
         conn.close()
 
 
 class ChildProcessIo:
-    """`CanBridge` + `ValveGuard` in a spawned child process; records over a pipe."""
+    """`CanBridge` + `ValveGuard` in a spawned child process; records over a pipe, taken by a reader thread
+    (`reader=True`) or by the owner's `drain()`."""
 
     def __init__(self, bus_kwargs: dict[str, Any], dbc: str | None, names: dict[str, str | None],
                  limits: GuardLimits, cfg: BridgeConfig, rt_priority: int = 0,
                  on_state: Callable[[StateSample], None] = _noop,
-                 on_applied: Callable[[float, GuardStatus], None] = _noop, log: Log = _noop) -> None:
+                 on_applied: Callable[[float, GuardStatus], None] = _noop, log: Log = _noop,
+                 reader: bool = True) -> None:
         self.on_state, self.on_applied, self.log = on_state, on_applied, log
         ctx = mp.get_context("spawn")  # never fork a process with DDS threads
         self._conn, child = ctx.Pipe(duplex=True)
+        self.child_conn = child  # closed here once the child has it: the child's death is then an EOF
         self.proc = ctx.Process(target=_child_main, name="can_io", daemon=True,
                                 args=(child, bus_kwargs, dbc, names, tuple(asdict(limits).values()), asdict(cfg),
                                       rt_priority))
         self._snap: dict[str, Any] = {}
         self._final: dict[str, Any] | None = None
+        self._closed = False  # the child's end of the pipe is closed (or its final counters came)
+        # A reader thread drains from the start (a full pipe would block the child's 1 kHz loop); an owner that
+        # drains in its own thread (chain_node) calls take_over() once its loop runs.
+        self.owner_drains = False
+        self.may_take_over = not reader
         self._reader = threading.Thread(target=self._read, name="can_io_reader", daemon=True)
+        self._drain_lock = threading.Lock()
+        self._readable = _readable(self._conn)
         self._send_lock = threading.Lock()
         self.rejected = 0
-        self.superseded = 0  # states / applied currents not published: a newer one was already queued
+        self.records = {"states": 0, "applied": 0}  # taken from the pipe and handed on
 
     def start(self) -> None:
         self.proc.start()
+        self.child_conn.close()
         self._reader.start()
+
+    def take_over(self) -> None:
+        """From now on the caller's `drain()` takes the records; the reader thread ends (within READER_POLL_S)."""
+        if not self.may_take_over:
+            raise RuntimeError("this ChildProcessIo was made with reader=True")
+        self.owner_drains = True
+        if self._reader.is_alive() and self._reader is not threading.current_thread():
+            self._reader.join()
+
+    def fileno(self) -> int:
+        """The pipe's descriptor: readable when `drain` has something to take."""
+        return self._conn.fileno()
+
+    @property
+    def closed(self) -> bool:
+        """Whether the child is done (its final counters came, or its end of the pipe closed)."""
+        return self._closed
 
     def _send(self, rec: bytes) -> None:
         with self._send_lock:
@@ -212,36 +260,46 @@ class ChildProcessIo:
         self._send(T_CLEAR)
 
     def _read(self) -> None:
-        """Forward records; of the states / applied currents queued at once only the newest is published
-        (a node that fell behind catches up instead of publishing a backlog of stale samples)."""
-        closed = False
-        readable = _readable(self._conn)
-        while not closed:
+        """The reader thread: every record, in order, until the child is done or the owner takes over."""
+        while not self._closed and not self.owner_drains:
             try:
-                recs = [self._conn.recv_bytes()]
-            except (EOFError, OSError):
+                ready = select.select([self._conn], [], [], READER_POLL_S)[0]
+            except (OSError, ValueError):
                 return
+            if ready and not self.owner_drains:
+                self.drain()
+
+    def drain(self, max_records: int = READ_BATCH) -> int:
+        """Hand on the records queued now (at most `max_records`), in order; the number taken."""
+        with self._drain_lock:
+            return self._drain(max_records)
+
+    def _drain(self, max_records: int) -> int:
+        n = 0
+        while n < max_records and not self._closed:
             try:
-                while len(recs) < READ_BATCH and readable():
-                    recs.append(self._conn.recv_bytes())
-            except (EOFError, OSError):  # the child closed its end: handle what came before
-                closed = True
-            state = applied = None
-            for rec in recs:
-                tag = rec[:1]
-                if tag == T_STATE:
-                    self.superseded += state is not None
-                    state = rec
-                elif tag == T_APPLIED:
-                    self.superseded += applied is not None
-                    applied = rec
-                elif self._other(tag, rec[1:]):
-                    return
-            if state is not None:
-                self.on_state(StateSample(*_STATE.unpack(state[1:])))
-            if applied is not None:
-                u, bits = _APPLIED.unpack(applied[1:])
-                self.on_applied(u, GuardStatus(bits))
+                if not self._readable():
+                    break
+                rec = self._conn.recv_bytes()
+            except (EOFError, OSError):  # the child closed its end
+                self._closed = True
+                break
+            n += 1
+            tag, body = rec[:1], rec[1:]
+            if tag == T_STATE:
+                self.records["states"] += 1
+                self.on_state(StateSample(*_STATE.unpack_from(body)))
+                self._applied(body, _STATE.size)
+            elif tag == T_APPLIED:
+                self._applied(body, 0)
+            elif self._other(tag, body):
+                self._closed = True
+        return n
+
+    def _applied(self, body: bytes, offset: int) -> None:
+        for u, bits in _APPLIED.iter_unpack(body[offset:]):
+            self.records["applied"] += 1
+            self.on_applied(u, GuardStatus(bits))
 
     def _other(self, tag: bytes, body: bytes) -> bool:
         """Snapshot, final snapshot (True: the child is done) and log records."""
@@ -264,14 +322,21 @@ class ChildProcessIo:
         snap = dict(self._snap)
         snap["io_process_alive"] = self.proc.is_alive()
         snap["guard_rejected"] = snap.get("guard_rejected", 0) + self.rejected
-        snap["node_superseded"] = self.superseded
+        snap["node_states"] = self.records["states"]
+        snap["node_applied"] = self.records["applied"]
         return snap
 
     def stop(self) -> dict[str, Any]:
         """Quit the child (it sends the valve to neutral and closes the bus); its final counters."""
         if self.proc.is_alive():
             self._send(T_QUIT)
-        self._reader.join(timeout=STOP_TIMEOUT_S)
+        if not self.owner_drains:
+            self._reader.join(timeout=STOP_TIMEOUT_S)
+        else:  # the owner's drain() is no longer called: take what is left here (the final counters among it)
+            t_end = time.monotonic() + STOP_TIMEOUT_S
+            while not self._closed and time.monotonic() < t_end:
+                if select.select([self._conn], [], [], 0.05)[0]:
+                    self.drain()
         self.proc.join(timeout=STOP_TIMEOUT_S)
         if self.proc.is_alive():
             self.log("error", "CAN I/O process did not stop; terminating it")

@@ -102,7 +102,7 @@ class CanBridgeNode(Node):
         if bool(self.p["io_process"]) and self.p["interface"] != "virtual":
             self.io: InProcessIo | ChildProcessIo = ChildProcessIo(
                 bus_kwargs(self.p), self.p["dbc_file"] or None, signal_names(self.p), limits, cfg,
-                int(self.p["rt_priority"]), **cb)
+                int(self.p["rt_priority"]), **cb, reader=not composed)  # composed: the chain's thread drains
         else:  # python-can's virtual bus exists only inside this process
             self.io = InProcessIo(bus_kwargs(self.p), codec, limits, cfg, **cb)
         # polled (nodes/polled.py): poll() waits for commands on this one subscription and forwards them
@@ -204,6 +204,19 @@ class CanBridgeNode(Node):
     def pump(self) -> bool:
         """Composed: hand the valve currents queued now to the I/O; True if there were any."""
         return self.sub_valve.take_all() > 0
+
+    def take_over_io(self) -> int | None:
+        """Composed, I/O in a child: from now on the caller takes its records (`drain_one`); the descriptor to
+        wait on (None: the I/O publishes from a thread of its own, in-process bus)."""
+        io = self.io
+        if not isinstance(io, ChildProcessIo):
+            return None
+        io.take_over()
+        return io.fileno()
+
+    def drain_one(self) -> bool:
+        """Composed: take one record from the I/O child (a state is published from here); True if one came."""
+        return self.io.drain(1) > 0
 
     def on_valve(self, data: bytes, info: dict) -> None:
         """A command, fresh from its DDS reception time (the guard's watchdog counts from there)."""

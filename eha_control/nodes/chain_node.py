@@ -11,7 +11,9 @@ control -> write without a wake-up between the steps (docs/design.md "Composed c
 Lockstep: a pass over the members is one period (the DOB answers the state, the controller the state,
 d_hat and reference, the plant the current, which publishes the next state). Realtime sim: the plant's
 deadline loop steps, and each of its steps runs the DOB, the controller and the plant's taking of the
-current. CAN: the bridge publishes each encoder sample from its I/O thread; the chain wakes on it.
+current. CAN: the chain's thread waits on the CAN I/O child's pipe and takes one record at a time: a state
+is published, answered by the DOB and the controller, and its current handed to the I/O child before the
+next record is read, so every sample is answered in order, also when several arrive at once.
 
 Faults: an exception in the DOB's or the controller's step latches a fault: the controller publishes
 0 mA at once and neither is stepped again, the valve's watchdog (plant, CAN I/O child, driver) holds
@@ -22,6 +24,7 @@ the bridge or a callback the executor runs (timers, services, a composed referen
 from __future__ import annotations
 
 import importlib
+import select
 import time
 import traceback
 from typing import Any, Callable
@@ -213,12 +216,28 @@ class Chain:
 
     def run_can(self, running: Callable[[], bool]) -> None:
         bridge = self.src
-        waits = [self.dob.sub_state]  # the bridge's I/O thread publishes it: delivered here inside publish()
+        fd = bridge.take_over_io()
         warm_up_logging()
+        if fd is None:  # in-process bus: the bridge's I/O thread publishes, delivered here inside publish()
+            waits = [self.dob.sub_state]
+            while running():
+                self.waiter.wait(waits, self.dt)
+                self.answer(True)
+                bridge.pump()
+                self.serve_due()
+            return
+        poller = select.poll()
+        poller.register(fd, select.POLLIN)
+        timeout_ms = 1e3 * self.dt
         while running():
-            self.waiter.wait(waits, self.dt)
-            self.answer(True)
-            bridge.pump()
+            if poller.poll(timeout_ms):
+                while bridge.drain_one():  # a state is answered before the next record is read
+                    self.answer(True)
+                    bridge.pump()
+                    self.serve_due()
+            else:  # no record for a period: the controller's own stale check (state_timeout) still runs
+                self.answer(True)
+                bridge.pump()
             self.serve_due()
 
 

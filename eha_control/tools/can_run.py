@@ -21,6 +21,7 @@ from eha_control.tools.executables import node_command
 BRIDGE = "can_bridge_node"
 EMULATOR = "rig_emulator"
 EMULATOR_STOP_S = 10.0
+FIXTURE_OVERRUNS_MAX = 10  # more emulator overruns in a run: its CAN figures measure the fixture, not the product
 IN_PROCESS = ("virtual",)  # python-can interfaces that cannot reach another process
 
 
@@ -93,8 +94,8 @@ def summary(run_dir: Path) -> dict[str, Any]:
     keys = ("valve_sent", "send_errors", "rx_encoder", "lost_encoder", "rx_pressures", "lost_pressures",
             "rx_status", "lost_status", "rx_supply", "lost_supply", "crc_errors", "dlc_errors", "range_errors",
             "unknown_frames", "error_frames", "bus_off_events", "reopens", "tx_rate_hz", "tx_period_p99_ms",
-            "missed_deadlines", "silence_resets", "tx_bus_down", "open_failures", "states", "states_superseded",
-            "node_superseded", "final_counters", "io_cpu_s")
+            "missed_deadlines", "silence_resets", "tx_bus_down", "open_failures", "states", "states_unpaired",
+            "node_states", "node_applied", "final_counters", "io_cpu_s")
     out["bridge"] = {k: can.get(k) for k in keys}
     if not ef.exists():
         out["emulator_missing"] = f"{EMULATOR} wrote no summary"
@@ -105,6 +106,7 @@ def summary(run_dir: Path) -> dict[str, Any]:
         lost_rx = sum(int(can.get(f"lost_{k}", 0)) for k in ("encoder", "pressures", "status", "supply"))
         out["agree"] = (emu.get("valve_cmds") == can.get("valve_sent") and emu.get("cmd_gaps") == 0
                         and lost_rx == 0)
+        out["fixture_ok"] = int(emu.get("overruns") or 0) <= FIXTURE_OVERRUNS_MAX
     return out
 
 
@@ -121,3 +123,7 @@ def print_summary(s: dict[str, Any]) -> None:
         print(f"rig emulator: {e.get('valve_cmds')} VALVE_CMD received at {e.get('valve_rate_hz') or float('nan'):.1f}"
               f" Hz, gaps {e.get('cmd_gaps')}, stale {e.get('stale_cmds')}, malformed {e.get('malformed')}, "
               f"overruns {e.get('overruns')}; counters agree: {s.get('agree')}")
+        if not s.get("fixture_ok", True):
+            print(f"FIXTURE: the rig emulator overran {e.get('overruns')} of {e.get('steps')} periods (more than "
+                  f"{FIXTURE_OVERRUNS_MAX}): its physics ran late and its frames bunched; this run's timing and "
+                  "tracking figures measure the emulator, not the product")
