@@ -125,7 +125,8 @@ reference_node:
 recorder_node:
   ros__parameters:
     output: ""          # bag path; empty = runs/<timestamp>.mcap
-    chunk_size: 262144  # MCAP chunk size [bytes]
+    chunk_size: 65536   # MCAP chunk size [bytes]: a chunk's zstd flush took 0.64 ms worst at 64 KiB, 4.0 ms at 256 KiB
+                        # (measured), inside the composed chain's thread when the recorder is a member
     flush_period: 1.0   # chunks flushed at least this often [s]
     lockstep: true      # log times = simulation time from the data (false: system clock at reception)
     drain_quiet: 0.2    # after SIGINT/SIGTERM keep recording until nothing arrived for this long [s]

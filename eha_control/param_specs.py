@@ -243,7 +243,7 @@ LIVE = {
 
 CHAIN = {
     "members": ("nodes held in this process: plant_node | can_bridge_node, dob_node, controller_node "
-                "[, reference_node]", "names", None, None),
+                "[, reference_node] [, recorder_node]", "names", None, None),
     "rt_priority": ("realtime: SCHED_FIFO priority of all the process's threads, 0 = normal scheduling "
                     "(the members' own rt_priority is not used)", "-", 0, 98),
     **NICE,
@@ -255,7 +255,7 @@ CHAIN = {
 
 CHAIN_SOURCES = ("plant_node", "can_bridge_node")  # the member that reads the actuator and writes its valve
 CHAIN_REQUIRED = ("dob_node", "controller_node")
-CHAIN_OPTIONAL = ("reference_node",)
+CHAIN_OPTIONAL = ("reference_node", "recorder_node")  # the recorder last: it closes the bag after the others
 
 
 def check_members(members: list[str]) -> list[str]:

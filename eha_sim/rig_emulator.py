@@ -36,6 +36,7 @@ from typing import Any
 import can
 
 from eha_control.canbus.codec import CounterCheck, DriverStatus, FrameError, RigCodec, next_counter, set_rx_buffer
+from eha_control.canbus.udp_filter import drop_own_frames
 from eha_control.config import ConfigError, load_params
 from eha_control.model.eha import EHAParams
 from eha_control.rt.loop import hold_cpu_dma_latency, set_nice, set_realtime_priority
@@ -116,6 +117,7 @@ class RigEmulator:
         self._valve_id = self.codec.frame_id("valve")
         self._t_valve: tuple[float, float] | None = None  # wall (monotonic) time of the first / last VALVE_CMD
         self._scheduled: list[tuple[float, str, float]] = []  # (emulator time, fault, argument)
+        self.echo_filtered = False  # its own frames dropped in the kernel (udp_multicast, set by main)
 
     # ----- faults ---------------------------------------------------------------------------
     @property
@@ -412,6 +414,7 @@ def _main(argv: list[str] | None) -> int:
     set_rx_buffer(bus, bus_cfg["rx_buffer"])
     try:
         emu = RigEmulator(bus, overrides, params_file=args.params, codec=RigCodec(args.dbc or bus_cfg["dbc"]))
+        emu.echo_filtered = drop_own_frames(bus, emu._own_ids)  # its own frames dropped in the kernel
         prio = int(emu.params["rt_priority"]) if args.rt_priority is None else args.rt_priority
         why = set_realtime_priority(prio)
         if why and why != "disabled":
@@ -442,7 +445,7 @@ def _main(argv: list[str] | None) -> int:
                 signal.signal(sig, handler)
         rate = emu.valve_rate_hz
         out = {"t": round(emu.t, 6), "x1": emu.plant.x1, "valve_rate_hz": None if math.isnan(rate) else rate,
-               "cpu_s": time.process_time(), **emu.stats}
+               "cpu_s": time.process_time(), "echo_filtered": emu.echo_filtered, **emu.stats}
         text = json.dumps(out)
         print(text, file=sys.stdout, flush=True)
         if args.summary:

@@ -38,6 +38,7 @@ from typing import Any, NamedTuple
 import can
 
 from eha_control.canbus.codec import DriverStatus, FrameError, RigCodec, next_counter, set_rx_buffer
+from eha_control.canbus.udp_filter import drop_own_frames
 from eha_control.canbus.valve_guard import GuardStatus, ValveGuard
 from eha_control.param_specs import ENUMS
 from eha_control.rt.stats import LoopStats
@@ -166,6 +167,7 @@ class CanBridge:
         self.estimator = VelocityEstimator(self.cfg.velocity_bandwidth_hz, self.cfg.encoder_period)
         self.bus: can.BusABC | None = None
         self.rx_buffer = 0  # effective kernel receive buffer [bytes], 0 = not a socket bus / untouched
+        self.echo_filtered = False  # own VALVE_CMD echoes dropped in the kernel (udp_multicast)
         vmsg = codec.db.get_message_by_frame_id(codec.frame_id("valve"))
         self._valve_key = (vmsg.frame_id, bool(vmsg.is_extended_frame))
         self._modulo = {k: codec.counter_modulo(k) for k in ("valve", *SENSOR_KINDS) if codec.has(k)}
@@ -221,6 +223,8 @@ class CanBridge:
             self._schedule_reopen(f"cannot open the bus: {exc}")
             return False
         self.rx_buffer = set_rx_buffer(self.bus, self.cfg.rx_buffer_bytes)
+        # udp_multicast hands every sender its own frames back: dropped in the kernel (udp_filter)
+        self.echo_filtered = drop_own_frames(self.bus, [self._valve_key[0]])
         self._t_rx = self.clock()
         self._last_ctr.clear()  # counters restart their meaning after an outage
         return True
@@ -537,6 +541,7 @@ class CanBridge:
             out[f"repeat_{k}"] = self.repeats[k]
         out["bus_open"] = self.bus is not None
         out["rx_buffer_bytes"] = self.rx_buffer
+        out["echo_filtered"] = self.echo_filtered
         out["sensor_stale"] = self.sensor_stale
         out["missed_deadlines"] = self.missed_deadlines
         out["tx_phase_error_us"] = self.phase_error_us

@@ -45,6 +45,7 @@ from eha_control.nodes.common import (
 )
 from eha_control.nodes.polled import Polled, Waiter
 from eha_control.param_specs import CHAIN, check_members
+from eha_control.rt.loop import no_gc
 
 DIAG_PERIOD_S = 1.0  # the chain's own /diagnostics [s]
 SERVE_EVENTS_MAX = 8  # lockstep, nothing queued for the chain: executor events served before it waits [-]
@@ -58,6 +59,7 @@ MEMBER_CLASSES = {
     "dob_node": "eha_control.nodes.dob_node:DobNode",
     "controller_node": "eha_control.nodes.controller_node:ControllerNode",
     "reference_node": "eha_control.nodes.reference_node:ReferenceNode",
+    "recorder_node": "eha_control.nodes.recorder_node:RecorderNode",
 }
 
 
@@ -120,6 +122,9 @@ class Chain:
         self.src = members.get("plant_node") or members["can_bridge_node"]
         self.dob = members["dob_node"]
         self.ctl = members["controller_node"]
+        self.rec = members.get("recorder_node")  # takes and writes its queues every poll_period (record_due)
+        ref = members.get("reference_node")
+        self.ref = ref if ref is not None and not bool(self.src.p["lockstep"]) else None  # realtime: tick()
         self.lockstep = bool(self.src.p["lockstep"])
         self.dt = float(self.ctl.dt)
         subs: list[Polled] = [s for m in members.values() for s in getattr(getattr(m, "inputs", None), "subs", ())]
@@ -172,13 +177,28 @@ class Chain:
         return self.ctl.step_on_state(time.monotonic())
 
     def serve(self, timeout: float = 0.0) -> None:
-        """Timers, services and the executor's subscriptions (the reference's /clock)."""
+        """Timers, services and the executor's subscriptions (the reference's /clock); the recorder when due."""
         self.served = time.monotonic()
+        self.record_due(self.served)
         self.executor.spin_once(timeout_sec=timeout)
 
     def serve_due(self) -> None:
-        if time.monotonic() - self.served >= SERVICE_PERIOD_S:
+        now = time.monotonic()
+        self.record_due(now)
+        if now - self.served >= SERVICE_PERIOD_S:
             self.serve()
+
+    def record_due(self, now: float) -> None:
+        """The recorder when its poll_period has passed; a composed realtime reference when its message is due."""
+        if self.ref is not None:
+            self.ref.tick()
+        if self.rec is not None:
+            self.rec.take_due(now)
+
+    def drain_recorder(self) -> None:
+        """After the loop: the recorder takes in what DDS still holds (the other processes' last messages)."""
+        if self.rec is not None:
+            self.rec.drain(self.serve)
 
     # --- the three drivers ---------------------------------------------------------------------
     def run_lockstep(self, running: Callable[[], bool]) -> None:
@@ -229,6 +249,11 @@ class Chain:
         poller = select.poll()
         poller.register(fd, select.POLLIN)
         timeout_ms = 1e3 * self.dt
+        with no_gc():
+            self._drive_can(poller, timeout_ms, running)
+
+    def _drive_can(self, poller: select.poll, timeout_ms: float, running: Callable[[], bool]) -> None:
+        bridge = self.src
         while running():
             if poller.poll(timeout_ms):
                 while bridge.drain_one():  # a state is answered before the next record is read
@@ -267,6 +292,7 @@ def main(args: list[str] | None = None) -> None:
                 chain.run_lockstep(running)
             else:
                 chain.run_realtime_sim(running)
+            chain.drain_recorder()
         finally:
             chain.waiter.destroy()
         return max(int(getattr(n, "exit_code", 0)) for n in nodes)

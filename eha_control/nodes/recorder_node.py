@@ -6,6 +6,13 @@ publication order, instead of being woken for each of the ~4 messages per period
 flushed at least every flush_period so a killed recorder leaves a bag readable up to its last
 chunk. The run's parameters are stored as a metadata record and the params file as an attachment.
 
+In chain_node (`members` with recorder_node, `./eha.sh run --compose`) the recorder is a node of the
+chain's process: the chain's thread takes and writes what is queued every poll_period, between two
+samples. Its readers of the chain's topics are then in the writers' own process: Fast DDS delivers
+inside publish(), where a reader in another process costs each writer a UDP send per message (measured
+~75 us of the writer's CPU per message on a 2-core VM, docs/performance.md "CAN: cost and priorities").
+A killed chain then leaves the bag readable up to its last chunk (chunk_size, flush_period).
+
 Log times: realtime, the system clock when DDS received the message (its reception timestamp,
 not the later poll). Lockstep, simulation time taken from the data itself: a stamped message's
 own stamp (header.stamp, /clock), an unstamped one (the currents) the newest stamp before it in
@@ -75,8 +82,10 @@ RECORD_QOS = QoSProfile(history=EHA_QOS.history, depth=10_000, reliability=EHA_Q
 
 
 class RecorderNode(Node):
-    def __init__(self) -> None:
+    def __init__(self, composed: bool = False) -> None:
+        """`composed`: held by chain_node, whose thread calls `take()` every poll_period (`take_due`)."""
         super().__init__("recorder_node")
+        self.composed = composed
         self.p = declare_params(self, RECORDER, "recorder_node")
         out = self.p["output"] or os.path.join("runs", time.strftime("%Y%m%d-%H%M%S") + ".mcap")
         Path(out).parent.mkdir(parents=True, exist_ok=True)
@@ -89,6 +98,7 @@ class RecorderNode(Node):
         self.lockstep = bool(self.p["lockstep"])
         self.sim_ns = 0  # newest simulation time seen in the data (lockstep) [ns]
         self.poll_period = float(self.p["poll_period"])
+        self.t_take = time.monotonic()
         self.inputs = PolledInputs(self)  # run() in common destroys them with the node
         self.subs = {}
         for topic, cls in TOPICS.items():
@@ -113,6 +123,13 @@ class RecorderNode(Node):
         """Sleep poll_period, then write everything queued, in publication order."""
         time.sleep(self.poll_period)
         self.take()
+
+    def take_due(self, now: float) -> int:
+        """Composed: `take()` once poll_period has passed since the last one; the number written."""
+        if now - self.t_take < self.poll_period:
+            return 0
+        self.t_take = now
+        return self.take()
 
     def take(self) -> int:
         batch = self.inputs.take_batch()
@@ -146,6 +163,7 @@ class RecorderNode(Node):
                 quiet_since = time.monotonic()
 
     def on_shutdown(self) -> None:
+        self.take()  # composed: what the chain's other members published while they shut down
         self.bag.close()
         write_summary(self.p["summary_path"], {"node": "recorder_node", "bag": self.path, "received": self.received})
         self.get_logger().info(f"bag closed: {self.path} ({sum(self.received.values())} messages)")

@@ -34,7 +34,8 @@ class ReferenceNode(Node):
     ready_role = "reference"  # announced on /eha/ready once the start gate passed (common.announce_ready)
 
     def __init__(self, composed: bool = False) -> None:
-        """`composed`: held by chain_node, which sets the scheduling."""
+        """`composed`: held by chain_node, which sets the scheduling and, in realtime, calls `tick()` between
+        its steps instead of a timer (served by the chain's executor only every SERVICE_PERIOD_S)."""
         super().__init__("reference_node")
         self.p = declare_params(self, REFERENCE, "reference_node")
         self.ref = Reference.from_dict(self.p)
@@ -60,9 +61,10 @@ class ReferenceNode(Node):
             self.create_subscription(Clock, "/clock", self.on_clock, EHA_QOS)
         else:
             self.sub = self.create_subscription(JointState, TOPIC_STATE, self.on_state, EHA_QOS)
-            self.create_timer(float(self.p["publish_period"]), self.on_timer)
+            self.next_ns = 0  # composed: when tick() publishes next [system clock, ns]
             # a trajectory later than horizon_margin is a stale reference (0 mA): not behind the FIFO chain
             if not composed:
+                self.create_timer(float(self.p["publish_period"]), self.on_timer)
                 prepare_realtime(self, int(self.p["rt_priority"]))
 
     def apply_params(self, new: dict) -> str | None:
@@ -91,6 +93,15 @@ class ReferenceNode(Node):
         """Realtime: reference time 0 is the first state sample."""
         if self.t0_ns is None:
             self.t0_ns = stamp_ns(msg.header.stamp)
+
+    def tick(self) -> None:
+        """Composed realtime: publish when publish_period has passed since the last message."""
+        if self.t0_ns is None:
+            return
+        now = self.get_clock().now().nanoseconds
+        if now >= self.next_ns:
+            self.next_ns = now + int(float(self.p["publish_period"]) * 1e9)
+            self.on_timer()
 
     def on_timer(self) -> None:
         if self.t0_ns is None:

@@ -9,6 +9,7 @@ deadline grid, e.g. to a fixed delay after the plant's sample instants (phase lo
 """
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import gc
@@ -16,6 +17,7 @@ import math
 import os
 import struct
 import time
+from collections.abc import Iterator
 from typing import Callable
 
 SPIN_MARGIN_S = 3.0e-5  # busy-wait the last 30 us before a deadline (measured: docs/performance.md, "Tried")
@@ -129,6 +131,23 @@ def wait_until(deadline: float, spin_margin: float) -> None:
         pass
 
 
+@contextlib.contextmanager
+def no_gc() -> Iterator[None]:
+    """The cyclic garbage collector off for a realtime loop: its pauses grow with the heap and land at random
+    steps (a composed CAN chain stalled 9 ms in one, the valve's watchdog cut it to 0 mA); the loops allocate
+    no reference cycles. Collects and freezes the start-up heap first; collection is back on at exit."""
+    gc.collect()
+    gc.freeze()  # everything built at start-up is never scanned again
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
+        gc.unfreeze()
+
+
 class DeadlineLoop:
     """Calls `step(now_monotonic)` every `period` seconds at absolute deadlines."""
 
@@ -181,19 +200,10 @@ class DeadlineLoop:
     def run(self, serve: Callable[[float], None] | None = None, ok: Callable[[], bool] = lambda: True) -> None:
         """Loop in this thread while ok(); `serve(timeout)` does other work between steps.
 
-        The cyclic garbage collector is off while the loop runs (its pauses grow with the heap and
-        land at random steps; the loop allocates no reference cycles), and collects once at exit.
+        The cyclic garbage collector is off while the loop runs (`no_gc`).
         """
-        gc.collect()
-        gc.freeze()  # everything built at start-up is never scanned again
-        was_enabled = gc.isenabled()
-        gc.disable()
-        try:
+        with no_gc():
             self._loop(serve, ok)
-        finally:
-            if was_enabled:
-                gc.enable()
-            gc.unfreeze()
 
     def _loop(self, serve: Callable[[float], None] | None, ok: Callable[[], bool]) -> None:
         self.t0, self.k = time.monotonic(), 1

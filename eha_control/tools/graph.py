@@ -25,7 +25,7 @@ STOP_TIMEOUT_S = 10.0
 
 
 def compose(params: dict[str, dict[str, Any]], nodes: tuple[str, ...], run_dir: Path,
-            lockstep: bool) -> tuple[str, ...]:
+            lockstep: bool, bag: Path | None = None) -> tuple[str, ...]:
     """The graph `nodes` with chain_node holding its `members` (params; the source is the mode's: plant_node,
     or can_bridge_node in place of it). ValueError: the members are not a chain.
 
@@ -38,9 +38,12 @@ def compose(params: dict[str, dict[str, Any]], nodes: tuple[str, ...], run_dir: 
     if source == "can_bridge_node":  # the scheduling can mode gives the DOB and the controller (can_run.prepare)
         params[CHAIN]["rt_priority"] = int(params[source]["chain_rt_priority"])
         params[CHAIN]["nice"] = int(params[source]["nice"])
+    if "recorder_node" in members:  # what start_graph gives a recorder of its own with -p
+        params["recorder_node"]["output"] = str(bag or run_dir.with_suffix(".mcap"))
+        params["recorder_node"]["params_file"] = str(run_dir / "params.yaml")
     for exe in members + [CHAIN]:
         params[exe]["summary_path"] = str(run_dir / f"{exe}.json")
-        if lockstep and exe not in CHAIN_SOURCES + (CHAIN,):
+        if lockstep and exe not in CHAIN_SOURCES + (CHAIN, "recorder_node"):
             params[exe]["use_sim_time"] = True
     return tuple(n for n in nodes if n not in members) + (CHAIN,)
 
@@ -151,7 +154,7 @@ def run_graph(args: argparse.Namespace) -> int:
     lockstep = not args.realtime
     if args.compose:
         try:
-            nodes, main_node = compose(params, nodes, run_dir, lockstep), CHAIN
+            nodes, main_node = compose(params, nodes, run_dir, lockstep, bag), CHAIN
         except ValueError as exc:
             print(f"eha.sh run: {exc}", file=sys.stderr)
             return 2

@@ -1,0 +1,262 @@
+"""The rig deployment's A/B over CAN: Case 4 against PI + FF, composed chain and rig emulator on
+python-can's udp_multicast inside a private network namespace (root), runs alternated.
+
+Each run is `./eha.sh run --mode can --compose --with-emulator --case C`. Figures per run:
+- from the bag's state stamps (each state is an encoder frame's arrival): the sample rate [Hz], the share
+  of intervals over 1.5 ms and the longest one [ms];
+- tracking RMS and max error over 2 s to the end [mm], max |applied current| and whether it reached
+  the current limit;
+- the emulator's overruns (a fixture failure beyond `can_run.FIXTURE_OVERRUNS_MAX`) and the valve guard's
+  watchdog trips (the valve went to 0 mA because no fresh command came);
+- CPU per second of loop, start-up and shutdown excluded: each process's utime + stime from /proc between
+  1 s after the graph's start gate and 1 s before its end, over the wall time between (chain_node, its
+  CAN I/O child, recorder, reference; the emulator apart); start-up and shutdown CPU beside it (the run's
+  whole CPU minus the loop share).
+`hog=True` runs one CPU hog (`while True: pass`, nice 0) beside each run.
+Used by `./eha.sh bench --can-ab N` (figures `can_ab_*`) and runnable alone:
+`python -m eha_control.tools.can_ab N [--hog] [--duration S] [--json FILE]`.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from eha_control.bag.metrics import load_series, tracking_errors
+from eha_control.tools import netns
+from eha_control.tools.can_run import FIXTURE_OVERRUNS_MAX
+
+GAP_MS = 1.5  # a state interval longer than this counts as a gap [ms]
+SETTLE_S = 1.0  # CPU window: from this long after the start gate to this long before the end [s]
+T_FROM_S = 2.0  # tracking window start [s]
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+PROBE_PRIORITY = 60  # the bare probe loop's SCHED_FIFO priority: the emulator's (config/eha.yaml)
+PRODUCT = ("chain_node", "can_io", "recorder_node", "reference_node")
+
+
+def cpu_s(pid: int) -> float:
+    """utime + stime of a process [s] (NaN if it is gone)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()
+    except OSError:
+        return math.nan
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK
+
+
+def children(pid: int) -> list[int]:
+    out: list[int] = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            out += [int(c) for c in (task / "children").read_text().split()]
+        except OSError:
+            pass
+    return out
+
+
+def _cmdline(pid: int) -> bytes:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return b""
+
+
+def run_pids(run_dir: Path) -> dict[str, int]:
+    """The run's processes by role (chain_node's CAN I/O child as can_io)."""
+    from eha_control.tools.graph import node_pid
+
+    pids = {n: node_pid(run_dir, n) for n in ("chain_node", "recorder_node", "reference_node")}
+    found = subprocess.run(["pgrep", "-f", f"rig_emulator .*{run_dir}/"], capture_output=True, text=True).stdout.split()
+    pids["rig_emulator"] = int(found[0]) if found else None
+    if pids["chain_node"] is not None:  # the I/O child: a spawned child (not the resource tracker), the busiest
+        kids = [c for c in children(pids["chain_node"]) if b"spawn_main" in _cmdline(c)]
+        pids["can_io"] = max(kids, key=cpu_s) if kids else None
+    return {k: v for k, v in pids.items() if v is not None}
+
+
+def state_figures(bag: Path, current_limit: float) -> dict[str, float]:
+    """Figures of the bag over the tracking window (T_FROM_S to the last answered state)."""
+    s = load_series(bag)
+    st = np.array([r[0] for r in s["state"]], dtype=np.int64)
+    if len(st) < 10:
+        raise RuntimeError(f"{bag}: {len(st)} states")
+    err = np.array(tracking_errors(s))
+    t_end = float(err[-1, 0])  # the reference's end: states after it were published while the chain stopped
+    t = (st - st[0]) * 1e-9
+    sel = (t >= T_FROM_S) & (t <= t_end)
+    d_ms = np.diff(st[sel]) * 1e-6
+    e_mm = 1e3 * err[err[:, 0] >= T_FROM_S, 1]
+    t0_log = s["state_log"][0] + int(T_FROM_S * 1e9)
+    t1_log = s["state_log"][int(np.nonzero(sel)[0][-1])]
+    applied = np.array([u for tl, u in s["applied"] if t0_log <= tl <= t1_log])
+    return {"rate_hz": (sel.sum() - 1) / (t[sel][-1] - t[sel][0]),
+            "gap_share_pct": 100.0 * float(np.mean(d_ms > GAP_MS)), "gaps": int(np.sum(d_ms > GAP_MS)),
+            "max_gap_ms": float(d_ms.max()), "rms_mm": float(np.sqrt(np.mean(e_mm ** 2))),
+            "max_mm": float(np.abs(e_mm).max()), "max_applied_mA": float(np.abs(applied).max()),
+            "at_limit": bool(np.abs(applied).max() >= current_limit - 1e-9),
+            "zero_applied": int(np.sum(applied == 0.0))}
+
+
+def bare_probe(seconds: float, priority: int) -> dict[str, float]:
+    """The machine beside a run: a bare 1 kHz deadline loop at the emulator's SCHED_FIFO priority (periods
+    started more than 1 ms late, the latest) and the hypervisor's steal time over the same span."""
+    steal0 = int(Path("/proc/stat").read_text().split()[8])
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError:
+        pass
+    t0, k, late_n, late_max = time.monotonic(), 0, 0, 0.0
+    while k * 1e-3 < seconds:
+        deadline = t0 + k * 1e-3
+        wait = deadline - time.monotonic()
+        if wait > 0.0:
+            time.sleep(wait)
+        late = time.monotonic() - deadline
+        late_n += late > 1e-3
+        late_max = max(late_max, late)
+        k += 1
+    steal = (int(Path("/proc/stat").read_text().split()[8]) - steal0) / CLK_TCK
+    return {"bare_late_periods": late_n, "bare_late_max_ms": 1e3 * late_max, "steal_s": steal}
+
+
+def one_run(ns: str, out: Path, case: str, duration: float, hog: bool, params: str | None = None) -> dict[str, Any]:
+    """One composed CAN run with the emulator; its figures."""
+    name = f"{case}-{time.strftime('%H%M%S')}"
+    bag, run_dir = out / f"{name}.mcap", out / f"{name}.d"
+    cmd = ["ip", "netns", "exec", ns, sys.executable, "-m", "eha_control.tools.cli", "run", "--mode", "can",
+           "--compose", "--with-emulator", "--case", case, "--duration", str(duration), "--can-interface",
+           "udp_multicast", "--can-channel", netns.group(), "--record", str(bag), "--log-level", "info"]
+    cmd += ["--params", params] if params else []
+    hog_proc = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if hog else None
+    probe = subprocess.Popen([sys.executable, "-m", "eha_control.tools.can_ab", "--probe", str(duration),
+                              "--probe-priority", str(PROBE_PRIORITY)], stdout=subprocess.PIPE, text=True)
+    t_start = time.monotonic()
+    run = subprocess.Popen(cmd, env=netns.env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        log = run_dir / "chain_node.log"
+        while not (log.exists() and netns.STARTED in log.read_text()):
+            if run.poll() is not None or time.monotonic() - t_start > netns.START_GUARD_S:
+                raise RuntimeError(f"the CAN run {name} did not start: {run.communicate()[1][-500:]}")
+            time.sleep(0.02)
+        t_gate = time.monotonic()
+        time.sleep(SETTLE_S)
+        pids = run_pids(run_dir)
+        t_a, cpu_a = time.monotonic(), {k: cpu_s(p) for k, p in pids.items()}
+        time.sleep(max(0.0, duration - 2 * SETTLE_S - (time.monotonic() - t_gate)))
+        t_b, cpu_b = time.monotonic(), {k: cpu_s(p) for k, p in pids.items()}
+        stdout, stderr = run.communicate(timeout=120)
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+        if hog_proc is not None:
+            hog_proc.kill()
+            hog_proc.wait()
+        probe_out = probe.communicate(timeout=duration + 60)[0]
+    if run.returncode not in (0,):
+        raise RuntimeError(f"the CAN run {name} exited {run.returncode}: {stderr.strip()[-500:]}")
+    summary = json.loads((run_dir / "summary.json").read_text())
+    emu = json.loads((run_dir / "rig_emulator.json").read_text())
+    bridge = json.loads((run_dir / "can_bridge_node.json").read_text())
+    limit = float(yaml.safe_load((run_dir / "params.yaml").read_text())["can_bridge_node"]["ros__parameters"]
+                  ["current_limit"])
+    loop = {k: (cpu_b[k] - cpu_a[k]) / (t_b - t_a) for k in cpu_a}
+    whole = {"chain_node": float(bridge.get("cpu_s", math.nan)),
+             "can_io": float(bridge["can"].get("io_cpu_s", math.nan)),
+             "rig_emulator": float(emu.get("cpu_s", math.nan))}
+    for n in ("recorder_node", "reference_node"):
+        f = run_dir / f"{n}.json"
+        whole[n] = float(json.loads(f.read_text()).get("cpu_s", math.nan)) if f.exists() else math.nan
+    loop_s = t_b - t_a
+    return {"case": case, "bag": str(bag), "hog": hog, **state_figures(bag, limit), **json.loads(probe_out),
+            "emulator_overruns": int(emu.get("overruns", -1)),
+            "fixture_ok": int(emu.get("overruns", 0)) <= FIXTURE_OVERRUNS_MAX,
+            "guard_watchdog_trips": int(bridge["can"].get("guard_watchdog_trips", -1)),
+            "cpu_loop": loop, "cpu_product_loop": sum(loop.get(k, 0.0) for k in PRODUCT),
+            "cpu_emulator_loop": loop.get("rig_emulator", math.nan),
+            # start-up and shutdown: the whole run's CPU less the loop's rate over the run's duration
+            "cpu_product_startup_s": sum(whole[k] for k in PRODUCT if k in loop)
+            - duration * sum(loop.get(k, 0.0) for k in PRODUCT),
+            "cpu_emulator_startup_s": whole["rig_emulator"] - duration * loop.get("rig_emulator", 0.0),
+            "loop_window_s": loop_s, "summary_rms_mm": summary.get("rms_err_mm")}
+
+
+def ab(n: int, out: Path, duration: float = 10.0, hog: bool = False, cases: tuple[str, ...] = ("4", "pi"),
+       params: str | None = None) -> dict:
+    """`n` rounds of the cases alternated, in one network namespace; the runs and their medians."""
+    why = netns.unavailable()
+    if why:
+        return {"can_ab_skipped": why}
+    out.mkdir(parents=True, exist_ok=True)
+    runs: list[dict[str, Any]] = []
+    with netns.namespace(f"eha_ab_{os.getpid()}") as ns:
+        for _ in range(n):
+            for case in cases:
+                runs.append(one_run(ns, out, case, duration, hog, params))
+                print(line(runs[-1]), file=sys.stderr, flush=True)
+    return {"runs": runs, **medians(runs, cases)}
+
+
+def medians(runs: list[dict[str, Any]], cases: tuple[str, ...]) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for c in cases:
+        rs = [r for r in runs if r["case"] == c]
+        for k in ("rate_hz", "gap_share_pct", "max_gap_ms", "rms_mm", "max_mm", "emulator_overruns", "zero_applied",
+                  "bare_late_periods", "steal_s",
+                  "cpu_product_loop", "cpu_emulator_loop", "cpu_product_startup_s", "cpu_emulator_startup_s"):
+            out[f"case{c}_{k}_median"] = statistics.median(r[k] for r in rs)
+        out[f"case{c}_rate_hz_min"] = min(r["rate_hz"] for r in rs)
+        out[f"case{c}_rms_mm_max"] = max(r["rms_mm"] for r in rs)
+        out[f"case{c}_max_mm_max"] = max(r["max_mm"] for r in rs)
+        out[f"case{c}_runs"] = len(rs)
+        out[f"case{c}_at_limit_runs"] = sum(r["at_limit"] for r in rs)
+        out[f"case{c}_fixture_failed_runs"] = sum(not r["fixture_ok"] for r in rs)
+    if "4" in cases and "pi" in cases:
+        out["ratio_rms_case4_vs_pi"] = out["case4_rms_mm_median"] / out["casepi_rms_mm_median"]
+    return out
+
+
+def line(r: dict[str, Any]) -> str:
+    cpu = " ".join(f"{k}={v:.3f}" for k, v in r["cpu_loop"].items())
+    return (f"case {r['case']:>2}{' +hog' if r['hog'] else ''}: {r['rate_hz']:.1f} Hz, gaps>{GAP_MS} ms "
+            f"{r['gap_share_pct']:.2f} % (max {r['max_gap_ms']:.2f} ms), RMS {r['rms_mm']:.5f} mm, max "
+            f"{r['max_mm']:.4f} mm, |u| max {r['max_applied_mA']:.2f} mA, 0 mA periods {r['zero_applied']}, "
+            f"emulator overruns {r['emulator_overruns']}; machine: bare FIFO loop {r['bare_late_periods']} periods "
+            f">1 ms late (max {r['bare_late_max_ms']:.2f} ms), steal {r['steal_s']:.2f} s; CPU per s of loop: "
+            f"product {r['cpu_product_loop']:.3f}, emulator {r['cpu_emulator_loop']:.3f} ({cpu}); start-up and "
+            f"shutdown CPU: product {r['cpu_product_startup_s']:.2f} s, emulator {r['cpu_emulator_startup_s']:.2f} s")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="can_ab", description=__doc__.splitlines()[0])
+    ap.add_argument("rounds", type=int, nargs="?", default=1)
+    ap.add_argument("--probe", type=float, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--probe-priority", type=int, default=PROBE_PRIORITY, help=argparse.SUPPRESS)
+    ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--hog", action="store_true")
+    ap.add_argument("--out", default="out/bench/can_ab")
+    ap.add_argument("--json", default=None)
+    ap.add_argument("--params", default=None)
+    a = ap.parse_args(argv)
+    if a.probe is not None:  # the bare probe beside a run (a process of its own)
+        print(json.dumps(bare_probe(a.probe, a.probe_priority)))
+        return 0
+    r = ab(a.rounds, Path(a.out), a.duration, a.hog, params=a.params)
+    text = json.dumps(r, indent=1, default=float)
+    if a.json:
+        Path(a.json).write_text(text)
+    print(json.dumps({k: v for k, v in r.items() if k != "runs"}, indent=1, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
