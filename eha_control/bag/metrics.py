@@ -85,11 +85,25 @@ def error_stats(err: list[tuple[float, float]], t_from: float, t_to: float) -> d
             "max_err_mm": 1e3 * max(abs(e) for e in sel) if sel else math.nan}
 
 
+def answered_end(series: dict[str, list]) -> float | None:
+    """Time [s, from the first state] of the last state the controller answered: states after it were
+    published while the graph stopped (the valve's watchdog then holds 0 mA), not part of the run's
+    control. None without currents."""
+    st, us = series["state"], series["u"]
+    if not st or not us:
+        return None
+    return (us[-1][0] - st[0][0]) * 1e-9
+
+
 def tracking_metrics(bag: str | Path, t_from: float = 2.0, t_to: float | None = None) -> dict[str, Any]:
-    """The run summary's numbers: error over the window (see default_window), max |u| after 0.5 s."""
+    """The run summary's numbers: error over the window (see default_window; it ends at the last answered
+    state, answered_end), max |u| after 0.5 s."""
     s = load_series(bag)
     err = tracking_errors(s)
     t_end = err[-1][0] if err else 0.0
+    end = answered_end(s)
+    if end is not None:
+        t_end = min(t_end, end)
     t_from, t_to = default_window(t_end, t_from, t_to)
     us = [u for _t, u in s["u"]]
     skip = int(0.5 * len(us) / max(t_end, 1e-9)) if t_end > 0 else 0

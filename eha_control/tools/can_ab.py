@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from eha_control.bag.metrics import load_series, tracking_errors
+from eha_control.bag.metrics import answered_end, load_series, tracking_errors
 from eha_control.tools import netns
 from eha_control.tools.can_run import FIXTURE_OVERRUNS_MAX
 
@@ -90,11 +90,12 @@ def state_figures(bag: Path, current_limit: float) -> dict[str, float]:
     if len(st) < 10:
         raise RuntimeError(f"{bag}: {len(st)} states")
     err = np.array(tracking_errors(s))
-    t_end = float(err[-1, 0])  # the reference's end: states after it were published while the chain stopped
+    end = answered_end(s)  # states after it were published while the chain stopped
+    t_end = float(err[-1, 0]) if end is None else min(float(err[-1, 0]), end)
     t = (st - st[0]) * 1e-9
     sel = (t >= T_FROM_S) & (t <= t_end)
     d_ms = np.diff(st[sel]) * 1e-6
-    e_mm = 1e3 * err[err[:, 0] >= T_FROM_S, 1]
+    e_mm = 1e3 * err[(err[:, 0] >= T_FROM_S) & (err[:, 0] <= t_end), 1]
     t0_log = s["state_log"][0] + int(T_FROM_S * 1e9)
     t1_log = s["state_log"][int(np.nonzero(sel)[0][-1])]
     applied = np.array([u for tl, u in s["applied"] if t0_log <= tl <= t1_log])
