@@ -147,7 +147,10 @@ chain_node:
   ros__parameters:
     # ./eha.sh run --compose, or ros2 run eha_control chain_node: the 1 kHz chain's nodes in one process
     # (docs/design.md "Composed chain"); each member keeps its own section below and above
-    members: ["plant_node", "dob_node", "controller_node"]  # --mode can: can_bridge_node in place of plant_node
+    # --mode can: can_bridge_node in place of plant_node. The reference and the recorder as members: their readers
+    # of the chain's topics in the writers' process (a reader in another process cost each writer a UDP send per
+    # message, ~75 us of its CPU; docs/performance.md "CAN: cost and priorities"); the recorder closes the bag last
+    members: ["plant_node", "dob_node", "controller_node", "reference_node", "recorder_node"]
     rt_priority: 10     # realtime: SCHED_FIFO priority of all the process's threads (as the members' own, which
                         # the chain does not use: one thread runs them all)
     nice: -10           # nice of the process's threads: the 1 kHz chain first (needs CAP_SYS_NICE; logged if refused)

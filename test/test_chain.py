@@ -38,8 +38,8 @@ def separate_run(tmp_path_factory) -> Path:
     return bag
 
 
-@pytest.mark.parametrize("members", [None, ["plant_node", "dob_node", "controller_node", "reference_node"]],
-                         ids=["source-dob-controller", "with-reference"])
+@pytest.mark.parametrize("members", [None, ["plant_node", "dob_node", "controller_node"]],
+                         ids=["all-five", "source-dob-controller"])
 def test_composed_lockstep_equals_separate_bit_for_bit(tmp_path, separate_run, members):
     """Same states, d_hat and currents as the separate processes, every topic recorded in full, each member
     with its own summary under its own name; the chain's process counted once in the run's CPU time."""
@@ -52,7 +52,7 @@ def test_composed_lockstep_equals_separate_bit_for_bit(tmp_path, separate_run, m
         assert len(got[topic]) == len(want[topic]) == int(DURATION_S * 1000) + 1, topic
         assert got[topic] == want[topic], topic
     run_dir = tmp_path / "composed.d"
-    held = members or ["plant_node", "dob_node", "controller_node"]
+    held = members or ["plant_node", "dob_node", "controller_node", "reference_node", "recorder_node"]
     pids = {json.loads((run_dir / f"{n}.json").read_text())["pid"] for n in held + ["chain_node"]}
     assert len(pids) == 1  # one process
     assert not (run_dir / "plant_node.log").exists()  # no plant process of its own
@@ -81,7 +81,7 @@ def test_member_exception_in_lockstep_ends_the_run_at_zero_current(tmp_path):
 
 @pytest.mark.parametrize("members, why", [
     (["plant_node", "dob_node"], "must hold one of plant_node | can_bridge_node and dob_node, controller_node"),
-    (["plant_node", "dob_node", "controller_node", "recorder_node"], "are not chain nodes"),
+    (["plant_node", "dob_node", "controller_node", "live_node"], "are not chain nodes"),
     (["plant_node", "can_bridge_node", "dob_node", "controller_node"], "must hold one of"),
 ])
 def test_bad_members_are_one_line_and_exit_2(tmp_path, members, why):

@@ -34,11 +34,11 @@ def test_composed_members_answer_the_tools_and_record_everything(tmp_path):
     message that was published."""
     params = run_params(argparse.Namespace(case="4", realtime=True, duration=1.0, params=None))
     params["plant_node"]["duration"] = 0.0
-    nodes = compose(params, GRAPH, tmp_path, lockstep=False)
-    assert set(nodes) == {"recorder_node", "reference_node", "chain_node"}
+    bag = tmp_path / "rt.mcap"
+    nodes = compose(params, GRAPH, tmp_path, lockstep=False, bag=bag)
+    assert set(nodes) == {"chain_node"}  # the reference and the recorder are members too
     pfile = tmp_path / "params.yaml"
     write_params(params, pfile)
-    bag = tmp_path / "rt.mcap"
     t0 = time.monotonic()
     procs = start_graph(pfile, tmp_path, bag, False, nodes=nodes, log_level="info")
     try:
@@ -69,7 +69,8 @@ def test_composed_members_answer_the_tools_and_record_everything(tmp_path):
     assert s["published"]["/eha/state"] > 1000
     assert all(s["bag_counts"].get(t) == n for t, n in s["published"].items()), s
     chain = json.loads((tmp_path / "chain_node.json").read_text())
-    assert chain["fault"] == "" and chain["members"] == ["plant_node", "dob_node", "controller_node"]
+    assert chain["fault"] == "" and chain["members"] == ["plant_node", "dob_node", "controller_node", "reference_node",
+                                                                   "recorder_node"]
 
 
 def test_dob_exception_leaves_the_valve_at_zero_and_the_loop_running(tmp_path):
