@@ -26,6 +26,7 @@ import numpy as np
 from eha_control.bag.mcap_io import read_bag_info, read_messages
 from eha_control.bag.metrics import (
     TOPIC_SIM_DISTURBANCE,
+    answered_end,
     bag_params,
     default_window,
     error_stats,
@@ -33,6 +34,7 @@ from eha_control.bag.metrics import (
     theta_of_diagnostics,
     tracking_errors,
 )
+from eha_control.bag.peaks import error_peaks, timing_share
 from eha_control.control.paper_cases import CASE_TITLES
 from eha_control.tools.errors import OneLineParser
 
@@ -167,6 +169,9 @@ def compute_metrics(run: RunData, window: tuple[float, float] | None = None) -> 
     err = tracking_errors(run.series)
     ends = [float(np.max(a[k])) for k in ("st_t", "u_t", "dh_t", "ref_t") if len(a[k])]
     t_end = err[-1][0] if err else max(ends, default=0.0)
+    answered = answered_end(run.series)  # states after the last answered one: published while the graph stopped
+    if answered is not None:
+        t_end = min(t_end, answered)
     w = default_window(t_end) if window is None else (float(window[0]), float(window[1]))
     rate = run.param("controller_node", "rate_hz") or run.param("plant_node", "rate_hz")
     periods = np.diff(a["st_ns"]) * 1e-6  # [ms], file order
@@ -221,10 +226,22 @@ def compute_metrics(run: RunData, window: tuple[float, float] | None = None) -> 
                        "theta_min": float(np.min(th)) if len(th) else math.nan,
                        "theta_max": float(np.max(th)) if len(th) else math.nan}
     m["timing"], latency = _timing(run, a, periods, nominal_ms)
+    m["peaks"] = _peaks(run, a, err, w, nominal_ms)
     m["diagnostics"] = run.diagnostics
     m["params_source"] = run.params_source
     m["params"] = run.params or {}
     return m, {"a": a, "err": err, "periods": periods, "nominal_ms": nominal_ms, "latency": latency, "window": w}
+
+
+def _peaks(run: RunData, a: dict[str, np.ndarray], err: list[tuple[float, float]], w: tuple[float, float],
+           nominal_ms: float) -> list[dict[str, Any]]:
+    """The largest error peaks and the timing events beside each (bag/peaks.py); lockstep has no timing."""
+    if not err:
+        return []
+    e = np.array(err)
+    lag = (a["st_log_ns"] - a["st_ns"]) * 1e-6 if not run.lockstep and len(a["st_log_ns"]) == len(a["st_ns"]) \
+        else np.full(len(a["st_ns"]), np.nan)
+    return error_peaks(e[:, 0], e[:, 1], a["st_t"], lag, a["ua_t"], a["ua"], w, nominal_ms)
 
 
 def _d_error(a: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
@@ -377,6 +394,9 @@ def headline(m: dict[str, Any]) -> list[str]:
                                f"{_f(q['max'], '.3f')} ms")
         else:
             out.append(f"latency: {tm.get('latency_note', 'n/a')}")
+    if m.get("peaks"):
+        out.append(f"error peaks: {timing_share(m['peaks'])} coincide with timing events")
+        out += [f"  t {p['t_s']:.3f} s: {p['err_mm']:+.5f} mm, {p['cause']}" for p in m["peaks"]]
     comp = [f"{name.split('/')[-1]} p50 {v['compute_p50_us']} / p99 {v['compute_p99_us']} us"
             for name, v in sorted(m["diagnostics"].items()) if "compute_p50_us" in v]
     if comp:
