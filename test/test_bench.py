@@ -23,8 +23,9 @@ KILLS = "chain_kill_zero_p99_ms"  # the killed chain on CAN: measured where a ne
 def test_bench_writes_every_figure_with_its_sample_count(tmp_path):
     out = tmp_path / "bench.json"
     r = subprocess.run([sys.executable, "-m", "eha_control.tools.cli", "bench", "--json", str(out), "--duration", "1",
-                        "--lockstep-duration", "0.5", "--faults", "2", "--rounds", "1", "--can-kills", "1"],
-                       capture_output=True, text=True, timeout=300, cwd=REPO)
+                        "--lockstep-duration", "0.5", "--faults", "2", "--rounds", "1", "--can-kills", "1",
+                        "--can-ab", "1", "--can-ab-duration", "4"],
+                       capture_output=True, text=True, timeout=600, cwd=REPO)
     assert r.returncode == 0, r.stderr[-3000:] + r.stdout[-2000:]
     res = json.loads(out.read_text())
     for key in KEYS:
@@ -35,5 +36,12 @@ def test_bench_writes_every_figure_with_its_sample_count(tmp_path):
     assert (res[f"{KILLS}_n"] == 1 and math.isfinite(res[KILLS])) or (res[f"{KILLS}_n"] == 0 and
                                                                        "chain_kill_skipped" in res), res.get(KILLS)
     assert res["lockstep_bit_exact"] == 1.0  # the composed chain computes what the separate nodes compute
+    if "can_ab_skipped" not in res:  # one round of the CAN A/B: every run's figures, the machine probe beside
+        runs = json.loads(out.with_name("can_ab.json").read_text())
+        assert [r["case"] for r in runs] == ["4", "pi"]
+        for r in runs:
+            assert r["rate_hz"] > 0 and math.isfinite(r["rms_mm"]) and r["bare_late_periods"] >= 0
+            assert set(r["cpu_loop"]) >= {"chain_node", "can_io", "rig_emulator"}
+        assert res["can_ab_case4_runs"] == res["can_ab_casepi_runs"] == 1
     md = out.with_suffix(".md").read_text()
     assert all(key in md for key in KEYS + REACTIONS) and "| figure | value | samples | target | met |" in md

@@ -380,6 +380,28 @@ def chain_kill_figures(out: Path, n: int, params: str | None) -> dict[str, Any]:
     return res
 
 
+def can_ab_figures(out: Path, args: argparse.Namespace) -> dict[str, Any]:
+    """The rig deployment's A/B (tools/can_ab.py): `--can-ab` rounds of Case 4 and PI + FF over CAN, composed,
+    alternated, and `--can-ab-hog` more beside a CPU hog; each run's figures go to can_ab.json beside the bench's
+    JSON, the medians into the bench's figures (can_ab_*; can_ab_hog_*)."""
+    from eha_control.tools import can_ab
+
+    res: dict[str, Any] = {}
+    runs: list[dict[str, Any]] = []
+    for prefix, n, hog in (("can_ab", args.can_ab, False), ("can_ab_hog", args.can_ab_hog, True)):
+        if n <= 0:
+            continue
+        r = can_ab.ab(n, out / prefix, args.can_ab_duration, hog=hog, params=args.params)
+        if "can_ab_skipped" in r:
+            return {"can_ab_skipped": r["can_ab_skipped"]}
+        runs += r.pop("runs")
+        res.update({f"{prefix}_{k}": v for k, v in r.items()})
+    if runs:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).with_name("can_ab.json").write_text(json.dumps(runs, indent=1, default=float))
+    return res
+
+
 def reaction_figures(name: str, summary: dict[str, Any], timeout: float, bare_p99_ms: float) -> dict[str, float]:
     """`{name}_p50_ms`, `{name}_p99_ms`, `{name}_max_ms`, the count, and the p99's lateness past the
     timeout as a ratio to the bare loop's p99 period (the same run's baseline)."""
@@ -421,6 +443,7 @@ def run_bench(args: argparse.Namespace) -> int:
         wd = fault_run(out / "faults", "controller_node", args.faults, args.params)["plant_node"]
         st = fault_run(out / "faults", "plant_node", args.faults, args.params)["controller_node"]
         res.update(chain_kill_figures(out / "kills", args.can_kills, args.params))
+        res.update(can_ab_figures(out / "can_ab", args))
         if args.loaded_baselines:  # again, each in a process of its own at the controller's nice, beside a graph
             span = args.duration - BASELINE_START_S
             loaded: dict[str, Any] = {}
@@ -481,6 +504,15 @@ TARGETS = [  # key, target text, check
     ("stale_reaction_p99_ms", "<= 10", lambda r: r["stale_reaction_p99_ms"] <= 10.0),
     ("chain_kill_zero_p99_ms", "<= 10", lambda r: r["chain_kill_zero_p99_ms"] <= 10.0),
     ("chain_kill_unsafe", "= 0", lambda r: r["chain_kill_unsafe"] == 0),
+    ("can_ab_case4_rate_hz_min", ">= 995 (CAN, composed, from the bag's state stamps)",
+     lambda r: r.get("can_ab_case4_rate_hz_min", 0.0) >= 995.0),
+    ("can_ab_case4_rms_mm_max", "<= 0.003", lambda r: r.get("can_ab_case4_rms_mm_max", math.inf) <= 0.003),
+    ("can_ab_case4_max_mm_max", "<= 0.03", lambda r: r.get("can_ab_case4_max_mm_max", math.inf) <= 0.03),
+    ("can_ab_ratio_rms_case4_vs_pi", "<= 0.5", lambda r: r.get("can_ab_ratio_rms_case4_vs_pi", math.inf) <= 0.5),
+    ("can_ab_case4_cpu_product_loop_median", "<= 0.5 core",
+     lambda r: r.get("can_ab_case4_cpu_product_loop_median", math.inf) <= 0.5),
+    ("can_ab_case4_cpu_emulator_loop_median", "<= 0.15 core",
+     lambda r: r.get("can_ab_case4_cpu_emulator_loop_median", math.inf) <= 0.15),
 ]
 
 
@@ -490,7 +522,10 @@ def markdown(r: dict[str, Any]) -> str:
         met = "yes" if ok(r) else "NO"
         if key.startswith("chain_kill") and "chain_kill_skipped" in r:
             met = f"not measured: {r['chain_kill_skipped']}"
-        lines.append(f"| {key} | {r[key]:.4g} | {r.get(key + '_n', '')} | {text} | {met} |")
+        if key.startswith("can_ab") and key not in r:
+            met = f"not measured: {r.get('can_ab_skipped', '--can-ab 0')}"
+        value = f"{r[key]:.4g}" if key in r else "-"
+        lines.append(f"| {key} | {value} | {r.get(key + '_n', '')} | {text} | {met} |")
     lines += ["", "| more | value |", "|---|---|"]
     for key in ("bare_period_p99_ms", "naive_timer_period_p99_ms", "ratio_period_vs_bare",
                 "ratio_period_vs_naive_timer", "bare_rate_hz", "naive_timer_rate_hz",
@@ -508,7 +543,13 @@ def markdown(r: dict[str, Any]) -> str:
                 "system_cpu_dma_latency_us", "wake_cpu_us_default", "wake_cpu_us_held",
                 "watchdog_reaction_p50_ms", "watchdog_reaction_max_ms", "ratio_watchdog_reaction_late_vs_bare",
                 "stale_reaction_p50_ms", "stale_reaction_max_ms", "ratio_stale_reaction_late_vs_bare",
-                "chain_kill_zero_p50_ms", "chain_kill_zero_max_ms"):
+                "chain_kill_zero_p50_ms", "chain_kill_zero_max_ms",
+                *(f"{p}_case{c}_{k}" for p in ("can_ab", "can_ab_hog") for c in ("4", "pi")
+                  for k in ("rate_hz_min", "gap_share_pct_median", "rms_mm_median", "max_mm_max", "zero_applied_median",
+                            "emulator_overruns_median", "fixture_failed_runs", "at_limit_runs",
+                            "bare_late_periods_median", "steal_s_median", "cpu_product_loop_median",
+                            "cpu_emulator_loop_median", "cpu_product_startup_s_median")),
+                "can_ab_hog_ratio_rms_case4_vs_pi"):
         if key in r:
             lines.append(f"| {key} | {r[key]:.4g} |")
     return "\n".join(lines) + "\n"
@@ -532,6 +573,13 @@ def add_parser(sub: Any) -> None:
                    help="process stops per fault run (controller stopped, then plant stopped)")
     b.add_argument("--can-kills", type=nonnegative_int, default=5,
                    help="SIGKILLs of the composed chain on CAN, each in a run of its own (root: a network namespace)")
+    b.add_argument("--can-ab", type=nonnegative_int, default=2,
+                   help="rounds of Case 4 and PI + FF over CAN, composed, with the rig emulator, alternated "
+                        "(root: a network namespace; each run's figures in can_ab.json)")
+    b.add_argument("--can-ab-hog", type=nonnegative_int, default=0,
+                   help="as --can-ab, beside one CPU hog at nice 0")
+    b.add_argument("--can-ab-duration", type=positive_float, default=10.0,
+                   help="each CAN A/B run [s] (>= 4: the figures start 2 s in)")
     b.add_argument("--rounds", type=positive_int, default=2,
                    help="realtime and lockstep runs of each of the separate and the composed graph, alternated")
     b.add_argument("--keep", default="", help="keep the runs' bags and logs in this directory")
