@@ -41,7 +41,8 @@ SETTLE_S = 1.0  # CPU window: from this long after the start gate to this long b
 T_FROM_S = 2.0  # tracking window start [s]
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 PROBE_PRIORITY = 60  # the bare probe loop's SCHED_FIFO priority: the emulator's (config/eha.yaml)
-PRODUCT = ("chain_node", "can_io", "recorder_node", "reference_node")
+NODES = ("chain_node", "can_bridge_node", "dob_node", "controller_node", "recorder_node", "reference_node")
+PRODUCT = (*NODES, "can_io")
 
 
 def cpu_s(pid: int) -> float:
@@ -74,11 +75,12 @@ def run_pids(run_dir: Path) -> dict[str, int]:
     """The run's processes by role (chain_node's CAN I/O child as can_io)."""
     from eha_control.tools.graph import node_pid
 
-    pids = {n: node_pid(run_dir, n) for n in ("chain_node", "recorder_node", "reference_node")}
+    pids = {n: node_pid(run_dir, n) for n in NODES}
     found = subprocess.run(["pgrep", "-f", f"rig_emulator .*{run_dir}/"], capture_output=True, text=True).stdout.split()
     pids["rig_emulator"] = int(found[0]) if found else None
-    if pids["chain_node"] is not None:  # the I/O child: a spawned child (not the resource tracker), the busiest
-        kids = [c for c in children(pids["chain_node"]) if b"spawn_main" in _cmdline(c)]
+    bridge = pids["chain_node"] or pids["can_bridge_node"]
+    if bridge is not None:  # the I/O child: a spawned child (not the resource tracker), the busiest
+        kids = [c for c in children(bridge) if b"spawn_main" in _cmdline(c)]
         pids["can_io"] = max(kids, key=cpu_s) if kids else None
     return {k: v for k, v in pids.items() if v is not None}
 
@@ -129,13 +131,15 @@ def bare_probe(seconds: float, priority: int) -> dict[str, float]:
     return {"bare_late_periods": late_n, "bare_late_max_ms": 1e3 * late_max, "steal_s": steal}
 
 
-def one_run(ns: str, out: Path, case: str, duration: float, hog: bool, params: str | None = None) -> dict[str, Any]:
-    """One composed CAN run with the emulator; its figures."""
-    name = f"{case}-{time.strftime('%H%M%S')}"
+def one_run(ns: str, out: Path, case: str, duration: float, hog: bool, params: str | None = None,
+            compose: bool = True) -> dict[str, Any]:
+    """One CAN run with the emulator (composed, or separate processes); its figures."""
+    name = f"{case}-{'c' if compose else 's'}-{time.strftime('%H%M%S')}"
     bag, run_dir = out / f"{name}.mcap", out / f"{name}.d"
     cmd = ["ip", "netns", "exec", ns, sys.executable, "-m", "eha_control.tools.cli", "run", "--mode", "can",
-           "--compose", "--with-emulator", "--case", case, "--duration", str(duration), "--can-interface",
-           "udp_multicast", "--can-channel", netns.group(), "--record", str(bag), "--log-level", "info"]
+           *(["--compose"] if compose else []), "--with-emulator", "--case", case, "--duration", str(duration),
+           "--can-interface", "udp_multicast", "--can-channel", netns.group(), "--record", str(bag),
+           "--log-level", "info"]
     cmd += ["--params", params] if params else []
     hog_proc = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if hog else None
     probe = subprocess.Popen([sys.executable, "-m", "eha_control.tools.can_ab", "--probe", str(duration),
@@ -143,7 +147,7 @@ def one_run(ns: str, out: Path, case: str, duration: float, hog: bool, params: s
     t_start = time.monotonic()
     run = subprocess.Popen(cmd, env=netns.env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        log = run_dir / "chain_node.log"
+        log = run_dir / ("chain_node.log" if compose else "can_bridge_node.log")
         while not (log.exists() and netns.STARTED in log.read_text()):
             if run.poll() is not None or time.monotonic() - t_start > netns.START_GUARD_S:
                 raise RuntimeError(f"the CAN run {name} did not start: {run.communicate()[1][-500:]}")
@@ -171,28 +175,29 @@ def one_run(ns: str, out: Path, case: str, duration: float, hog: bool, params: s
     limit = float(yaml.safe_load((run_dir / "params.yaml").read_text())["can_bridge_node"]["ros__parameters"]
                   ["current_limit"])
     loop = {k: (cpu_b[k] - cpu_a[k]) / (t_b - t_a) for k in cpu_a}
-    whole = {"chain_node": float(bridge.get("cpu_s", math.nan)),
-             "can_io": float(bridge["can"].get("io_cpu_s", math.nan)),
+    whole = {"can_io": float(bridge["can"].get("io_cpu_s", math.nan)),
              "rig_emulator": float(emu.get("cpu_s", math.nan))}
-    for n in ("recorder_node", "reference_node"):
+    for n in NODES:  # one process counted once: composed, every member reports the chain's CPU
         f = run_dir / f"{n}.json"
-        whole[n] = float(json.loads(f.read_text()).get("cpu_s", math.nan)) if f.exists() else math.nan
+        if f.exists() and n in loop:
+            whole[n] = float(json.loads(f.read_text()).get("cpu_s", math.nan))
     loop_s = t_b - t_a
-    return {"case": case, "bag": str(bag), "hog": hog, **state_figures(bag, limit), **json.loads(probe_out),
+    return {"case": case, "bag": str(bag), "hog": hog, "compose": compose, **state_figures(bag, limit),
+            **json.loads(probe_out),
             "emulator_overruns": int(emu.get("overruns", -1)),
             "fixture_ok": int(emu.get("overruns", 0)) <= FIXTURE_OVERRUNS_MAX,
             "guard_watchdog_trips": int(bridge["can"].get("guard_watchdog_trips", -1)),
             "cpu_loop": loop, "cpu_product_loop": sum(loop.get(k, 0.0) for k in PRODUCT),
             "cpu_emulator_loop": loop.get("rig_emulator", math.nan),
             # start-up and shutdown: the whole run's CPU less the loop's rate over the run's duration
-            "cpu_product_startup_s": sum(whole[k] for k in PRODUCT if k in loop)
+            "cpu_product_startup_s": sum(whole.get(k, 0.0) for k in PRODUCT if k in loop)
             - duration * sum(loop.get(k, 0.0) for k in PRODUCT),
             "cpu_emulator_startup_s": whole["rig_emulator"] - duration * loop.get("rig_emulator", 0.0),
             "loop_window_s": loop_s, "summary_rms_mm": summary.get("rms_err_mm")}
 
 
 def ab(n: int, out: Path, duration: float = 10.0, hog: bool = False, cases: tuple[str, ...] = ("4", "pi"),
-       params: str | None = None) -> dict:
+       params: str | None = None, compose: bool = True) -> dict:
     """`n` rounds of the cases alternated, in one network namespace; the runs and their medians."""
     why = netns.unavailable()
     if why:
@@ -202,7 +207,7 @@ def ab(n: int, out: Path, duration: float = 10.0, hog: bool = False, cases: tupl
     with netns.namespace(f"eha_ab_{os.getpid()}") as ns:
         for _ in range(n):
             for case in cases:
-                runs.append(one_run(ns, out, case, duration, hog, params))
+                runs.append(one_run(ns, out, case, duration, hog, params, compose))
                 print(line(runs[-1]), file=sys.stderr, flush=True)
     return {"runs": runs, **medians(runs, cases)}
 
@@ -228,7 +233,8 @@ def medians(runs: list[dict[str, Any]], cases: tuple[str, ...]) -> dict[str, flo
 
 def line(r: dict[str, Any]) -> str:
     cpu = " ".join(f"{k}={v:.3f}" for k, v in r["cpu_loop"].items())
-    return (f"case {r['case']:>2}{' +hog' if r['hog'] else ''}: {r['rate_hz']:.1f} Hz, gaps>{GAP_MS} ms "
+    mode = ("" if r["compose"] else " separate") + (" +hog" if r["hog"] else "")
+    return (f"case {r['case']:>2}{mode}: {r['rate_hz']:.1f} Hz, gaps>{GAP_MS} ms "
             f"{r['gap_share_pct']:.2f} % (max {r['max_gap_ms']:.2f} ms), RMS {r['rms_mm']:.5f} mm, max "
             f"{r['max_mm']:.4f} mm, |u| max {r['max_applied_mA']:.2f} mA, 0 mA periods {r['zero_applied']}, "
             f"emulator overruns {r['emulator_overruns']}; machine: bare FIFO loop {r['bare_late_periods']} periods "
@@ -247,11 +253,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="out/bench/can_ab")
     ap.add_argument("--json", default=None)
     ap.add_argument("--params", default=None)
+    ap.add_argument("--separate", action="store_true", help="separate processes instead of the composed chain")
     a = ap.parse_args(argv)
     if a.probe is not None:  # the bare probe beside a run (a process of its own)
         print(json.dumps(bare_probe(a.probe, a.probe_priority)))
         return 0
-    r = ab(a.rounds, Path(a.out), a.duration, a.hog, params=a.params)
+    r = ab(a.rounds, Path(a.out), a.duration, a.hog, params=a.params, compose=not a.separate)
     text = json.dumps(r, indent=1, default=float)
     if a.json:
         Path(a.json).write_text(text)
