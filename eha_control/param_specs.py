@@ -156,6 +156,8 @@ RECORDER = {
     "lockstep": ("log times from the data's simulation time (else the system clock)", "bool", None, None),
     "drain_quiet": ("after a stop, close once no message arrived for this long", "s", 0.01, 10.0),
     "poll_period": ("take what every topic queued this often (DDS queues hold 2000 each)", "s", 1e-4, 0.5),
+    "writer_nice": ("composed (chain_node): nice of the thread that writes the bag (normal scheduling)", "-",
+                    -20, 19),
     "drain_timeout": ("after a stop, close after this long at most", "s", 0.0, 60.0),
     **NICE,
     **CPU_DMA,

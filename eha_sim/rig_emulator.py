@@ -40,6 +40,7 @@ from eha_control.canbus.udp_filter import drop_own_frames
 from eha_control.config import ConfigError, load_params
 from eha_control.model.eha import EHAParams
 from eha_control.rt.loop import hold_cpu_dma_latency, set_nice, set_realtime_priority
+from eha_control.tools.can_run import READY_LINE
 from eha_control.tools.errors import OneLineParser
 from eha_sim.plant import EHAPlant, SensorModel
 
@@ -438,6 +439,7 @@ def _main(argv: list[str] | None) -> int:
             old = {sig: signal.signal(sig, lambda *_: emu.stop()) for sig in (signal.SIGINT, signal.SIGTERM)}
         gc.collect()
         gc.freeze()  # the start-up heap (DBC, codec, plant) is never scanned again: collections stay short
+        print(READY_LINE, flush=True)  # on the bus: `./eha.sh run --with-emulator` starts the graph after this
         try:
             emu.run(args.duration or None, realtime=True)
         finally:

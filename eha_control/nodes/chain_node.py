@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import importlib
 import select
+import sys
 import time
 import traceback
 from typing import Any, Callable
@@ -48,6 +49,7 @@ from eha_control.param_specs import CHAIN, check_members
 from eha_control.rt.loop import no_gc
 
 DIAG_PERIOD_S = 1.0  # the chain's own /diagnostics [s]
+GIL_SWITCH_S = 0.0005  # sys.setswitchinterval of the chain's process [s]
 SERVE_EVENTS_MAX = 8  # lockstep, nothing queued for the chain: executor events served before it waits [-]
 
 
@@ -270,6 +272,9 @@ def main(args: list[str] | None = None) -> None:
     members: dict[str, Node] = {}
 
     def build(nodes: list[Node]) -> None:
+        # another thread holding the GIL (the composed recorder's bag writer) gives it up within 0.5 ms when the
+        # 1 kHz thread asks, not the default 5 ms
+        sys.setswitchinterval(GIL_SWITCH_S)
         head = ChainNode()
         nodes.append(head)
         for name in head.members:

@@ -7,10 +7,12 @@ flushed at least every flush_period so a killed recorder leaves a bag readable u
 chunk. The run's parameters are stored as a metadata record and the params file as an attachment.
 
 In chain_node (`members` with recorder_node, `./eha.sh run --compose`) the recorder is a node of the
-chain's process: the chain's thread takes and writes what is queued every poll_period, between two
-samples. Its readers of the chain's topics are then in the writers' own process: Fast DDS delivers
-inside publish(), where a reader in another process costs each writer a UDP send per message (measured
-~75 us of the writer's CPU per message on a 2-core VM, docs/performance.md "CAN: cost and priorities").
+chain's process: the chain's thread takes what is queued every poll_period, between two samples, and
+hands it to a writer thread at normal scheduling (nice `writer_nice`) that writes the bag: file I/O
+never runs on the 1 kHz thread (a write() can wait tens of ms for the disk). Its readers of the chain's
+topics are then in the writers' own process: Fast DDS delivers inside publish(), where a reader in another
+process costs each writer a UDP send per message (measured ~75 us of the writer's CPU per message on a
+2-core VM, docs/design.md "Composed chain").
 A killed chain then leaves the bag readable up to its last chunk (chunk_size, flush_period).
 
 Log times: realtime, the system clock when DDS received the message (its reception timestamp,
@@ -21,6 +23,8 @@ publication order, so the recorder needs no /clock subscription of its own.
 from __future__ import annotations
 
 import os
+import queue
+import threading
 import time
 from pathlib import Path
 from typing import Callable
@@ -52,6 +56,7 @@ from eha_control.nodes.common import (
 )
 from eha_control.nodes.polled import PolledInputs
 from eha_control.param_specs import RECORDER
+from eha_control.rt.loop import background_process
 
 TOPICS = {
     TOPIC_STATE: JointState, TOPIC_REF: JointTrajectory, TOPIC_DHAT: WrenchStamped, TOPIC_VALVE: Float64,
@@ -60,6 +65,7 @@ TOPICS = {
 
 
 READY_POLL_S = 0.05  # matched-publisher check period until ready [s]
+_FLUSH, _STOP = object(), object()  # the composed writer thread's markers
 # sample-stamped topics (their CDR starts with the sample's Time); diagnostics carry their own clocks
 STAMPED = {TOPIC_STATE, TOPIC_REF, TOPIC_DHAT, "/clock"}
 
@@ -105,7 +111,13 @@ class RecorderNode(Node):
             self.bag.add_topic(topic, type_name(cls))
             qos = RECORD_QOS if topic.startswith("/eha") or topic == "/clock" else QoSProfile(depth=100)
             self.subs[topic] = self.inputs.add(cls, topic, qos, self.write, raw=True)
-        self.create_timer(float(self.p["flush_period"]), self.bag.flush)
+        self._queue: queue.SimpleQueue | None = None  # composed: (topic, data, t, sent) for the writer thread
+        self._writer: threading.Thread | None = None
+        if composed:
+            self._queue = queue.SimpleQueue()
+            self._writer = threading.Thread(target=self._write_loop, name="bag_writer", daemon=True)
+            self._writer.start()
+        self.create_timer(float(self.p["flush_period"]), self.flush)
         # Ready (latched) once every data topic has a matched publisher: the plant waits for it, so
         # no sample of the run is published before the recorder can receive it.
         self.expected = [t for t in TOPICS if t != "/diagnostics" and (t != "/clock" or self.lockstep)]
@@ -149,8 +161,30 @@ class RecorderNode(Node):
             sent = t  # publish time on the same (simulation) clock
         else:
             t, sent = info["received_timestamp"], info["source_timestamp"]
-        self.bag.write(topic, data, t, sent)
+        if self._queue is not None:
+            self._queue.put((topic, data, t, sent))
+        else:
+            self.bag.write(topic, data, t, sent)
         self.received[topic] += 1
+
+    def flush(self) -> None:
+        """Write the current chunk out (on the writer thread when composed)."""
+        if self._queue is not None:
+            self._queue.put(_FLUSH)
+        else:
+            self.bag.flush()
+
+    def _write_loop(self) -> None:
+        """Composed: the bag's writes, off the chain's thread, until _STOP."""
+        background_process(int(self.p["writer_nice"]))
+        while True:
+            item = self._queue.get()
+            if item is _STOP:
+                return
+            if item is _FLUSH:
+                self.bag.flush()
+            else:
+                self.bag.write(*item)
 
     def drain(self, serve: Callable[[float], None]) -> None:
         """After a stop: take in what DDS still holds until drain_quiet passes with no message."""
@@ -164,6 +198,9 @@ class RecorderNode(Node):
 
     def on_shutdown(self) -> None:
         self.take()  # composed: what the chain's other members published while they shut down
+        if self._writer is not None:
+            self._queue.put(_STOP)
+            self._writer.join()
         self.bag.close()
         write_summary(self.p["summary_path"], {"node": "recorder_node", "bag": self.path, "received": self.received})
         self.get_logger().info(f"bag closed: {self.path} ({sum(self.received.values())} messages)")

@@ -16,6 +16,7 @@ import gc
 import math
 import os
 import struct
+import threading
 import time
 from collections.abc import Iterator
 from typing import Callable
@@ -68,12 +69,13 @@ def set_realtime_priority(priority: int, cpu_limit_s: float = RT_CPU_LIMIT_S) ->
 
 
 def background_process(nice: int) -> None:
-    """Initializer of a worker process (the controller's design worker): normal scheduling at `nice`
-    (19 by default), never a peer of the 1 kHz chain. Lives here, not in a node module, so that the
-    spawned worker imports no rclpy before it runs."""
+    """The calling thread to normal scheduling at `nice`, never a peer of the 1 kHz chain: the initializer of
+    a worker process (the controller's design worker; 19 by default) or the first call of a background thread
+    of a FIFO process (the composed recorder's bag writer; Linux schedules each thread on its own). Lives here,
+    not in a node module, so that the spawned worker imports no rclpy before it runs."""
     try:
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        os.nice(nice)
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
     except OSError:
         pass
 

@@ -11,6 +11,7 @@ import json
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +22,8 @@ from eha_control.tools.executables import node_command
 BRIDGE = "can_bridge_node"
 EMULATOR = "rig_emulator"
 EMULATOR_STOP_S = 10.0
+EMULATOR_START_S = 60.0  # the emulator's start-up: a hang guard, not a timing bound [s]
+READY_LINE = "rig_emulator: ready, stepping"  # the emulator prints it once on the bus, right before its first step
 FIXTURE_OVERRUNS_MAX = 10  # more emulator overruns in a run: its CAN figures measure the fixture, not the product
 IN_PROCESS = ("virtual",)  # python-can interfaces that cannot reach another process
 
@@ -66,9 +69,19 @@ def start_emulator(args: argparse.Namespace, params: dict[str, dict[str, Any]], 
     """Start rig_emulator on the bridge's bus if --with-emulator (its stats go to rig_emulator.json)."""
     if not getattr(args, "with_emulator", False):
         return None
-    log = open(run_dir / f"{EMULATOR}.log", "w")
+    path = run_dir / f"{EMULATOR}.log"
+    log = open(path, "w")
     cmd = node_command(EMULATOR) + emulator_args(params, params_file, run_dir / f"{EMULATOR}.json")
-    return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+    # The graph only once the emulator is on the bus: the bridge's first VALVE_CMD frames would be lost to an
+    # emulator still importing (its counters would then not agree with the bridge's)
+    t_end = time.monotonic() + EMULATOR_START_S
+    while READY_LINE not in path.read_text():
+        if proc.poll() is not None or time.monotonic() > t_end:
+            stop_emulator(proc)
+            raise RuntimeError(f"{EMULATOR} did not start: {path.read_text().strip()[-300:] or 'no output'}")
+        time.sleep(0.02)
+    return proc
 
 
 def stop_emulator(proc: subprocess.Popen | None) -> None:

@@ -164,7 +164,11 @@ def run_graph(args: argparse.Namespace) -> int:
         params["live_node"]["host"] = str(args.live_host)
     pfile = run_dir / "params.yaml"
     write_params(params, pfile)
-    emulator = can_run.start_emulator(args, params, pfile, run_dir) if can_mode else None
+    try:
+        emulator = can_run.start_emulator(args, params, pfile, run_dir) if can_mode else None
+    except RuntimeError as exc:
+        print(f"eha.sh run: {exc}", file=sys.stderr)
+        return 1
     procs = start_graph(pfile, run_dir, bag, lockstep, nodes=nodes, log_level=args.log_level)
     registry.announce(bag)
     print(f"graph on ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}: ./eha.sh param, topic and live in "
