@@ -439,7 +439,7 @@ def _main(argv: list[str] | None) -> int:
             old = {sig: signal.signal(sig, lambda *_: emu.stop()) for sig in (signal.SIGINT, signal.SIGTERM)}
         gc.collect()
         gc.freeze()  # the start-up heap (DBC, codec, plant) is never scanned again: collections stay short
-        print(READY_LINE, flush=True)  # on the bus: `./eha.sh run --with-emulator` starts the graph after this
+        print(READY_LINE, file=sys.stderr, flush=True)  # on the bus: `run --with-emulator` starts the graph now
         try:
             emu.run(args.duration or None, realtime=True)
         finally:
