@@ -4,27 +4,23 @@ State x = (x1, x2, x3): piston position [m], velocity [m/s], load pressure [Pa].
 Input u: servo-valve current [mA], held constant over a control period (zero-order hold).
 The hydraulic mode sqrt(alpha*A/m) ~ 5.7e3 rad/s is nearly undamped, so the plant takes
 `substeps` RK4 steps per period; test_plant.py measures that choice against a fine reference.
-`advance` runs the numba kernel of eha_sim.kernel; `advance_python` is the same integration in plain
-Python (with eha_control.model.eha.make_rhs), the reference test_plant.py compares the kernel with.
+`advance` runs the numba kernel of eha_sim.kernel; `advance_python` the same source in plain Python, the
+reference test_plant.py compares the kernel with.
 """
 from __future__ import annotations
 
-import math
 import operator
 import random
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from eha_control.model.eha import EHAParams, make_rhs
-from eha_sim.kernel import advance_kernel
+from eha_control.model.eha import EHAParams, rhs_params
+from eha_sim.kernel import Advance, advance_kernel, advance_python
 
 
 def kernel_params(p: EHAParams) -> tuple[float | bool, ...]:
     """The parameters `advance_kernel` takes after (x1, x2, x3, i_valve, u, dt, n), in its order."""
-    return (float(p.m), float(p.A), float(p.k), float(p.b), float(p.Ps), float(p.alpha), float(p.beta),
-            float(p.g), bool(p.disturbance_enabled), float(p.dist_a), float(p.dist_m_L), float(p.dist_r),
-            float(p.valve_tau))
+    return (*rhs_params(p), float(p.valve_tau))
 
 
 @dataclass
@@ -42,7 +38,6 @@ class EHAPlant:
     def __post_init__(self) -> None:
         if self.substeps < 1:
             raise ValueError("substeps must be >= 1")
-        self._rhs_of: tuple[EHAParams, Callable[..., tuple[float, float, float]]] | None = None
         self._kernel_of: tuple[EHAParams, tuple[float | bool, ...]] | None = None
 
     @property
@@ -53,47 +48,20 @@ class EHAPlant:
         self.x1, self.x2, self.x3, self.i_valve, self.t = x1, x2, x3, 0.0, 0.0
 
     def advance(self, u: float, dt: float, substeps: int | None = None) -> None:
-        """Integrate (7) over dt with u held (ZOH), `substeps` RK4 steps (default: the plant's).
+        """Integrate (7) over dt with u held (ZOH), `substeps` RK4 steps (default: the plant's): the numba kernel."""
+        self._advance(advance_kernel, u, dt, substeps)
 
-        The numba kernel: `advance_python`'s arithmetic in the same order (test_plant.py compares them).
-        """
+    def advance_python(self, u: float, dt: float, substeps: int | None = None) -> None:
+        """`advance` with the same integrator in plain Python: the reference the kernel is tested against."""
+        self._advance(advance_python, u, dt, substeps)
+
+    def _advance(self, integrate: Advance, u: float, dt: float, substeps: int | None) -> None:
         p = self.p
         if self._kernel_of is None or self._kernel_of[0] is not p:  # p may be replaced (plant_node's live parameters)
             self._kernel_of = (p, kernel_params(p))
         n = self.substeps if substeps is None else operator.index(substeps)  # a float is a TypeError, as in range()
-        self.x1, self.x2, self.x3, self.i_valve = advance_kernel(
+        self.x1, self.x2, self.x3, self.i_valve = integrate(
             self.x1, self.x2, self.x3, self.i_valve, float(u), float(dt), n, *self._kernel_of[1])
-        self.t += dt
-
-    def advance_python(self, u: float, dt: float, substeps: int | None = None) -> None:
-        """`advance` in plain Python with `make_rhs`: the reference the numba kernel is tested against."""
-        p = self.p
-        if self._rhs_of is None or self._rhs_of[0] is not p:  # p may be replaced (plant_node's live parameters)
-            self._rhs_of = (p, make_rhs(p))
-        f = self._rhs_of[1]
-        n = self.substeps if substeps is None else substeps
-        h = dt / n
-        hh, h6, ps = 0.5 * h, h / 6.0, p.Ps
-        x1, x2, x3 = self.x1, self.x2, self.x3
-        lag = p.valve_tau > 0.0
-        iv = self.i_valve if lag else u
-        a_lag = 1.0 - math.exp(-h / p.valve_tau) if lag else 1.0
-        for _ in range(n):
-            if lag:
-                iv += a_lag * (u - iv)
-            a1, a2, a3 = f(x1, x2, x3, iv)
-            b1, b2, b3 = f(x1 + hh * a1, x2 + hh * a2, x3 + hh * a3, iv)
-            c1, c2, c3 = f(x1 + hh * b1, x2 + hh * b2, x3 + hh * b3, iv)
-            d1, d2, d3 = f(x1 + h * c1, x2 + h * c2, x3 + h * c3, iv)
-            x1 += h6 * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
-            x2 += h6 * (a2 + 2.0 * b2 + 2.0 * c2 + d2)
-            x3 += h6 * (a3 + 2.0 * b3 + 2.0 * c3 + d3)
-            # Supply-pressure limit: the load pressure cannot exceed the supply.
-            if x3 > ps:
-                x3 = ps
-            elif x3 < -ps:
-                x3 = -ps
-        self.x1, self.x2, self.x3, self.i_valve = x1, x2, x3, iv
         self.t += dt
 
 

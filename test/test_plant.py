@@ -134,9 +134,9 @@ def _kernel_vs_python(p: EHAParams, currents, substeps: int, dt: float, start=(0
     return len(currents), clamped
 
 
-# The numba kernel (eha_sim.kernel) repeats the Python arithmetic in the same order without fastmath (no FMA
-# contraction); sin is the same libm call and sqrt is correctly rounded in both, so the two are bit-identical:
-# measured max difference 0.0 on every input below (and on 3 s sine inputs, lag and disturbance on and off).
+# The numba kernel (eha_sim.kernel) is the Python integrator's own code, compiled, around the model's rhs compiled
+# too, without fastmath (no FMA contraction); sin is the same libm call and sqrt is correctly rounded in both, so
+# the two are bit-identical: measured max difference 0.0 on every input below.
 # Any difference would mean the arithmetic changed, not rounding noise, so equality is what is asserted.
 @pytest.mark.parametrize("case", ["1", "4"])
 @pytest.mark.parametrize("valve_tau", [0.0, 1e-3])

@@ -58,25 +58,35 @@ def disturbance(p: EHAParams, x1: float, x2: float) -> float:
     return p.dist_a * sgn(x2) + p.dist_m_L * math.sin(p.dist_r * x1)
 
 
-def make_rhs(p: EHAParams) -> Callable[[float, float, float, float], tuple[float, float, float]]:
-    """Right-hand side f(x1, x2, x3, u) of (7) with the disturbance (6), for spool current u [mA].
+def rhs(x1: float, x2: float, x3: float, u: float, m: float, A: float, k: float, b: float, Ps: float, alpha: float,
+        beta: float, g: float, dist_on: bool, a: float, m_L: float, r: float) -> tuple[float, float, float]:
+    """Right-hand side of (7) with the disturbance (6) for spool current u [mA], the parameters one by one.
 
-    The parameters are bound once (locals of the closure): `advance` calls it 4 x substeps times
-    per period, and attribute look-ups were most of its cost. Same arithmetic, in the same order,
-    as `disturbance` and the model, so results are bit-identical to evaluating them directly.
+    Plain float arithmetic and `math` only: eha_sim compiles this very function with numba for the plant's
+    integrator (eha_sim/kernel.py), so the model is written once. Same arithmetic, in the same order, as
+    `disturbance` and the model, so results are bit-identical to evaluating them directly.
     """
-    m, A, k, b, Ps, alpha, beta, g = p.m, p.A, p.k, p.b, p.Ps, p.alpha, p.beta, p.g
-    dist_on, a, m_L, r = p.disturbance_enabled, p.dist_a, p.dist_m_L, p.dist_r
-    sqrt, sin = math.sqrt, math.sin
+    if dist_on:
+        d = a * (1.0 if x2 > 0.0 else (-1.0 if x2 < 0.0 else 0.0)) + m_L * math.sin(r * x1)
+    else:
+        d = 0.0
+    dp = Ps - (1.0 if u > 0.0 else (-1.0 if u < 0.0 else 0.0)) * x3
+    flow = g * math.sqrt(dp if dp > 0.0 else 0.0) * u
+    return x2, (-k * x1 - b * x2 + A * x3 - d) / m, -alpha * x2 - beta * x3 + flow
+
+
+def rhs_params(p: EHAParams) -> tuple[float | bool, ...]:
+    """The parameters `rhs` takes after (x1, x2, x3, u), in its order, as floats (and the disturbance switch)."""
+    return (float(p.m), float(p.A), float(p.k), float(p.b), float(p.Ps), float(p.alpha), float(p.beta),
+            float(p.g), bool(p.disturbance_enabled), float(p.dist_a), float(p.dist_m_L), float(p.dist_r))
+
+
+def make_rhs(p: EHAParams) -> Callable[[float, float, float, float], tuple[float, float, float]]:
+    """f(x1, x2, x3, u) = `rhs` with the parameters of p bound."""
+    q = rhs_params(p)
 
     def f(x1: float, x2: float, x3: float, u: float) -> tuple[float, float, float]:
-        if dist_on:
-            d = a * (1.0 if x2 > 0.0 else (-1.0 if x2 < 0.0 else 0.0)) + m_L * sin(r * x1)
-        else:
-            d = 0.0
-        dp = Ps - (1.0 if u > 0.0 else (-1.0 if u < 0.0 else 0.0)) * x3
-        flow = g * sqrt(dp if dp > 0.0 else 0.0) * u
-        return x2, (-k * x1 - b * x2 + A * x3 - d) / m, -alpha * x2 - beta * x3 + flow
+        return rhs(x1, x2, x3, u, *q)
 
     return f
 
