@@ -127,8 +127,7 @@ def test_pipe_records_hand_on_every_state_and_applied_current_in_order() -> None
     states: list[StateSample] = []
     applied: list[tuple[float, GuardStatus]] = []
     io = can_io.ChildProcessIo({"interface": "virtual", "channel": "unused"}, None, {}, LIMITS, BridgeConfig(),
-                               on_state=states.append, on_applied=lambda u, s: applied.append((u, s)),
-                               reader=False)
+                               on_state=states.append, on_applied=lambda u, s: applied.append((u, s)))
     child = io.child_conn  # the child's end of the pipe (the process is never started)
     ap = can_io._APPLIED.pack
     for k in range(10):  # a state with the applied currents sent before it, as _child_main writes them

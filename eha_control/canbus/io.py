@@ -15,9 +15,9 @@ back through the `on_state` / `on_applied` callbacks.
 
 Records up the pipe: every state sample, in order, carries the applied currents of the VALVE_CMD
 frames sent since the previous one (one write and one wake-up of the node per period, not two);
-without states, applied currents go up on their own every `APPLIED_BATCH` frames. The node takes
-them either on a reader thread of its own (`reader=True`, the node alone) or, held by chain_node,
-in the chain's own thread (`drain()` when `fileno()` is readable): then a state is read, published,
+without states, applied currents go up on their own every `APPLIED_BATCH` frames. A reader thread
+of the node takes them from the start; chain_node takes over (`take_over()`) once its loop runs and
+then drains in its own thread (`drain()` when `fileno()` is readable): a state is read, published,
 answered by the DOB and the controller, and its current written down, with no thread hand-over.
 Nothing is dropped on the way: every state and every applied current reaches `on_state` / `on_applied`.
 """
@@ -188,13 +188,12 @@ def _child_main(conn: Any, bus_kwargs: dict[str, Any], dbc: str | None, names: d
 
 class ChildProcessIo:
     """`CanBridge` + `ValveGuard` in a spawned child process; records over a pipe, taken by a reader thread
-    (`reader=True`) or by the owner's `drain()`."""
+    until the owner takes over (`take_over`) and calls `drain()` itself."""
 
     def __init__(self, bus_kwargs: dict[str, Any], dbc: str | None, names: dict[str, str | None],
                  limits: GuardLimits, cfg: BridgeConfig, rt_priority: int = 0,
                  on_state: Callable[[StateSample], None] = _noop,
-                 on_applied: Callable[[float, GuardStatus], None] = _noop, log: Log = _noop,
-                 reader: bool = True) -> None:
+                 on_applied: Callable[[float, GuardStatus], None] = _noop, log: Log = _noop) -> None:
         self.on_state, self.on_applied, self.log = on_state, on_applied, log
         ctx = mp.get_context("spawn")  # never fork a process with DDS threads
         self._conn, child = ctx.Pipe(duplex=True)
@@ -208,7 +207,6 @@ class ChildProcessIo:
         # A reader thread drains from the start (a full pipe would block the child's 1 kHz loop); an owner that
         # drains in its own thread (chain_node) calls take_over() once its loop runs.
         self.owner_drains = False
-        self.may_take_over = not reader
         self._reader = threading.Thread(target=self._read, name="can_io_reader", daemon=True)
         self._drain_lock = threading.Lock()
         self._readable = _readable(self._conn)
@@ -223,8 +221,6 @@ class ChildProcessIo:
 
     def take_over(self) -> None:
         """From now on the caller's `drain()` takes the records; the reader thread ends (within READER_POLL_S)."""
-        if not self.may_take_over:
-            raise RuntimeError("this ChildProcessIo was made with reader=True")
         self.owner_drains = True
         if self._reader.is_alive() and self._reader is not threading.current_thread():
             self._reader.join()
@@ -285,19 +281,19 @@ class ChildProcessIo:
                 self._closed = True
                 break
             n += 1
-            tag, body = rec[:1], rec[1:]
+            tag = rec[:1]
             if tag == T_STATE:
                 self.records["states"] += 1
-                self.on_state(StateSample(*_STATE.unpack_from(body)))
-                self._applied(body, _STATE.size)
+                self.on_state(StateSample(*_STATE.unpack_from(rec, 1)))
+                self._applied(rec, 1 + _STATE.size)
             elif tag == T_APPLIED:
-                self._applied(body, 0)
-            elif self._other(tag, body):
+                self._applied(rec, 1)
+            elif self._other(tag, rec[1:]):
                 self._closed = True
         return n
 
-    def _applied(self, body: bytes, offset: int) -> None:
-        for u, bits in _APPLIED.iter_unpack(body[offset:]):
+    def _applied(self, rec: bytes, offset: int) -> None:
+        for u, bits in _APPLIED.iter_unpack(memoryview(rec)[offset:]):
             self.records["applied"] += 1
             self.on_applied(u, GuardStatus(bits))
 

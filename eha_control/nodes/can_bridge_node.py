@@ -102,7 +102,7 @@ class CanBridgeNode(Node):
         if bool(self.p["io_process"]) and self.p["interface"] != "virtual":
             self.io: InProcessIo | ChildProcessIo = ChildProcessIo(
                 bus_kwargs(self.p), self.p["dbc_file"] or None, signal_names(self.p), limits, cfg,
-                int(self.p["rt_priority"]), **cb, reader=not composed)  # composed: the chain's thread drains
+                int(self.p["rt_priority"]), **cb)  # composed: the chain's thread takes over its records
         else:  # python-can's virtual bus exists only inside this process
             self.io = InProcessIo(bus_kwargs(self.p), codec, limits, cfg, **cb)
         # polled (nodes/polled.py): poll() waits for commands on this one subscription and forwards them

@@ -91,7 +91,6 @@ class RecorderNode(Node):
     def __init__(self, composed: bool = False) -> None:
         """`composed`: held by chain_node, whose thread calls `take()` every poll_period (`take_due`)."""
         super().__init__("recorder_node")
-        self.composed = composed
         self.p = declare_params(self, RECORDER, "recorder_node")
         out = self.p["output"] or os.path.join("runs", time.strftime("%Y%m%d-%H%M%S") + ".mcap")
         Path(out).parent.mkdir(parents=True, exist_ok=True)

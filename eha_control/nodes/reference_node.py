@@ -8,6 +8,7 @@ time; the controller samples them at any state time and sees a late reference as
 from __future__ import annotations
 
 import math
+import time
 
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
@@ -61,7 +62,7 @@ class ReferenceNode(Node):
             self.create_subscription(Clock, "/clock", self.on_clock, EHA_QOS)
         else:
             self.sub = self.create_subscription(JointState, TOPIC_STATE, self.on_state, EHA_QOS)
-            self.next_ns = 0  # composed: when tick() publishes next [system clock, ns]
+            self.t_next = 0.0  # composed: when tick() publishes next [s, monotonic]
             # a trajectory later than horizon_margin is a stale reference (0 mA): not behind the FIFO chain
             if not composed:
                 self.create_timer(float(self.p["publish_period"]), self.on_timer)
@@ -98,9 +99,9 @@ class ReferenceNode(Node):
         """Composed realtime: publish when publish_period has passed since the last message."""
         if self.t0_ns is None:
             return
-        now = self.get_clock().now().nanoseconds
-        if now >= self.next_ns:
-            self.next_ns = now + int(float(self.p["publish_period"]) * 1e9)
+        now = time.monotonic()  # the check only (once per sample); the message's stamp is the node's clock
+        if now >= self.t_next:
+            self.t_next = now + float(self.p["publish_period"])
             self.on_timer()
 
     def on_timer(self) -> None:
