@@ -192,6 +192,13 @@ can_bridge_node:
     tx_phase_gain: 0.05     # locked: phase error corrected per frame (time constant ~20 frames)
     pair_timeout: 0.0003    # an encoder sample waits this long for the PRESSURES frame after it (the rig sends them
                             # back to back, ~20 us apart), else it goes with the latest pressures [s]
+    sample_clock: true      # /eha/state's stamp is the ENCODER sample instant: the lower envelope of the frames'
+                            # arrivals on the encoder_period grid (a late frame keeps its sample's time; docs/design.md
+                            # "Sample times"); false = each frame's arrival
+    sample_clock_window: 100  # frames whose arrivals bound the grid (a sliding minimum): a sender clock 100 ppm slow
+                            # is followed within 10 us [-]
+    sample_clock_resync: 0.008  # a frame later than this behind the grid restarts it at that arrival; under the
+                            # 16-frame counter wrap (16 ms), above the 6 ms watchdog [s]
     # --- valve guard (the driver has its own watchdog and limit as well) ---
     watchdog_timeout: 0.006 # no fresh valve command for this long -> 0 mA [s] (checked each period: 0 mA within 7 ms)
     current_limit: 10.0     # applied |u| clamp [mA]

@@ -143,3 +143,26 @@ def test_pipe_records_hand_on_every_state_and_applied_current_in_order() -> None
     child.close()
     io.drain()
     assert io.closed
+
+
+@pytest.mark.parametrize("sample_clock", [True, False])
+def test_a_late_sample_keeps_its_sample_time(sample_clock: bool) -> None:
+    """Sample 5's frames reach the bridge only with sample 6's (one period late, a bunch): with the sample
+    clock (the default) each state is stamped on its own period, so the controller evaluates the reference at
+    the instant the position was measured; with arrival stamps sample 5 carries sample 6's time."""
+    b = Bench(sample_clock=sample_clock)
+    try:
+        b.emu.plant.reset(x2=0.05)
+        for k in range(10):
+            b.emulate()
+            if k != 5:
+                b.bridge.poll(flush=True)
+        stamps = [s.stamp_ns for s in b.states]
+        assert len(stamps) == 10 and b.bridge.counts["states_unpaired"] == 0
+        steps = [round((s - stamps[0]) / 1e6, 3) for s in stamps]  # [periods]; 1e9 s + t keeps ~0.1 us
+        if sample_clock:
+            assert steps == [float(k) for k in range(10)]
+        else:
+            assert steps == [0, 1, 2, 3, 4, 6, 6, 7, 8, 9]
+    finally:
+        b.close()

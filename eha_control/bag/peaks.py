@@ -4,8 +4,9 @@ A realtime run's worst errors are often not the control law's: a sample that cam
 samples after a stall, or a period in which the valve got 0 mA (its watchdog, a stale input) move the
 piston off the reference for tens of milliseconds. `error_peaks` finds the largest peaks of |x1d - x1|
 (at least `separation_s` apart) and, for each, looks back `lookback_s` for:
-- the longest interval between state stamps (a gap: the sensor frames arrived late, or not at all),
-- the longest delay from a state's stamp to its reception by the recorder (the chain processed it late),
+- the longest interval between the states' receptions (a gap: the sensor frames arrived late, or not at all;
+  stamps are sample instants and show no gap for a late frame),
+- the longest delay from a state's stamp to its reception by the recorder (it arrived or was processed late),
 - periods in which the applied current was exactly 0 mA (the valve's watchdog or a stale input).
 A peak with any of them beyond its bound is attributed to timing, else to control.
 """
@@ -24,8 +25,9 @@ SEPARATION_S = 0.1  # peaks at least this far apart [s]
 
 def error_peaks(err_t: np.ndarray, err: np.ndarray, st_t: np.ndarray, st_lag_ms: np.ndarray, ua_t: np.ndarray,
                 ua: np.ndarray, window: tuple[float, float], nominal_ms: float, n: int = 5) -> list[dict[str, Any]]:
-    """The `n` largest |err| peaks in `window` (times [s] from the first state; err [m]; st_lag_ms the
-    recorder's reception delay of each state [ms], NaN where unknown; ua the applied current [mA])."""
+    """The `n` largest |err| peaks in `window` (times [s] from the first state; st_t each state's reception
+    (its stamp in lockstep); err [m]; st_lag_ms the recorder's reception delay of each state after its stamp
+    [ms], NaN where unknown; ua the applied current [mA])."""
     sel = (err_t >= window[0]) & (err_t <= window[1])
     t, e = err_t[sel], np.abs(err[sel])
     out: list[dict[str, Any]] = []

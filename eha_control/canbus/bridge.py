@@ -38,6 +38,7 @@ from typing import Any, NamedTuple
 import can
 
 from eha_control.canbus.codec import DriverStatus, FrameError, RigCodec, next_counter, set_rx_buffer
+from eha_control.canbus.sample_clock import SampleClock
 from eha_control.canbus.udp_filter import drop_own_frames
 from eha_control.canbus.valve_guard import GuardStatus, ValveGuard
 from eha_control.param_specs import ENUMS
@@ -73,6 +74,15 @@ class BridgeConfig:
     tx_offset: float = 0.0008  # locked: deadline this long after each encoder frame's arrival [s]
     tx_phase_gain: float = 0.05  # locked: fraction of the phase error corrected per encoder frame
     pair_timeout: float = 0.0003  # an encoder sample waits this long for its PRESSURES frame [s]
+    sample_clock: bool = True  # state stamps = ENCODER sample instants recovered from arrivals (else arrivals)
+    sample_clock_window: int = 100  # ENCODER frames whose arrivals bound the sample grid [-]
+    sample_clock_resync: float = 0.008  # a frame later than this behind the grid restarts it [s]
+
+    def __post_init__(self) -> None:
+        if self.velocity_source not in ENUMS["velocity_source"]:
+            raise ValueError(f"velocity_source must be estimator or encoder, got '{self.velocity_source}'")
+        if self.rate_hz <= 0.0 or self.encoder_period <= 0.0 or self.velocity_bandwidth_hz <= 0.0:
+            raise ValueError("rate_hz, encoder_period and velocity_bandwidth_hz must be > 0")
 
     @classmethod
     def from_dict(cls, p: dict[str, Any]) -> BridgeConfig:
@@ -84,11 +94,6 @@ def phase_error(target: float, deadline: float, period: float) -> float:
     """Signed shift [s] that moves the deadline grid (deadline + k T) onto `target`, in [-T/2, T/2)."""
     return (target - deadline + 0.5 * period) % period - 0.5 * period
 
-    def __post_init__(self) -> None:
-        if self.velocity_source not in ENUMS["velocity_source"]:
-            raise ValueError(f"velocity_source must be estimator or encoder, got '{self.velocity_source}'")
-        if self.rate_hz <= 0.0 or self.encoder_period <= 0.0 or self.velocity_bandwidth_hz <= 0.0:
-            raise ValueError("rate_hz, encoder_period and velocity_bandwidth_hz must be > 0")
 
 
 class VelocityEstimator:
@@ -165,6 +170,8 @@ class CanBridge:
         self.clock, self.wall = clock, wall
         self.period = 1.0 / self.cfg.rate_hz
         self.estimator = VelocityEstimator(self.cfg.velocity_bandwidth_hz, self.cfg.encoder_period)
+        self.sample_clock = SampleClock(self.cfg.encoder_period, self.cfg.sample_clock_window,
+                                        self.cfg.sample_clock_resync)
         self.bus: can.BusABC | None = None
         self.rx_buffer = 0  # effective kernel receive buffer [bytes], 0 = not a socket bus / untouched
         self.echo_filtered = False  # own VALVE_CMD echoes dropped in the kernel (udp_multicast)
@@ -354,6 +361,7 @@ class CanBridge:
         x1 = f["x1"]
         if now - self._t_enc > self.cfg.sensor_timeout and self.estimator.x is not None:
             self.estimator.reset()
+            self.sample_clock.reset()
             self.counts["estimator_resets"] += 1
         x2 = self.estimator.update(x1, 1 + lost)
         if self.cfg.velocity_source == "encoder":
@@ -366,6 +374,8 @@ class CanBridge:
             ts = wall
         self.t_sample = now - (wall - ts)  # the frame's arrival on the monotonic clock
         self.n_samples += 1
+        if self.cfg.sample_clock:  # the sample instant: the arrival less its recovered delay (sample_clock.py)
+            ts -= self.t_sample - self.sample_clock.update(self.t_sample, 1 + lost)
         if self._pending is not None:  # a bunch: the previous sample's pressures did not come in between
             self._flush_state()
         self._pending, self._t_pending = (int(round(ts * 1e9)), x1, x2), now
@@ -545,6 +555,8 @@ class CanBridge:
         out["sensor_stale"] = self.sensor_stale
         out["missed_deadlines"] = self.missed_deadlines
         out["tx_phase_error_us"] = self.phase_error_us
+        out["sample_delay_us"] = 1e6 * self.sample_clock.mean_delay  # mean arrival - sample instant
+        out["sample_clock_resyncs"] = self.sample_clock.resyncs
         out["applied_mA"] = self.last_applied
         out["guard_status"] = self.last_status.name or str(int(self.last_status))
         out["guard_fault"] = self.guard.fault

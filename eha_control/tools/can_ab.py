@@ -2,8 +2,9 @@
 python-can's udp_multicast inside a private network namespace (root), runs alternated.
 
 Each run is `./eha.sh run --mode can --compose --with-emulator --case C`. Figures per run:
-- from the bag's state stamps (each state is an encoder frame's arrival): the sample rate [Hz], the share
-  of intervals over 1.5 ms and the longest one [ms];
+- the sample rate from the bag's state stamps (the encoder's sample instants) [Hz]; from the recorder's
+  receipts of the states (each published once the chain had its frames): the share of intervals over
+  1.5 ms and the longest one [ms];
 - tracking RMS and max error over 2 s to the end [mm], max |applied current| and whether it reached
   the current limit;
 - the emulator's overruns (a fixture failure beyond `can_run.FIXTURE_OVERRUNS_MAX`) and the valve guard's
@@ -96,7 +97,10 @@ def state_figures(bag: Path, current_limit: float) -> dict[str, float]:
     t_end = float(err[-1, 0]) if end is None else min(float(err[-1, 0]), end)
     t = (st - st[0]) * 1e-9
     sel = (t >= T_FROM_S) & (t <= t_end)
-    d_ms = np.diff(st[sel]) * 1e-6
+    # gaps between the recorder's receipts: the stamps are sample instants (canbus/sample_clock.py), which a
+    # late or bunched frame keeps; the receipts show when the product had each sample
+    rx = np.array(s["state_log"], dtype=np.int64)
+    d_ms = np.diff(rx[sel]) * 1e-6
     e_mm = 1e3 * err[(err[:, 0] >= T_FROM_S) & (err[:, 0] <= t_end), 1]
     t0_log = s["state_log"][0] + int(T_FROM_S * 1e9)
     t1_log = s["state_log"][int(np.nonzero(sel)[0][-1])]

@@ -239,9 +239,13 @@ def _peaks(run: RunData, a: dict[str, np.ndarray], err: list[tuple[float, float]
     if not err:
         return []
     e = np.array(err)
-    lag = (a["st_log_ns"] - a["st_ns"]) * 1e-6 if not run.lockstep and len(a["st_log_ns"]) == len(a["st_ns"]) \
-        else np.full(len(a["st_ns"]), np.nan)
-    return error_peaks(e[:, 0], e[:, 1], a["st_t"], lag, a["ua_t"], a["ua"], w, nominal_ms)
+    if not run.lockstep and len(a["st_log_ns"]) == len(a["st_ns"]):
+        lag = (a["st_log_ns"] - a["st_ns"]) * 1e-6
+        rx_t = (a["st_log_ns"] - a["t0_ns"]) * 1e-9  # the recorder's receipts: gaps and bunches show here, not in
+        # the stamps (sample instants, canbus/sample_clock.py)
+    else:
+        lag, rx_t = np.full(len(a["st_ns"]), np.nan), a["st_t"]
+    return error_peaks(e[:, 0], e[:, 1], rx_t, lag, a["ua_t"], a["ua"], w, nominal_ms)
 
 
 def _d_error(a: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
