@@ -50,6 +50,7 @@ from eha_control.rt.loop import no_gc
 
 DIAG_PERIOD_S = 1.0  # the chain's own /diagnostics [s]
 GIL_SWITCH_S = 0.0005  # sys.setswitchinterval of the chain's process [s]
+RUNNING_CHECK_S = 0.005  # CAN loop: how often it asks whether to stop (a stop takes effect this much later) [s]
 SERVE_EVENTS_MAX = 8  # lockstep, nothing queued for the chain: executor events served before it waits [-]
 
 
@@ -256,7 +257,14 @@ class Chain:
 
     def _drive_can(self, poller: select.poll, timeout_ms: float, running: Callable[[], bool]) -> None:
         bridge = self.src
-        while running():
+        check_at = 0.0
+        while True:
+            now = time.monotonic()
+            if now >= check_at:  # rclpy.ok() and each member's done flag: 7 % of this loop's busy
+                # samples in a py-spy profile when asked every period
+                if not running():
+                    return
+                check_at = now + RUNNING_CHECK_S
             if poller.poll(timeout_ms):
                 while bridge.drain_one():  # a state is answered before the next record is read
                     self.answer(True)
