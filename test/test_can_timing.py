@@ -159,6 +159,8 @@ def test_a_late_sample_keeps_its_sample_time(sample_clock: bool) -> None:
                 b.bridge.poll(flush=True)
         stamps = [s.stamp_ns for s in b.states]
         assert len(stamps) == 10 and b.bridge.counts["states_unpaired"] == 0
+        assert b.bridge.counts["encoder_gaps"] == 1  # the late frame is still counted, by its arrival
+        assert b.bridge.snapshot()["encoder_gap_max_ms"] == pytest.approx(2.0)
         steps = [round((s - stamps[0]) / 1e6, 3) for s in stamps]  # [periods]; 1e9 s + t keeps ~0.1 us
         if sample_clock:
             assert steps == [float(k) for k in range(10)]

@@ -49,6 +49,7 @@ CAN_ERR_RESTARTED = 0x100  # controller restarted after bus-off
 BUS_STATE_POLL_S = 1.0  # how often `bus.state` is read (some interfaces query the driver)
 IDLE_S = 0.01  # longest wait while the bus is closed
 RX_BATCH = 32  # frames handled per wake-up before the deadline is checked again
+GAP_PERIODS = 1.5  # an ENCODER frame arriving more than this many periods after the one before is a gap
 PHASE_AVG = 0.01  # running-mean weight of the reported |TX phase error| (~100 frames)
 SENSOR_KINDS = ("encoder", "pressures", "supply", "status")
 
@@ -187,7 +188,7 @@ class CanBridge:
             "dlc_errors": 0, "range_errors": 0, "remote_frames": 0, "unknown_frames": 0, "error_frames": 0,
             "echo_frames": 0, "bus_errors": 0, "bus_off_events": 0, "controller_restarts": 0, "reopens": 0,
             "open_failures": 0, "silence_resets": 0, "states": 0, "state_no_pressure": 0, "sensor_timeouts": 0,
-            "stamp_fallbacks": 0, "estimator_resets": 0, "states_unpaired": 0, "driver_watchdog": 0,
+            "stamp_fallbacks": 0, "estimator_resets": 0, "states_unpaired": 0, "encoder_gaps": 0, "driver_watchdog": 0,
             "driver_faults": 0, "driver_bus_off_reports": 0,
         }
         self.x1: float | None = None
@@ -213,6 +214,7 @@ class CanBridge:
         self._t_pending = math.inf  # monotonic arrival of the pending sample's encoder frame
         self.t_sample = -math.inf  # monotonic arrival time of the last ENCODER frame
         self.n_samples = 0
+        self.encoder_gap_max = 0.0  # longest arrival interval counted in encoder_gaps [s]
         self.phase_error_us = math.nan  # running mean |TX phase error| vs tx_offset after the encoder frame [us]
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -372,8 +374,12 @@ class CanBridge:
         if not abs(ts - wall) <= self.cfg.stamp_max_skew:
             self.counts["stamp_fallbacks"] += 1
             ts = wall
-        self.t_sample = now - (wall - ts)  # the frame's arrival on the monotonic clock
+        t_prev, self.t_sample = self.t_sample, now - (wall - ts)  # the frame's arrival on the monotonic clock
         self.n_samples += 1
+        gap = self.t_sample - t_prev
+        if GAP_PERIODS * self.cfg.encoder_period < gap <= self.cfg.sensor_timeout:  # late, not an outage
+            self.counts["encoder_gaps"] += 1
+            self.encoder_gap_max = max(self.encoder_gap_max, gap)
         if self.cfg.sample_clock:  # the sample instant: the arrival less its recovered delay (sample_clock.py)
             ts -= self.t_sample - self.sample_clock.update(self.t_sample, 1 + lost)
         if self._pending is not None:  # a bunch: the previous sample's pressures did not come in between
@@ -557,6 +563,7 @@ class CanBridge:
         out["tx_phase_error_us"] = self.phase_error_us
         out["sample_delay_us"] = 1e6 * self.sample_clock.mean_delay  # mean arrival - sample instant
         out["sample_clock_resyncs"] = self.sample_clock.resyncs
+        out["encoder_gap_max_ms"] = 1e3 * self.encoder_gap_max
         out["applied_mA"] = self.last_applied
         out["guard_status"] = self.last_status.name or str(int(self.last_status))
         out["guard_fault"] = self.guard.fault

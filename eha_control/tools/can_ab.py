@@ -3,8 +3,8 @@ python-can's udp_multicast inside a private network namespace (root), runs alter
 
 Each run is `./eha.sh run --mode can --compose --with-emulator --case C`. Figures per run:
 - the sample rate from the bag's state stamps (the encoder's sample instants) [Hz]; from the recorder's
-  receipts of the states (each published once the chain had its frames): the share of intervals over
-  1.5 ms and the longest one [ms];
+  receipts of the states (each published once the chain had its frames), and from the bridge's count of
+  ENCODER arrivals (whole run): the share of intervals over 1.5 ms and the longest one [ms];
 - tracking RMS and max error over 2 s to the end [mm], max |applied current| and whether it reached
   the current limit;
 - the emulator's overruns (a fixture failure beyond `can_run.FIXTURE_OVERRUNS_MAX`) and the valve guard's
@@ -191,6 +191,10 @@ def one_run(ns: str, out: Path, case: str, duration: float, hog: bool, params: s
             "emulator_overruns": int(emu.get("overruns", -1)),
             "fixture_ok": int(emu.get("overruns", 0)) <= FIXTURE_OVERRUNS_MAX,
             "guard_watchdog_trips": int(bridge["can"].get("guard_watchdog_trips", -1)),
+            # ENCODER frames arriving > 1.5 periods after the one before, over the whole run (the bridge's count)
+            "arrival_gap_share_pct": 100.0 * int(bridge["can"].get("encoder_gaps", 0))
+            / max(1, int(bridge["can"].get("rx_encoder", 0))),
+            "arrival_gap_max_ms": float(bridge["can"].get("encoder_gap_max_ms", math.nan)),
             "cpu_loop": loop, "cpu_product_loop": sum(loop.get(k, 0.0) for k in PRODUCT),
             "cpu_emulator_loop": loop.get("rig_emulator", math.nan),
             # start-up and shutdown: the whole run's CPU less the loop's rate over the run's duration
@@ -220,7 +224,8 @@ def medians(runs: list[dict[str, Any]], cases: tuple[str, ...]) -> dict[str, flo
     out: dict[str, float] = {}
     for c in cases:
         rs = [r for r in runs if r["case"] == c]
-        for k in ("rate_hz", "gap_share_pct", "max_gap_ms", "rms_mm", "max_mm", "emulator_overruns", "zero_applied",
+        for k in ("rate_hz", "gap_share_pct", "max_gap_ms", "arrival_gap_share_pct", "arrival_gap_max_ms",
+                  "rms_mm", "max_mm", "emulator_overruns", "zero_applied",
                   "bare_late_periods", "steal_s",
                   "cpu_product_loop", "cpu_emulator_loop", "cpu_product_startup_s", "cpu_emulator_startup_s"):
             out[f"case{c}_{k}_median"] = statistics.median(r[k] for r in rs)
@@ -238,7 +243,8 @@ def medians(runs: list[dict[str, Any]], cases: tuple[str, ...]) -> dict[str, flo
 def line(r: dict[str, Any]) -> str:
     cpu = " ".join(f"{k}={v:.3f}" for k, v in r["cpu_loop"].items())
     mode = ("" if r["compose"] else " separate") + (" +hog" if r["hog"] else "")
-    return (f"case {r['case']:>2}{mode}: {r['rate_hz']:.1f} Hz, gaps>{GAP_MS} ms "
+    return (f"case {r['case']:>2}{mode}: {r['rate_hz']:.1f} Hz, gaps>{GAP_MS} ms: arrivals "
+            f"{r['arrival_gap_share_pct']:.2f} % (max {r['arrival_gap_max_ms']:.2f} ms), receipts "
             f"{r['gap_share_pct']:.2f} % (max {r['max_gap_ms']:.2f} ms), RMS {r['rms_mm']:.5f} mm, max "
             f"{r['max_mm']:.4f} mm, |u| max {r['max_applied_mA']:.2f} mA, 0 mA periods {r['zero_applied']}, "
             f"emulator overruns {r['emulator_overruns']}; machine: bare FIFO loop {r['bare_late_periods']} periods "
