@@ -163,20 +163,26 @@ def test_malformed_frames_raise(codec: RigCodec) -> None:
     good = codec.encode_pressures(1e7, 1e7, 3)
     assert issubclass(FrameError, ValueError)
     short = can.Message(arbitration_id=0x120, is_extended_id=False, data=bytes(good.data[:7]), dlc=7)
-    with pytest.raises(FrameError, match="DLC"):
+    with pytest.raises(FrameError, match="DLC") as err:
         codec.decode(short)
-    with pytest.raises(FrameError, match="DLC"):
+    assert err.value.kind == "dlc"
+    with pytest.raises(FrameError, match="DLC") as err:
         codec.decode(can.Message(arbitration_id=0x110, is_extended_id=False, data=b""))
+    assert err.value.kind == "dlc"
     bad = bytearray(good.data)
     bad[2] ^= 0x10  # single bit flip
-    with pytest.raises(FrameError, match="CRC"):
+    with pytest.raises(FrameError, match="CRC") as err:
         codec.decode(can.Message(arbitration_id=0x120, is_extended_id=False, data=bad))
+    assert err.value.kind == "crc"
     # The CRC includes the frame ID: a valid ENCODER payload under the PRESSURES ID is rejected.
     enc = codec.encode_encoder(0.001, 3)
     with pytest.raises(FrameError, match="CRC"):
         codec.decode(can.Message(arbitration_id=0x120, is_extended_id=False, data=enc.data))
-    with pytest.raises(FrameError, match="remote"):
+    with pytest.raises(FrameError, match="remote") as err:
         codec.decode(can.Message(arbitration_id=0x100, is_extended_id=False, is_remote_frame=True, dlc=8))
+    assert err.value.kind == "remote"
+    with pytest.raises(ValueError, match="kind"):
+        FrameError("bad", "text")
 
 
 def test_implausible_value_raises(codec: RigCodec) -> None:
@@ -184,8 +190,9 @@ def test_implausible_value_raises(codec: RigCodec) -> None:
     msg = codec.db.get_message_by_name("PRESSURES")
     payload = bytearray(msg.encode({"p_a": 50e6, "p_b": 0, "counter": 0, "crc": 0}, strict=False))
     payload[7] = codec._crc(0x120, payload[:7])
-    with pytest.raises(FrameError, match="outside"):
+    with pytest.raises(FrameError, match="outside") as err:
         codec.decode(can.Message(arbitration_id=0x120, is_extended_id=False, data=payload))
+    assert err.value.kind == "range"
 
 
 FOREIGN_DBC = """VERSION ""

@@ -37,8 +37,9 @@ from typing import Any, NamedTuple
 
 import can
 
-from eha_control.canbus.codec import DriverStatus, FrameError, RigCodec, next_counter, set_rx_buffer
+from eha_control.canbus.codec import DriverStatus, FrameError, RigCodec, next_counter
 from eha_control.canbus.sample_clock import SampleClock
+from eha_control.canbus.sockets import set_rx_buffer
 from eha_control.canbus.udp_filter import drop_own_frames
 from eha_control.canbus.valve_guard import GuardStatus, ValveGuard
 from eha_control.param_specs import ENUMS
@@ -49,6 +50,7 @@ CAN_ERR_RESTARTED = 0x100  # controller restarted after bus-off
 BUS_STATE_POLL_S = 1.0  # how often `bus.state` is read (some interfaces query the driver)
 IDLE_S = 0.01  # longest wait while the bus is closed
 RX_BATCH = 32  # frames handled per wake-up before the deadline is checked again
+MALFORMED_COUNTER = {"dlc": "dlc_errors", "crc": "crc_errors", "remote": "remote_frames", "range": "range_errors"}
 GAP_PERIODS = 1.5  # an ENCODER frame arriving more than this many periods after the one before is a gap
 PHASE_AVG = 0.01  # running-mean weight of the reported |TX phase error| (~100 frames)
 SENSOR_KINDS = ("encoder", "pressures", "supply", "status")
@@ -311,7 +313,7 @@ class CanBridge:
         try:
             decoded = self.codec.decode(msg)
         except FrameError as exc:
-            self._malformed(str(exc))
+            self.counts[MALFORMED_COUNTER[exc.kind]] += 1
             return
         if decoded is None:
             self.counts["unknown_frames"] += 1
@@ -345,11 +347,6 @@ class CanBridge:
             return 0
         self.lost[kind] += gap
         return gap
-
-    def _malformed(self, text: str) -> None:
-        key = ("crc_errors" if "CRC" in text else "dlc_errors" if "DLC" in text
-               else "remote_frames" if "remote" in text else "range_errors")
-        self.counts[key] += 1
 
     def _error_frame(self, msg: can.Message) -> None:
         self.counts["error_frames"] += 1

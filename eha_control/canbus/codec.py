@@ -17,7 +17,6 @@ from __future__ import annotations
 import enum
 import math
 import os
-import socket
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
@@ -94,7 +93,16 @@ _UNITS: dict[str, dict[str, float]] = {
 
 
 class FrameError(ValueError):
-    """A frame with a known ID that is malformed: wrong DLC, bad CRC, implausible value, remote/FD."""
+    """A malformed frame of a known message; `kind` says how, as the bridge counts it: "dlc" (wrong length
+    or an FD frame), "crc" (check byte), "remote" (a remote frame), "range" (a value outside its signal's range)."""
+
+    KINDS = ("dlc", "crc", "remote", "range")
+
+    def __init__(self, kind: str, text: str) -> None:
+        if kind not in self.KINDS:
+            raise ValueError(f"FrameError kind {kind!r} is not one of {self.KINDS}")
+        super().__init__(text)
+        self.kind = kind
 
 
 class DriverStatus(enum.IntFlag):
@@ -479,14 +487,14 @@ class RigCodec:
             return None
         message = m.message
         if msg.is_remote_frame:
-            raise FrameError(f"{message.name}: remote frame")
+            raise FrameError("remote", f"{message.name}: remote frame")
         if msg.is_fd or msg.dlc != message.length or len(msg.data) != message.length:
-            raise FrameError(f"{message.name}: DLC {msg.dlc} ({len(msg.data)} bytes), expected {message.length}")
+            raise FrameError("dlc", f"{message.name}: DLC {msg.dlc} ({len(msg.data)} bytes), expected {message.length}")
         payload = bytes(msg.data)
         if m.crc is not None:
             expect = self._crc(message.frame_id, payload[: m.crc_byte] + payload[m.crc_byte + 1:])
             if payload[m.crc_byte] != expect:
-                raise FrameError(f"{message.name}: CRC 0x{payload[m.crc_byte]:02X}, expected 0x{expect:02X}")
+                raise FrameError("crc", f"{message.name}: CRC 0x{payload[m.crc_byte]:02X}, expected 0x{expect:02X}")
         if m.layout is not None:
             raw = m.layout.unpack(payload)
         else:
@@ -495,7 +503,7 @@ class RigCodec:
         for dkey, s in m.sigs.items():
             v = raw[s.name]
             if not (s.lo_ok <= v <= s.hi_ok):
-                raise FrameError(f"{message.name}.{s.name} = {v} outside [{s.lo}, {s.hi}]")
+                raise FrameError("range", f"{message.name}.{s.name} = {v} outside [{s.lo}, {s.hi}]")
             out[dkey] = v * s.factor
         for dkey in ("enable", "status_bits", "bad_frames", "bus_off_count", "state"):
             if dkey in out:
@@ -504,24 +512,3 @@ class RigCodec:
             out["x3"] = out["pa"] - out["pb"]
         out["counter"] = int(raw[m.counter]) if m.counter is not None else None
         return m.kind, out
-
-
-SO_RCVBUFFORCE = 33  # Linux: SO_RCVBUF beyond net.core.rmem_max (needs CAP_NET_ADMIN)
-
-
-def set_rx_buffer(bus: can.BusABC, nbytes: int) -> int:
-    """Enlarge the kernel receive buffer of a socket-based bus (socketcan, udp_multicast); effective size or 0.
-
-    A receiver that stalls (CPU contention) longer than the buffer holds loses frames silently; the
-    default ~200 kB holds about 50 ms of the rig's 4 frames/ms. Other interfaces are left alone.
-    """
-    sock = getattr(bus, "socket", None) or getattr(getattr(bus, "_multicast", None), "_socket", None)
-    if nbytes <= 0 or not isinstance(sock, socket.socket):
-        return 0
-    for opt in (SO_RCVBUFFORCE, socket.SO_RCVBUF):
-        try:
-            sock.setsockopt(socket.SOL_SOCKET, opt, int(nbytes))
-            break
-        except OSError:
-            continue
-    return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)

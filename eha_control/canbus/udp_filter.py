@@ -17,12 +17,13 @@ emulator transport only (udp_multicast inside a test namespace), never for a rea
 from __future__ import annotations
 
 import ctypes
-import os
 import socket
 import struct
 from collections.abc import Iterable
 
 import can
+
+from eha_control.canbus.sockets import bus_socket
 
 SO_ATTACH_FILTER = 26  # linux/socket.h
 UDP_HEADER = 8  # a UDP socket's filter sees the datagram from its UDP header on
@@ -77,9 +78,8 @@ def drop_own_frames(bus: can.BusABC, drop_ids: Iterable[int]) -> bool:
     code = b"".join(struct.pack("HBBI", *ins) for ins in insns)
     buf = ctypes.create_string_buffer(code, len(code))
     fprog = struct.pack("HL", len(insns), ctypes.addressof(buf))
-    sock = socket.socket(fileno=os.dup(bus.fileno()))
-    try:
+    with bus_socket(bus) as sock:
+        if sock is None:
+            return False
         sock.setsockopt(socket.SOL_SOCKET, SO_ATTACH_FILTER, fprog)
-    finally:
-        sock.close()
     return True
