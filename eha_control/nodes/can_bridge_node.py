@@ -116,6 +116,8 @@ class CanBridgeNode(Node):
         self.create_timer(DIAG_PERIOD_S, self.publish_diagnostics)
         if float(self.p["duration"]) > 0.0:
             self.create_timer(DONE_CHECK_S, self.check_done)
+        self.io_lost = ""  # why the CAN I/O child is gone while the node runs ("" = it runs)
+        self.create_timer(DONE_CHECK_S, self.check_io)
         # Start gate (as plant_node): /eha/state only once the graph and the recorder are up, so the
         # reference starts with the first recorded sample; the valve gets 0 mA frames meanwhile.
         self.started = False
@@ -216,7 +218,24 @@ class CanBridgeNode(Node):
 
     def drain_one(self) -> bool:
         """Composed: take one record from the I/O child (a state is published from here); True if one came."""
-        return self.io.drain(1) > 0
+        if self.io.drain(1) > 0:
+            return True
+        self.check_io()
+        return False
+
+    def check_io(self) -> None:
+        """The CAN I/O child died (killed, crashed): nothing drives the valve any more, so the node stops with
+        exit code 1 and says so once (the driver's own watchdog takes the valve to 0 mA)."""
+        io = self.io
+        if self.io_lost or not isinstance(io, ChildProcessIo) or not (io.closed or not io.proc.is_alive()):
+            return
+        if io.got_final:  # it stopped on request (shutdown), not on its own
+            return
+        io.proc.join(timeout=0.1)
+        self.io_lost = f"CAN I/O process exited (exit code {io.proc.exitcode}); no valve command reaches the rig"
+        self.get_logger().error(f"{self.io_lost}: stopping (the valve driver's watchdog holds 0 mA)")
+        self.exit_code = 1
+        self.done = True
 
     def on_valve(self, data: bytes, info: dict) -> None:
         """A command, fresh from its DDS reception time (the guard's watchdog counts from there)."""
@@ -272,6 +291,7 @@ class CanBridgeNode(Node):
         if not final:
             self.get_logger().error("CAN I/O process sent no final counters; the summary has its last 1 Hz ones")
         snap["final_counters"] = final
+        snap["io_lost"] = self.io_lost
         if snap.get("io_error"):
             self.exit_code = 1  # the I/O stopped on its own: the run is not a clean one
         span = (self.t_last - self.t_first) if self.t_first is not None and self.t_last is not None else 0.0
