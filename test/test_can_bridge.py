@@ -482,7 +482,8 @@ def test_node_in_process_topics_params_and_summary(tmp_path: Path) -> None:
     from std_msgs.msg import Float64
 
     from eha_control.nodes.can_bridge_node import CanBridgeNode
-    from eha_control.nodes.common import EHA_QOS, poll_loop
+    from eha_control.nodes.executor import poll_loop
+    from eha_control.nodes.qos import EHA_QOS
 
     ch = f"eha_node_{uuid.uuid4().hex}"
     summary = tmp_path / "bridge.json"
@@ -505,7 +506,7 @@ def test_node_in_process_topics_params_and_summary(tmp_path: Path) -> None:
         ex.add_node(test)
         spin = threading.Thread(target=ex.spin, daemon=True)
         spin.start()
-        node_ex = SingleThreadedExecutor()  # the bridge, driven as common.run drives it
+        node_ex = SingleThreadedExecutor()  # the bridge, driven as runner.run drives it
         node_ex.add_node(node)
         stop = threading.Event()
         loop = threading.Thread(target=poll_loop, daemon=True,

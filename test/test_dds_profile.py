@@ -12,15 +12,15 @@ import subprocess
 import sys
 
 from eha_control.config import config_file
-from eha_control.nodes.common import FASTDDS_PROFILES_ENV
+from eha_control.nodes.qos import FASTDDS_PROFILES_ENV
 
 WRITER = """
 import sys, time, rclpy
 from rclpy.duration import Duration
 from std_msgs.msg import Float64
-from eha_control.nodes.common import EHA_QOS, FASTDDS_PROFILES_ENV, use_fastdds_profiles
+from eha_control.nodes.qos import EHA_QOS, FASTDDS_PROFILES_ENV, use_fastdds_profiles
 import os
-use_fastdds_profiles()  # what common.run does before rclpy.init
+use_fastdds_profiles()  # what runner.run does before rclpy.init
 print("profile", os.environ[FASTDDS_PROFILES_ENV], flush=True)
 rclpy.init()
 n = rclpy.create_node("profile_writer")
@@ -42,7 +42,7 @@ for r in range(3):
 READER = """
 import time, rclpy
 from std_msgs.msg import Float64
-from eha_control.nodes.common import EHA_QOS
+from eha_control.nodes.qos import EHA_QOS
 rclpy.init()
 n = rclpy.create_node("profile_reader")
 got = []

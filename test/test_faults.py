@@ -26,9 +26,12 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from eha_control.bag.mcap_io import read_bag_info, read_messages
 from eha_control.config import load_params, write_params
 from eha_control.control.paper_cases import case_params
-from eha_control.nodes.common import EHA_QOS, EVENT_LOG_INTERVAL_S, LATCHED_QOS, TOPIC_RECORDER_READY, make_executor
+from eha_control.nodes.executor import make_executor
+from eha_control.nodes.logs import EVENT_LOG_INTERVAL_S
 from eha_control.nodes.polled import PolledInputs
+from eha_control.nodes.qos import EHA_QOS, LATCHED_QOS
 from eha_control.tools.graph import start_graph, stop
+from eha_control.topics import TOPIC_RECORDER_READY
 
 REPO = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent

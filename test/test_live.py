@@ -20,11 +20,14 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from websockets.sync.client import connect
 
-from eha_control.bag.mcap_io import message_definition, read_messages
+from eha_control.bag.mcap_io import message_class, message_definition, read_messages
+from eha_control.bag.mcap_io import type_name_of as type_name
 from eha_control.config import load_params, write_params
-from eha_control.nodes.recorder_node import TOPICS, type_name
 from eha_control.tools.graph import GRAPH, run_params, start_graph, stop
 from eha_control.tools.live_probe import OP_MESSAGE_DATA, SUBPROTOCOL
+from eha_control.topics import RECORDED_TOPICS
+
+TOPICS = {t: message_class(name) for t, name in RECORDED_TOPICS.items()}  # the recorded topics' message classes
 
 REPO = Path(__file__).resolve().parent.parent
 N_STATES = 500  # /eha/state messages the client decodes

@@ -27,8 +27,8 @@ from eha_control.control.controller import TrackingController
 from eha_control.control.design import controller_gains
 from eha_control.control.paper_cases import case_params
 from eha_control.control.reference import jerk_from_points
-from eha_control.nodes.common import EHA_QOS
 from eha_control.nodes.plant_node import LOCKSTEP_RETRY_S
+from eha_control.nodes.qos import EHA_QOS
 from eha_control.tools.graph import node_pid, plant_started
 from eha_sim.simulate import metrics, simulate
 
@@ -353,7 +353,7 @@ def test_event_log_and_log_at_take_every_level_from_one_call_site():
     """rclpy raises when one call site logs at a second severity; the loops' EventLog and the bridge's
     log callback pass every level through one function, so each level needs a site of its own (a
     controller died at its first "control resumed" after a warning)."""
-    from eha_control.nodes.common import EventLog, log_at
+    from eha_control.nodes.logs import EventLog, log_at
 
     ctx = rclpy.Context()
     rclpy.init(context=ctx)

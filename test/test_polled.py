@@ -14,15 +14,15 @@ from rclpy.node import Node
 from std_msgs.msg import Float64
 
 from eha_control.bag import cdr
-from eha_control.nodes.common import EHA_QOS
 from eha_control.nodes.polled import PolledInputs
+from eha_control.nodes.qos import EHA_QOS
 
 PUBLISHER = """
 import sys, time, rclpy
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from std_msgs.msg import Float64
-from eha_control.nodes.common import EHA_QOS
+from eha_control.nodes.qos import EHA_QOS
 rclpy.init()
 n = Node("polled_src")
 pubs = [n.create_publisher(Float64, t, EHA_QOS) for t in ("/polled/a", "/polled/b")]
@@ -109,11 +109,11 @@ def test_polled_handlers_and_graph_visibility(node):
 
 
 def test_start_gate_waits_for_matched_readers(node):
-    """common.wait_for_readers: returns once every /eha writer has matched n readers (here: a reader
+    """ready.wait_for_readers: returns once every /eha writer has matched n readers (here: a reader
     created 0.3 s later), and returns False when stopped first."""
     import threading
 
-    from eha_control.nodes.common import wait_for_readers
+    from eha_control.nodes.ready import wait_for_readers
 
     node.create_publisher(Float64, "/eha/gate_test", EHA_QOS)
     node.create_publisher(Float64, "/not_eha/ignored", EHA_QOS)  # only /eha data writers are gated
@@ -137,7 +137,8 @@ def test_plant_waits_for_the_answering_nodes(node, tmp_path):
     from trajectory_msgs.msg import JointTrajectory
 
     from eha_control.config import load_params, write_params
-    from eha_control.nodes.common import READY_QOS, TOPIC_READY
+    from eha_control.nodes.qos import READY_QOS
+    from eha_control.topics import TOPIC_READY
 
     params = load_params()["plant_node"]
     params.update(lockstep=False, duration=0.0, min_state_subscribers=0, wait_for_recorder=False,

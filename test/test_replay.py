@@ -21,7 +21,7 @@ from eha_control.bag.mcap_io import message_class, read_attachments, read_bag_in
 from eha_control.config import load_params, write_params
 from eha_control.control.observer import error_tf
 from eha_control.control.paper_cases import case_params
-from eha_control.nodes.common import EHA_QOS
+from eha_control.nodes.qos import EHA_QOS
 from eha_control.tools.cases import write_trace_bag
 from eha_control.tools.replay import rerun, write_rerun_bag
 from eha_control.tools.report import make_report

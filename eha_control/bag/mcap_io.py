@@ -39,7 +39,6 @@ from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
-from rclpy.serialization import deserialize_message, serialize_message
 
 try:
     from ament_index_python.packages import get_package_share_directory
@@ -191,6 +190,8 @@ def type_name_of(msg_or_class: Any) -> str:
 
 
 def _deserialize(data: bytes, type_name: str) -> Any:
+    from rclpy.serialization import deserialize_message  # rclpy only when messages are decoded
+
     return deserialize_message(data, message_class(type_name))
 
 
@@ -278,6 +279,8 @@ class BagWriter:
                 self.add_topic(topic, msg_type)
             elif self._types[topic] != msg_type:
                 raise TypeError(f"topic {topic} is {self._types[topic]}, got a {msg_type} message")
+            from rclpy.serialization import serialize_message  # rclpy only when a message object is written
+
             data = serialize_message(msg)
         log_time = _ns(log_time_ns)
         publish_time = log_time if publish_time_ns is None else _ns(publish_time_ns)

@@ -27,26 +27,16 @@ from eha_control.canbus.bridge import BridgeConfig, StateSample
 from eha_control.canbus.codec import DEFAULT_NAMES, DriverState, RigCodec
 from eha_control.canbus.io import ChildProcessIo, InProcessIo
 from eha_control.canbus.valve_guard import GuardLimits, GuardStatus
-from eha_control.nodes.common import (
-    EHA_QOS,
-    LATCHED_QOS,
-    SERVICE_PERIOD_S,
-    TOPIC_APPLIED,
-    TOPIC_DHAT,
-    TOPIC_RECORDER_READY,
-    TOPIC_REF,
-    TOPIC_STATE,
-    TOPIC_VALVE,
-    ReadyRoles,
-    declare_params,
-    diagnostics,
-    log_at,
-    make_param_callback,
-    run,
-    write_summary,
-)
+from eha_control.nodes.diagnostics import diagnostics, write_summary
+from eha_control.nodes.executor import SERVICE_PERIOD_S
+from eha_control.nodes.logs import log_at
+from eha_control.nodes.params import declare_params, make_param_callback
 from eha_control.nodes.polled import PolledInputs
+from eha_control.nodes.qos import EHA_QOS, LATCHED_QOS
+from eha_control.nodes.ready import ReadyRoles
+from eha_control.nodes.runner import run
 from eha_control.param_specs import CAN_BRIDGE, CAN_NAME_PREFIX
+from eha_control.topics import TOPIC_APPLIED, TOPIC_DHAT, TOPIC_RECORDER_READY, TOPIC_REF, TOPIC_STATE, TOPIC_VALVE
 
 # Parameters that may change at run time (the valve guard); everything else is fixed at start.
 LIVE = ("watchdog_timeout", "current_limit", "stroke_limit", "stroke_hysteresis")
@@ -108,7 +98,7 @@ class CanBridgeNode(Node):
         # polled (nodes/polled.py): poll() waits for commands on this one subscription and forwards them
         # at once; no executor wake-up and no message object per command
         self.clock_offset_ns = time.time_ns() - time.monotonic_ns()  # system clock - monotonic [ns]
-        self.inputs = PolledInputs(self)  # run() in common destroys them with the node
+        self.inputs = PolledInputs(self)  # runner.run destroys them with the node
         self.sub_valve = self.inputs.add(Float64, TOPIC_VALVE, EHA_QOS, self.on_valve, raw=True)
         self.create_service(Trigger, "~/clear_fault", self.on_clear_fault)
         fixed = tuple(n for n in CAN_BRIDGE if n not in LIVE)

@@ -33,18 +33,14 @@ from typing import Any, Callable
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 
-from eha_control.nodes.common import (
-    SERVICE_PERIOD_S,
-    declare_params,
-    diagnostics,
-    pass_start_gate,
-    prepare_realtime,
-    process_settings,
-    ros_main,
-    warm_up_logging,
-    write_summary,
-)
+from eha_control.nodes.diagnostics import diagnostics, write_summary
+from eha_control.nodes.executor import SERVICE_PERIOD_S
+from eha_control.nodes.logs import warm_up_logging
+from eha_control.nodes.params import declare_params
 from eha_control.nodes.polled import Polled, Waiter
+from eha_control.nodes.ready import pass_start_gate
+from eha_control.nodes.runner import ros_main
+from eha_control.nodes.scheduling import prepare_realtime, process_settings
 from eha_control.param_specs import CHAIN, check_members
 from eha_control.rt.loop import no_gc
 

@@ -35,27 +35,19 @@ from eha_control.control.controller import Gains, TrackingController
 from eha_control.control.design import Design, controller_gains
 from eha_control.control.reference import Ref, Trajectory
 from eha_control.model.eha import EHAParams
-from eha_control.nodes.common import (
-    EHA_QOS,
-    SERVICE_PERIOD_S,
-    TOPIC_DHAT,
-    TOPIC_REF,
-    TOPIC_STATE,
-    TOPIC_VALVE,
-    EventLog,
-    declare_params,
-    diagnostics,
-    finite,
-    make_param_callback,
-    prepare_realtime,
-    run,
-    state_values,
-    write_summary,
-)
+from eha_control.nodes.diagnostics import diagnostics, write_summary
+from eha_control.nodes.executor import SERVICE_PERIOD_S
+from eha_control.nodes.logs import EventLog
+from eha_control.nodes.params import declare_params, make_param_callback
 from eha_control.nodes.polled import PolledInputs
+from eha_control.nodes.qos import EHA_QOS
+from eha_control.nodes.runner import run
+from eha_control.nodes.scheduling import prepare_realtime
+from eha_control.nodes.stamps import finite, state_values
 from eha_control.param_specs import CONTROLLER
 from eha_control.rt.loop import DeadlineLoop, background_process
 from eha_control.rt.stats import LoopStats, Samples
+from eha_control.topics import TOPIC_DHAT, TOPIC_REF, TOPIC_STATE, TOPIC_VALVE
 
 PHASE_GAIN = 0.05  # phase-lock filter gain per sample (time constant 20 samples) [-]
 PHASE_SNAP = 0.25  # phase errors above this fraction of a period ... [-]
@@ -75,7 +67,7 @@ def design_line(d: Design | None, gains: Gains) -> str:
 
 
 class ControllerNode(Node):
-    ready_role = "controller"  # announced on /eha/ready once the start gate passed (common.announce_ready)
+    ready_role = "controller"  # announced on /eha/ready once the start gate passed (ready.announce_ready)
 
     def __init__(self, composed: bool = False) -> None:
         """`composed`: held by chain_node, which steps it right after each state's d_hat (no deadline loop
@@ -105,7 +97,7 @@ class ControllerNode(Node):
         self.stats = LoopStats(self.dt)
         self.pub = self.create_publisher(Float64, TOPIC_VALVE, EHA_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.inputs = PolledInputs(self)  # run() in common destroys them with the node
+        self.inputs = PolledInputs(self)  # runner.run destroys them with the node
         # state, d_hat and the reference as CDR bytes, read by eha_control.bag.cdr (no Python message objects)
         self.sub_state = self.inputs.add(JointState, TOPIC_STATE, EHA_QOS, self.on_state, raw=True)
         self.sub_dhat = self.inputs.add(WrenchStamped, TOPIC_DHAT, EHA_QOS, self.on_dhat, raw=True)
@@ -114,7 +106,7 @@ class ControllerNode(Node):
             self, CONTROLLER, self.p, self.apply_params, fixed=("rate_hz", "lockstep", "design_nice")))
         self.clock_offset_ns = time.time_ns() - time.monotonic_ns()  # system clock - monotonic [ns]
         if not self.lockstep:
-            self.loop = DeadlineLoop(self.dt, self.realtime_step)  # run() in common.run drives it
+            self.loop = DeadlineLoop(self.dt, self.realtime_step)  # runner.run drives it
             self.age = Samples()  # age of the state sample when the control step uses it [s]
             self.event = EventLog(self)
             self.stale_reaction_s = math.nan  # last sample of the stale input -> 0 mA, latest fault episode [s]

@@ -19,26 +19,21 @@ from sensor_msgs.msg import JointState
 from eha_control.bag.cdr_templates import WrenchStampedCdr
 from eha_control.control.observer import make_estimator
 from eha_control.model.eha import EHAParams
-from eha_control.nodes.common import (
-    EHA_QOS,
-    SERVICE_PERIOD_S,
-    TOPIC_DHAT,
-    TOPIC_STATE,
-    declare_params,
-    diagnostics,
-    make_param_callback,
-    prepare_realtime,
-    run,
-    state_values,
-    write_summary,
-)
+from eha_control.nodes.diagnostics import diagnostics, write_summary
+from eha_control.nodes.executor import SERVICE_PERIOD_S
+from eha_control.nodes.params import declare_params, make_param_callback
 from eha_control.nodes.polled import PolledInputs
+from eha_control.nodes.qos import EHA_QOS
+from eha_control.nodes.runner import run
+from eha_control.nodes.scheduling import prepare_realtime
+from eha_control.nodes.stamps import state_values
 from eha_control.param_specs import DOB
 from eha_control.rt.stats import LoopStats
+from eha_control.topics import TOPIC_DHAT, TOPIC_STATE
 
 
 class DobNode(Node):
-    ready_role = "dob"  # announced on /eha/ready once the start gate passed (common.announce_ready)
+    ready_role = "dob"  # announced on /eha/ready once the start gate passed (ready.announce_ready)
 
     def __init__(self, composed: bool = False) -> None:
         """`composed`: held by chain_node, which calls pump() right after each state and sets the scheduling."""
@@ -54,7 +49,7 @@ class DobNode(Node):
         self.pub = self.create_publisher(WrenchStamped, TOPIC_DHAT, EHA_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         # polled, raw: the state's CDR bytes, read by eha_control.bag.cdr (no Python message object per sample)
-        self.inputs = PolledInputs(self)  # run() in common destroys them with the node
+        self.inputs = PolledInputs(self)  # runner.run destroys them with the node
         self.sub_state = self.inputs.add(JointState, TOPIC_STATE, EHA_QOS, self.on_state, raw=True)
         self.pending = b""  # realtime: the newest d_hat of this batch, not yet published
         self.add_on_set_parameters_callback(make_param_callback(

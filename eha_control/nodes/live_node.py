@@ -14,11 +14,14 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
-from eha_control.bag.mcap_io import message_definition
-from eha_control.nodes.common import EHA_QOS, declare_params, diagnostics, run, write_summary
+from eha_control.bag.mcap_io import message_class, message_definition
+from eha_control.nodes.diagnostics import diagnostics, write_summary
+from eha_control.nodes.params import declare_params
 from eha_control.nodes.polled import PolledInputs
-from eha_control.nodes.recorder_node import TOPICS, type_name
+from eha_control.nodes.qos import EHA_QOS
+from eha_control.nodes.runner import run
 from eha_control.param_specs import LIVE
+from eha_control.topics import RECORDED_TOPICS
 
 # /eha/* and /clock as the graph sends them, reliable, 10 s deep (as the recorder): a view that falls
 # further behind loses the oldest, counted from the gaps in the writers' sequence numbers
@@ -29,9 +32,9 @@ SCHEMA_ENCODING = "ros2msg"
 MESSAGE_ENCODING = "cdr"
 
 
-def make_channel(topic: str, msg_type: type, context: foxglove.Context) -> foxglove.Channel:
-    """A Foxglove channel for a ROS topic: CDR messages with the type's concatenated .msg definition."""
-    name = type_name(msg_type)
+def make_channel(topic: str, name: str, context: foxglove.Context) -> foxglove.Channel:
+    """A Foxglove channel for a ROS topic of type `name` (pkg/msg/Type): CDR messages with the type's
+    concatenated .msg definition."""
     schema = foxglove.Schema(name=name, encoding=SCHEMA_ENCODING, data=message_definition(name).encode())
     return foxglove.Channel(topic, schema=schema, message_encoding=MESSAGE_ENCODING, context=context)
 
@@ -42,9 +45,9 @@ class LiveNode(Node):
         self.p = declare_params(self, LIVE, "live_node")
         self.poll_period = float(self.p["poll_period"])
         self.fg = foxglove.Context()  # this node's channels and server only
-        self.channels = {t: make_channel(t, cls, self.fg) for t, cls in TOPICS.items()}
-        self.sent = {t: 0 for t in TOPICS}
-        self.dropped = {t: 0 for t in TOPICS}  # lost before this node took them (its queue overflowed)
+        self.channels = {t: make_channel(t, name, self.fg) for t, name in RECORDED_TOPICS.items()}
+        self.sent = {t: 0 for t in RECORDED_TOPICS}
+        self.dropped = {t: 0 for t in RECORDED_TOPICS}  # lost before this node took them (its queue overflowed)
         self.last_seq: dict[str, int] = {}  # the last publication sequence number per topic
         host, port = str(self.p["host"]), int(self.p["port"])
         if not host:
@@ -54,10 +57,11 @@ class LiveNode(Node):
                                                 message_backlog_size=int(self.p["backlog"]))
         except RuntimeError as exc:  # e.g. the port is taken
             raise ValueError(f"live_node: cannot serve on {host}:{port}: {exc}") from None
-        self.inputs = PolledInputs(self)  # run() in common destroys them with the node
-        for topic, cls in TOPICS.items():
+        self.inputs = PolledInputs(self)  # runner.run destroys them with the node
+        for topic, name in RECORDED_TOPICS.items():
             qos = LIVE_QOS if topic.startswith("/eha") or topic == "/clock" else QoSProfile(depth=100)
-            self.inputs.add(cls, topic, qos, lambda data, info, t=topic: self.send(t, data, info), raw=True)
+            self.inputs.add(message_class(name), topic, qos, lambda data, info, t=topic: self.send(t, data, info),
+                            raw=True)
         where = f"ws://{host}:{self.server.port}"
         local = host in ("127.0.0.1", "localhost", "::1")
         scope = "this machine only" if local else f"open to every client that reaches {host}"

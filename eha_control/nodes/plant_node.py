@@ -19,29 +19,19 @@ from std_msgs.msg import Bool, Float64
 from eha_control.bag.cdr_templates import Float64Cdr, JointStateCdr
 from eha_control.canbus.valve_guard import GuardLimits, GuardStatus, ValveGuard
 from eha_control.model.eha import EHAParams
-from eha_control.nodes.common import (
-    EHA_QOS,
-    LATCHED_QOS,
-    TOPIC_APPLIED,
-    TOPIC_DHAT,
-    TOPIC_RECORDER_READY,
-    TOPIC_REF,
-    TOPIC_STATE,
-    TOPIC_VALVE,
-    EventLog,
-    ReadyRoles,
-    declare_params,
-    diagnostics,
-    make_param_callback,
-    prepare_realtime,
-    run,
-    set_stamp,
-    write_summary,
-)
+from eha_control.nodes.diagnostics import diagnostics, write_summary
+from eha_control.nodes.logs import EventLog
+from eha_control.nodes.params import declare_params, make_param_callback
 from eha_control.nodes.polled import PolledInputs
+from eha_control.nodes.qos import EHA_QOS, LATCHED_QOS
+from eha_control.nodes.ready import ReadyRoles
+from eha_control.nodes.runner import run
+from eha_control.nodes.scheduling import prepare_realtime
+from eha_control.nodes.stamps import set_stamp
 from eha_control.param_specs import PLANT
 from eha_control.rt.loop import DeadlineLoop
 from eha_control.rt.stats import LoopStats, Samples
+from eha_control.topics import TOPIC_APPLIED, TOPIC_DHAT, TOPIC_RECORDER_READY, TOPIC_REF, TOPIC_STATE, TOPIC_VALVE
 from eha_sim.plant import EHAPlant, SensorModel
 
 START_SETTLE_S = 0.5  # after discovery, before the first lockstep sample [s]
@@ -87,7 +77,7 @@ class PlantNode(Node):
             self.sub_valve = self.inputs.add(Float64, TOPIC_VALVE, EHA_QOS, lambda msg, _info: self.on_valve(msg))
             self.valve_writers = self.sub_valve.publisher_count
         else:  # polled, for DDS's source timestamp of each command (the events executor gives no message info)
-            self.inputs = PolledInputs(self)  # run() in common destroys them with the node
+            self.inputs = PolledInputs(self)  # runner.run destroys them with the node
             self.sub_valve = self.inputs.add(Float64, TOPIC_VALVE, EHA_QOS, self.on_valve_realtime)
             self.valve_writers = self.sub_valve.publisher_count
             self.serve_inputs = self.serve_valve
@@ -122,7 +112,7 @@ class PlantNode(Node):
             self.clock_offset_ns = time.time_ns() - time.monotonic_ns()  # system clock - monotonic [ns]
             self.t_state_pub = math.nan  # monotonic time of the last state publication [s]
             self.latency = Samples()  # state published -> next command received [s]
-            self.loop = DeadlineLoop(self.dt, self.realtime_step)  # run() in common.run drives it
+            self.loop = DeadlineLoop(self.dt, self.realtime_step)  # runner.run drives it
             if not composed:
                 prepare_realtime(self, int(self.p["rt_priority"]))
             self.create_timer(1.0, self.publish_diagnostics)
@@ -260,7 +250,7 @@ class PlantNode(Node):
         return self.sub_valve.take_all() > 0
 
     def serve_valve(self, timeout: float) -> bool:
-        """Between two steps (common.run's `serve_inputs`): wait up to `timeout` for valve commands, take
+        """Between two steps (runner.run's `serve_inputs`): wait up to `timeout` for valve commands, take
         them; True if there were any."""
         return self.inputs.wait((self.sub_valve,), timeout) and self.sub_valve.take_all() > 0
 

@@ -29,50 +29,26 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import WrenchStamped
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
-from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState
-from std_msgs.msg import Bool, Float64
-from trajectory_msgs.msg import JointTrajectory
+from std_msgs.msg import Bool
 
 from eha_control.bag import cdr
-from eha_control.bag.mcap_io import BagWriter
+from eha_control.bag.mcap_io import BagWriter, message_class
 from eha_control.config import load_params
-from eha_control.nodes.common import (
-    EHA_QOS,
-    LATCHED_QOS,
-    TOPIC_APPLIED,
-    TOPIC_DHAT,
-    TOPIC_RECORDER_READY,
-    TOPIC_REF,
-    TOPIC_STATE,
-    TOPIC_VALVE,
-    declare_params,
-    run,
-    write_summary,
-)
+from eha_control.nodes.diagnostics import write_summary
+from eha_control.nodes.params import declare_params
 from eha_control.nodes.polled import PolledInputs
+from eha_control.nodes.qos import EHA_QOS, LATCHED_QOS
+from eha_control.nodes.runner import run
 from eha_control.param_specs import RECORDER
 from eha_control.rt.loop import background_process
-
-TOPICS = {
-    TOPIC_STATE: JointState, TOPIC_REF: JointTrajectory, TOPIC_DHAT: WrenchStamped, TOPIC_VALVE: Float64,
-    TOPIC_APPLIED: Float64, "/clock": Clock, "/diagnostics": DiagnosticArray,
-}
-
+from eha_control.topics import RECORDED_TOPICS, TOPIC_DHAT, TOPIC_RECORDER_READY, TOPIC_REF, TOPIC_STATE
 
 READY_POLL_S = 0.05  # matched-publisher check period until ready [s]
 _FLUSH, _STOP = object(), object()  # the composed writer thread's markers
 # sample-stamped topics (their CDR starts with the sample's Time); diagnostics carry their own clocks
 STAMPED = {TOPIC_STATE, TOPIC_REF, TOPIC_DHAT, "/clock"}
-
-
-def type_name(cls: type) -> str:
-    mod = cls.__module__.split(".")
-    return f"{mod[0]}/msg/{cls.__name__}"
 
 
 def params_metadata(params_file: str) -> dict[str, str]:
@@ -99,17 +75,17 @@ class RecorderNode(Node):
         self.bag.add_metadata("eha_params", params_metadata(self.p["params_file"]))
         if self.p["params_file"]:
             self.bag.add_attachment("params.yaml", Path(self.p["params_file"]).read_bytes(), "application/yaml")
-        self.received = {t: 0 for t in TOPICS}
+        self.received = {t: 0 for t in RECORDED_TOPICS}
         self.lockstep = bool(self.p["lockstep"])
         self.sim_ns = 0  # newest simulation time seen in the data (lockstep) [ns]
         self.poll_period = float(self.p["poll_period"])
         self.t_take = time.monotonic()
-        self.inputs = PolledInputs(self)  # run() in common destroys them with the node
+        self.inputs = PolledInputs(self)  # runner.run destroys them with the node
         self.subs = {}
-        for topic, cls in TOPICS.items():
-            self.bag.add_topic(topic, type_name(cls))
+        for topic, type_name in RECORDED_TOPICS.items():
+            self.bag.add_topic(topic, type_name)
             qos = RECORD_QOS if topic.startswith("/eha") or topic == "/clock" else QoSProfile(depth=100)
-            self.subs[topic] = self.inputs.add(cls, topic, qos, self.write, raw=True)
+            self.subs[topic] = self.inputs.add(message_class(type_name), topic, qos, self.write, raw=True)
         self._queue: queue.SimpleQueue | None = None  # composed: (topic, data, t, sent) for the writer thread
         self._writer: threading.Thread | None = None
         if composed:
@@ -119,7 +95,7 @@ class RecorderNode(Node):
         self.create_timer(float(self.p["flush_period"]), self.flush)
         # Ready (latched) once every data topic has a matched publisher: the plant waits for it, so
         # no sample of the run is published before the recorder can receive it.
-        self.expected = [t for t in TOPICS if t != "/diagnostics" and (t != "/clock" or self.lockstep)]
+        self.expected = [t for t in RECORDED_TOPICS if t != "/diagnostics" and (t != "/clock" or self.lockstep)]
         self.pub_ready = self.create_publisher(Bool, TOPIC_RECORDER_READY, LATCHED_QOS)
         self.ready_timer = self.create_timer(READY_POLL_S, self.check_ready)
         self.get_logger().info(f"recording to {out}")

@@ -17,22 +17,18 @@ from trajectory_msgs.msg import JointTrajectory
 
 from eha_control.bag.cdr_templates import JointTrajectoryCdr
 from eha_control.control.reference import Reference
-from eha_control.nodes.common import (
-    EHA_QOS,
-    TOPIC_REF,
-    TOPIC_STATE,
-    declare_params,
-    make_param_callback,
-    prepare_realtime,
-    run,
-    stamp_ns,
-    write_summary,
-)
+from eha_control.nodes.diagnostics import write_summary
+from eha_control.nodes.params import declare_params, make_param_callback
+from eha_control.nodes.qos import EHA_QOS
+from eha_control.nodes.runner import run
+from eha_control.nodes.scheduling import prepare_realtime
+from eha_control.nodes.stamps import stamp_ns
 from eha_control.param_specs import REFERENCE
+from eha_control.topics import TOPIC_REF, TOPIC_STATE
 
 
 class ReferenceNode(Node):
-    ready_role = "reference"  # announced on /eha/ready once the start gate passed (common.announce_ready)
+    ready_role = "reference"  # announced on /eha/ready once the start gate passed (ready.announce_ready)
 
     def __init__(self, composed: bool = False) -> None:
         """`composed`: held by chain_node, which sets the scheduling and, in realtime, calls `tick()` between

@@ -20,7 +20,10 @@ from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock
 
 from eha_control.bag.mcap_io import message_class, read_bag_info, read_messages
-from eha_control.nodes.common import EHA_QOS, run, set_stamp, write_summary
+from eha_control.nodes.diagnostics import write_summary
+from eha_control.nodes.qos import EHA_QOS
+from eha_control.nodes.runner import run
+from eha_control.nodes.stamps import set_stamp
 
 # Parameter defaults (the node has no section in config/eha.yaml: it plays whatever bag it is given).
 DEFAULTS = {

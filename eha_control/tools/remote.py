@@ -32,7 +32,7 @@ def tool_node(name: str) -> Iterator:
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
-    from eha_control.nodes.common import use_fastdds_profiles
+    from eha_control.nodes.qos import use_fastdds_profiles
 
     use_fastdds_profiles()
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)

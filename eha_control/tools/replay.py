@@ -32,10 +32,9 @@ from pathlib import Path
 from typing import Any
 
 from geometry_msgs.msg import WrenchStamped
-from rclpy.serialization import deserialize_message
-from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
+from eha_control.bag import cdr
 from eha_control.bag.mcap_io import BagWriter, read_bag_info, read_messages
 from eha_control.bag.metrics import TOPIC_SIM_DISTURBANCE, bag_params, theta_of_diagnostics
 from eha_control.config import load_params, overlay_params, write_params
@@ -44,20 +43,13 @@ from eha_control.control.design import controller_gains
 from eha_control.control.observer import make_estimator
 from eha_control.control.reference import Trajectory
 from eha_control.model.eha import EHAParams
-from eha_control.nodes.common import TOPIC_DHAT, TOPIC_REF, TOPIC_STATE, TOPIC_VALVE
+from eha_control.nodes.stamps import finite, set_stamp, stamp_ns
 from eha_control.param_specs import EXTRA_DEFAULTS
+from eha_control.topics import TOPIC_DHAT, TOPIC_REF, TOPIC_STATE, TOPIC_VALVE
 
 RECORDED_PREFIX = "/eha/recorded"  # the source bag's d_hat and current are kept under this prefix
 COPIED = (TOPIC_STATE, TOPIC_REF, "/clock", TOPIC_SIM_DISTURBANCE)  # copied unchanged (raw CDR)
 DT_ACCEPT_FACTOR = 10.0  # dob_node: a measured period beyond this many nominal periods is not used
-
-
-def _ns(stamp: Any) -> int:
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
-
-
-def _stamp(obj: Any, ns: int) -> None:
-    obj.sec, obj.nanosec = divmod(int(ns), 1_000_000_000)
 
 
 @dataclass
@@ -76,10 +68,6 @@ class RerunResult:
     saturated: int = 0
     skipped: dict[str, int] = field(default_factory=lambda: {"duplicate": 0, "malformed": 0, "no_reference": 0})
     compare: dict[str, Any] = field(default_factory=dict)
-
-
-def _finite(*v: float) -> bool:
-    return all(math.isfinite(x) for x in v)
 
 
 def rerun_params(bag: str | Path, overlay: str | Path | None = None) -> tuple[dict[str, dict[str, Any]], str]:
@@ -115,13 +103,13 @@ def rerun(bag: str | Path, overlay: str | Path | None = None) -> RerunResult:
     for topic, _t, log_ns, msg in read_messages(bag, topics=topics):
         try:
             if topic == TOPIC_STATE:
-                states.append((_ns(msg.header.stamp), log_ns, msg.position[0], msg.velocity[0], msg.effort[0]))
+                states.append((stamp_ns(msg.header.stamp), log_ns, msg.position[0], msg.velocity[0], msg.effort[0]))
             elif topic == TOPIC_REF:
                 traj = Trajectory.from_msg(msg, ctl_dt)  # as controller_node parses it
-                if _finite(*traj.x, *traj.v, *traj.a):
+                if finite(*traj.x, *traj.v, *traj.a):
                     refs[traj.t0_ns] = traj
             elif topic == TOPIC_DHAT:
-                rec_dhat.setdefault(_ns(msg.header.stamp), msg.wrench.force.x)
+                rec_dhat.setdefault(stamp_ns(msg.header.stamp), msg.wrench.force.x)
             elif topic == TOPIC_VALVE:
                 rec_u.append((log_ns, msg.data))
             else:
@@ -135,7 +123,7 @@ def rerun(bag: str | Path, overlay: str | Path | None = None) -> RerunResult:
         if t_ns <= last_ns:
             res.skipped["duplicate"] += 1
             continue
-        if not _finite(x1, x2, f):
+        if not finite(x1, x2, f):
             res.skipped["malformed"] += 1
             continue
         dt = dob_dt
@@ -153,7 +141,7 @@ def rerun(bag: str | Path, overlay: str | Path | None = None) -> RerunResult:
             res.skipped["no_reference"] += 1
             continue
         u = ctl.step(ref, x1, x2, f / ctl.model.A, d_hat)
-        if not _finite(u):  # controller_node never sends it
+        if not finite(u):  # controller_node never sends it
             u = 0.0
         res.u_stamps_ns.append(t_ns)
         res.u_log_ns.append(log_ns)
@@ -237,12 +225,12 @@ def write_rerun_bag(src: str | Path, res: RerunResult, out: str | Path, overlay:
                 continue
             if topic != TOPIC_STATE:
                 continue
-            t_ns = _ns(deserialize_message(data, JointState).header.stamp)
+            t_ns = cdr.stamp_ns(data)
             i = rerun_by_stamp.get(t_ns)
             if i is None or t_ns in written:
                 continue
             written.add(t_ns)
-            _stamp(w.header.stamp, t_ns)
+            set_stamp(w.header.stamp, t_ns)
             w.wrench.force.x = res.d_hat[i]
             bag.write(TOPIC_DHAT, w, log_ns)
             j = u_by_stamp.get(t_ns)
