@@ -36,6 +36,7 @@ from rclpy.node import Node
 from eha_control.nodes.diagnostics import diagnostics, write_summary
 from eha_control.nodes.executor import SERVICE_PERIOD_S
 from eha_control.nodes.logs import warm_up_logging
+from eha_control.nodes.member import CanSource, ChainMember, Controller, Estimator, Recorder, SimSource, Ticked
 from eha_control.nodes.params import declare_params
 from eha_control.nodes.polled import Polled, Waiter
 from eha_control.nodes.ready import pass_start_gate
@@ -114,14 +115,15 @@ class InjectedFault(RuntimeError):
 class Chain:
     """Runs the members: one pass = the DOB, then the controller, then the source, each on what is queued."""
 
-    def __init__(self, head: ChainNode, members: dict[str, Node], executor: Any) -> None:
+    def __init__(self, head: ChainNode, members: dict[str, ChainMember], executor: Any) -> None:
         self.head = head
         self.executor = executor
-        self.src = members.get("plant_node") or members["can_bridge_node"]
-        self.dob = members["dob_node"]
-        self.ctl = members["controller_node"]
-        self.rec = members.get("recorder_node")  # takes and writes its queues every poll_period (record_due)
-        ref = members.get("reference_node")
+        self.src: SimSource | CanSource = members.get("plant_node") or members["can_bridge_node"]
+        self.dob: Estimator = members["dob_node"]
+        self.ctl: Controller = members["controller_node"]
+        # takes and writes its queues every poll_period (record_due)
+        self.rec: Recorder | None = members.get("recorder_node")
+        ref: Ticked | None = members.get("reference_node")
         self.ref = ref if ref is not None and not bool(self.src.p["lockstep"]) else None  # realtime: tick()
         self.lockstep = bool(self.src.p["lockstep"])
         self.dt = float(self.ctl.dt)
@@ -220,7 +222,7 @@ class Chain:
         return False
 
     def run_realtime_sim(self, running: Callable[[], bool]) -> None:
-        plant = self.src
+        plant: SimSource = self.src
         self.ctl.loop = plant.loop  # its diagnostics report the loop that steps it
 
         def step(now: float) -> None:
@@ -233,7 +235,7 @@ class Chain:
         plant.loop.run(self.serve, running)
 
     def run_can(self, running: Callable[[], bool]) -> None:
-        bridge = self.src
+        bridge: CanSource = self.src
         fd = bridge.take_over_io()
         warm_up_logging()
         if fd is None:  # in-process bus: the bridge's I/O thread publishes, delivered here inside publish()
@@ -251,7 +253,7 @@ class Chain:
             self._drive_can(poller, timeout_ms, running)
 
     def _drive_can(self, poller: select.poll, timeout_ms: float, running: Callable[[], bool]) -> None:
-        bridge = self.src
+        bridge: CanSource = self.src
         while running():
             if poller.poll(timeout_ms):
                 while bridge.drain_one():  # a state is answered before the next record is read
