@@ -24,7 +24,6 @@ from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory
@@ -35,14 +34,13 @@ from eha_control.control.controller import Gains, TrackingController
 from eha_control.control.design import Design, controller_gains
 from eha_control.control.reference import Ref, Trajectory
 from eha_control.model.eha import EHAParams
+from eha_control.nodes.answering import AnsweringNode
 from eha_control.nodes.diagnostics import diagnostics, write_summary
 from eha_control.nodes.executor import SERVICE_PERIOD_S
 from eha_control.nodes.logs import EventLog
-from eha_control.nodes.params import declare_params, make_param_callback
 from eha_control.nodes.polled import PolledInputs
 from eha_control.nodes.qos import EHA_QOS
 from eha_control.nodes.runner import run
-from eha_control.nodes.scheduling import prepare_realtime
 from eha_control.nodes.stamps import finite, state_values
 from eha_control.param_specs import CONTROLLER
 from eha_control.rt.loop import DeadlineLoop, background_process
@@ -66,22 +64,18 @@ def design_line(d: Design | None, gains: Gains) -> str:
             f"least-damped fast pole {worst.real:.1f}{worst.imag:+.1f}j 1/s")
 
 
-class ControllerNode(Node):
-    ready_role = "controller"  # announced on /eha/ready once the start gate passed (ready.announce_ready)
+class ControllerNode(AnsweringNode):
+    ready_role = "controller"
 
     def __init__(self, composed: bool = False) -> None:
         """`composed`: held by chain_node, which steps it right after each state's d_hat (no deadline loop
         of its own, no phase lock) and sets the scheduling."""
-        super().__init__("controller_node")
-        self.composed = composed
-        self.p = declare_params(self, CONTROLLER, "controller_node")
-        self.dt = 1.0 / float(self.p["rate_hz"])
+        super().__init__("controller_node", CONTROLLER, composed)
         model, gains, design = controller_gains(self.p, self.dt)  # ValueError: run() says it in one line
         self.ctl = TrackingController(model, gains, self.dt)
         self.get_logger().info(design_line(design, gains))
         self.pool: ProcessPoolExecutor | None = None  # realtime live re-design (created on first use)
         self.pending: Future | None = None  # a design under way: (model, gains, design) when done
-        self.lockstep = bool(self.p["lockstep"])
         # Latest samples: (stamp_ns, values, monotonic receive time), swapped whole.
         self.state: tuple[int, tuple[float, float, float], float] | None = None
         self.dhat: tuple[int, float] | None = None
@@ -102,8 +96,7 @@ class ControllerNode(Node):
         self.sub_state = self.inputs.add(JointState, TOPIC_STATE, EHA_QOS, self.on_state, raw=True)
         self.sub_dhat = self.inputs.add(WrenchStamped, TOPIC_DHAT, EHA_QOS, self.on_dhat, raw=True)
         self.sub_ref = self.inputs.add(JointTrajectory, TOPIC_REF, EHA_QOS, self.on_ref, raw=True)
-        self.add_on_set_parameters_callback(make_param_callback(
-            self, CONTROLLER, self.p, self.apply_params, fixed=("rate_hz", "lockstep", "design_nice")))
+        self.accept_live_changes(fixed=("rate_hz", "lockstep", "design_nice"))
         self.clock_offset_ns = time.time_ns() - time.monotonic_ns()  # system clock - monotonic [ns]
         if not self.lockstep:
             self.loop = DeadlineLoop(self.dt, self.realtime_step)  # runner.run drives it
@@ -116,8 +109,7 @@ class ControllerNode(Node):
             self.reactions = Samples()  # stale_reaction_s of every fault episode [s]
             self.t_step = math.nan  # monotonic time of the last realtime step [s]
             self.stepped_ns = -1  # stamp of the state sample the last realtime step used [ns]
-            if not composed:
-                prepare_realtime(self, int(self.p["rt_priority"]))
+            self.schedule_realtime()
             self.create_timer(1.0, self.publish_diagnostics)
 
     def apply_params(self, new: dict) -> str | None:

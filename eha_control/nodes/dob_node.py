@@ -13,36 +13,31 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from eha_control.bag.cdr_templates import WrenchStampedCdr
 from eha_control.control.observer import make_estimator
 from eha_control.model.eha import EHAParams
+from eha_control.nodes.answering import AnsweringNode
 from eha_control.nodes.diagnostics import diagnostics, write_summary
 from eha_control.nodes.executor import SERVICE_PERIOD_S
-from eha_control.nodes.params import declare_params, make_param_callback
 from eha_control.nodes.polled import PolledInputs
 from eha_control.nodes.qos import EHA_QOS
 from eha_control.nodes.runner import run
-from eha_control.nodes.scheduling import prepare_realtime
 from eha_control.nodes.stamps import state_values
 from eha_control.param_specs import DOB
 from eha_control.rt.stats import LoopStats
 from eha_control.topics import TOPIC_DHAT, TOPIC_STATE
 
 
-class DobNode(Node):
-    ready_role = "dob"  # announced on /eha/ready once the start gate passed (ready.announce_ready)
+class DobNode(AnsweringNode):
+    ready_role = "dob"
 
     def __init__(self, composed: bool = False) -> None:
         """`composed`: held by chain_node, which calls pump() right after each state and sets the scheduling."""
-        super().__init__("dob_node")
-        self.p = declare_params(self, DOB, "dob_node")
+        super().__init__("dob_node", DOB, composed)
         self.model = EHAParams.from_dict({**self.p, "disturbance_enabled": False})
         self.est = make_estimator(self.model, self.p)
-        self.dt = 1.0 / float(self.p["rate_hz"])
-        self.lockstep = bool(self.p["lockstep"])
         self.last_ns = -1
         self.counts = {"published": 0, "answered": 0, "superseded": 0, "rejected": 0, "duplicates": 0}
         self.stats = LoopStats(self.dt)
@@ -52,12 +47,10 @@ class DobNode(Node):
         self.inputs = PolledInputs(self)  # runner.run destroys them with the node
         self.sub_state = self.inputs.add(JointState, TOPIC_STATE, EHA_QOS, self.on_state, raw=True)
         self.pending = b""  # realtime: the newest d_hat of this batch, not yet published
-        self.add_on_set_parameters_callback(make_param_callback(
-            self, DOB, self.p, self.apply_params, fixed=("rate_hz", "lockstep", "estimator")))
+        self.accept_live_changes(fixed=("rate_hz", "lockstep", "estimator"))
         self.dhat_cdr = WrenchStampedCdr("piston")  # /eha/disturbance_estimate as ready CDR bytes
         self.last_msg = b""  # the last d_hat sent (a lockstep retry resends it)
-        if not self.lockstep and not composed:
-            prepare_realtime(self, int(self.p["rt_priority"]))
+        self.schedule_realtime()
 
     def apply_params(self, new: dict) -> str | None:
         try:

@@ -10,35 +10,30 @@ from __future__ import annotations
 import math
 import time
 
-from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from eha_control.bag.cdr_templates import JointTrajectoryCdr
 from eha_control.control.reference import Reference
+from eha_control.nodes.answering import AnsweringNode
 from eha_control.nodes.diagnostics import write_summary
-from eha_control.nodes.params import declare_params, make_param_callback
 from eha_control.nodes.qos import EHA_QOS
 from eha_control.nodes.runner import run
-from eha_control.nodes.scheduling import prepare_realtime
 from eha_control.nodes.stamps import stamp_ns
 from eha_control.param_specs import REFERENCE
 from eha_control.topics import TOPIC_REF, TOPIC_STATE
 
 
-class ReferenceNode(Node):
-    ready_role = "reference"  # announced on /eha/ready once the start gate passed (ready.announce_ready)
+class ReferenceNode(AnsweringNode):
+    ready_role = "reference"
 
     def __init__(self, composed: bool = False) -> None:
         """`composed`: held by chain_node, which sets the scheduling and, in realtime, calls `tick()` between
         its steps instead of a timer (served by the chain's executor only every SERVICE_PERIOD_S)."""
-        super().__init__("reference_node")
-        self.p = declare_params(self, REFERENCE, "reference_node")
+        super().__init__("reference_node", REFERENCE, composed)
         self.ref = Reference.from_dict(self.p)
-        self.dt = 1.0 / float(self.p["rate_hz"])
         self.period_ns = int(round(1e9 * self.dt))
-        self.lockstep = bool(self.p["lockstep"])
         # time from one message to the next: a /clock period in lockstep, publish_period in realtime [s]
         spacing = int(self.p["clock_every"]) * self.dt if self.lockstep else float(self.p["publish_period"])
         # points per message: up to the next message plus the margin (>= 2: the last one gives the jerk)
@@ -49,9 +44,7 @@ class ReferenceNode(Node):
         self.last_ns = -1  # start of the last trajectory sent [ns]
         self.last_clock_ns = -1  # newest /clock seen (lockstep) [ns]
         self.pub = self.create_publisher(JointTrajectory, TOPIC_REF, EHA_QOS)
-        self.add_on_set_parameters_callback(make_param_callback(
-            self, REFERENCE, self.p, self.apply_params,
-            fixed=("rate_hz", "lockstep", "publish_period", "horizon_margin", "clock_every")))
+        self.accept_live_changes(fixed=("rate_hz", "lockstep", "publish_period", "horizon_margin", "clock_every"))
         self.t0_ns: int | None = None  # realtime: reference time 0 = the first state sample [system clock, ns]
         self.sub = None
         if self.lockstep:
@@ -62,7 +55,7 @@ class ReferenceNode(Node):
             # a trajectory later than horizon_margin is a stale reference (0 mA): not behind the FIFO chain
             if not composed:
                 self.create_timer(float(self.p["publish_period"]), self.on_timer)
-                prepare_realtime(self, int(self.p["rt_priority"]))
+            self.schedule_realtime()
 
     def apply_params(self, new: dict) -> str | None:
         try:
