@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -125,16 +126,34 @@ def tail(path: Path, n: int = 15) -> str:
         return ""
 
 
-def run_graph(args: argparse.Namespace) -> int:
-    can_mode = args.mode == "can"
-    if can_mode:
-        args.realtime = True  # a rig cannot be stepped: the CAN graph always runs in real time
-    params = run_params(args)  # a bad --params file stops here, before anything is created
+class RunError(Exception):
+    """A run that cannot start: one line for the user and the exit code (2 bad input, 1 a failed start)."""
+
+    def __init__(self, message: str, code: int = 2) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+@dataclass
+class RunPlan:
+    """What `./eha.sh run` starts: the bag, its run directory (params, logs, summaries) and the processes."""
+
+    params: dict[str, dict[str, Any]]  # every node's parameters, as written to params_file
+    bag: Path  # the recorded bag
+    run_dir: Path  # <bag>.d: params.yaml, the node logs and summaries, summary.json
+    params_file: Path  # run_dir / params.yaml
+    nodes: tuple[str, ...]  # the executables started, one process each
+    main_node: str  # the process whose end ends the run (plant_node, can_bridge_node or chain_node)
+    lockstep: bool  # simulation time (else realtime)
+    can_mode: bool  # the rig (or its emulator) on a CAN bus instead of the simulated plant
+
+
+def _run_paths(args: argparse.Namespace) -> tuple[Path, Path]:
+    """The bag (--record, or runs/case-<case>-<time>.mcap) and its run directory <bag>.d, created; RunError."""
     stamp = time.strftime("%Y%m%d-%H%M%S")
     bag = Path(args.record) if args.record else Path("runs") / f"case-{args.case}-{stamp}.mcap"
     if bag.is_dir():
-        print(f"eha.sh run: --record {bag} is a directory, not a bag file", file=sys.stderr)
-        return 2
+        raise RunError(f"--record {bag} is a directory, not a bag file")
     run_dir = bag.with_suffix("")
     run_dir = run_dir.parent / (run_dir.name + ".d")
     try:
@@ -142,13 +161,23 @@ def run_graph(args: argparse.Namespace) -> int:
         if bag.exists():
             bag.unlink()
     except OSError as exc:
-        print(f"eha.sh run: cannot write the run to {run_dir}: {exc.strerror or exc}", file=sys.stderr)
-        return 2
+        raise RunError(f"cannot write the run to {run_dir}: {exc.strerror or exc}") from None
+    return bag, run_dir
+
+
+def prepare(args: argparse.Namespace) -> RunPlan:
+    """The run's parameters, bag, run directory and processes, the parameters written to <bag>.d/params.yaml.
+
+    A bad --params file raises ConfigError before anything is created; any other bad input RunError."""
+    can_mode = args.mode == "can"
+    if can_mode:
+        args.realtime = True  # a rig cannot be stepped: the CAN graph always runs in real time
+    params = run_params(args)  # a bad --params file stops here, before anything is created
+    bag, run_dir = _run_paths(args)
     if can_mode:
         reason = can_run.prepare(args, params)
         if reason:
-            print(f"eha.sh run: {reason}", file=sys.stderr)
-            return 2
+            raise RunError(reason)
     main_node = "can_bridge_node" if can_mode else "plant_node"
     nodes = (can_run.graph(GRAPH) if can_mode else GRAPH) + (("live_node",) if args.live else ())
     lockstep = not args.realtime
@@ -156,43 +185,54 @@ def run_graph(args: argparse.Namespace) -> int:
         try:
             nodes, main_node = compose(params, nodes, run_dir, lockstep, bag), CHAIN
         except ValueError as exc:
-            print(f"eha.sh run: {exc}", file=sys.stderr)
-            return 2
-    live = args.live
-    if live:
+            raise RunError(str(exc)) from None
+    if args.live:
         params["live_node"]["port"] = int(args.live_port)
         params["live_node"]["host"] = str(args.live_host)
     pfile = run_dir / "params.yaml"
     write_params(params, pfile)
+    return RunPlan(params, bag, run_dir, pfile, nodes, main_node, lockstep, can_mode)
+
+
+def launch(args: argparse.Namespace, plan: RunPlan) -> tuple[dict[str, subprocess.Popen], Any]:
+    """Start the rig emulator (CAN mode, if asked) and the node processes, announce the graph's domain and
+    say where to reach it; (the processes by executable, the emulator or None). RunError if the emulator fails."""
     try:
-        emulator = can_run.start_emulator(args, params, pfile, run_dir) if can_mode else None
+        emulator = can_run.start_emulator(args, plan.params, plan.params_file, plan.run_dir) if plan.can_mode else None
     except RuntimeError as exc:
-        print(f"eha.sh run: {exc}", file=sys.stderr)
-        return 1
-    procs = start_graph(pfile, run_dir, bag, lockstep, nodes=nodes, log_level=args.log_level)
-    registry.announce(bag)
+        raise RunError(str(exc), code=1) from None
+    procs = start_graph(plan.params_file, plan.run_dir, plan.bag, plan.lockstep, nodes=plan.nodes,
+                        log_level=args.log_level)
+    registry.announce(plan.bag)
     print(f"graph on ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}: ./eha.sh param, topic and live in "
           "another shell find it", flush=True)
-    if live:
+    if args.live:
         scope = "this machine only" if args.live_host in ("127.0.0.1", "localhost", "::1") else \
             f"OPEN to every client that reaches {args.live_host}"
         print(f"live view: ws://{args.live_host}:{args.live_port}, {scope} (Foxglove: Open connection -> "
               "Foxglove WebSocket; layout config/foxglove_layout.json)", flush=True)
+    return procs, emulator
+
+
+def supervise(args: argparse.Namespace, plan: RunPlan, procs: dict[str, subprocess.Popen], emulator: Any,
+              ) -> tuple[str, float]:
+    """Wait until the main node ends, another process fails, the wall-time limit passes or the user stops the
+    run; then stop every process (the recorder last) and the emulator. (Why it failed or "", wall time [s])."""
     # SIGINT (also when inherited ignored: a run started in the background of a script) and SIGTERM
     # stop the graph like Ctrl-C
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _raise_interrupt)
     t0 = time.monotonic()
-    limit = args.duration * (30.0 if lockstep else 1.0) + 30.0
+    limit = args.duration * (30.0 if plan.lockstep else 1.0) + 30.0
     failed = ""
     try:
         while True:
             time.sleep(0.05)
             for n, p in procs.items():
-                if p.poll() is not None and (n != main_node or p.returncode != 0):
+                if p.poll() is not None and (n != plan.main_node or p.returncode != 0):
                     failed = f"{n} exited with code {p.returncode}"
                     break
-            if failed or procs[main_node].poll() is not None:
+            if failed or procs[plan.main_node].poll() is not None:
                 break
             if time.monotonic() - t0 > limit:
                 failed = f"timed out after {limit:.0f} s wall"
@@ -201,23 +241,29 @@ def run_graph(args: argparse.Namespace) -> int:
         failed = "interrupted"
     wall = time.monotonic() - t0
     registry.withdraw()
-    stop(procs, (main_node, "controller_node", "dob_node", "reference_node", "live_node", CHAIN))
+    stop(procs, (plan.main_node, "controller_node", "dob_node", "reference_node", "live_node", CHAIN))
     # The recorder drains what DDS still holds for it (drain_quiet) before it closes the bag.
     stop(procs, ("recorder_node",))
-    if can_mode:
+    if plan.can_mode:
         can_run.stop_emulator(emulator)
+    return failed, wall
+
+
+def summarize(plan: RunPlan, procs: dict[str, subprocess.Popen], failed: str, wall: float) -> int:
+    """Print why a run failed (with its log's tail), or its summary, written to <bag>.d/summary.json; the exit
+    code: 1 failed, 3 a bag without everything that was published, 0 otherwise."""
     if failed:
         bad = failed.split()[0]
         print(f"eha.sh run: FAILED: {failed}", file=sys.stderr)
         if bad in procs:
-            print(tail(run_dir / f"{bad}.log"), file=sys.stderr)
+            print(tail(plan.run_dir / f"{bad}.log"), file=sys.stderr)
         return 1
-    summary = run_summary(bag, run_dir, wall)
+    summary = run_summary(plan.bag, plan.run_dir, wall)
     print_summary(summary)
-    if can_mode:
-        summary["can"] = can_run.summary(run_dir)
+    if plan.can_mode:
+        summary["can"] = can_run.summary(plan.run_dir)
         can_run.print_summary(summary["can"])
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
+    (plan.run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
     missing = {t: n - summary["bag_counts"].get(t, 0) for t, n in summary["published"].items()
                if summary["bag_counts"].get(t, 0) < n}
     if missing:  # never silently: the bag is not the whole run
@@ -225,6 +271,19 @@ def run_graph(args: argparse.Namespace) -> int:
               + ", ".join(f"{t} {k}" for t, k in sorted(missing.items())), file=sys.stderr)
         return 3
     return 0
+
+
+def run_graph(args: argparse.Namespace) -> int:
+    """./eha.sh run: prepare, launch, supervise and summarize the graph; the exit code (2 bad input, 1 failed,
+    3 incomplete bag, 0 done)."""
+    try:
+        plan = prepare(args)
+        procs, emulator = launch(args, plan)
+    except RunError as exc:
+        print(f"eha.sh run: {exc}", file=sys.stderr)
+        return exc.code
+    failed, wall = supervise(args, plan, procs, emulator)
+    return summarize(plan, procs, failed, wall)
 
 
 def run_summary(bag: Path, run_dir: Path, wall: float) -> dict[str, Any]:

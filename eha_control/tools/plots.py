@@ -95,6 +95,70 @@ def plot_case(tr: Trace, case: str, path: str | os.PathLike, title: str | None =
     plot_run(lines, path, head, show_d=show_d, d_hat_fed_back=case not in _NOT_FED_BACK, settle=settle)
 
 
+def _rms_max_box(ax: Axes, t: np.ndarray, e: np.ndarray, window: tuple[float, float], unit: str, what: str = "",
+                 left: bool = False) -> None:
+    """The RMS and max of `e` over `window` in a text box at the panel's top right (top left if `left`)."""
+    rms, emax, t0 = _rms_max(t, e, *window)
+    ax.text(0.005 if left else 0.995, 0.96,
+            f"{_window_text(t0, window[1])}: {what}RMS {rms:.3g} {unit}, max {emax:.3g} {unit}",
+            transform=ax.transAxes, ha="left" if left else "right", va="top", fontsize=8,
+            bbox={"fc": "white", "ec": "0.8", "alpha": 0.85})
+
+
+def _position_panel(a: Axes, has: dict[str, Line]) -> None:
+    """x1d and x1 [mm], with room above for the legend."""
+    pos = [(k, lab, c, lw, ls) for k, lab, c, lw, ls in (("x1d", r"$x_{1d}$", "C0", 1.6, "-"),
+                                                           ("x1", r"$x_1$", "C3", 1.0, "--")) if k in has]
+    for k, lab, c, lw, ls in pos:
+        a.plot(has[k][0], 1e3 * has[k][1], color=c, lw=lw, ls=ls, label=lab)
+    a.set_ylabel("Position [mm]")
+    amp = max((float(np.nanmax(np.abs(has[k][1]))) for k, *_ in pos), default=0.0) * 1e3
+    if amp > 0 and math.isfinite(amp):
+        a.set_ylim(-1.15 * amp, 1.7 * amp)
+    if pos:
+        a.legend(loc="upper right", fontsize=8, ncol=2)
+
+
+def _error_panel(a: Axes, has: dict[str, Line], window: tuple[float, float], settle: float) -> None:
+    """x1d - x1 [mm] with its RMS and max over `window`."""
+    if "err" in has:
+        t, err = has["err"][0], 1e3 * has["err"][1]
+        a.plot(t, err, color="C0", lw=0.9)
+        a.axhline(0.0, color="0.6", lw=0.5)
+        a.yaxis.set_major_formatter(_mm_formatter())
+        _scale_after(a, [(t, err)], settle, "mm", headroom=0.3)
+        _rms_max_box(a, t, err, window, "mm")
+    a.set_ylabel("Position error [mm]")
+
+
+def _signal_panel(a: Axes, has: dict[str, Line], key: str, color: str, unit: str, label: str, settle: float) -> None:
+    """One signal (force [N], current [mA]) scaled to its samples after the start-up transient."""
+    if key in has:
+        a.plot(*has[key], color=color, lw=0.9)
+        _scale_after(a, [has[key]], settle, unit)
+    a.set_ylabel(label)
+
+
+def _disturbance_panel(a: Axes, has: dict[str, Line], d_hat_fed_back: bool, window: tuple[float, float],
+                       settle: float) -> None:
+    """d and d_hat [N]; the RMS and max of d - d_hat over `window` when both share a time base."""
+    if "d" in has:
+        a.plot(*has["d"], color="C0", lw=1.4, label=r"$d$")
+    if "d_hat" in has:
+        est = r"Estimated $d$ ($\hat d$)" + ("" if d_hat_fed_back else ", not fed back")
+        a.plot(*has["d_hat"], color="C1", lw=0.9, ls="--", label=est)
+    dl = [has[k] for k in ("d", "d_hat") if k in has]
+    if dl:
+        a.legend(loc="upper right", fontsize=8, ncol=2)
+        _scale_after(a, dl, settle, "N", headroom=0.35)
+    if "d" in has and "d_hat" in has and np.array_equal(has["d"][0], has["d_hat"][0]):
+        _rms_max_box(a, has["d"][0], has["d"][1] - has["d_hat"][1], window, "N", r"$d-\hat d$ ", left=True)
+    a.set_ylabel("Disturbance [N]")
+
+
+_PANEL_SIGNALS = {"pos": ("x1d", "x1"), "err": ("err",), "force": ("force",), "dist": ("d", "d_hat"), "u": ("u",)}
+
+
 def plot_run(lines: dict[str, Line], path: str | os.PathLike, title: str, *, show_d: bool = True,
              d_hat_fed_back: bool = True, window: tuple[float, float] = (2.0, math.inf),
              notes: dict[str, str] | None = None, settle: float = SETTLE_S) -> None:
@@ -110,70 +174,18 @@ def plot_run(lines: dict[str, Line], path: str | os.PathLike, title: str, *, sho
     fig = Figure(figsize=(7, 10 if show_d else 8.5), dpi=DPI)
     axs = fig.subplots(len(panels), 1, sharex=True)
     ax = dict(zip(panels, axs, strict=True))
-
-    a = ax["pos"]
-    pos = [(k, lab, c, lw, ls) for k, lab, c, lw, ls in (("x1d", r"$x_{1d}$", "C0", 1.6, "-"),
-                                                           ("x1", r"$x_1$", "C3", 1.0, "--")) if k in has]
-    for k, lab, c, lw, ls in pos:
-        a.plot(has[k][0], 1e3 * has[k][1], color=c, lw=lw, ls=ls, label=lab)
-    a.set_ylabel("Position [mm]")
-    amp = max((float(np.nanmax(np.abs(has[k][1]))) for k, *_ in pos), default=0.0) * 1e3
-    if amp > 0 and math.isfinite(amp):
-        a.set_ylim(-1.15 * amp, 1.7 * amp)
-    if pos:
-        a.legend(loc="upper right", fontsize=8, ncol=2)
-
-    a = ax["err"]
-    if "err" in has:
-        t, err = has["err"][0], 1e3 * has["err"][1]
-        a.plot(t, err, color="C0", lw=0.9)
-        a.axhline(0.0, color="0.6", lw=0.5)
-        a.yaxis.set_major_formatter(_mm_formatter())
-        _scale_after(a, [(t, err)], settle, "mm", headroom=0.3)
-        rms, emax, t0 = _rms_max(t, err, *window)
-        a.text(0.995, 0.96, f"{_window_text(t0, window[1])}: RMS {rms:.3g} mm, max {emax:.3g} mm",
-               transform=a.transAxes, ha="right", va="top", fontsize=8,
-               bbox={"fc": "white", "ec": "0.8", "alpha": 0.85})
-    a.set_ylabel("Position error [mm]")
-
-    a = ax["force"]
-    if "force" in has:
-        a.plot(*has["force"], color="C2", lw=0.9)
-        _scale_after(a, [has["force"]], settle, "N")
-    a.set_ylabel("Force [N]")
-
+    _position_panel(ax["pos"], has)
+    _error_panel(ax["err"], has, window, settle)
+    _signal_panel(ax["force"], has, "force", "C2", "N", "Force [N]", settle)
     if show_d:
-        a = ax["dist"]
-        if "d" in has:
-            a.plot(*has["d"], color="C0", lw=1.4, label=r"$d$")
-        if "d_hat" in has:
-            est = r"Estimated $d$ ($\hat d$)" + ("" if d_hat_fed_back else ", not fed back")
-            a.plot(*has["d_hat"], color="C1", lw=0.9, ls="--", label=est)
-        dl = [has[k] for k in ("d", "d_hat") if k in has]
-        if dl:
-            a.legend(loc="upper right", fontsize=8, ncol=2)
-            _scale_after(a, dl, settle, "N", headroom=0.35)
-        if "d" in has and "d_hat" in has and np.array_equal(has["d"][0], has["d_hat"][0]):
-            t = has["d"][0]
-            drms, dmax, t0 = _rms_max(t, has["d"][1] - has["d_hat"][1], *window)
-            a.text(0.005, 0.96, rf"{_window_text(t0, window[1])}: $d-\hat d$ RMS {drms:.3g} N, max {dmax:.3g} N",
-                   transform=a.transAxes, ha="left", va="top", fontsize=8,
-                   bbox={"fc": "white", "ec": "0.8", "alpha": 0.85})
-        a.set_ylabel("Disturbance [N]")
-
-    a = ax["u"]
-    if "u" in has:
-        a.plot(*has["u"], color="C4", lw=0.9)
-        _scale_after(a, [has["u"]], settle, "mA")
-    a.set_ylabel("Current [mA]")
-    a.set_xlabel("Time [s]")
-
-    need = {"pos": ("x1d", "x1"), "err": ("err",), "force": ("force",), "dist": ("d", "d_hat"), "u": ("u",)}
+        _disturbance_panel(ax["dist"], has, d_hat_fed_back, window, settle)
+    _signal_panel(ax["u"], has, "u", "C4", "mA", "Current [mA]", settle)
+    ax["u"].set_xlabel("Time [s]")
     for i, (name, a) in enumerate(ax.items()):
         a.set_title(f"({'abcde'[i]}) {_PANEL_TITLES[name]}", loc="left", fontsize=9)
         a.grid(True, lw=0.4, alpha=0.6)
         a.tick_params(labelbottom=True, labelsize=8)
-        if not any(k in has for k in need[name]):
+        if not any(k in has for k in _PANEL_SIGNALS[name]):
             _note(a, notes.get(name, "no data"))
     ts = [v[0] for v in has.values()]
     if ts:
