@@ -61,7 +61,6 @@ from eha_control.rt.loop import (
     set_timer_slack,
 )
 from eha_control.rt.stats import LoopStats, percentile
-from eha_control.tools.errors import nonnegative_int, positive_float, positive_int
 from eha_sim.plant import EHAPlant
 from eha_sim.simulate import simulate
 
@@ -561,31 +560,6 @@ def machine() -> str:
 
     return f"{platform.node()} {platform.machine()} {os.cpu_count()} cpus, Python {sys.version.split()[0]}, " \
            f"load {os.getloadavg()[0]:.2f} at start"
-
-
-def add_parser(sub: Any) -> None:
-    b = sub.add_parser("bench", help="loop quality and cost against same-run baselines")
-    b.add_argument("--json", default="out/bench/bench.json")
-    b.add_argument("--duration", type=positive_float, default=10.0, help="realtime graph and baseline loops [s]")
-    b.add_argument("--lockstep-duration", type=positive_float, default=6.0)
-    b.add_argument("--params", default=None)
-    b.add_argument("--faults", type=positive_int, default=20,
-                   help="process stops per fault run (controller stopped, then plant stopped)")
-    b.add_argument("--can-kills", type=nonnegative_int, default=5,
-                   help="SIGKILLs of the composed chain on CAN, each in a run of its own (root: a network namespace)")
-    b.add_argument("--can-ab", type=nonnegative_int, default=2,
-                   help="rounds of Case 4 and PI + FF over CAN, composed, with the rig emulator, alternated "
-                        "(root: a network namespace; each run's figures in can_ab.json)")
-    b.add_argument("--can-ab-hog", type=nonnegative_int, default=0,
-                   help="as --can-ab, beside one CPU hog at nice 0")
-    b.add_argument("--can-ab-duration", type=positive_float, default=10.0,
-                   help="each CAN A/B run [s] (>= 4: the figures start 2 s in)")
-    b.add_argument("--rounds", type=positive_int, default=2,
-                   help="realtime and lockstep runs of each of the separate and the composed graph, alternated")
-    b.add_argument("--keep", default="", help="keep the runs' bags and logs in this directory")
-    b.add_argument("--profile", action="store_true", help="an extra realtime run with py-spy profiles of the nodes")
-    b.add_argument("--loaded-baselines", action="store_true",
-                   help="an extra realtime run with both baselines running beside the graph (same noise)")
 
 
 if __name__ == "__main__":

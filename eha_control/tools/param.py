@@ -13,7 +13,7 @@ from typing import Any
 
 import yaml
 
-from eha_control.tools.remote import DEFAULT_WAIT_S, WAIT, ToolError, call, tool_node, wait_s, where
+from eha_control.tools.remote import WAIT, ToolError, call, tool_node, wait_s, where
 
 # rcl_interfaces/msg/ParameterType
 NOT_SET, BOOL, INTEGER, DOUBLE, STRING = 0, 1, 2, 3, 4
@@ -153,15 +153,3 @@ def file_values(path: Path, node: str) -> dict[str, Any]:
     if not values:
         raise ToolError(f"{path} sets nothing for {node}")
     return values
-
-
-def add_parser(sub: Any) -> None:
-    from eha_control.tools.errors import positive_float
-
-    p = sub.add_parser("param", help="list, get, set, dump or load a running node's parameters")
-    p.add_argument("action", choices=("list", "get", "set", "dump", "load"))
-    p.add_argument("node", help="node name, e.g. controller_node")
-    p.add_argument("name", nargs="?", default="", help="parameter (get, set), output file (dump), params file (load)")
-    p.add_argument("value", nargs="?", default=None, help="set: the value, as in a params file")
-    p.add_argument("--wait", type=positive_float, default=DEFAULT_WAIT_S,
-                   help="how long to wait for the node and its answer [s]")

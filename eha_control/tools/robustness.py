@@ -29,7 +29,6 @@ from eha_control.config import ConfigError, config_file, load_params
 from eha_control.control.paper_cases import CASES, case_params
 from eha_control.model.eha import EHAParams
 from eha_control.param_specs import MODEL
-from eha_control.tools.errors import positive_float, positive_int
 from eha_sim.plant import SensorModel
 from eha_sim.simulate import metrics, simulate
 
@@ -219,13 +218,3 @@ def run_cli(args: argparse.Namespace) -> int:
     print(md, end="")
     print(f"wrote {out}/robustness.md, robustness.json, robustness.png")
     return 0
-
-
-def add_parser(sub: Any) -> None:
-    r = sub.add_parser("robustness", help="the offline closed loop over plant-vs-model variants (parallel jobs)")
-    r.add_argument("--cases", default="4,pi", help="comma-separated cases (1, 2, 3, 4, pi)")
-    r.add_argument("--variants", default=None, help="variant file (default: config/robustness.yaml)")
-    r.add_argument("--duration", type=positive_float, default=6.0, help="simulated time per job [s]")
-    r.add_argument("--jobs", type=positive_int, default=None, help="parallel jobs (default: one per core)")
-    r.add_argument("--params", default=None, help="parameter overlay: the model (and gains) under test")
-    r.add_argument("--out", default="out/robustness")

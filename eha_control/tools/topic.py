@@ -12,7 +12,7 @@ import sys
 import time
 from typing import Any
 
-from eha_control.tools.remote import DEFAULT_WAIT_S, WAIT, ToolError, tool_node, wait_s, where
+from eha_control.tools.remote import WAIT, ToolError, tool_node, wait_s, where
 
 HZ_PRINT_S = 1.0  # hz prints a line this often [s]
 
@@ -173,16 +173,3 @@ def run_cli(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         return 0
     return 0
-
-
-def add_parser(sub: Any) -> None:
-    from eha_control.tools.errors import positive_float, positive_int
-
-    p = sub.add_parser("topic", help="list the running graph's topics, a topic's rate (hz) or messages (echo)")
-    p.add_argument("action", choices=("list", "hz", "echo"))
-    p.add_argument("topic", nargs="?", default="")
-    p.add_argument("--window", type=positive_int, default=1000, help="hz: messages the rate is taken over")
-    p.add_argument("--duration", type=positive_float, default=None,
-                   help="hz: stop this long after the first message [s]")
-    p.add_argument("--count", type=positive_int, default=0, help="echo: stop after this many messages")
-    p.add_argument("--wait", type=positive_float, default=DEFAULT_WAIT_S, help="how long to wait for the topic [s]")
