@@ -1,1 +1,5 @@
-"""The command-line tools behind ./eha.sh: run, cases, report, replay, bench."""
+"""The command-line tools behind ./eha.sh (their parsers in `commands`, one module per subcommand)."""
+
+__all__ = ["bench", "can_ab", "can_run", "cases", "cli", "commands", "errors", "executables", "graph", "identify",
+           "layout", "live_probe", "netns", "param", "plots", "registry", "remote", "replay", "report", "robustness",
+           "topic"]

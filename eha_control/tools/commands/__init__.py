@@ -18,7 +18,8 @@ from eha_control.tools.commands import (
     topic,
 )
 
-__all__ = ["COMMANDS"]
+__all__ = ["COMMANDS", "bench", "cases", "identify", "live", "param", "replay", "report", "rig", "robustness",
+           "run", "topic"]
 
 # name -> module, in the order ./eha.sh's help and its "invalid choice" line list them
 COMMANDS = {"run": run, "rig": rig, "cases": cases, "report": report, "replay": replay, "bench": bench,
