@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 __all__ = ["RECORDED_TOPICS", "TOPIC_APPLIED", "TOPIC_DHAT", "TOPIC_READY", "TOPIC_RECORDER_READY", "TOPIC_REF",
-           "TOPIC_STATE", "TOPIC_VALVE"]
+           "TOPIC_SIM_DISTURBANCE", "TOPIC_STATE", "TOPIC_VALVE"]
 
 TOPIC_STATE = "/eha/state"  # plant (or CAN bridge) -> x1, x2 and the force A*x3 (sensor_msgs/JointState)
 TOPIC_REF = "/eha/reference"  # reference -> trajectory points of x1d (trajectory_msgs/JointTrajectory)
@@ -13,6 +13,7 @@ TOPIC_RECORDER_READY = "/eha/recorder/ready"  # recorder -> every data topic mat
 # Answering nodes announce on TOPIC_READY (std_msgs/String, latched: one sample per writer) that their
 # start gate passed; the plant or bridge with `wait_for_answers` starts only once every role is there.
 TOPIC_READY = "/eha/ready"
+TOPIC_SIM_DISTURBANCE = "/eha/sim/disturbance"  # offline cases' bags: the true load d (geometry_msgs/WrenchStamped)
 
 # What recorder_node writes into a bag and live_node serves: topic -> ROS message type name
 RECORDED_TOPICS = {

@@ -10,7 +10,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 
 
-@pytest.mark.parametrize("module", ["eha_control.topics", "eha_control.nodes.stamps", "eha_control.tools.replay"])
+@pytest.mark.parametrize("module", ["eha_control.topics", "eha_control.stamps", "eha_control.tools.replay"])
 def test_offline_module_imports_no_rclpy(module):
     """In a fresh interpreter (this one has rclpy loaded): importing the module loads no rclpy module."""
     code = (f"import sys, {module}\n"

@@ -13,13 +13,8 @@ import yaml
 from eha_control.bag.mcap_io import read_attachments, read_bag_info, read_messages
 from eha_control.config import load_params, overlay_params
 from eha_control.control.reference import Trajectory
-
-# The true disturbance d [N] of a simulated run (WrenchStamped, force.x; stamp = the state's stamp).
-TOPIC_SIM_DISTURBANCE = "/eha/sim/disturbance"
-
-
-def _ns(stamp: Any) -> int:
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+from eha_control.stamps import stamp_ns
+from eha_control.topics import TOPIC_APPLIED, TOPIC_DHAT, TOPIC_REF, TOPIC_SIM_DISTURBANCE, TOPIC_STATE, TOPIC_VALVE
 
 
 def load_series(bag: str | Path) -> dict[str, list]:
@@ -32,21 +27,21 @@ def load_series(bag: str | Path) -> dict[str, list]:
                             "dtrue": [], "malformed": []}
     for topic, _type, log_ns, msg in read_messages(bag):
         try:
-            if topic == "/eha/state":
-                out["state"].append((_ns(msg.header.stamp), msg.position[0], msg.velocity[0], msg.effort[0]))
+            if topic == TOPIC_STATE:
+                out["state"].append((stamp_ns(msg.header.stamp), msg.position[0], msg.velocity[0], msg.effort[0]))
                 out["state_log"].append(log_ns)
-            elif topic == "/eha/reference" and len(msg.points) >= 2:
+            elif topic == TOPIC_REF and len(msg.points) >= 2:
                 traj = Trajectory.from_msg(msg)
                 out["traj"].append(traj)
                 out["ref"].append((traj.t0_ns, traj.sample(traj.t0_ns)))
-            elif topic == "/eha/valve_current":
+            elif topic == TOPIC_VALVE:
                 out["u"].append((log_ns, msg.data))
-            elif topic == "/eha/applied_current":
+            elif topic == TOPIC_APPLIED:
                 out["applied"].append((log_ns, msg.data))
-            elif topic == "/eha/disturbance_estimate":
-                out["dhat"].append((_ns(msg.header.stamp), msg.wrench.force.x))
+            elif topic == TOPIC_DHAT:
+                out["dhat"].append((stamp_ns(msg.header.stamp), msg.wrench.force.x))
             elif topic == TOPIC_SIM_DISTURBANCE:
-                out["dtrue"].append((_ns(msg.header.stamp), msg.wrench.force.x))
+                out["dtrue"].append((stamp_ns(msg.header.stamp), msg.wrench.force.x))
         except (IndexError, ZeroDivisionError, ValueError):
             out["malformed"].append((topic, log_ns))
     return out
@@ -165,7 +160,7 @@ def theta_of_diagnostics(msg: Any) -> dict[int, float]:
     return out
 
 
-CHAIN_TOPICS = ("/eha/state", "/eha/disturbance_estimate", "/eha/valve_current")
+CHAIN_TOPICS = (TOPIC_STATE, TOPIC_DHAT, TOPIC_VALVE)
 
 
 def chain_rows(bag: str | Path) -> dict[str, list[tuple]]:
@@ -175,10 +170,10 @@ def chain_rows(bag: str | Path) -> dict[str, list[tuple]]:
     resent answers) once. Two runs computed the same, bit for bit, when these are equal."""
     rows: dict[str, list[tuple]] = {t: [] for t in CHAIN_TOPICS}
     for topic, _t, _log, msg in read_messages(bag, topics=list(CHAIN_TOPICS)):
-        if topic == "/eha/state":
+        if topic == TOPIC_STATE:
             st = msg.header.stamp
             row: tuple = (st.sec, st.nanosec, msg.position[0], msg.velocity[0], msg.effort[0])
-        elif topic == "/eha/disturbance_estimate":
+        elif topic == TOPIC_DHAT:
             row = (msg.header.stamp.sec, msg.header.stamp.nanosec, msg.wrench.force.x)
         else:
             row = (msg.data,)

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from eha_control.param_specs import ENUMS
+from eha_control.stamps import stamp_ns
 
 Ref = tuple[float, float, float, float]
 TWO_PI = 2.0 * math.pi
@@ -152,8 +153,7 @@ class Trajectory:
     def from_msg(cls, msg: Any, dt: float | None = None, tol: float = SPACING_TOL_S) -> Trajectory:
         """From a trajectory_msgs/JointTrajectory (duck-typed: no ROS import here); see `from_points`."""
         pts = msg.points
-        return cls.from_points(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec,
-                               [_ns(p.time_from_start) for p in pts],
+        return cls.from_points(stamp_ns(msg.header.stamp), [stamp_ns(p.time_from_start) for p in pts],
                                [p.positions[0] for p in pts], [p.velocities[0] for p in pts],
                                [p.accelerations[0] for p in pts], dt, tol)
 
@@ -183,8 +183,3 @@ class Trajectory:
         r = jerk_from_points(self.x[i], self.v[i], self.a[i], self.a[i + 1], self.dt)
         rest = tau - i * self.dt
         return r if rest < 1e-12 else shift(r, rest)
-
-
-def _ns(d: Any) -> int:
-    """builtin_interfaces/Duration -> nanoseconds."""
-    return int(d.sec) * 1_000_000_000 + int(d.nanosec)

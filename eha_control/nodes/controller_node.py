@@ -41,10 +41,10 @@ from eha_control.nodes.logs import EventLog
 from eha_control.nodes.polled import PolledInputs
 from eha_control.nodes.qos import EHA_QOS
 from eha_control.nodes.runner import run
-from eha_control.nodes.stamps import finite, state_values
 from eha_control.param_specs import CONTROLLER
 from eha_control.rt.loop import DeadlineLoop, background_process
 from eha_control.rt.stats import LoopStats, Samples
+from eha_control.stamps import finite, state_values
 from eha_control.topics import TOPIC_DHAT, TOPIC_REF, TOPIC_STATE, TOPIC_VALVE
 
 PHASE_GAIN = 0.05  # phase-lock filter gain per sample (time constant 20 samples) [-]

@@ -24,9 +24,9 @@ from eha_control.nodes.executor import SERVICE_PERIOD_S
 from eha_control.nodes.polled import PolledInputs
 from eha_control.nodes.qos import EHA_QOS
 from eha_control.nodes.runner import run
-from eha_control.nodes.stamps import state_values
 from eha_control.param_specs import DOB
 from eha_control.rt.stats import LoopStats
+from eha_control.stamps import state_values
 from eha_control.topics import TOPIC_DHAT, TOPIC_STATE
 
 

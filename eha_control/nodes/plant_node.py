@@ -27,10 +27,10 @@ from eha_control.nodes.qos import EHA_QOS, LATCHED_QOS
 from eha_control.nodes.ready import ReadyRoles
 from eha_control.nodes.runner import run
 from eha_control.nodes.scheduling import prepare_realtime
-from eha_control.nodes.stamps import set_stamp
 from eha_control.param_specs import PLANT
 from eha_control.rt.loop import DeadlineLoop
 from eha_control.rt.stats import LoopStats, Samples
+from eha_control.stamps import set_stamp
 from eha_control.topics import TOPIC_APPLIED, TOPIC_DHAT, TOPIC_RECORDER_READY, TOPIC_REF, TOPIC_STATE, TOPIC_VALVE
 from eha_sim.plant import EHAPlant, SensorModel
 
@@ -326,8 +326,8 @@ class PlantNode(Node):
 
     def on_shutdown(self) -> None:
         write_summary(self.p["summary_path"], {"node": "plant_node", "published": {
-            "/eha/state": self.counts["state"], "/clock": self.counts["clock"],
-            "/eha/applied_current": self.counts["applied"]},
+            TOPIC_STATE: self.counts["state"], "/clock": self.counts["clock"],
+            TOPIC_APPLIED: self.counts["applied"]},
             "counts": {**self.counts, "watchdog_trips": self.guard.counts["watchdog_trips"]},
             "loop": self.stats.summary(lifetime=True), "fault": self.fault,
             "latency": {} if self.lockstep else self.latency.summary("latency", lifetime=True),

@@ -20,8 +20,8 @@ from eha_control.nodes.answering import AnsweringNode
 from eha_control.nodes.diagnostics import write_summary
 from eha_control.nodes.qos import EHA_QOS
 from eha_control.nodes.runner import run
-from eha_control.nodes.stamps import stamp_ns
 from eha_control.param_specs import REFERENCE
+from eha_control.stamps import stamp_ns
 from eha_control.topics import TOPIC_REF, TOPIC_STATE
 
 

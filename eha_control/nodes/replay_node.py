@@ -23,7 +23,7 @@ from eha_control.bag.mcap_io import message_class, read_bag_info, read_messages
 from eha_control.nodes.diagnostics import write_summary
 from eha_control.nodes.qos import EHA_QOS
 from eha_control.nodes.runner import run
-from eha_control.nodes.stamps import set_stamp
+from eha_control.stamps import set_stamp
 
 # Parameter defaults (the node has no section in config/eha.yaml: it plays whatever bag it is given).
 DEFAULTS = {

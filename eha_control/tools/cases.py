@@ -6,7 +6,6 @@ import json
 import math
 import tempfile
 from pathlib import Path
-from typing import Any
 
 from builtin_interfaces.msg import Duration
 from geometry_msgs.msg import WrenchStamped
@@ -16,17 +15,14 @@ from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from eha_control.bag.mcap_io import BagWriter
-from eha_control.bag.metrics import TOPIC_SIM_DISTURBANCE
 from eha_control.config import load_params, write_params
 from eha_control.control.dob_response import measure_dob_response
 from eha_control.control.paper_cases import CASE_TITLES, CASES, case_params, set_rate
 from eha_control.model.eha import EHAParams
+from eha_control.stamps import set_stamp
 from eha_control.tools.plots import plot_case, plot_comparison, plot_dob_tf
+from eha_control.topics import TOPIC_APPLIED, TOPIC_DHAT, TOPIC_REF, TOPIC_SIM_DISTURBANCE, TOPIC_STATE, TOPIC_VALVE
 from eha_sim.simulate import Trace, metrics, simulate
-
-
-def _stamp(obj: Any, ns: int) -> None:
-    obj.sec, obj.nanosec = divmod(ns, 1_000_000_000)
 
 
 def write_trace_bag(tr: Trace, path: Path, params: dict, dt: float, ilim: float) -> None:
@@ -44,27 +40,27 @@ def write_trace_bag(tr: Trace, path: Path, params: dict, dt: float, ilim: float)
         for i in range(n):
             t_ns = i * dns
             c = Clock()
-            _stamp(c.clock, t_ns)
+            set_stamp(c.clock, t_ns)
             bag.write("/clock", c, t_ns)
             s = JointState(name=["piston"], position=[tr.x1[i]], velocity=[tr.x2[i]], effort=[tr.force[i]])
-            _stamp(s.header.stamp, t_ns)
-            bag.write("/eha/state", s, t_ns)
+            set_stamp(s.header.stamp, t_ns)
+            bag.write(TOPIC_STATE, s, t_ns)
             j = min(i + 1, n - 1)
             r = JointTrajectory(joint_names=["piston"])
-            _stamp(r.header.stamp, t_ns)
+            set_stamp(r.header.stamp, t_ns)
             r.points = [JointTrajectoryPoint(positions=[tr.x1d[i]], velocities=[tr.v1d[i]], accelerations=[tr.a1d[i]]),
                         JointTrajectoryPoint(positions=[tr.x1d[j]], velocities=[tr.v1d[j]], accelerations=[tr.a1d[j]],
                                              time_from_start=Duration(sec=0, nanosec=dns))]
-            bag.write("/eha/reference", r, t_ns)
+            bag.write(TOPIC_REF, r, t_ns)
             w = WrenchStamped()
-            _stamp(w.header.stamp, t_ns)
+            set_stamp(w.header.stamp, t_ns)
             w.header.frame_id = "piston"
             w.wrench.force.x = tr.d_hat[i]
-            bag.write("/eha/disturbance_estimate", w, t_ns)
+            bag.write(TOPIC_DHAT, w, t_ns)
             w.wrench.force.x = tr.d[i]
             bag.write(TOPIC_SIM_DISTURBANCE, w, t_ns)
-            bag.write("/eha/valve_current", Float64(data=tr.u[i]), t_ns)
-            bag.write("/eha/applied_current", Float64(data=max(-ilim, min(ilim, tr.u[i]))), t_ns)
+            bag.write(TOPIC_VALVE, Float64(data=tr.u[i]), t_ns)
+            bag.write(TOPIC_APPLIED, Float64(data=max(-ilim, min(ilim, tr.u[i]))), t_ns)
 
 
 def _md_table(rows: dict[str, dict[str, float]], rate: float) -> str:

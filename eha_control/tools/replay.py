@@ -36,16 +36,16 @@ from std_msgs.msg import Float64
 
 from eha_control.bag import cdr
 from eha_control.bag.mcap_io import BagWriter, read_bag_info, read_messages
-from eha_control.bag.metrics import TOPIC_SIM_DISTURBANCE, bag_params, theta_of_diagnostics
+from eha_control.bag.metrics import bag_params, theta_of_diagnostics
 from eha_control.config import load_params, overlay_params, write_params
 from eha_control.control.controller import TrackingController
 from eha_control.control.design import controller_gains
 from eha_control.control.observer import make_estimator
 from eha_control.control.reference import Trajectory
 from eha_control.model.eha import EHAParams
-from eha_control.nodes.stamps import finite, set_stamp, stamp_ns
 from eha_control.param_specs import EXTRA_DEFAULTS
-from eha_control.topics import TOPIC_DHAT, TOPIC_REF, TOPIC_STATE, TOPIC_VALVE
+from eha_control.stamps import finite, set_stamp, stamp_ns
+from eha_control.topics import TOPIC_DHAT, TOPIC_REF, TOPIC_SIM_DISTURBANCE, TOPIC_STATE, TOPIC_VALVE
 
 RECORDED_PREFIX = "/eha/recorded"  # the source bag's d_hat and current are kept under this prefix
 COPIED = (TOPIC_STATE, TOPIC_REF, "/clock", TOPIC_SIM_DISTURBANCE)  # copied unchanged (raw CDR)

@@ -25,7 +25,6 @@ import numpy as np
 
 from eha_control.bag.mcap_io import read_bag_info, read_messages
 from eha_control.bag.metrics import (
-    TOPIC_SIM_DISTURBANCE,
     answered_end,
     bag_params,
     default_window,
@@ -37,14 +36,15 @@ from eha_control.bag.metrics import (
 from eha_control.bag.peaks import error_peaks, timing_share
 from eha_control.control.paper_cases import CASE_TITLES
 from eha_control.tools.errors import OneLineParser
+from eha_control.topics import TOPIC_APPLIED, TOPIC_DHAT, TOPIC_REF, TOPIC_SIM_DISTURBANCE, TOPIC_STATE, TOPIC_VALVE
 
 # Contract topics the report uses, and what is lost without each.
 NEEDED = {
-    "/eha/state": "position, error, force and timing panels; error, rate and period metrics",
-    "/eha/reference": "reference and error panels; error metrics",
-    "/eha/disturbance_estimate": "d_hat panel",
-    "/eha/valve_current": "control-input panel; max |u|, saturation time and latency",
-    "/eha/applied_current": "applied-current saturation time",
+    TOPIC_STATE: "position, error, force and timing panels; error, rate and period metrics",
+    TOPIC_REF: "reference and error panels; error metrics",
+    TOPIC_DHAT: "d_hat panel",
+    TOPIC_VALVE: "control-input panel; max |u|, saturation time and latency",
+    TOPIC_APPLIED: "applied-current saturation time",
 }
 PERCENTILES = (50.0, 90.0, 99.0, 99.9)
 SAT_TOL_MA = 1e-9  # |u| within this of u_max counts as saturated [mA]
@@ -89,9 +89,9 @@ def load_run(path: str | Path) -> RunData:
                 diags[st.name] = {"level": str(int.from_bytes(st.level, "little") if isinstance(st.level, bytes)
                                                else st.level), "message": st.message,
                                   **{kv.key: kv.value for kv in st.values}}
-    counts.update({"/eha/state": len(series["state"]), "/eha/reference": len(series["ref"]),
-                   "/eha/disturbance_estimate": len(series["dhat"]), "/eha/valve_current": len(series["u"]),
-                   "/eha/applied_current": len(series["applied"]), TOPIC_SIM_DISTURBANCE: len(series["dtrue"])})
+    counts.update({TOPIC_STATE: len(series["state"]), TOPIC_REF: len(series["ref"]),
+                   TOPIC_DHAT: len(series["dhat"]), TOPIC_VALVE: len(series["u"]),
+                   TOPIC_APPLIED: len(series["applied"]), TOPIC_SIM_DISTURBANCE: len(series["dtrue"])})
     params, source = bag_params(p, info)
     run = RunData(p, info, series, params, source, counts, diags)
     if info["truncated"]:
@@ -326,8 +326,8 @@ def write_figures(run: RunData, m: dict[str, Any], fig: dict, out: Path) -> list
         lines["u"] = (a["u_t"], a["u"])
     from eha_control.tools.plots import plot_adaptation, plot_run, plot_timing  # matplotlib: only when drawing
 
-    need = {"pos": ["/eha/state", "/eha/reference"], "err": ["/eha/state", "/eha/reference"],
-            "force": ["/eha/state"], "dist": ["/eha/disturbance_estimate"], "u": ["/eha/valve_current"]}
+    need = {"pos": [TOPIC_STATE, TOPIC_REF], "err": [TOPIC_STATE, TOPIC_REF],
+            "force": [TOPIC_STATE], "dist": [TOPIC_DHAT], "u": [TOPIC_VALVE]}
     notes = {k: "missing " + ", ".join(t for t in v if t in run.missing) for k, v in need.items()}
     fed_back = run.param("controller_node", "law", "comp") == "comp"
     show_d = "d_hat" in lines or "d" in lines or m["case"] in ("3", "4")

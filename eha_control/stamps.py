@@ -1,4 +1,5 @@
-"""Message stamps and sample values (ROS-free): header stamps in ns, finiteness, a /eha/state sample's values."""
+"""Message stamps and sample values (ROS-free, duck-typed): Time and Duration in ns, finiteness, the values of a
+/eha/state sample."""
 from __future__ import annotations
 
 import math
@@ -8,7 +9,7 @@ from eha_control.bag import cdr
 
 
 def stamp_ns(stamp: Any) -> int:
-    """A builtin_interfaces/Time (anything with sec and nanosec) in ns."""
+    """A builtin_interfaces/Time or Duration (anything with sec and nanosec) in ns."""
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
