@@ -2,4 +2,14 @@
 
 The ROS-free core lives in `observer`, `controller`, `reference` and `simulate`; the ROS 2
 node modules in `eha_control.nodes` only wire parameters, topics and timers to it.
+
+BLAS runs on one thread in every process of the package (unless the environment already says otherwise):
+the nodes' matrices are tiny, and OpenBLAS's thread pool only costs. On this project's 2-core VM with the
+cores busy, the controller's start-up damping design took 13.1 s of wall time and 5.3 s of CPU with the
+default pool against 0.72 s and 0.93 s on one thread (measured 2026-12-21); the composed chain, built
+member by member, then missed its 40 s start guard.
 """
+import os as _os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    _os.environ.setdefault(_var, "1")  # before numpy is imported anywhere in the process
