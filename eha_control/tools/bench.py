@@ -506,6 +506,8 @@ TARGETS = [  # key, target text, check
     ("chain_kill_unsafe", "= 0", lambda r: r["chain_kill_unsafe"] == 0),
     ("can_ab_case4_rate_hz_min", ">= 995 (CAN, composed, from the bag's state stamps)",
      lambda r: r.get("can_ab_case4_rate_hz_min", 0.0) >= 995.0),
+    ("can_ab_case4_failed_runs", "== 0 (every run started and ended cleanly)",
+     lambda r: r.get("can_ab_case4_failed_runs", 1) == 0 and r.get("can_ab_casepi_failed_runs", 1) == 0),
     ("can_ab_case4_rms_mm_max", "<= 0.003", lambda r: r.get("can_ab_case4_rms_mm_max", math.inf) <= 0.003),
     ("can_ab_case4_max_mm_max", "<= 0.03", lambda r: r.get("can_ab_case4_max_mm_max", math.inf) <= 0.03),
     ("can_ab_ratio_rms_case4_vs_pi", "<= 0.5", lambda r: r.get("can_ab_ratio_rms_case4_vs_pi", math.inf) <= 0.5),

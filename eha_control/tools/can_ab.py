@@ -215,15 +215,22 @@ def ab(n: int, out: Path, duration: float = 10.0, hog: bool = False, cases: tupl
     with netns.namespace(f"eha_ab_{os.getpid()}") as ns:
         for _ in range(n):
             for case in cases:
-                runs.append(one_run(ns, out, case, duration, hog, params, compose))
-                print(line(runs[-1]), file=sys.stderr, flush=True)
+                try:
+                    runs.append(one_run(ns, out, case, duration, hog, params, compose))
+                    print(line(runs[-1]), file=sys.stderr, flush=True)
+                except RuntimeError as exc:  # a run that failed is a figure too: counted, the A/B goes on
+                    runs.append({"case": case, "hog": hog, "compose": compose, "failed": str(exc)})
+                    print(f"case {case:>2}: FAILED: {exc}", file=sys.stderr, flush=True)
     return {"runs": runs, **medians(runs, cases)}
 
 
 def medians(runs: list[dict[str, Any]], cases: tuple[str, ...]) -> dict[str, float]:
     out: dict[str, float] = {}
     for c in cases:
-        rs = [r for r in runs if r["case"] == c]
+        out[f"case{c}_failed_runs"] = sum("failed" in r for r in runs if r["case"] == c)
+        rs = [r for r in runs if r["case"] == c and "failed" not in r]
+        if not rs:
+            continue
         for k in ("rate_hz", "gap_share_pct", "max_gap_ms", "arrival_gap_share_pct", "arrival_gap_max_ms",
                   "rms_mm", "max_mm", "emulator_overruns", "zero_applied",
                   "bare_late_periods", "steal_s",
@@ -235,7 +242,7 @@ def medians(runs: list[dict[str, Any]], cases: tuple[str, ...]) -> dict[str, flo
         out[f"case{c}_runs"] = len(rs)
         out[f"case{c}_at_limit_runs"] = sum(r["at_limit"] for r in rs)
         out[f"case{c}_fixture_failed_runs"] = sum(not r["fixture_ok"] for r in rs)
-    if "4" in cases and "pi" in cases:
+    if "case4_rms_mm_median" in out and "casepi_rms_mm_median" in out:
         out["ratio_rms_case4_vs_pi"] = out["case4_rms_mm_median"] / out["casepi_rms_mm_median"]
     return out
 
