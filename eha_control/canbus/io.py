@@ -204,6 +204,7 @@ class ChildProcessIo:
         self._snap: dict[str, Any] = {}
         self._final: dict[str, Any] | None = None
         self._closed = False  # the child's end of the pipe is closed (or its final counters came)
+        self.stopping = False  # stop() was called: the child ends on request, not on its own
         # A reader thread drains from the start (a full pipe would block the child's 1 kHz loop); an owner that
         # drains in its own thread (chain_node) calls take_over() once its loop runs.
         self.owner_drains = False
@@ -324,6 +325,7 @@ class ChildProcessIo:
 
     def stop(self) -> dict[str, Any]:
         """Quit the child (it sends the valve to neutral and closes the bus); its final counters."""
+        self.stopping = True
         if self.proc.is_alive():
             self._send(T_QUIT)
         if not self.owner_drains:

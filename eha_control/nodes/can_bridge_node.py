@@ -219,7 +219,7 @@ class CanBridgeNode(Node):
         io = self.io
         if self.io_lost or not isinstance(io, ChildProcessIo) or not (io.closed or not io.proc.is_alive()):
             return
-        if io.got_final:  # it stopped on request (shutdown), not on its own
+        if io.stopping:  # it stops on request (shutdown), not on its own
             return
         io.proc.join(timeout=0.1)
         self.io_lost = f"CAN I/O process exited (exit code {io.proc.exitcode}); no valve command reaches the rig"
