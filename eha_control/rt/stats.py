@@ -7,38 +7,60 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
+
+import numpy as np
 
 DIAG_WINDOW = 1000  # samples in the rolling window (1 s at 1 kHz)
 HIST_BIN_S = 1.0e-6  # lifetime histogram bin width [s]
 HIST_MAX_S = 0.1  # values above this land in the last bin (the exact maximum is kept) [s]
+HIST_FOLD = 1000  # values appended before they are binned into the histogram's counts
 
 
-def percentile(sorted_vals: list[float], q: float) -> float:
-    """Linear-interpolated percentile of an already sorted list (q in [0, 100])."""
-    if not sorted_vals:
+def percentile(vals: Sequence[float], q: float) -> float:
+    """Linear-interpolated percentile of `vals` (q in [0, 100]; numpy's default method); NaN when empty."""
+    if len(vals) == 0:
         return math.nan
-    pos = (len(sorted_vals) - 1) * q / 100.0
-    lo = int(math.floor(pos))
-    hi = min(lo + 1, len(sorted_vals) - 1)
-    return sorted_vals[lo] + (sorted_vals[hi] - sorted_vals[lo]) * (pos - lo)
+    return float(np.percentile(vals, q))
 
 
 class Histogram:
-    """Fixed-bin histogram of non-negative durations [s]: percentiles to within one bin."""
+    """Fixed-bin histogram of non-negative durations [s]: percentiles to within one bin.
+
+    `add` only appends (a list append, cheaper per sample than indexing a numpy array); the values are
+    binned into the numpy counts `HIST_FOLD` at a time, and before any percentile.
+    """
 
     def __init__(self, bin_width: float = HIST_BIN_S, max_value: float = HIST_MAX_S) -> None:
         self.bin = bin_width
-        self.bins = [0] * (int(max_value / bin_width) + 1)
+        self._bins = np.zeros(int(max_value / bin_width) + 1, np.int64)
+        self._pending: list[float] = []
         self.count = 0
         self.max = -math.inf
 
     def add(self, v: float) -> None:
         if not math.isfinite(v):
             return
-        i = int(v / self.bin) if v > 0.0 else 0
-        self.bins[min(i, len(self.bins) - 1)] += 1
+        self._pending.append(v)
         self.count += 1
-        self.max = max(self.max, v)
+        if v > self.max:
+            self.max = v
+        if len(self._pending) >= HIST_FOLD:
+            self._fold()
+
+    def _fold(self) -> None:
+        """Bin the pending values (negative ones in the first bin, those above the range in the last)."""
+        if self._pending:
+            top = len(self._bins) - 1
+            v = np.minimum(np.asarray(self._pending), (top + 1) * self.bin)  # no integer overflow below
+            np.add.at(self._bins, np.clip((v / self.bin).astype(np.int64), 0, top), 1)
+            self._pending.clear()
+
+    @property
+    def bins(self) -> np.ndarray:
+        """The counts per bin (bin i: [i, i + 1) bin widths; the last also holds everything above)."""
+        self._fold()
+        return self._bins
 
     def percentile(self, q: float) -> float:
         """Value below which q % of the samples lie (bin centre; the maximum for q = 100)."""
@@ -46,13 +68,11 @@ class Histogram:
             return math.nan
         if q >= 100.0:
             return self.max
-        target = q / 100.0 * self.count
-        acc = 0
-        for i, n in enumerate(self.bins):
-            acc += n
-            if acc > target:
-                return min((i + 0.5) * self.bin, self.max)
-        return self.max
+        cum = np.cumsum(self.bins)
+        i = int(np.searchsorted(cum, q / 100.0 * self.count, side="right"))  # first bin whose count passes it
+        if i >= len(cum):
+            return self.max
+        return min((i + 0.5) * self.bin, self.max)
 
 
 def summarize(window: deque[float], hist: Histogram, lifetime: bool, prefix: str, scale: float) -> dict[str, float]:
@@ -60,9 +80,8 @@ def summarize(window: deque[float], hist: Histogram, lifetime: bool, prefix: str
     if lifetime:
         return {f"{prefix}_p50": scale * hist.percentile(50), f"{prefix}_p99": scale * hist.percentile(99),
                 f"{prefix}_max": scale * hist.max if hist.count else math.nan}
-    w = sorted(window)
-    return {f"{prefix}_p50": scale * percentile(w, 50), f"{prefix}_p99": scale * percentile(w, 99),
-            f"{prefix}_max": scale * w[-1] if w else math.nan}
+    return {f"{prefix}_p50": scale * percentile(window, 50), f"{prefix}_p99": scale * percentile(window, 99),
+            f"{prefix}_max": scale * max(window) if window else math.nan}
 
 
 class Samples:
