@@ -40,6 +40,18 @@ def test_crc_check_value() -> None:
     assert crc8_sae_j1850(b"123456789") == 0x4B
 
 
+def test_crc_matches_crccheck_on_random_payloads() -> None:
+    """The hand-written CRC is crccheck's CRC-8/SAE-J1850 (kept for speed) on 2000 random inputs of 0-16 bytes."""
+    import random
+
+    from crccheck.crc import Crc8SaeJ1850
+
+    rng = random.Random(1850)
+    for _ in range(2000):
+        data = bytes(rng.getrandbits(8) for _ in range(rng.randrange(17)))
+        assert crc8_sae_j1850(data) == Crc8SaeJ1850.calc(data), data.hex()
+
+
 def test_dbc_contents() -> None:
     db = cantools.database.load_file(str(default_dbc_path()), strict=True)
     assert db.dbc.attributes["Baudrate"].value == 1_000_000
