@@ -44,6 +44,8 @@ from typing import Any
 
 import numpy as np
 import yaml
+from scipy.ndimage import gaussian_filter1d
+from scipy.optimize import least_squares, minimize_scalar
 
 from eha_control.bag.mcap_io import read_bag_info
 from eha_control.bag.metrics import bag_params, load_series
@@ -55,7 +57,9 @@ FLOOR_FORCE = 0.01  # a parameter that may be zero is identified (as ~0) if its 
 MAX_PERIODS = 3000  # stage 2 uses at most this many periods, evenly strided (each prediction is independent)
 R_RANGE = (1.0, 1000.0)  # search range of the load's rate r [rad/m]
 SUBSTEPS = 20  # RK4 steps per period in the one-step prediction (as the simulator's plant)
-LM_ITERATIONS = 30  # Levenberg-Marquardt iterations at most
+LSQ_MAX_EVALS = 400  # residual evaluations of the prediction fit at most (least_squares' max_nfev)
+TRUNCATE = 4.0  # the smoothing kernel's half-length [sigma]
+HAC_MAX_RHO = 0.99  # the scores' lag-1 correlation taken at most this in the bandwidth rule [-]
 NON_NEGATIVE = ("b", "beta")  # may be zero; never negative in the model
 ALL = ("m", "b", "dist_a", "dist_m_L", "dist_r", "alpha", "beta", "G")
 MIN_SAMPLES = 500  # fewer state samples in the window than this: nothing to fit
@@ -92,61 +96,6 @@ class Fit:
     window_s: tuple[float, float] = (0.0, 0.0)
     residual_rms: dict[str, float] = field(default_factory=dict)  # per equation, in its units
     series: dict[str, np.ndarray] = field(default_factory=dict)  # for the figure: t, measured, predicted
-
-
-def gaussian_kernels(sigma_samples: float) -> tuple[np.ndarray, np.ndarray]:
-    """The smoothing kernel and its derivative [1/sample], both normalized, truncated at 4 sigma."""
-    half = int(math.ceil(4.0 * sigma_samples))
-    k = np.arange(-half, half + 1, dtype=float)
-    g = np.exp(-0.5 * (k / sigma_samples) ** 2)
-    g /= g.sum()
-    dg = -k / sigma_samples**2 * g  # d/dk of the normalized Gaussian
-    dg -= dg.mean()  # exact zero response to a constant
-    dg /= np.sum(k * dg)  # exact unit response to a ramp (convolution: y_n = sum_j dg_j x_(n-j))
-    dg = -dg
-    return g, dg
-
-
-def filt_valid(x: np.ndarray, kern: np.ndarray) -> np.ndarray:
-    """Convolution with a kernel centred on the sample (zero phase), 'valid' part only (no edge artefacts)."""
-    return np.convolve(x, kern, mode="valid")
-
-
-def _cov(res: np.ndarray, jac: np.ndarray, n_eff: float) -> np.ndarray:
-    """Covariance of least-squares estimates with Jacobian `jac` and residual `res`, the samples
-    counted as n_eff independent ones (the residual is correlated over the filter's length)."""
-    dof = max(1.0, n_eff - jac.shape[1])
-    s2 = float(res @ res) / len(res) * n_eff / dof
-    return s2 * np.linalg.pinv(jac.T @ jac * (n_eff / len(res)))
-
-
-def _lsq(y: np.ndarray, cols: np.ndarray, n_eff: float) -> tuple[np.ndarray, np.ndarray, float]:
-    """Least squares y ~ cols @ p: estimates, their covariance, the residual RMS."""
-    p, *_ = np.linalg.lstsq(cols, y, rcond=None)
-    res = y - cols @ p
-    return p, _cov(res, cols, n_eff), float(np.sqrt(np.mean(res**2)))
-
-
-def _judge(names: tuple[str, ...], p: np.ndarray, cov: np.ndarray, run: dict[str, float | None],
-           floor: dict[str, float] | None = None) -> dict[str, Estimate]:
-    """Estimates with their standard errors; identifiable when the standard error is within MAX_REL_SE of
-    the estimate or, for a parameter that may be zero, below its `floor` (an absolute size that does not
-    matter: e.g. a damping whose force at the run's velocities is 1 % of the measured force). Collinear
-    regressors show as large standard errors (the covariance carries the correlation); the strongest
-    correlation partner is named with them."""
-    se = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    d = np.where(se > 0, se, 1.0)
-    corr = cov / np.outer(d, d)
-    floor = floor or {}
-    out = {}
-    for i, n in enumerate(names):
-        why = ""
-        if not (se[i] <= MAX_REL_SE * abs(p[i]) or se[i] <= floor.get(n, 0.0)):
-            j = max((j for j in range(len(names)) if j != i), key=lambda j: abs(corr[i, j]))
-            why = (f"standard error {se[i]:.3g} is more than {100 * MAX_REL_SE:g} % of the estimate "
-                   f"(correlation {corr[i, j]:+.3f} with {names[j]}): too little excitation")
-        out[n] = Estimate(n, float(p[i]), float(se[i]), run.get(n), not why, why)
-    return out
 
 
 def signals(bag: str | Path, window: tuple[float, float] | None) -> tuple[dict[str, np.ndarray], dict, float]:
@@ -214,101 +163,150 @@ def segments(pair: np.ndarray, min_len: int) -> list[slice]:
     return [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]) if b - a >= min_len]
 
 
-def fit(sig: dict[str, np.ndarray], params: dict[str, dict[str, Any]], dt: float) -> Fit:
-    """Both regressions on the signals (see the module docstring)."""
+def smooth(x: np.ndarray, segs: list[slice], sigma: float, order: int = 0) -> np.ndarray:
+    """x smoothed by the zero-phase Gaussian of `sigma` samples (scipy's gaussian_filter1d, truncated at
+    `TRUNCATE` sigma; `order` 1: its derivative, per sample), stretch by stretch, each stretch without the
+    kernel's radius at both ends (no edge artefacts), concatenated."""
+    h = kernel_radius(sigma)
+    return np.concatenate([gaussian_filter1d(x[sl], sigma, order=order, truncate=TRUNCATE)[h: len(x[sl]) - h]
+                           for sl in segs])
+
+
+def kernel_radius(sigma: float) -> int:
+    """Half-length of the smoothing kernel [samples] (scipy's rule for `truncate`)."""
+    return int(TRUNCATE * sigma + 0.5)
+
+
+def _lsq(y: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, float]:
+    """Least squares y ~ cols @ p: the estimates and the residual RMS."""
+    p, *_ = np.linalg.lstsq(cols, y, rcond=None)
+    return p, float(np.sqrt(np.mean((y - cols @ p) ** 2)))
+
+
+def _judge(names: tuple[str, ...], p: np.ndarray, cov: np.ndarray, run: dict[str, float | None],
+           floor: dict[str, float] | None = None) -> dict[str, Estimate]:
+    """Estimates with their standard errors; identifiable when the standard error is within MAX_REL_SE of
+    the estimate or, for a parameter that may be zero, below its `floor` (an absolute size that does not
+    matter: e.g. a damping whose force at the run's velocities is 1 % of the measured force). Collinear
+    regressors show as large standard errors (the covariance carries the correlation); the strongest
+    correlation partner is named with them."""
+    se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    d = np.where(se > 0, se, 1.0)
+    corr = cov / np.outer(d, d)
+    floor = floor or {}
+    out = {}
+    for i, n in enumerate(names):
+        why = ""
+        if not (se[i] <= MAX_REL_SE * abs(p[i]) or se[i] <= floor.get(n, 0.0)):
+            j = max((j for j in range(len(names)) if j != i), key=lambda j: abs(corr[i, j]))
+            why = (f"standard error {se[i]:.3g} is more than {100 * MAX_REL_SE:g} % of the estimate "
+                   f"(correlation {corr[i, j]:+.3f} with {names[j]}): too little excitation")
+        out[n] = Estimate(n, float(p[i]), float(se[i]), run.get(n), not why, why)
+    return out
+
+
+def _ratio(th: np.ndarray, cov: np.ndarray, run_ratio: float | None) -> Estimate:
+    """G/alpha with its standard error (first order): the flow gain per unit of velocity, what the law
+    uses (u ~ alpha*v/(G sqrt(dp))), identified even when alpha and G are not apart."""
+    i, j = ALL.index("G"), ALL.index("alpha")
+    ratio = th[i] / th[j]
+    grad = np.zeros(len(th))
+    grad[i], grad[j] = 1.0 / th[j], -th[i] / th[j] ** 2
+    se = math.sqrt(max(float(grad @ cov @ grad), 0.0))
+    ok = se <= MAX_REL_SE * abs(ratio)
+    return Estimate("G/alpha", float(ratio), se, run_ratio, ok, "" if ok else "too little excitation")
+
+
+def _run_values(params: dict[str, dict[str, Any]]) -> dict[str, float | None]:
+    """What the run used for the plant (a simulated bag's truth): ALL's names and G/alpha."""
     plant = params.get("plant_node", {})
-    model = {**params.get("controller_node", {}), **params.get("dob_node", {})}
-    Ps, kv = float(model["Ps"]), float(model["kv"])
-    x1, x2, x3, u = sig["x1"], sig["x2"], sig["x3"], sig["u"]
-    A = float(model["A"])
-    if float(np.std(x2)) < 1e-4:
+    run: dict[str, float | None] = {n: (float(plant[n]) if n in plant else None) for n in (*MECH, "alpha", "beta")}
+    kv = float(plant.get("kv", _model(params)["kv"]))
+    run["G"] = float(plant["gamma"]) * kv if "gamma" in plant else None
+    g, a = run["G"], run["alpha"]
+    run["G/alpha"] = g / a if g and a else None
+    return run
+
+
+def _model(params: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """The model the run's DOB and controller used (the starting point and the known A, Ps, kv, k)."""
+    return {**params.get("controller_node", {}), **params.get("dob_node", {})}
+
+
+def _stretches(sig: dict[str, np.ndarray], sigma: float) -> list[slice]:
+    """The stretches stage 1 filters; an error when the piston hardly moves or none is long enough."""
+    if float(np.std(sig["x2"])) < 1e-4:
         raise IdentifyError("the piston hardly moves in this window (velocity std < 0.1 mm/s): nothing to fit; "
                             "record a run with the reference profile 'ident'")
-    g, dg = gaussian_kernels(SMOOTH_S / dt)
-    segs = segments(pair_mask(sig), 4 * len(g))
+    n = 4 * (2 * kernel_radius(sigma) + 1)
+    segs = segments(pair_mask(sig), n)
     if not segs:
-        raise IdentifyError(f"no stretch of {4 * len(g)} consecutive samples (every frame one period after the "
+        raise IdentifyError(f"no stretch of {n} consecutive samples (every frame one period after the "
                             "last) in this window: too many gaps to filter")
+    return segs
 
-    def filt(x: np.ndarray, kern: np.ndarray) -> np.ndarray:  # stretch by stretch, concatenated
-        return np.concatenate([filt_valid(x[sl], kern) for sl in segs])
-    n_eff = len(filt(x1, g)) / (2.0 * math.sqrt(math.pi) * SMOOTH_S / dt)
-    run = {n: (float(plant[n]) if n in plant else None) for n in (*MECH, "alpha", "beta")}
-    if "gamma" in plant:
-        run["G"] = float(plant["gamma"]) * float(plant.get("kv", kv))
-    out = Fit(samples=len(x1), window_s=(float(sig["t"][0]), float(sig["t"][-1])))
 
-    # mechanics, r by golden-section search of the residual (log r), the rest linear
-    y_m = A * filt(x3, g)
-    base = np.column_stack([filt(x2, dg) / dt, filt(x2, g), filt(np.sign(x2), g)])
+def stage1(sig: dict[str, np.ndarray], segs: list[slice], A: float, Ps: float, dt: float
+           ) -> tuple[np.ndarray, np.ndarray, Fit]:
+    """Equation error on the smoothed signals: the mechanics (m, b, a, m_L, r) with r by a bounded 1-D
+    search, the pressure equation (alpha, beta, G) linear; their residual RMS and the figure's series."""
+    x1, x2, x3, u = sig["x1"], sig["x2"], sig["x3"], sig["u"]
+    sigma = SMOOTH_S / dt
 
-    def rss(log_r: float) -> float:
-        cols = np.column_stack([base, filt(np.sin(math.exp(log_r) * x1), g)])
-        p, *_ = np.linalg.lstsq(cols, y_m, rcond=None)
-        r_ = y_m - cols @ p
-        return float(r_ @ r_)
-    grid = np.linspace(math.log(R_RANGE[0]), math.log(R_RANGE[1]), 120)
-    vals = [rss(v) for v in grid]
-    i = int(np.argmin(vals))
-    lo, hi = grid[max(0, i - 1)], grid[min(len(grid) - 1, i + 1)]
-    for _ in range(60):
-        m1, m2 = lo + 0.382 * (hi - lo), lo + 0.618 * (hi - lo)
-        lo, hi = (lo, m2) if rss(m1) < rss(m2) else (m1, hi)
-    r = math.exp(0.5 * (lo + hi))
-    cols = np.column_stack([base, filt(np.sin(r * x1), g)])
-    p, _, rms_m = _lsq(y_m, cols, n_eff)
-    # covariance of all five by the Jacobian at the optimum (Gauss-Newton: r enters through m_L sin(r x1))
-    jac = np.column_stack([cols, p[3] * filt(x1 * np.cos(r * x1), g)])
-    pm = np.append(p, r)
-    out.estimates.update(_judge(MECH, pm, _cov(y_m - cols @ p, jac, n_eff), run,
-                                {"b": FLOOR_FORCE * float(np.std(y_m)) / max(float(np.std(x2)), 1e-12)}))
-    out.residual_rms["mechanics [N]"] = rms_m
+    def f(x: np.ndarray, order: int = 0) -> np.ndarray:
+        return smooth(x, segs, sigma, order) / dt**order
+    y_m = A * f(x3)
+    base = np.column_stack([f(x2, 1), f(x2), f(np.sign(x2))])
 
+    def mech(log_r: float) -> tuple[np.ndarray, np.ndarray, float]:
+        cols = np.column_stack([base, f(np.sin(math.exp(log_r) * x1))])
+        p, rms = _lsq(y_m, cols)
+        return cols, p, rms
+    lo, hi = math.log(R_RANGE[0]), math.log(R_RANGE[1])
+    grid = np.linspace(lo, hi, 120)  # the residual has local minima in r: bracket the global one first
+    i = int(np.argmin([mech(v)[2] for v in grid]))
+    best = minimize_scalar(lambda v: mech(v)[2], bounds=(grid[max(0, i - 1)], grid[min(len(grid) - 1, i + 1)]),
+                           method="bounded", options={"xatol": 1e-9})
+    cols, p, rms_m = mech(float(best.x))
     # pressure: flow term centred on the sample (the current is held over [t_k, t_k+1])
     q = np.sqrt(np.maximum(Ps - np.sign(u) * x3, 0.0)) * u
     q_c = 0.5 * (q + np.concatenate([[q[0]], q[:-1]]))
-    y_p = filt(x3, dg) / dt
-    cols_p = np.column_stack([-filt(x2, g), -filt(x3, g), filt(q_c, g)])
-    pp, cov_p, rms_p = _lsq(y_p, cols_p, n_eff)
-    out.estimates.update(_judge(PRESS, pp, cov_p, run))
-    out.residual_rms["pressure [Pa/s]"] = rms_p
-    # the flow gain per unit of velocity is what the law uses (u ~ alpha*v/(G sqrt(dp))): its ratio is
-    # identified even when alpha and G are not apart (motion dominates the flow)
-    ratio = pp[2] / pp[0]
-    var = (cov_p[2, 2] / pp[0] ** 2 + pp[2] ** 2 * cov_p[0, 0] / pp[0] ** 4 - 2 * pp[2] * cov_p[0, 2] / pp[0] ** 3)
-    se_r = math.sqrt(max(var, 0.0))
-    run_ratio = run["G"] / run["alpha"] if run.get("G") and run.get("alpha") else None
-    ok = se_r <= MAX_REL_SE * abs(ratio)
-    out.estimates["G/alpha"] = Estimate("G/alpha", ratio, se_r, run_ratio, ok,
-                                        "" if ok else "too little excitation")
-    half = len(g) // 2
-    tt = np.concatenate([sig["t"][sl][half: len(sig["t"][sl]) - half] for sl in segs])
-    out.series = {"t": tt, "force": y_m, "force_fit": cols @ p, "flow": y_p, "flow_fit": cols_p @ pp}
+    y_p = f(x3, 1)
+    cols_p = np.column_stack([-f(x2), -f(x3), f(q_c)])
+    pp, rms_p = _lsq(y_p, cols_p)
+    h = kernel_radius(sigma)
+    out = Fit(residual_rms={"mechanics [N]": rms_m, "pressure [Pa/s]": rms_p})
+    out.series = {"t": np.concatenate([sig["t"][sl][h: len(sig["t"][sl]) - h] for sl in segs]),
+                  "force": y_m, "force_fit": cols @ p, "flow": y_p, "flow_fit": cols_p @ pp}
+    return np.append(p, math.exp(float(best.x))), pp, out
 
-    # stage 2: one-step prediction error over the whole model, from stage 1's load, friction and flow
-    # gain per velocity, and the run's mass, damping, alpha and beta
-    e1 = out.estimates
+
+def fit(sig: dict[str, np.ndarray], params: dict[str, dict[str, Any]], dt: float) -> Fit:
+    """Stage 1 for the starting point, stage 2 for the estimates (see the module docstring)."""
+    model = _model(params)
+    A, Ps = float(model["A"]), float(model["Ps"])
+    segs = _stretches(sig, SMOOTH_S / dt)
+    pm, pp, out = stage1(sig, segs, A, Ps, dt)
+    out.samples, out.window_s = len(sig["x1"]), (float(sig["t"][0]), float(sig["t"][-1]))
+    # stage 2 from stage 1's load, friction and flow gain per velocity, and the run's m, b, alpha, beta
     alpha0 = float(model["alpha"])
-    th0 = np.array([float(model["m"]), max(float(model.get("b", 0.0)), 1.0), e1["dist_a"].value,
-                    e1["dist_m_L"].value, e1["dist_r"].value, alpha0, float(model["beta"]), ratio * alpha0])
+    th0 = np.array([float(model["m"]), max(float(model.get("b", 0.0)), 1.0), pm[2], pm[3], pm[4], alpha0,
+                    float(model["beta"]), pp[2] / pp[0] * alpha0])
     th, cov, rms = prediction_fit(sig, th0, A, Ps, dt, float(model.get("k", 0.0)))  # k: the run's
-    f_rms = float(np.std(A * x3))
-    floor = {"b": FLOOR_FORCE * f_rms / max(float(np.std(x2)), 1e-12),
+    x2, x3 = sig["x2"], sig["x3"]
+    floor = {"b": FLOOR_FORCE * float(np.std(A * x3)) / max(float(np.std(x2)), 1e-12),
              "beta": FLOOR_FORCE * float(np.std(alpha0 * x2)) / max(float(np.std(x3)), 1e-12)}
+    run = _run_values(params)
     out.estimates = _judge(ALL, th, cov, run, floor)
-    ratio2 = th[7] / th[5]
-    var2 = cov[7, 7] / th[5] ** 2 + th[7] ** 2 * cov[5, 5] / th[5] ** 4 - 2 * th[7] * cov[5, 7] / th[5] ** 3
-    se2 = math.sqrt(max(var2, 0.0))
-    ok2 = se2 <= MAX_REL_SE * abs(ratio2)
-    out.estimates["G/alpha"] = Estimate("G/alpha", ratio2, se2, run_ratio, ok2, "" if ok2 else "too little excitation")
+    out.estimates["G/alpha"] = _ratio(th, cov, run["G/alpha"])
     out.residual_rms.update(rms)
     return out
 
 
 def predict(th: np.ndarray, x1: np.ndarray, x2: np.ndarray, x3: np.ndarray, u: np.ndarray, A: float,
             Ps: float, dt: float, k: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One-step predictions of every sample from the one before, th = ALL's values (the model's rhs,
-    vectorized over all periods)."""
+    """One-step predictions of every sample from the one before, th = ALL's values: the model's rhs,
+    vectorized over all periods, RK4 with the plant's supply-pressure clamp after each substep."""
     m, b, a, mL, r, alpha, beta, G = th
 
     def f(y1: np.ndarray, y2: np.ndarray, y3: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -322,54 +320,62 @@ def predict(th: np.ndarray, x1: np.ndarray, x2: np.ndarray, x3: np.ndarray, u: n
         k4 = f(y1 + h * k3[0], y2 + h * k3[1], y3 + h * k3[2])
         y1 = y1 + h / 6.0 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
         y2 = y2 + h / 6.0 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
-        y3 = y3 + h / 6.0 * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2])
+        y3 = np.clip(y3 + h / 6.0 * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2]), -Ps, Ps)
     return y1, y2, y3
 
 
 def prediction_fit(sig: dict[str, np.ndarray], th0: np.ndarray, A: float, Ps: float, dt: float, k: float = 0.0
                    ) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
-    """Levenberg-Marquardt on the scaled one-step residuals; estimates, covariance, residual RMS."""
-    x1, x2, x3, u = sig["x1"], sig["x2"], sig["x3"], sig["u"]
+    """scipy's least_squares on the scaled one-step residuals, the parameters relative to `th0`:
+    estimates, their covariance (`hac_cov`), the residual RMS per state."""
     pairs = np.flatnonzero(pair_mask(sig))  # k: samples k and k+1 one period apart
     pairs = pairs[::max(1, math.ceil(len(pairs) / MAX_PERIODS))]
-    now = tuple(v[pairs] for v in (x1, x2, x3, u))
-    nxt = tuple(v[pairs + 1] for v in (x1, x2, x3))
+    now = tuple(sig[n][pairs] for n in ("x1", "x2", "x3", "u"))
+    nxt = tuple(sig[n][pairs + 1] for n in ("x1", "x2", "x3"))
     scale = [max(float(np.std(b - a)), 1e-30) for a, b in zip(now, nxt)]
-    pscale = np.where(np.abs(th0) > 0, np.abs(th0), 1.0)  # parameters relative to the start
+    pscale = np.where(np.abs(th0) > 0, np.abs(th0), 1.0)
 
     def res(z: np.ndarray) -> np.ndarray:
         pred = predict(z * pscale, *now, A, Ps, dt, k)
         return np.concatenate([(p - y) / s for p, y, s in zip(pred, nxt, scale)])
-    z = np.ones(len(th0))
-    r0 = res(z)
-    cost = float(r0 @ r0)
-    lam = 1e-3
-    for _ in range(LM_ITERATIONS):
-        jac = np.column_stack([(res(z + dz) - r0) / 1e-6 for dz in np.eye(len(z)) * 1e-6])
-        jtj, g = jac.T @ jac, jac.T @ r0
-        improved = False
-        while lam < 1e12:
-            step = np.linalg.solve(jtj + lam * np.diag(np.diag(jtj) + 1e-30), -g)
-            r1 = res(z + step)
-            c1 = float(r1 @ r1)
-            if math.isfinite(c1) and c1 < cost:
-                z, r0, lam, improved = z + step, r1, lam * 0.3, True
-                done = cost - c1 < 1e-10 * cost
-                cost = c1
-                break
-            lam *= 10.0
-        if not improved or done:
-            break
-    jac = np.column_stack([(res(z + dz) - r0) / 1e-6 for dz in np.eye(len(z)) * 1e-6])
-    n = len(r0)
-    s2 = cost / max(1, n - len(z))
-    cov_z = s2 * np.linalg.pinv(jac.T @ jac)
-    th = z * pscale
-    cov = cov_z * np.outer(pscale, pscale)
-    k = len(nxt[0])
-    rms = {f"one-step {name} [{unit}]": float(np.sqrt(np.mean((r0[i * k:(i + 1) * k] * scale[i]) ** 2)))
+    sol = least_squares(res, np.ones(len(th0)), method="lm", x_scale="jac", max_nfev=LSQ_MAX_EVALS)
+    n = len(pairs)
+    cov = hac_cov(sol.jac, sol.fun.reshape(3, n)) * np.outer(pscale, pscale)
+    rms = {f"one-step {name} [{unit}]": float(np.sqrt(np.mean((sol.fun[i * n:(i + 1) * n] * scale[i]) ** 2)))
            for i, (name, unit) in enumerate((("x1", "m"), ("x2", "m/s"), ("x3", "Pa")))}
-    return th, cov, rms
+    return sol.x * pscale, cov, rms
+
+
+def hac_cov(jac: np.ndarray, res: np.ndarray) -> np.ndarray:
+    """Covariance of least-squares estimates whose residuals are correlated in time (not white: model
+    error and filtered noise carry over from one period to the next): the sandwich B^-1 S B^-1 with
+    B = J'J and S the Newey-West (Bartlett-weighted) long-run covariance of the per-period scores
+    g_t = sum over the states of J_t' r_t, its bandwidth by Andrews' AR(1) plug-in rule (`hac_lags`).
+    `res`: (states, periods) in time order; the rows of `jac` in the same state-major order."""
+    s, n = res.shape
+    g = np.einsum("snp,sn->np", jac.reshape(s, n, -1), res)
+    g = g - g.mean(axis=0)
+    lags = hac_lags(g)
+    meat = g.T @ g
+    for lag in range(1, lags + 1):
+        c = g[lag:].T @ g[:-lag]
+        meat += (1.0 - lag / (lags + 1.0)) * (c + c.T)
+    bread = np.linalg.pinv(jac.T @ jac)
+    return n / max(1, n - jac.shape[1]) * bread @ meat @ bread
+
+
+def hac_lags(g: np.ndarray) -> int:
+    """Andrews' (1991) bandwidth for the Bartlett kernel from AR(1) fits to each score series
+    (columns of g): 1.1447 (a n)^(1/3), a = sum 4 rho^2 s^4 / ((1-rho)^6 (1+rho)^2) / sum s^4/(1-rho)^4;
+    at most half the series."""
+    n = len(g)
+    x, y = g[:-1], g[1:]
+    rho = np.clip(np.sum(x * y, axis=0) / np.maximum(np.sum(x * x, axis=0), 1e-300), -HAC_MAX_RHO, HAC_MAX_RHO)
+    s2 = np.mean((y - rho * x) ** 2, axis=0)
+    num = np.sum(4.0 * rho**2 * s2**2 / ((1.0 - rho) ** 6 * (1.0 + rho) ** 2))
+    den = np.sum(s2**2 / (1.0 - rho) ** 4)
+    a = num / den if den > 0 else 0.0
+    return int(min(n // 2, math.ceil(1.1447 * (a * n) ** (1.0 / 3.0))))
 
 
 def overlay(fit_: Fit, params: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
