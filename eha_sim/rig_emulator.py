@@ -35,7 +35,8 @@ from typing import Any
 
 import can
 
-from eha_control.canbus.codec import CounterCheck, DriverStatus, FrameError, RigCodec, next_counter
+from eha_control.canbus.codec import DriverStatus, FrameError, RigCodec
+from eha_control.canbus.e2e import CounterCheck, next_counter
 from eha_control.canbus.sockets import set_rx_buffer
 from eha_control.canbus.udp_filter import drop_own_frames
 from eha_control.config import ConfigError, load_params

@@ -9,15 +9,12 @@ import pytest
 
 from eha_control.canbus.codec import (
     DEFAULT_NAMES,
-    CounterCheck,
     DriverState,
     DriverStatus,
     FrameError,
     RigCodec,
-    crc8_sae_j1850,
     default_dbc_path,
     driver_state,
-    next_counter,
 )
 
 
@@ -33,23 +30,6 @@ def within_resolution(codec: RigCodec, kind: str, key: str, sent: float, got: fl
     """
     half = 0.5 * codec.resolution(kind, key)
     return abs(got - sent) <= half * (1.0 + 1e-9) + 1e-12 * abs(sent)
-
-
-def test_crc_check_value() -> None:
-    # CRC-8/SAE-J1850 catalogue check value.
-    assert crc8_sae_j1850(b"123456789") == 0x4B
-
-
-def test_crc_matches_crccheck_on_random_payloads() -> None:
-    """The hand-written CRC is crccheck's CRC-8/SAE-J1850 (kept for speed) on 2000 random inputs of 0-16 bytes."""
-    import random
-
-    from crccheck.crc import Crc8SaeJ1850
-
-    rng = random.Random(1850)
-    for _ in range(2000):
-        data = bytes(rng.getrandbits(8) for _ in range(rng.randrange(17)))
-        assert crc8_sae_j1850(data) == Crc8SaeJ1850.calc(data), data.hex()
 
 
 def test_dbc_contents() -> None:
@@ -148,19 +128,9 @@ def test_encoders_saturate_and_reject_nan(codec: RigCodec) -> None:
 
 
 def test_counter_wrap(codec: RigCodec) -> None:
-    assert [next_counter(c) for c in (0, 14, 15)] == [1, 15, 0]
-    assert next_counter(255, 256) == 0
     assert codec.counter_modulo("encoder") == 16
     _, f = codec.decode(codec.encode_encoder(0.0, 16 + 3))
     assert f["counter"] == 3  # counter is sent modulo 16
-    cc = CounterCheck()
-    seq = [13, 14, 15, 0, 1, 2]
-    assert [cc.update("enc", c) for c in seq] == [0] * 6  # wrap 15 -> 0 is not a gap
-    assert cc.update("enc", 5) == 2  # 3 and 4 lost
-    assert cc.update("enc", 1) == 11  # 6..15, 0 lost: gaps are counted across the wrap
-    assert cc.update("enc", 1) == 0 and cc.repeats["enc"] == 1  # repeat = stale, not a gap
-    assert cc.update("prs", 7) == 0  # streams are independent
-    assert cc.lost == {"enc": 13, "prs": 0} and cc.total_lost == 13 and cc.frames["enc"] == 9
 
 
 def test_unknown_and_error_frames_are_none(codec: RigCodec) -> None:

@@ -10,7 +10,8 @@ from collections.abc import Iterator
 import can
 import pytest
 
-from eha_control.canbus.codec import CounterCheck, DriverState, DriverStatus, RigCodec, next_counter
+from eha_control.canbus.codec import DriverState, DriverStatus, RigCodec
+from eha_control.canbus.e2e import CounterCheck, next_counter
 from eha_sim.rig_emulator import RigEmulator, main
 
 DT = 1e-3

@@ -37,7 +37,8 @@ from typing import Any, NamedTuple
 
 import can
 
-from eha_control.canbus.codec import DriverStatus, FrameError, RigCodec, next_counter
+from eha_control.canbus.codec import DriverStatus, FrameError, RigCodec
+from eha_control.canbus.e2e import CounterCheck, next_counter
 from eha_control.canbus.sample_clock import SampleClock
 from eha_control.canbus.sockets import set_rx_buffer
 from eha_control.canbus.udp_filter import drop_own_frames
@@ -181,10 +182,8 @@ class CanBridge:
         vmsg = codec.db.get_message_by_frame_id(codec.frame_id("valve"))
         self._valve_key = (vmsg.frame_id, bool(vmsg.is_extended_frame))
         self._modulo = {k: codec.counter_modulo(k) for k in ("valve", *SENSOR_KINDS) if codec.has(k)}
-        self._last_ctr: dict[str, int] = {}
+        self.counters = CounterCheck(self._modulo)  # received streams' rolling counters: lost, repeats per kind
         self.rx = {k: 0 for k in SENSOR_KINDS}  # valid frames per kind
-        self.lost = {k: 0 for k in SENSOR_KINDS}  # counter gaps per kind
-        self.repeats = {k: 0 for k in SENSOR_KINDS}
         self.counts = {
             "frames_received": 0, "valve_sent": 0, "send_errors": 0, "tx_bus_down": 0, "crc_errors": 0,
             "dlc_errors": 0, "range_errors": 0, "remote_frames": 0, "unknown_frames": 0, "error_frames": 0,
@@ -237,7 +236,7 @@ class CanBridge:
         # udp_multicast hands every sender its own frames back: dropped in the kernel (udp_filter)
         self.echo_filtered = drop_own_frames(self.bus, [self._valve_key[0]])
         self._t_rx = self.clock()
-        self._last_ctr.clear()  # counters restart their meaning after an outage
+        self.counters.reset()  # counters restart their meaning after an outage
         return True
 
     def request_reset(self, reason: str) -> None:
@@ -322,7 +321,7 @@ class CanBridge:
         self._t_rx = now
         self._backoff = self.cfg.reopen_backoff
         self.rx[kind] += 1
-        lost = self._count(kind, f["counter"])
+        lost = 0 if f["counter"] is None else self.counters.update(kind, f["counter"])
         if kind == "encoder":
             self._encoder(msg, f, lost, now)
         elif kind == "pressures":
@@ -333,20 +332,6 @@ class CanBridge:
             self._status(f)
         else:
             self.supply = {"ps": f["ps"], "oil_temp": f.get("oil_temp", math.nan)}
-
-    def _count(self, kind: str, counter: int | None) -> int:
-        if counter is None:
-            return 0
-        prev = self._last_ctr.get(kind)
-        self._last_ctr[kind] = counter
-        if prev is None:
-            return 0
-        gap = (counter - prev - 1) % self._modulo[kind]
-        if gap == self._modulo[kind] - 1:
-            self.repeats[kind] += 1
-            return 0
-        self.lost[kind] += gap
-        return gap
 
     def _error_frame(self, msg: can.Message) -> None:
         self.counts["error_frames"] += 1
@@ -550,8 +535,8 @@ class CanBridge:
         out: dict[str, Any] = dict(self.counts)
         for k in SENSOR_KINDS:
             out[f"rx_{k}"] = self.rx[k]
-            out[f"lost_{k}"] = self.lost[k]
-            out[f"repeat_{k}"] = self.repeats[k]
+            out[f"lost_{k}"] = self.counters.lost.get(k, 0)
+            out[f"repeat_{k}"] = self.counters.repeats.get(k, 0)
         out["bus_open"] = self.bus is not None
         out["rx_buffer_bytes"] = self.rx_buffer
         out["echo_filtered"] = self.echo_filtered
