@@ -44,6 +44,20 @@ plant_node:
     quant_x1: 0.0       # encoder quantization step [m] (0 = none)
     quant_x3: 0.0       # pressure quantization step [Pa] (0 = none)
     noise_seed: 1       # RNG seed for sensor noise
+    # --- rig effects, all off here (the paper's ideal plant); config/rig_like.yaml turns them on.
+    #     The plant's only: the DOB and the controller keep the model (7). docs/design.md "Rig effects" ---
+    valve_omega: 0.0    # spool natural frequency omega_v [rad/s] (0 = the spool follows the current)
+    valve_zeta: 0.7     # spool damping ratio zeta_v [-] (used when valve_omega > 0)
+    valve_stroke: 0.0   # full spool stroke as the current that reaches it: the flow limit [mA] (0 = none)
+    valve_null: 0.0     # null bias: the current at which the valve delivers no flow [mA]
+    dist_x0: 0.0        # the load's zero offset: m_L*sin(r*(x1 - x0)) [m]
+    dist_a_s: 0.0       # static friction at rest [N]; at or below dist_a: Coulomb a only
+    dist_v_s: 0.001     # Stribeck velocity: the static excess decays as exp(-(x2/v_s)^2) [m/s]
+    struct_m: 0.0       # load mass behind the structure's spring, part of m [kg]
+    struct_k: 0.0       # structure stiffness [N/m] (0 = rigid: no structural mode)
+    struct_c: 0.0       # structure damping [N s/m]
+    offset_x1: 0.0      # position sensor offset [m]
+    offset_x3: 0.0      # load-pressure sensor offset [Pa]
     # --- safety ---
     watchdog_timeout: 0.006 # no fresh valve command for this long -> 0 mA [s] (checked each period: 0 mA within 7 ms)
     current_limit: 10.0     # applied |u| clamp [mA]
@@ -249,3 +263,7 @@ rig_emulator:
     fault_seed: 7           # RNG seed of drop_rate [-]
     bus_off_report: 0.1     # the BUS_OFF status bit stays set this long after recovery [s]
     require_counter_progress: true  # a VALVE_CMD repeating the previous counter is stale
+    plant_profile: "rig_like.yaml"  # the emulator process (./eha.sh rig, run --with-emulator) lays the plant_node
+                            # section of this params file (in config/ when a bare name) over plant_node, before
+                            # this section: an emulated rig behaves like a rig (docs/design.md "Rig effects").
+                            # "" = plant_node as it is (the ideal plant of the paper cases)

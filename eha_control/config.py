@@ -8,7 +8,7 @@ from typing import Any
 
 import yaml
 
-from eha_control.param_specs import EXTRA_DEFAULTS, NODE_SPECS, check_value
+from eha_control.param_specs import EXTRA_DEFAULTS, NODE_SPECS, check_value, rig_inconsistency
 
 NODES = ("plant_node", "dob_node", "controller_node", "reference_node", "recorder_node")
 ROS_BUILTIN_PARAMS = ("use_sim_time", "start_type_description_service")  # declared by rclpy itself
@@ -63,6 +63,12 @@ def overlay_params(params: dict[str, dict[str, Any]], path: str | os.PathLike) -
     (`check_overlay`): a file with a typo or a wrong value changes nothing and raises ConfigError."""
     common, overlay = _read(Path(path))
     common, overlay = check_overlay(path, common, overlay)
+    plant = {**params.get("plant_node", {}), **common, **overlay.get("plant_node", {})}
+    for name, values in (("plant_node", plant), ("rig_emulator", {**plant, **params.get("rig_emulator", {}), **common,
+                                                                   **overlay.get("rig_emulator", {})})):
+        reason = rig_inconsistency(values)
+        if reason:
+            raise ConfigError(f"{path}: {name}: {reason}")
     for name in set(params) | set(overlay):
         params.setdefault(name, {}).update({**common, **overlay.get(name, {})})
     return params

@@ -48,6 +48,19 @@ PLANT = {
     "dist_r": ("pendulum rate r", "rad/m", 0.0, 1e6),
     "substeps": ("RK4 steps per period", "-", 1, 1000),
     "valve_tau": ("servo-valve lag, 0 = ideal", "s", 0.0, 1.0),
+    # rig effects (docs/design.md "Rig effects"), each off at 0
+    "valve_omega": ("rig: spool natural frequency omega_v, 0 = the spool follows the current", "rad/s", 0.0, 2e4),
+    "valve_zeta": ("rig: spool damping ratio zeta_v", "-", 0.0, 10.0),
+    "valve_stroke": ("rig: full spool stroke as the current that reaches it (flow limit), 0 = none", "mA", 0.0, 100.0),
+    "valve_null": ("rig: valve null bias, the current of zero flow", "mA", -10.0, 10.0),
+    "dist_x0": ("rig: the load's zero offset x0 in m_L*sin(r*(x1 - x0))", "m", -0.1, 0.1),
+    "dist_a_s": ("rig: static friction at rest (Stribeck), at or below dist_a = none", "N", 0.0, 1e6),
+    "dist_v_s": ("rig: Stribeck velocity", "m/s", 0.0, 10.0),
+    "struct_m": ("rig: load mass behind the structure's spring, part of m", "kg", 0.0, 1e4),
+    "struct_k": ("rig: structure stiffness between piston and load mass, 0 = rigid", "N/m", 0.0, 1e9),
+    "struct_c": ("rig: structure damping", "N s/m", 0.0, 1e6),
+    "offset_x1": ("rig: position sensor offset", "m", -0.1, 0.1),
+    "offset_x3": ("rig: load-pressure sensor offset", "Pa", -1e7, 1e7),
     "noise_x1": ("position noise std", "m", 0.0, 1.0),
     "noise_x2": ("velocity noise std", "m/s", 0.0, 10.0),
     "noise_x3": ("pressure noise std", "Pa", 0.0, 1e8),
@@ -165,6 +178,16 @@ RECORDER = {
 EXTRA_DEFAULTS = {"nice": 0, "cpu_dma_latency": -1, "duration": 0.0, "min_subscribers": 0, "min_state_subscribers": 3,
                   "min_clock_subscribers": 0, "wait_for_recorder": False, "wait_for_answers": False,
                   "summary_path": "", "lockstep": True, "params_file": ""}
+
+
+def rig_inconsistency(plant: dict) -> str | None:
+    """Why the plant parameters' rig effects cannot go with its model, or None: the structure's load mass
+    is part of the mass m, so 0 < struct_m < m when struct_k > 0."""
+    if float(plant.get("struct_k", 0.0)) > 0.0 and "m" in plant:
+        m, m_s = float(plant["m"]), float(plant.get("struct_m", 0.0))
+        if not 0.0 < m_s < m:
+            return f"struct_m={m_s:g} kg must be > 0 and below m={m:g} kg (the load mass is part of m)"
+    return None
 
 
 def check_value(spec: tuple, name: str, value: object) -> str | None:

@@ -7,9 +7,11 @@ fault and current limit, advances the plant by dt, then sends ENCODER and PRESSU
 realism and faults: sensor noise (plant_node noise_* parameters), sensor-frame latency in steps,
 random drop of sensor frames, a stuck encoder and bus-off periods.
 
-Parameters are `load_params(params_file)['plant_node']`, overlaid by an optional `rig_emulator`
+Parameters are `load_params(params_file)['plant_node']`, overlaid (with `plant_profile=True`, as the CLI
+does: `./eha.sh rig` and `run --with-emulator`) by the plant_node section of the `plant_profile` file
+(config/rig_like.yaml by default: an emulated rig has a rig's effects), by an optional `rig_emulator`
 section of that file and then by `overrides`; the emulator-only keys and their defaults are in the
-`rig_emulator` section of config/eha.yaml.
+`rig_emulator` section of config/eha.yaml. In-process (tests) the plant is plant_node's unless asked.
 
 CLI: `rig_emulator [--can-interface I --can-channel C --bitrate B --duration S --params FILE
 --bus-off T:D --stuck-encoder T:D --drop-rate F --latency-steps N --summary FILE]` (also `./eha.sh rig`).
@@ -37,14 +39,32 @@ import can
 
 from eha_control.canbus.codec import CounterCheck, DriverStatus, FrameError, RigCodec, next_counter, set_rx_buffer
 from eha_control.canbus.udp_filter import drop_own_frames
-from eha_control.config import ConfigError, load_params
+from eha_control.config import ConfigError, config_file, load_params, read_overlay
 from eha_control.model.eha import EHAParams
+from eha_control.param_specs import rig_inconsistency
 from eha_control.rt.loop import hold_cpu_dma_latency, set_nice, set_realtime_priority
 from eha_control.tools.can_run import READY_LINE
 from eha_control.tools.errors import OneLineParser
-from eha_sim.plant import EHAPlant, SensorModel
+from eha_sim.plant import EHAPlant, RigEffects, SensorModel
 
 _MAX_RX_PER_STEP = 1000
+
+
+def emulator_params(params_file: str | os.PathLike | None = None, profile: bool = False) -> dict[str, Any]:
+    """The emulator's parameters: plant_node of `params_file` (over config/eha.yaml); if `profile`, the
+    plant_node section of the `plant_profile` file (config/rig_like.yaml by default: the rig effects) over
+    that; then its own section."""
+    all_params = load_params(params_file)
+    plant, own = all_params["plant_node"], all_params["rig_emulator"]
+    profile = str(own.get("plant_profile", "")) if profile else ""
+    if profile:
+        path = config_file(profile) if os.sep not in profile else profile
+        plant = {**plant, **read_overlay(path)[1].get("plant_node", {})}
+    base = {**plant, **own}
+    reason = rig_inconsistency(base)
+    if reason:
+        raise ConfigError(f"rig_emulator: plant_profile {profile}: {reason}")
+    return base
 
 
 class RigEmulator:
@@ -56,10 +76,10 @@ class RigEmulator:
         overrides: dict[str, Any] | None = None,
         params_file: str | os.PathLike | None = None,
         codec: RigCodec | None = None,
+        plant_profile: bool = False,
     ) -> None:
-        all_params = load_params(params_file)
-        base = {**all_params["plant_node"], **all_params["rig_emulator"]}
         overrides = dict(overrides or {})
+        base = emulator_params(params_file, plant_profile)
         unknown = set(overrides) - set(base) - set(EHAParams.__dataclass_fields__)
         if unknown:
             raise ValueError(f"unknown rig emulator parameters: {sorted(unknown)}")
@@ -67,7 +87,7 @@ class RigEmulator:
         p = self.params
         self.bus = bus
         self.codec = codec or RigCodec()
-        self.plant = EHAPlant(EHAParams.from_dict(p), substeps=int(p["substeps"]))
+        self.plant = EHAPlant(EHAParams.from_dict(p), int(p["substeps"]), RigEffects.from_dict(p))
         self.sensors = SensorModel.from_dict(p)
         self.watchdog_timeout = float(p["watchdog_timeout"])
         self.current_limit = float(p["current_limit"])
@@ -414,7 +434,8 @@ def _main(argv: list[str] | None) -> int:
                   bitrate=args.bitrate or bus_cfg["bitrate"])
     set_rx_buffer(bus, bus_cfg["rx_buffer"])
     try:
-        emu = RigEmulator(bus, overrides, params_file=args.params, codec=RigCodec(args.dbc or bus_cfg["dbc"]))
+        emu = RigEmulator(bus, overrides, params_file=args.params, codec=RigCodec(args.dbc or bus_cfg["dbc"]),
+                          plant_profile=True)
         emu.echo_filtered = drop_own_frames(bus, emu._own_ids)  # its own frames dropped in the kernel
         prio = int(emu.params["rt_priority"]) if args.rt_priority is None else args.rt_priority
         why = set_realtime_priority(prio)

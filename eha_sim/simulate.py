@@ -10,8 +10,8 @@ from eha_control.control.controller import TrackingController
 from eha_control.control.design import controller_gains
 from eha_control.control.observer import make_estimator
 from eha_control.control.reference import Reference
-from eha_control.model.eha import EHAParams, disturbance
-from eha_sim.plant import EHAPlant, SensorModel
+from eha_control.model.eha import EHAParams
+from eha_sim.plant import EHAPlant, RigEffects, SensorModel
 
 
 @dataclass
@@ -36,13 +36,13 @@ def simulate(params: dict[str, dict[str, Any]], duration: float,
              events: Sequence[tuple[float, dict[str, float]]] = ()) -> Trace:
     """Run plant + estimator + controller for `duration` seconds; returns the sampled trace.
 
-    `events`: (time [s], {plant parameter: new value}) changes of the plant during the run (e.g. the
-    supply pressure dropping); the controller and the DOB keep their model."""
+    `events`: (time [s], {plant parameter: new value}) changes of the plant (its model parameters and rig
+    effects) during the run (e.g. the supply pressure dropping); the controller and the DOB keep their model."""
     pp, dp, cp, rp = (params[n] for n in ("plant_node", "dob_node", "controller_node", "reference_node"))
     rate = float(cp["rate_hz"])
     dt = 1.0 / rate
     truth = EHAParams.from_dict(pp)
-    plant = EHAPlant(truth, int(pp["substeps"]))
+    plant = EHAPlant(truth, int(pp["substeps"]), RigEffects.from_dict(pp))
     sensor = SensorModel.from_dict(pp)
     model, gains, _ = controller_gains(cp, dt)
     est = make_estimator(model, dp)
@@ -55,7 +55,12 @@ def simulate(params: dict[str, dict[str, Any]], duration: float,
     for i in range(n + 1):
         t = i * dt
         while pending and t >= pending[0][0] - 1e-12:
-            plant.p = replace(plant.p, **pending.pop(0)[1])
+            change = pending.pop(0)[1]
+            other = set(change) - set(EHAParams.__dataclass_fields__) - set(RigEffects.__dataclass_fields__)
+            if other:
+                raise ValueError(f"events: {', '.join(sorted(other))} cannot change during a run")
+            plant.p = replace(plant.p, **{k: v for k, v in change.items() if k in EHAParams.__dataclass_fields__})
+            plant.rig = replace(plant.rig, **{k: v for k, v in change.items() if k in RigEffects.__dataclass_fields__})
         x1, x2, x3 = sensor.measure(*plant.state)
         r = ref.sample(t, dt)
         d_hat = est.update(x1, x2, x3, dt)
@@ -68,7 +73,7 @@ def simulate(params: dict[str, dict[str, Any]], duration: float,
         tr.x2.append(x2)
         tr.x3.append(x3)
         tr.force.append(truth.A * x3)
-        tr.d.append(disturbance(truth, plant.x1, plant.x2))
+        tr.d.append(plant.disturbance())
         tr.d_hat.append(d_hat)
         tr.u.append(u)
         tr.theta_hat.append(ctl.theta_hat)

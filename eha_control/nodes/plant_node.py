@@ -42,7 +42,7 @@ from eha_control.nodes.polled import PolledInputs
 from eha_control.param_specs import PLANT
 from eha_control.rt.loop import DeadlineLoop
 from eha_control.rt.stats import LoopStats, Samples
-from eha_sim.plant import EHAPlant, SensorModel
+from eha_sim.plant import EHAPlant, RigEffects, SensorModel
 
 START_SETTLE_S = 0.5  # after discovery, before the first lockstep sample [s]
 GRAPH_POLL_S = 0.05  # graph readiness check period before the start [s]
@@ -58,7 +58,7 @@ class PlantNode(Node):
         super().__init__("plant_node")
         self.p = declare_params(self, PLANT, "plant_node")
         self.params = EHAParams.from_dict(self.p)
-        self.plant = EHAPlant(self.params, int(self.p["substeps"]))
+        self.plant = EHAPlant(self.params, int(self.p["substeps"]), RigEffects.from_dict(self.p))
         self.sensor = SensorModel.from_dict(self.p)
         self.dt = 1.0 / float(self.p["rate_hz"])
         self.period_ns = int(round(1e9 * self.dt))
@@ -131,10 +131,11 @@ class PlantNode(Node):
     def apply_params(self, new: dict) -> str | None:
         try:
             params = EHAParams.from_dict(new)
+            rig = RigEffects.from_dict(new)
         except (TypeError, ValueError) as exc:
             return str(exc)
         self.params = params  # single-threaded node: no step runs during this callback
-        self.plant.p = params
+        self.plant.p, self.plant.rig = params, rig
         self.guard.configure(guard_limits(new))
         self.sensor = SensorModel.from_dict(new)
         return None
