@@ -24,9 +24,11 @@ plant_node:
     # error of the linkage's pin; it gives 18 N of load at x1 = 0.
     dist_x0: 0.001      # [m]
     # Static friction: hydraulic-cylinder seals break away at 1.2-2 x their Coulomb friction, the excess decaying
-    # within a few mm/s (Jelali & Kroll ch. 3; Armstrong-Helouvry et al., Automatica 1994): 1.5 x the paper's 20 N.
+    # within some mm/s to cm/s (Jelali & Kroll ch. 3; Armstrong-Helouvry et al., Automatica 1994): 1.5 x the
+    # paper's 20 N. v_s = 10 mm/s, also above the velocity the sgn's chatter at rest reaches in one 50 us RK4 step
+    # (h*(a + a_s)/m = 5 mm/s), so the plant resolves the peak.
     dist_a_s: 30.0      # [N]
-    dist_v_s: 0.005     # [m/s]
+    dist_v_s: 0.01      # [m/s]
     # --- structure: part of the moving mass on a spring and damper behind the piston ---
     # The paper's force shows "oscillations ... because of the structural vibration". A lab rig's load arm and
     # its coupling: a mode at 30 Hz (the first bending modes of such arms lie at 10-50 Hz), 40 % of m in it,
