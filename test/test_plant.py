@@ -6,11 +6,11 @@ from pathlib import Path
 
 import pytest
 
-from eha_control.config import load_params
+from eha_control.config import config_file, load_params
 from eha_control.control.paper_cases import case_params
 from eha_control.model.eha import EHAParams, derivatives
-from eha_sim.plant import EHAPlant
-from eha_sim.simulate import simulate
+from eha_sim.plant import EHAPlant, RigEffects
+from eha_sim.simulate import metrics, simulate
 
 DT = 1e-3
 
@@ -117,17 +117,20 @@ def test_rhs_arrays_is_the_model():
         assert [float(v[i]) for v in arr] == pytest.approx(want, rel=1e-12)
 
 
-def _kernel_vs_python(p: EHAParams, currents, substeps: int, dt: float, start=(0.0, 0.0, 0.0)) -> tuple[int, int]:
+def _kernel_vs_python(p: EHAParams, currents, substeps: int, dt: float, start=(0.0, 0.0, 0.0),
+                      rig: RigEffects | None = None) -> tuple[int, int]:
     """Advance two plants with the same currents, `advance` (numba) and `advance_python` (the reference),
-    asserting after every period that (x1, x2, x3, i_valve) are identical. Returns (periods, clamped periods)."""
-    fast, ref = EHAPlant(p, substeps), EHAPlant(p, substeps)
+    asserting after every period that every state (with the rig's) is identical. Returns (periods, clamped
+    periods)."""
+    fast, ref = EHAPlant(p, substeps, rig or RigEffects()), EHAPlant(p, substeps, rig or RigEffects())
     fast.reset(*start)
     ref.reset(*start)
     clamped = 0
     for k, u in enumerate(currents):
         fast.advance(u, dt)
         ref.advance_python(u, dt)
-        got, want = (fast.x1, fast.x2, fast.x3, fast.i_valve), (ref.x1, ref.x2, ref.x3, ref.i_valve)
+        got, want = ([fast.x1, fast.x2, fast.x3, fast.i_valve, fast.xv, fast.vv, fast.y, fast.vy],
+                     [ref.x1, ref.x2, ref.x3, ref.i_valve, ref.xv, ref.vv, ref.y, ref.vy])
         assert got == want, f"period {k}: numba {got} != python {want}"
         clamped += abs(ref.x3) == p.Ps
     assert fast.t == ref.t
@@ -172,3 +175,54 @@ def test_eha_control_never_imports_numba():
             names = [a.name for a in node.names] if isinstance(node, ast.Import) else (
                 [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
             assert not any(n == "numba" or n.startswith("numba.") for n in names), path
+
+
+RIG_LIKE = load_params(config_file("rig_like.yaml"))["plant_node"]
+
+
+@pytest.mark.parametrize("valve_tau", [0.0, 1e-3])
+def test_kernel_is_the_python_reference_with_the_rig_effects(valve_tau):
+    """config/rig_like.yaml's effects (spool, stroke limit reached, null bias, offset load, Stribeck, structure)
+    through a sine and 12 mA steps: the kernel is still its Python source, bit for bit."""
+    p = replace(EHAParams.from_dict(RIG_LIKE), valve_tau=valve_tau)
+    rig = RigEffects.from_dict(RIG_LIKE)
+    u = [3.0 * math.sin(2 * math.pi * 2.0 * k * DT) + (12.0 if (k // 500) % 4 == 1 else 0.0) for k in range(3000)]
+    _kernel_vs_python(p, u, 20, DT, rig=rig)
+
+
+@pytest.fixture(scope="module")
+def rig_case1():
+    prm = case_params("1", load_params(config_file("rig_like.yaml")))
+    return EHAParams.from_dict(prm["plant_node"]), RigEffects.from_dict(prm["plant_node"]), simulate(prm, 2.0).u
+
+
+def test_rk4_fourth_order_with_the_rig_states(rig_case1):
+    """Case 1's currents on the rig-like plant without (6) (so smooth: spool, null bias, structure; the stroke
+    is not reached): halving h cuts the error ~16x (measured 11.7x), and the chosen step's position error is
+    1.3e-9 m RMS, the load mass's 4e-12 m, against a 20x finer step (measured 2026-12-21)."""
+    p, rig, u = rig_case1
+
+    def replay(n: int) -> list[tuple[float, float, float, float]]:
+        plant, out = EHAPlant(p, n, rig), []
+        for v in u:
+            plant.advance(v, DT)
+            out.append((plant.x1, plant.x2, plant.x3, plant.y))
+        return out
+
+    ref = replay(400)
+    e_half, e_full = _rms(replay(10), ref, 0), _rms(replay(20), ref, 0)
+    assert e_half / e_full > 8.0
+    assert e_full < 1e-8 and _rms(replay(20), ref, 3) < 1e-10
+    assert _rms(replay(20), ref, 2) * p.A < 0.1  # force error [N]
+
+
+def test_closed_loop_figures_on_the_rig_like_plant_hold_at_a_finer_step():
+    """With Stribeck friction and the structure the closed loop keeps small limit cycles (force oscillations at
+    ~85 and ~175 Hz, measured): trajectories at two steps part at the size of the error itself, so what the
+    step must keep is the figures: Case 4's RMS error over 1-3 s at the plant's step within 15 % of a 20x finer
+    step's (measured 5 %: 5.03 vs 5.27 um)."""
+    prm = case_params("4", load_params(config_file("rig_like.yaml")))
+    fine = case_params("4", load_params(config_file("rig_like.yaml")))
+    fine["plant_node"]["substeps"] = 20 * int(prm["plant_node"]["substeps"])
+    got, want = (metrics(simulate(q, 3.0), 1.0, 3.0)["rms_err_mm"] for q in (prm, fine))
+    assert got == pytest.approx(want, rel=0.15)
