@@ -5,8 +5,9 @@
 #   events: [{t: T, scale|set: {...}}]  the same, from simulated time T [s] on (e.g. the supply dropping)
 #   model_too: true               the DOB and the controller get the same model values (plant = model)
 # Names: the model (m, A, k, b, Ps, alpha, beta, gamma, kv), the disturbance (dist_a, dist_m_L, dist_r),
-# valve_tau [s], and the sensors (noise_x1 [m], noise_x2 [m/s], noise_x3 [Pa], quant_x1 [m], quant_x3 [Pa],
-# noise_seed).
+# valve_tau [s], the sensors (noise_x1 [m], noise_x2 [m/s], noise_x3 [Pa], quant_x1 [m], quant_x3 [Pa],
+# noise_seed, offset_x1 [m], offset_x3 [Pa]) and the other rig effects (config/eha.yaml plant_node; their
+# variants: config/robustness_rig.yaml).
 variants:
   nominal: {}
   alpha x0.7: {scale: {alpha: 0.7}}

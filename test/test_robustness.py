@@ -101,3 +101,22 @@ def test_model_too_must_be_a_boolean(tmp_path):
     f.write_text("variants:\n  heavy: {set: {m: 2.0}, model_too: 1}\n")
     with pytest.raises(ConfigError, match=r"variant 'heavy': model_too must be true or false"):
         read_variants(f, P)
+
+
+def test_rig_effect_variants_are_the_rig_like_profile_one_at_a_time():
+    """config/robustness_rig.yaml: each effect alone and all of them, at config/rig_like.yaml's values."""
+    from eha_control.config import read_overlay
+
+    profile = read_overlay(config_file("rig_like.yaml"))[1]["plant_node"]
+    vs = {v.name: v for v in read_variants(config_file("robustness_rig.yaml"), P["plant_node"])}
+    assert vs["ideal"].plant == {} and vs["rig-like (all)"].plant == profile
+    alone = [v.plant for n, v in vs.items() if n not in ("ideal", "rig-like (all)")]
+    assert all(profile[k] == x for plant in alone for k, x in plant.items())
+    assert sorted(k for plant in alone for k in plant) == sorted(profile)  # each effect in one variant
+
+
+def test_a_structure_heavier_than_the_model_is_a_clear_error(tmp_path):
+    f = tmp_path / "v.yaml"
+    f.write_text("variants:\n  v: {set: {struct_k: 7106.0, struct_m: 0.7}}\n")
+    with pytest.raises(ConfigError, match="variant 'v': struct_m=0.7 kg must be > 0 and below m=0.5 kg"):
+        read_variants(f, P["plant_node"])

@@ -28,13 +28,14 @@ import yaml
 from eha_control.config import ConfigError, config_file, load_params
 from eha_control.control.paper_cases import CASES, case_params
 from eha_control.model.eha import EHAParams
-from eha_control.param_specs import MODEL
+from eha_control.param_specs import MODEL, rig_inconsistency
 from eha_control.tools.errors import positive_float, positive_int
-from eha_sim.plant import SensorModel
+from eha_sim.plant import RigEffects, SensorModel
 from eha_sim.simulate import metrics, simulate
 
 SCALABLE = tuple(f.name for f in dataclasses.fields(EHAParams) if f.type in ("float", float))
-SETTABLE = SCALABLE + ("valve_tau",) + tuple(f.name for f in dataclasses.fields(SensorModel))
+SETTABLE = SCALABLE + ("valve_tau",) + tuple(f.name for f in dataclasses.fields(SensorModel)) + \
+    tuple(f.name for f in dataclasses.fields(RigEffects))
 WINDOW_S = 2.0  # RMS from this time to the end of the run [s]
 SAT_FRACTION = 0.01  # a job whose |u| sits at u_max for more than this fraction of the window is marked saturated
 
@@ -99,8 +100,12 @@ def read_variants(path: str | os.PathLike, base: dict[str, Any]) -> list[Variant
             if isinstance(t, bool) or not isinstance(t, (int, float)) or not t >= 0.0:
                 raise ConfigError(f"{where}: events[{k}]: needs 't: T' with T >= 0 [s]")
             events.append((float(t), _values(f"{where}: events[{k}]", ev, base)))
-        out.append(Variant(str(name), _values(where, {k: body.get(k) for k in ("scale", "set")}, base), tuple(events),
-                           model_too))
+        plant = _values(where, {k: body.get(k) for k in ("scale", "set")}, base)
+        for values in (plant, *(e[1] for e in events)):
+            reason = rig_inconsistency({**base, **plant, **values})
+            if reason:
+                raise ConfigError(f"{where}: {reason}")
+        out.append(Variant(str(name), plant, tuple(events), model_too))
     return out
 
 
