@@ -41,24 +41,25 @@ def _rig_rhs(x1, x2, x3, xv, vv, y, vy, iv, m, A, k, b, Ps, alpha, beta, g, dist
 
     xv, vv: spool position as the current that holds it [mA] and its rate [mA/s] (used if omega_v > 0);
     y, vy: the load mass's position [m] and velocity [m/s] (used if k_s > 0). The valve opening is the spool
-    (or iv) limited to +-i_stroke (if > 0) less the null bias i_null; the model's rhs gives (7) with (6) for it
-    and the piston's mass (m less the structure's m_s), the load (6) at x1 - x0 when x0 != 0; the rig's extra
-    forces on the piston (the Stribeck excess, the structure's spring and damper) are F."""
+    (or iv) limited to +-i_stroke (if > 0) less the null bias i_null; the model's rhs gives (7) for it and the
+    piston's mass (m less the structure's m_s), with (6) unless the rig's friction (Stribeck) or load (at
+    x1 - x0) replace it; those and the structure's spring and damper are the extra force F on the piston."""
     spool = omega_v > 0.0
     struct = k_s > 0.0
     s = xv if spool else iv
     if i_stroke > 0.0:
         s = min(max(s, -i_stroke), i_stroke)
     m_p = m - m_s if struct else m  # the piston's share of m [kg]
-    d1, d2, d3 = _f(x1, x2, x3, s - i_null, m_p, A, k, b, Ps, alpha, beta, g, dist_on, a,
-                    0.0 if x0 != 0.0 else m_L, r)
+    stribeck = a_s > a and v_s > 0.0
+    own_d = dist_on and (stribeck or x0 != 0.0)  # the rig's friction and load in place of (6)
+    d1, d2, d3 = _f(x1, x2, x3, s - i_null, m_p, A, k, b, Ps, alpha, beta, g, dist_on and not own_d, a, m_L, r)
     F = 0.0
-    if dist_on:
-        if a_s > a and v_s > 0.0:
+    if own_d:
+        f = a
+        if stribeck:
             q = x2 / v_s
-            F += (a_s - a) * math.exp(-q * q) * (1.0 if x2 > 0.0 else (-1.0 if x2 < 0.0 else 0.0))
-        if x0 != 0.0:
-            F += m_L * math.sin(r * (x1 - x0))
+            f += (a_s - a) * math.exp(-q * q)
+        F = f * (1.0 if x2 > 0.0 else (-1.0 if x2 < 0.0 else 0.0)) + m_L * math.sin(r * (x1 - x0))
     dvx, dvv, dvy = 0.0, 0.0, 0.0
     if struct:
         fs = k_s * (x1 - y) + c_s * (x2 - vy)  # the structure's spring and damper on the piston [N]
