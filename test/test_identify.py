@@ -13,8 +13,9 @@ from eha_sim.simulate import simulate
 TRUE = {"alpha": 0.8, "gamma": 1.15, "m": 1.5}  # plant / model, the issue's mismatched plant (and a = 30 N)
 
 
-def _plant_run(profile: str = "ident", duration: float = 6.0, **plant):
-    p = case_params("4", load_params())
+def _plant_run(profile: str = "ident", duration: float = 6.0, params: str | None = None, **plant):
+    """Case 4 on the mismatched plant (a params file's plant, e.g. config/rig_like.yaml, under it) -> samples."""
+    p = case_params("4", load_params(params))
     pp = p["plant_node"]
     for k, f in TRUE.items():
         pp[k] = pp[k] * f
@@ -99,3 +100,14 @@ def test_the_overlay_is_read_back_by_run_and_rerun(tmp_path):
         assert q[node]["gamma"] == pytest.approx(p["plant_node"]["gamma"], rel=0.01)
     assert q["plant_node"]["m"] == load_params()["plant_node"]["m"]  # the plant is not the overlay's
     assert "# The load (6) identified with it" in out.read_text()
+
+
+def test_a_rig_like_plant_shows_in_the_residuals():
+    """The synthetic run on config/rig_like.yaml's plant (spool, null bias, structure, Stribeck, offsets:
+    effects (7) lacks) is fitted; its one-step pressure residual shows the structure the model misses
+    (measured 12.9 kPa), where the mismatched ideal plant's is rounding (measured 3e-11 Pa)."""
+    from eha_control.config import config_file
+
+    fits = [fit(*_plant_run(params=f), 1e-3) for f in (None, config_file("rig_like.yaml"))]
+    ideal, rig = (f.residual_rms["one-step x3 [Pa]"] for f in fits)
+    assert ideal < 1.0 and rig > 1e3
