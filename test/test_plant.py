@@ -220,7 +220,7 @@ def test_closed_loop_figures_on_the_rig_like_plant_hold_at_a_finer_step():
     """With Stribeck friction and the structure the closed loop keeps small limit cycles (force oscillations at
     ~85 and ~175 Hz, measured): trajectories at two steps part at the size of the error itself, so what the
     step must keep is the figures: Case 4's RMS error over 1-3 s at the plant's step within 15 % of a 20x finer
-    step's (measured 5 %: 5.03 vs 5.27 um)."""
+    step's (measured 4 %: 5.03 vs 5.25 um)."""
     prm = case_params("4", load_params(config_file("rig_like.yaml")))
     fine = case_params("4", load_params(config_file("rig_like.yaml")))
     fine["plant_node"]["substeps"] = 20 * int(prm["plant_node"]["substeps"])
