@@ -2,7 +2,8 @@
 
 In can mode `can_bridge_node` replaces `plant_node`; the graph always runs in real time (a rig cannot
 be stepped). `--with-emulator` also starts `rig_emulator` on the same bus with the run's parameters
-(case, disturbance) and checks at the end that the frame counters of both sides agree.
+(case, disturbance; its plant takes `rig_emulator.plant_profile`, config/rig_like.yaml by default) and
+checks at the end that the frame counters of both sides agree.
 """
 from __future__ import annotations
 
