@@ -306,8 +306,10 @@ def test_unknown_override_rejected(buses) -> None:
 
 
 def test_main_cli_runs_on_virtual_bus(capsys) -> None:
+    # --rt-priority 0: in-process, SCHED_FIFO 60 and its 5 s RLIMIT_RTTIME would stay with the test worker,
+    # and a later test computing 5 s without blocking would end it (SIGXCPU)
     assert main(["--can-interface", "virtual", "--can-channel", channel(), "--duration", "0.05",
-                 "--drop-rate", "0.5"]) == 0
+                 "--drop-rate", "0.5", "--rt-priority", "0"]) == 0
     stats = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert stats["steps"] == 50 and stats["sent"] > 0 and stats["dropped"] > 0
 
