@@ -58,12 +58,15 @@ def emulator_params(params_file: str | os.PathLike | None = None, profile: bool 
     plant, own = all_params["plant_node"], all_params["rig_emulator"]
     profile = str(own.get("plant_profile", "")) if profile else ""
     if profile:
-        path = config_file(profile) if os.sep not in profile else profile
+        try:
+            path = config_file(profile) if os.sep not in profile else profile
+        except FileNotFoundError:
+            raise ConfigError(f"plant_profile '{profile}': no such file in config/") from None
         plant = {**plant, **read_overlay(path)[1].get("plant_node", {})}
     base = {**plant, **own}
     reason = rig_inconsistency(base)
     if reason:
-        raise ConfigError(f"rig_emulator: plant_profile {profile}: {reason}")
+        raise ConfigError(f"plant_profile {profile}: {reason}")
     return base
 
 

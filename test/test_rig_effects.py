@@ -246,6 +246,9 @@ def test_the_emulator_process_takes_the_rig_like_plant(tmp_path):
     ideal = tmp_path / "ideal.yaml"
     ideal.write_text('rig_emulator:\n  ros__parameters:\n    plant_profile: ""\n')
     assert not RigEffects.from_dict(emulator_params(ideal, True)).any
+    ideal.write_text('rig_emulator:\n  ros__parameters:\n    plant_profile: "rig_lik.yaml"\n')
+    with pytest.raises(ConfigError, match="plant_profile 'rig_lik.yaml': no such file in config/"):
+        emulator_params(ideal, True)
 
 
 @pytest.mark.parametrize("case", ["4", "pi"])
