@@ -390,7 +390,7 @@ def can_ab_figures(out: Path, args: argparse.Namespace) -> dict[str, Any]:
     for prefix, n, hog in (("can_ab", args.can_ab, False), ("can_ab_hog", args.can_ab_hog, True)):
         if n <= 0:
             continue
-        r = can_ab.ab(n, out / prefix, args.can_ab_duration, hog=hog, params=args.params)
+        r = can_ab.ab(n, out / prefix, args.can_ab_duration, hog=hog, params=args.params or can_ab.PLANTS["ideal"])
         if "can_ab_skipped" in r:
             return {"can_ab_skipped": r["can_ab_skipped"]}
         runs += r.pop("runs")

@@ -34,9 +34,12 @@ import numpy as np
 import yaml
 
 from eha_control.bag.metrics import answered_end, load_series, tracking_errors
+from eha_control.config import config_file
 from eha_control.tools import netns
 from eha_control.tools.can_run import FIXTURE_OVERRUNS_MAX
 
+# the emulator's plant by name: the params overlay that selects it (None: the emulator's own plant_profile)
+PLANTS: dict[str, str | None] = {"ideal": str(config_file("ideal_emulator.yaml")), "rig": None}
 GAP_MS = 1.5  # a state interval longer than this counts as a gap [ms]
 SETTLE_S = 1.0  # CPU window: from this long after the start gate to this long before the end [s]
 T_FROM_S = 2.0  # tracking window start [s]
@@ -269,13 +272,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--hog", action="store_true")
     ap.add_argument("--out", default="out/bench/can_ab")
     ap.add_argument("--json", default=None)
-    ap.add_argument("--params", default=None)
+    ap.add_argument("--params", default=None, help="a params overlay (default: the --plant one)")
+    ap.add_argument("--plant", choices=PLANTS, default="ideal",
+                    help="the emulator's plant: ideal (model (7), config/ideal_emulator.yaml) or rig (rig-like, "
+                         "its plant_profile); --params replaces it")
     ap.add_argument("--separate", action="store_true", help="separate processes instead of the composed chain")
     a = ap.parse_args(argv)
     if a.probe is not None:  # the bare probe beside a run (a process of its own)
         print(json.dumps(bare_probe(a.probe, a.probe_priority)))
         return 0
-    r = ab(a.rounds, Path(a.out), a.duration, a.hog, params=a.params, compose=not a.separate)
+    r = ab(a.rounds, Path(a.out), a.duration, a.hog, params=a.params or PLANTS[a.plant], compose=not a.separate)
     text = json.dumps(r, indent=1, default=float)
     if a.json:
         Path(a.json).write_text(text)
