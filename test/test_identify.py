@@ -99,3 +99,18 @@ def test_the_overlay_is_read_back_by_run_and_rerun(tmp_path):
         assert q[node]["gamma"] == pytest.approx(p["plant_node"]["gamma"], rel=0.01)
     assert q["plant_node"]["m"] == load_params()["plant_node"]["m"]  # the plant is not the overlay's
     assert "# The load (6) identified with it" in out.read_text()
+
+
+def test_coverage_study_on_two_exact_bags():
+    """The coverage code path on two short noise-free bags of varied plants: the table has a row per
+    printed interval, every bag counted, and each interval holds its plant's value (the data are the
+    model's own, so only the integrator's round-off is left)."""
+    from eha_control.tools.coverage import NAMES, study, table
+
+    rows = study(2, duration=3.0, exact=True)
+    assert list(rows) == list(NAMES)
+    for name, r in rows.items():
+        assert r.bags == 2 and r.inside == 2, name
+    lines = table(rows).splitlines()
+    assert lines[0].startswith("| parameter | truth inside") and len(lines) == 2 + len(NAMES)
+    assert all(line.count("|") == 4 for line in lines)

@@ -57,11 +57,15 @@ FLOOR_FORCE = 0.01  # a parameter that may be zero is identified (as ~0) if its 
 MAX_PERIODS = 3000  # stage 2 uses at most this many periods, evenly strided (each prediction is independent)
 R_RANGE = (1.0, 1000.0)  # search range of the load's rate r [rad/m]
 SUBSTEPS = 20  # RK4 steps per period in the one-step prediction (as the simulator's plant)
+LSQ_XTOL = 1e-10  # the prediction fit stops at steps below this, relative to the scaled parameters [-]
 LSQ_MAX_EVALS = 400  # residual evaluations of the prediction fit at most (least_squares' max_nfev)
 TRUNCATE = 4.0  # the smoothing kernel's half-length [sigma]
+SIMEX_REPLICATES = 3  # noise draws per added-noise level in the SIMEX correction
+SIMEX_SEED = 1  # their generator (the same draws for the same bag: a reproducible fit)
 HAC_MAX_RHO = 0.99  # the scores' lag-1 correlation taken at most this in the bandwidth rule [-]
 NON_NEGATIVE = ("b", "beta")  # may be zero; never negative in the model
 ALL = ("m", "b", "dist_a", "dist_m_L", "dist_r", "alpha", "beta", "G")
+REVERSAL_MARGIN = 1.0  # clear of a reversal: |x2| above this many std of its one-period change [-]
 MIN_SAMPLES = 500  # fewer state samples in the window than this: nothing to fit
 PAIR_TOLERANCE = 0.3  # two samples are one period apart when their stamps differ by dt within 30 % [-]
 MIN_PAIR_FRACTION = 0.5  # fewer one-period pairs than this fraction of the samples: too many gaps to fit [-]
@@ -154,6 +158,16 @@ def one_period_pairs(t: np.ndarray, dt: float) -> np.ndarray:
 def pair_mask(sig: dict[str, np.ndarray]) -> np.ndarray:
     """`sig`'s one-period pairs (`signals` gives them; signals without gaps: every pair)."""
     return sig["pair"] if "pair" in sig else np.ones(len(sig["x1"]) - 1, bool)
+
+
+def no_reversal(x2: np.ndarray) -> np.ndarray:
+    """For each sample but the last: whether the velocity stays clear of zero over the period (|x2| at
+    both ends above `REVERSAL_MARGIN` standard deviations of its one-period change). Near a reversal the
+    friction a*sgn(x2) switches within the period, where the prediction's residual is not smooth in the
+    parameters (a small change moves the switch across a substep): such periods give the fit local
+    minima (measured: the mass 0.7 % off on noise-free data) and are left out."""
+    margin = REVERSAL_MARGIN * float(np.std(np.diff(x2)))
+    return np.minimum(np.abs(x2[:-1]), np.abs(x2[1:])) > margin
 
 
 def segments(pair: np.ndarray, min_len: int) -> list[slice]:
@@ -281,10 +295,12 @@ def stage1(sig: dict[str, np.ndarray], segs: list[slice], A: float, Ps: float, d
     return np.append(p, math.exp(float(best.x))), pp, out
 
 
-def fit(sig: dict[str, np.ndarray], params: dict[str, dict[str, Any]], dt: float) -> Fit:
-    """Stage 1 for the starting point, stage 2 for the estimates (see the module docstring)."""
+def fit(sig: dict[str, np.ndarray], params: dict[str, dict[str, Any]], dt: float,
+        noise: tuple[float, float, float] | None = None) -> Fit:
+    """Stage 1 for the starting point, stage 2 for the estimates, corrected by SIMEX for the sensor
+    noise (std of x1 [m], x2 [m/s], x3 [Pa]; default: the bag's plant_node noise_*, 0 if none)."""
     model = _model(params)
-    A, Ps = float(model["A"]), float(model["Ps"])
+    A, Ps, k = float(model["A"]), float(model["Ps"]), float(model.get("k", 0.0))  # k: the run's
     segs = _stretches(sig, SMOOTH_S / dt)
     pm, pp, out = stage1(sig, segs, A, Ps, dt)
     out.samples, out.window_s = len(sig["x1"]), (float(sig["t"][0]), float(sig["t"][-1]))
@@ -292,7 +308,11 @@ def fit(sig: dict[str, np.ndarray], params: dict[str, dict[str, Any]], dt: float
     alpha0 = float(model["alpha"])
     th0 = np.array([float(model["m"]), max(float(model.get("b", 0.0)), 1.0), pm[2], pm[3], pm[4], alpha0,
                     float(model["beta"]), pp[2] / pp[0] * alpha0])
-    th, cov, rms = prediction_fit(sig, th0, A, Ps, dt, float(model.get("k", 0.0)))  # k: the run's
+    th, cov, rms = prediction_fit(sig, th0, A, Ps, dt, k)
+    noise = sensor_noise(params) if noise is None else noise
+    if any(noise):
+        th, cov_sim = simex(sig, th, noise, A, Ps, dt, k)
+        cov = cov + cov_sim
     x2, x3 = sig["x2"], sig["x3"]
     floor = {"b": FLOOR_FORCE * float(np.std(A * x3)) / max(float(np.std(x2)), 1e-12),
              "beta": FLOOR_FORCE * float(np.std(alpha0 * x2)) / max(float(np.std(x3)), 1e-12)}
@@ -301,6 +321,34 @@ def fit(sig: dict[str, np.ndarray], params: dict[str, dict[str, Any]], dt: float
     out.estimates["G/alpha"] = _ratio(th, cov, run["G/alpha"])
     out.residual_rms.update(rms)
     return out
+
+
+def sensor_noise(params: dict[str, dict[str, Any]]) -> tuple[float, float, float]:
+    """The white sensor noise std of x1 [m], x2 [m/s], x3 [Pa] the run recorded (a simulated plant's)."""
+    pp = params.get("plant_node", {})
+    return tuple(float(pp.get(f"noise_{n}", 0.0)) for n in ("x1", "x2", "x3"))  # type: ignore[return-value]
+
+
+def simex(sig: dict[str, np.ndarray], th: np.ndarray, noise: tuple[float, float, float], A: float, Ps: float,
+          dt: float, k: float) -> tuple[np.ndarray, np.ndarray]:
+    """Errors in the variables: the one-step prediction starts from measured, noisy states, so its
+    estimates are biased (the mass +25 % at 1 um, 1 mm/s and 0.1 bar). SIMEX (Cook and Stefanski
+    1994): refit with `SIMEX_REPLICATES` further noise draws of variance lambda*noise^2 for lambda in
+    1 and 2, and extrapolate the mean estimate quadratically in lambda to -1, no noise. Returns the
+    corrected estimates and the covariance the draws add (the extrapolation's weights 3 and 1)."""
+    rng = np.random.default_rng(SIMEX_SEED)
+    means, covs = [], []
+    for lam in (1.0, 2.0):
+        est = []
+        for _ in range(SIMEX_REPLICATES):
+            noisy = dict(sig)
+            for n, s in zip(("x1", "x2", "x3"), noise):
+                noisy[n] = sig[n] + rng.normal(0.0, math.sqrt(lam) * s, len(sig[n])) if s else sig[n]
+            est.append(prediction_fit(noisy, th, A, Ps, dt, k)[0])
+        e = np.array(est)
+        means.append(e.mean(axis=0))
+        covs.append(np.cov(e.T) / len(e))
+    return 3.0 * th - 3.0 * means[0] + means[1], 9.0 * covs[0] + covs[1]
 
 
 def predict(th: np.ndarray, x1: np.ndarray, x2: np.ndarray, x3: np.ndarray, u: np.ndarray, A: float,
@@ -328,7 +376,7 @@ def prediction_fit(sig: dict[str, np.ndarray], th0: np.ndarray, A: float, Ps: fl
                    ) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
     """scipy's least_squares on the scaled one-step residuals, the parameters relative to `th0`:
     estimates, their covariance (`hac_cov`), the residual RMS per state."""
-    pairs = np.flatnonzero(pair_mask(sig))  # k: samples k and k+1 one period apart
+    pairs = np.flatnonzero(pair_mask(sig) & no_reversal(sig["x2"]))  # k: samples k and k+1 one period apart
     pairs = pairs[::max(1, math.ceil(len(pairs) / MAX_PERIODS))]
     now = tuple(sig[n][pairs] for n in ("x1", "x2", "x3", "u"))
     nxt = tuple(sig[n][pairs + 1] for n in ("x1", "x2", "x3"))
@@ -338,9 +386,11 @@ def prediction_fit(sig: dict[str, np.ndarray], th0: np.ndarray, A: float, Ps: fl
     def res(z: np.ndarray) -> np.ndarray:
         pred = predict(z * pscale, *now, A, Ps, dt, k)
         return np.concatenate([(p - y) / s for p, y, s in zip(pred, nxt, scale)])
-    sol = least_squares(res, np.ones(len(th0)), method="lm", x_scale="jac", max_nfev=LSQ_MAX_EVALS)
+    sol = least_squares(res, np.ones(len(th0)), method="lm", x_scale="jac", xtol=LSQ_XTOL, max_nfev=LSQ_MAX_EVALS)
     n = len(pairs)
-    cov = hac_cov(sol.jac, sol.fun.reshape(3, n)) * np.outer(pscale, pscale)
+    # the solver resolves each parameter to its step tolerance, not finer (noise-free data: no narrower)
+    resolution = np.diag((LSQ_XTOL * (1.0 + np.abs(sol.x))) ** 2)
+    cov = (hac_cov(sol.jac, sol.fun.reshape(3, n)) + resolution) * np.outer(pscale, pscale)
     rms = {f"one-step {name} [{unit}]": float(np.sqrt(np.mean((sol.fun[i * n:(i + 1) * n] * scale[i]) ** 2)))
            for i, (name, unit) in enumerate((("x1", "m"), ("x2", "m/s"), ("x3", "Pa")))}
     return sol.x * pscale, cov, rms
