@@ -9,16 +9,12 @@ Stage 1. Both equations of (7) are linear in their parameters once filtered alik
     mechanics  A*x3 = m*x2' + b*x2 + a*sgn(x2) + m_L*sin(r*x1)         (r by a 1-D search)
     pressure   x3'  = -alpha*x2 - beta*x3 + G*q,  q = sqrt(Ps - sgn(u)*x3)*u,  G = gamma*kv
 
-Every signal is smoothed by the same zero-phase Gaussian kernel (sigma `SMOOTH_S` = 5 ms) and the
-derivatives are those of the smoothed signals (the kernel's derivative), so the equations hold for
-the filtered signals as they do for the raw ones. The kernel keeps what the controller works with
-(a 15 Hz component loses 10 %, equally on both sides) and removes the hydraulic mode: at ~0.9 kHz it
-is seen at the samples aliased near 86 Hz, where the kernel passes 2.6 %. Least squares per
-equation; standard errors from the residual, with the samples counted as the filter's correlation
-length allows (N_eff = N / (2 sqrt(pi) sigma)). A parameter whose standard error exceeds
-`MAX_REL_SE` of its estimate (collinear regressors show so: the covariance carries the correlation)
-is reported as not identifiable from this bag and left out of the overlay. A, Ps and kv are the run's
-(geometry, supply set-point, the valve's datasheet); k is not fitted.
+Every signal is smoothed by the same zero-phase Gaussian kernel (scipy's gaussian_filter1d, sigma
+`SMOOTH_S` = 5 ms) and the derivatives are those of the smoothed signals (the kernel's derivative), so
+the equations hold for the filtered signals as they do for the raw ones. The kernel keeps what the
+controller works with (a 15 Hz component loses 10 %, equally on both sides) and removes the hydraulic
+mode. Least squares per equation: stage 1 gives stage 2 its starting point and the figure. A, Ps
+and kv are the run's (geometry, supply set-point, the valve's datasheet); k is not fitted.
 
 Why stage 1 cannot give the mass: the valve current is held over each period, and the steps of the
 held current excite the hydraulic mode within the period; sampled, that response aliases into the
@@ -27,11 +23,18 @@ large as the inertial one (measured: the mass came out at -0.87 kg for 0.75 kg, 
 interval). No filter removes it, because it is in the band.
 
 Stage 2 therefore predicts each sample from the previous one: the model (7) with (6), integrated
-over the period with the recorded held current (RK4, `SUBSTEPS`), all periods at once, from the
-measured state. The within-period hydraulic response is then modelled, not aliased. The residuals
-of x1, x2 and x3 (each scaled by its one-step increment's spread) are minimized by Levenberg-Marquardt
-over all eight parameters from stage 1's values; standard errors from the Jacobian at the optimum.
-Background and measurements: docs/identification.md.
+over the period with the recorded held current (RK4, `SUBSTEPS`, x3 clamped to the supply as in the
+plant), all periods at once, from the measured state. The within-period hydraulic response is then
+modelled, not aliased. Periods near a velocity reversal are left out (`no_reversal`). The residuals
+of x1, x2 and x3 (each scaled by its one-step increment's spread) are minimized by scipy's
+least_squares over all eight parameters from stage 1's values.
+
+Intervals: the residuals are not white (model error and noise carry over from one period to the
+next), so the covariance is the sandwich with the Newey-West long-run covariance of the scores
+(`hac_cov`), not the Jacobian's s^2 (J'J)^-1. Sensor noise in the measured starting states biases
+the estimates (errors in the variables); SIMEX (`simex`) corrects it when the noise is known and adds
+its own spread. A parameter whose standard error exceeds `MAX_REL_SE` of its estimate is reported as
+not identifiable and left out of the overlay. Background and measurements: docs/identification.md.
 """
 from __future__ import annotations
 
@@ -70,7 +73,6 @@ MIN_SAMPLES = 500  # fewer state samples in the window than this: nothing to fit
 PAIR_TOLERANCE = 0.3  # two samples are one period apart when their stamps differ by dt within 30 % [-]
 MIN_PAIR_FRACTION = 0.5  # fewer one-period pairs than this fraction of the samples: too many gaps to fit [-]
 MECH = ("m", "b", "dist_a", "dist_m_L", "dist_r")
-PRESS = ("alpha", "beta", "G")
 UNITS = {"m": "kg", "b": "N s/m", "dist_a": "N", "dist_m_L": "N", "dist_r": "rad/m", "alpha": "Pa/m",
          "beta": "1/s", "G": "Pa/(s mA sqrt(Pa))", "gamma": "-", "G/alpha": "m/(s mA sqrt(Pa))"}
 
@@ -508,9 +510,13 @@ def run_cli(args: argparse.Namespace) -> int:
     if window is not None and not window[1] > window[0] >= 0.0:
         print("eha.sh identify: --window needs 0 <= T0 < T1 [s]", file=sys.stderr)
         return 2
+    noise = tuple(args.noise) if getattr(args, "noise", None) else None
+    if noise is not None and min(noise) < 0.0:
+        print("eha.sh identify: --noise needs three standard deviations >= 0", file=sys.stderr)
+        return 2
     try:
         sig, params, dt = signals(bag, window)
-        f = fit(sig, params, dt)
+        f = fit(sig, params, dt, noise)
     except (ValueError, OSError, KeyError) as exc:  # IdentifyError, a file that is no MCAP bag, a missing param
         print(f"eha.sh identify: {exc}", file=sys.stderr)
         return 2
@@ -535,3 +541,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--window", nargs=2, type=float, metavar=("T0", "T1"),
                    help="fit over this part of the run [s from the first state]")
     p.add_argument("--out", help="the model overlay to write (default: BAG-model.yaml, figure beside it)")
+    p.add_argument("--noise", nargs=3, type=float, metavar=("X1", "X2", "X3"),
+                   help="the sensors' white noise std of x1 [m], x2 [m/s], x3 [Pa] for the errors-in-variables "
+                        "correction (default: the simulated plant's noise_* recorded in the bag, else none)")
