@@ -32,8 +32,8 @@ least_squares over all eight parameters from stage 1's values.
 Intervals: the residuals are not white (model error and noise carry over from one period to the
 next), so the covariance is the sandwich with the Newey-West long-run covariance of the scores
 (`hac_cov`), not the Jacobian's s^2 (J'J)^-1. Sensor noise in the measured starting states biases
-the estimates (errors in the variables); SIMEX (`simex`) corrects it when the noise is known and adds
-its own spread. A parameter whose standard error exceeds `MAX_REL_SE` of its estimate is reported as
+the estimates (errors in the variables), which no interval of this kind covers: docs/identification.md
+measures by how much. A parameter whose standard error exceeds `MAX_REL_SE` of its estimate is reported as
 not identifiable and left out of the overlay. Background and measurements: docs/identification.md.
 """
 from __future__ import annotations
@@ -63,8 +63,6 @@ SUBSTEPS = 20  # RK4 steps per period in the one-step prediction (as the simulat
 LSQ_XTOL = 1e-10  # the prediction fit stops at steps below this, relative to the scaled parameters [-]
 LSQ_MAX_EVALS = 400  # residual evaluations of the prediction fit at most (least_squares' max_nfev)
 TRUNCATE = 4.0  # the smoothing kernel's half-length [sigma]
-SIMEX_REPLICATES = 3  # noise draws per added-noise level in the SIMEX correction
-SIMEX_SEED = 1  # their generator (the same draws for the same bag: a reproducible fit)
 HAC_MAX_RHO = 0.99  # the scores' lag-1 correlation taken at most this in the bandwidth rule [-]
 NON_NEGATIVE = ("b", "beta")  # may be zero; never negative in the model
 ALL = ("m", "b", "dist_a", "dist_m_L", "dist_r", "alpha", "beta", "G")
@@ -297,10 +295,8 @@ def stage1(sig: dict[str, np.ndarray], segs: list[slice], A: float, Ps: float, d
     return np.append(p, math.exp(float(best.x))), pp, out
 
 
-def fit(sig: dict[str, np.ndarray], params: dict[str, dict[str, Any]], dt: float,
-        noise: tuple[float, float, float] | None = None) -> Fit:
-    """Stage 1 for the starting point, stage 2 for the estimates, corrected by SIMEX for the sensor
-    noise (std of x1 [m], x2 [m/s], x3 [Pa]; default: the bag's plant_node noise_*, 0 if none)."""
+def fit(sig: dict[str, np.ndarray], params: dict[str, dict[str, Any]], dt: float) -> Fit:
+    """Stage 1 for the starting point, stage 2 for the estimates (see the module docstring)."""
     model = _model(params)
     A, Ps, k = float(model["A"]), float(model["Ps"]), float(model.get("k", 0.0))  # k: the run's
     segs = _stretches(sig, SMOOTH_S / dt)
@@ -311,10 +307,6 @@ def fit(sig: dict[str, np.ndarray], params: dict[str, dict[str, Any]], dt: float
     th0 = np.array([float(model["m"]), max(float(model.get("b", 0.0)), 1.0), pm[2], pm[3], pm[4], alpha0,
                     float(model["beta"]), pp[2] / pp[0] * alpha0])
     th, cov, rms = prediction_fit(sig, th0, A, Ps, dt, k)
-    noise = sensor_noise(params) if noise is None else noise
-    if any(noise):
-        th, cov_sim = simex(sig, th, noise, A, Ps, dt, k)
-        cov = cov + cov_sim
     x2, x3 = sig["x2"], sig["x3"]
     floor = {"b": FLOOR_FORCE * float(np.std(A * x3)) / max(float(np.std(x2)), 1e-12),
              "beta": FLOOR_FORCE * float(np.std(alpha0 * x2)) / max(float(np.std(x3)), 1e-12)}
@@ -323,34 +315,6 @@ def fit(sig: dict[str, np.ndarray], params: dict[str, dict[str, Any]], dt: float
     out.estimates["G/alpha"] = _ratio(th, cov, run["G/alpha"])
     out.residual_rms.update(rms)
     return out
-
-
-def sensor_noise(params: dict[str, dict[str, Any]]) -> tuple[float, float, float]:
-    """The white sensor noise std of x1 [m], x2 [m/s], x3 [Pa] the run recorded (a simulated plant's)."""
-    pp = params.get("plant_node", {})
-    return tuple(float(pp.get(f"noise_{n}", 0.0)) for n in ("x1", "x2", "x3"))  # type: ignore[return-value]
-
-
-def simex(sig: dict[str, np.ndarray], th: np.ndarray, noise: tuple[float, float, float], A: float, Ps: float,
-          dt: float, k: float) -> tuple[np.ndarray, np.ndarray]:
-    """Errors in the variables: the one-step prediction starts from measured, noisy states, so its
-    estimates are biased (the mass +25 % at 1 um, 1 mm/s and 0.1 bar). SIMEX (Cook and Stefanski
-    1994): refit with `SIMEX_REPLICATES` further noise draws of variance lambda*noise^2 for lambda in
-    1 and 2, and extrapolate the mean estimate quadratically in lambda to -1, no noise. Returns the
-    corrected estimates and the covariance the draws add (the extrapolation's weights 3 and 1)."""
-    rng = np.random.default_rng(SIMEX_SEED)
-    means, covs = [], []
-    for lam in (1.0, 2.0):
-        est = []
-        for _ in range(SIMEX_REPLICATES):
-            noisy = dict(sig)
-            for n, s in zip(("x1", "x2", "x3"), noise):
-                noisy[n] = sig[n] + rng.normal(0.0, math.sqrt(lam) * s, len(sig[n])) if s else sig[n]
-            est.append(prediction_fit(noisy, th, A, Ps, dt, k)[0])
-        e = np.array(est)
-        means.append(e.mean(axis=0))
-        covs.append(np.cov(e.T) / len(e))
-    return 3.0 * th - 3.0 * means[0] + means[1], 9.0 * covs[0] + covs[1]
 
 
 def predict(th: np.ndarray, x1: np.ndarray, x2: np.ndarray, x3: np.ndarray, u: np.ndarray, A: float,
@@ -510,13 +474,9 @@ def run_cli(args: argparse.Namespace) -> int:
     if window is not None and not window[1] > window[0] >= 0.0:
         print("eha.sh identify: --window needs 0 <= T0 < T1 [s]", file=sys.stderr)
         return 2
-    noise = tuple(args.noise) if getattr(args, "noise", None) else None
-    if noise is not None and min(noise) < 0.0:
-        print("eha.sh identify: --noise needs three standard deviations >= 0", file=sys.stderr)
-        return 2
     try:
         sig, params, dt = signals(bag, window)
-        f = fit(sig, params, dt, noise)
+        f = fit(sig, params, dt)
     except (ValueError, OSError, KeyError) as exc:  # IdentifyError, a file that is no MCAP bag, a missing param
         print(f"eha.sh identify: {exc}", file=sys.stderr)
         return 2
@@ -541,6 +501,3 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--window", nargs=2, type=float, metavar=("T0", "T1"),
                    help="fit over this part of the run [s from the first state]")
     p.add_argument("--out", help="the model overlay to write (default: BAG-model.yaml, figure beside it)")
-    p.add_argument("--noise", nargs=3, type=float, metavar=("X1", "X2", "X3"),
-                   help="the sensors' white noise std of x1 [m], x2 [m/s], x3 [Pa] for the errors-in-variables "
-                        "correction (default: the simulated plant's noise_* recorded in the bag, else none)")
