@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rclpy
+import yaml
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
@@ -226,13 +227,27 @@ def test_replay_node_keeps_the_recorded_timing(lockstep_bag, tmp_path):
 
 
 def test_identify_a_lockstep_bag_and_rerun_with_its_model(lockstep_bag, tmp_path, capsys):
-    """./eha.sh identify on a recorded bag (the paper's sine: some parameters are not identifiable from
-    it, and the command says so) writes an overlay replay --rerun takes."""
+    """./eha.sh identify on a recorded lockstep bag writes an overlay replay --rerun takes, and its estimates
+    are the plant's: the lockstep plant integrates the model (7) with the same RK4 and the held current the
+    bag records, so the data are the model's own and each 95 % interval (the solver's resolution at least)
+    holds the plant's value."""
+    from eha_control.bag.metrics import bag_params
     from eha_control.tools.cli import main
+    from eha_control.tools.identify import ALL, fit, signals
 
     ov = tmp_path / "model.yaml"
     assert main(["identify", str(lockstep_bag), "--out", str(ov)]) == 0
     out = capsys.readouterr().out
     assert "| m [kg] |" in out and ov.is_file() and ov.with_suffix(".png").read_bytes()[:4] == b"\x89PNG"
+    sig, params, dt = signals(lockstep_bag, None)
+    plant = bag_params(lockstep_bag, read_bag_info(lockstep_bag))[0]["plant_node"]
+    est = fit(sig, params, dt).estimates
+    truth = {n: float(plant[n]) for n in ALL if n != "G"} | {"G": float(plant["gamma"]) * float(plant["kv"])}
+    for name, v in truth.items():
+        e = est[name]
+        assert e.identifiable and e.ci95[0] <= v <= e.ci95[1], (name, e.value, e.ci95, v)
+    model = yaml.safe_load(ov.read_text())["controller_node"]["ros__parameters"]
+    for name in ("m", "gamma"):  # the overlay writes 6 significant digits
+        assert model[name] == pytest.approx(float(plant[name]), rel=1e-5), name
     res = rerun(lockstep_bag, ov)
     assert res.compare["states"] > 0 and res.compare["u_samples"] > 0
