@@ -49,6 +49,7 @@ import numpy as np
 import yaml
 from scipy.ndimage import gaussian_filter1d
 from scipy.optimize import least_squares, minimize_scalar
+from scipy.signal import savgol_filter
 
 from eha_control.bag.mcap_io import read_bag_info
 from eha_control.bag.metrics import bag_params, load_series
@@ -67,6 +68,7 @@ HAC_MAX_RHO = 0.99  # the scores' lag-1 correlation taken at most this in the ba
 NON_NEGATIVE = ("b", "beta")  # may be zero; never negative in the model
 ALL = ("m", "b", "dist_a", "dist_m_L", "dist_r", "alpha", "beta", "G")
 REVERSAL_MARGIN = 1.0  # clear of a reversal: |x2| above this many std of its one-period change [-]
+VELOCITY_WINDOW = 7  # samples of the centred derivative of a CAN bag's encoder positions (a cubic fit)
 MIN_SAMPLES = 500  # fewer state samples in the window than this: nothing to fit
 PAIR_TOLERANCE = 0.3  # two samples are one period apart when their stamps differ by dt within 30 % [-]
 MIN_PAIR_FRACTION = 0.5  # fewer one-period pairs than this fraction of the samples: too many gaps to fit [-]
@@ -147,7 +149,19 @@ def signals(bag: str | Path, window: tuple[float, float] | None) -> tuple[dict[s
         raise IdentifyError(f"{bag}: only {100 * np.mean(pair):.0f} % of the state samples are one period from "
                             f"the next (lost or late frames; at least {100 * MIN_PAIR_FRACTION:.0f} % are needed): "
                             f"choose a --window with fewer gaps")
+    if "can_bridge_node" in params:  # x2 is the bridge's estimate, which lags: the encoder's own derivative
+        x2 = encoder_velocity(x1, pair, dt, x2)
     return {"t": t, "x1": x1, "x2": x2, "x3": x3, "u": u, "pair": pair}, params, dt
+
+
+def encoder_velocity(x1: np.ndarray, pair: np.ndarray, dt: float, fallback: np.ndarray) -> np.ndarray:
+    """The velocity at each sample from the positions around it: scipy's Savitzky-Golay derivative (a
+    cubic over `VELOCITY_WINDOW` samples, centred: no lag, unlike a recursive estimator), stretch by
+    stretch of one-period samples; `fallback` where a stretch is too short."""
+    v = fallback.copy()
+    for sl in segments(pair, VELOCITY_WINDOW):
+        v[sl] = savgol_filter(x1[sl], VELOCITY_WINDOW, 3, deriv=1, delta=dt)
+    return v
 
 
 def one_period_pairs(t: np.ndarray, dt: float) -> np.ndarray:
