@@ -51,7 +51,7 @@ from scipy.ndimage import gaussian_filter1d
 from scipy.optimize import least_squares, minimize_scalar
 from scipy.signal import savgol_filter
 
-from eha_control.bag.mcap_io import read_bag_info
+from eha_control.bag.mcap_io import read_bag_info, read_messages
 from eha_control.bag.metrics import bag_params, load_series
 from eha_control.model.eha import rhs_arrays
 
@@ -68,6 +68,8 @@ HAC_MAX_RHO = 0.99  # the scores' lag-1 correlation taken at most this in the ba
 NON_NEGATIVE = ("b", "beta")  # may be zero; never negative in the model
 ALL = ("m", "b", "dist_a", "dist_m_L", "dist_r", "alpha", "beta", "G")
 REVERSAL_MARGIN = 1.0  # clear of a reversal: |x2| above this many std of its one-period change [-]
+CAN_BRIDGE_STATUS = "eha/can_bridge"  # the CAN bridge's diagnostics status name
+DIAG_SCAN = 50  # /diagnostics messages looked at for it
 VELOCITY_WINDOW = 7  # samples of the centred derivative of a CAN bag's encoder positions (a cubic fit)
 MIN_SAMPLES = 500  # fewer state samples in the window than this: nothing to fit
 PAIR_TOLERANCE = 0.3  # two samples are one period apart when their stamps differ by dt within 30 % [-]
@@ -149,9 +151,19 @@ def signals(bag: str | Path, window: tuple[float, float] | None) -> tuple[dict[s
         raise IdentifyError(f"{bag}: only {100 * np.mean(pair):.0f} % of the state samples are one period from "
                             f"the next (lost or late frames; at least {100 * MIN_PAIR_FRACTION:.0f} % are needed): "
                             f"choose a --window with fewer gaps")
-    if "can_bridge_node" in params:  # x2 is the bridge's estimate, which lags: the encoder's own derivative
+    if recorded_over_can(bag):  # x2 is the bridge's estimate, which lags: the encoder's own derivative
         x2 = encoder_velocity(x1, pair, dt, x2)
     return {"t": t, "x1": x1, "x2": x2, "x3": x3, "u": u, "pair": pair}, params, dt
+
+
+def recorded_over_can(bag: str | Path) -> bool:
+    """Whether the bag's states came from the CAN bridge (its diagnostics status is in the bag)."""
+    for i, (_tp, _ty, _log, msg) in enumerate(read_messages(bag, topics=["/diagnostics"])):
+        if any(st.name == CAN_BRIDGE_STATUS for st in msg.status):
+            return True
+        if i >= DIAG_SCAN:
+            break
+    return False
 
 
 def encoder_velocity(x1: np.ndarray, pair: np.ndarray, dt: float, fallback: np.ndarray) -> np.ndarray:
