@@ -111,3 +111,18 @@ def test_a_rig_like_plant_shows_in_the_residuals():
     fits = [fit(*_plant_run(params=f), 1e-3) for f in (None, config_file("rig_like.yaml"))]
     ideal, rig = (f.residual_rms["one-step x3 [Pa]"] for f in fits)
     assert ideal < 1.0 and rig > 1e3
+
+
+def test_coverage_study_on_two_exact_bags():
+    """The coverage code path on two short noise-free bags of varied plants: the table has a row per
+    printed interval, every bag counted, and each interval holds its plant's value (the data are the
+    model's own, so only the integrator's round-off is left)."""
+    from eha_control.tools.coverage import NAMES, study, table
+
+    rows = study(2, duration=3.0, exact=True)
+    assert list(rows) == list(NAMES)
+    for name, r in rows.items():
+        assert r.bags == 2 and r.inside == 2, name
+    lines = table(rows).splitlines()
+    assert lines[0].startswith("| parameter | truth inside") and len(lines) == 2 + len(NAMES)
+    assert all(line.count("|") == 4 for line in lines)

@@ -9,16 +9,12 @@ Stage 1. Both equations of (7) are linear in their parameters once filtered alik
     mechanics  A*x3 = m*x2' + b*x2 + a*sgn(x2) + m_L*sin(r*x1)         (r by a 1-D search)
     pressure   x3'  = -alpha*x2 - beta*x3 + G*q,  q = sqrt(Ps - sgn(u)*x3)*u,  G = gamma*kv
 
-Every signal is smoothed by the same zero-phase Gaussian kernel (sigma `SMOOTH_S` = 5 ms) and the
-derivatives are those of the smoothed signals (the kernel's derivative), so the equations hold for
-the filtered signals as they do for the raw ones. The kernel keeps what the controller works with
-(a 15 Hz component loses 10 %, equally on both sides) and removes the hydraulic mode: at ~0.9 kHz it
-is seen at the samples aliased near 86 Hz, where the kernel passes 2.6 %. Least squares per
-equation; standard errors from the residual, with the samples counted as the filter's correlation
-length allows (N_eff = N / (2 sqrt(pi) sigma)). A parameter whose standard error exceeds
-`MAX_REL_SE` of its estimate (collinear regressors show so: the covariance carries the correlation)
-is reported as not identifiable from this bag and left out of the overlay. A, Ps and kv are the run's
-(geometry, supply set-point, the valve's datasheet); k is not fitted.
+Every signal is smoothed by the same zero-phase Gaussian kernel (scipy's gaussian_filter1d, sigma
+`SMOOTH_S` = 5 ms) and the derivatives are those of the smoothed signals (the kernel's derivative), so
+the equations hold for the filtered signals as they do for the raw ones. The kernel keeps what the
+controller works with (a 15 Hz component loses 10 %, equally on both sides) and removes the hydraulic
+mode. Least squares per equation: stage 1 gives stage 2 its starting point and the figure. A, Ps
+and kv are the run's (geometry, supply set-point, the valve's datasheet); k is not fitted.
 
 Why stage 1 cannot give the mass: the valve current is held over each period, and the steps of the
 held current excite the hydraulic mode within the period; sampled, that response aliases into the
@@ -27,11 +23,18 @@ large as the inertial one (measured: the mass came out at -0.87 kg for 0.75 kg, 
 interval). No filter removes it, because it is in the band.
 
 Stage 2 therefore predicts each sample from the previous one: the model (7) with (6), integrated
-over the period with the recorded held current (RK4, `SUBSTEPS`), all periods at once, from the
-measured state. The within-period hydraulic response is then modelled, not aliased. The residuals
-of x1, x2 and x3 (each scaled by its one-step increment's spread) are minimized by Levenberg-Marquardt
-over all eight parameters from stage 1's values; standard errors from the Jacobian at the optimum.
-Background and measurements: docs/identification.md.
+over the period with the recorded held current (RK4, `SUBSTEPS`, x3 clamped to the supply as in the
+plant), all periods at once, from the measured state. The within-period hydraulic response is then
+modelled, not aliased. Periods near a velocity reversal are left out (`no_reversal`). The residuals
+of x1, x2 and x3 (each scaled by its one-step increment's spread) are minimized by scipy's
+least_squares over all eight parameters from stage 1's values.
+
+Intervals: the residuals are not white (model error and noise carry over from one period to the
+next), so the covariance is the sandwich with the Newey-West long-run covariance of the scores
+(`hac_cov`), not the Jacobian's s^2 (J'J)^-1. Sensor noise in the measured starting states biases
+the estimates (errors in the variables), which no interval of this kind covers: docs/identification.md
+measures by how much. A parameter whose standard error exceeds `MAX_REL_SE` of its estimate is reported as
+not identifiable and left out of the overlay. Background and measurements: docs/identification.md.
 """
 from __future__ import annotations
 
@@ -46,8 +49,9 @@ import numpy as np
 import yaml
 from scipy.ndimage import gaussian_filter1d
 from scipy.optimize import least_squares, minimize_scalar
+from scipy.signal import savgol_filter
 
-from eha_control.bag.mcap_io import read_bag_info
+from eha_control.bag.mcap_io import read_bag_info, read_messages
 from eha_control.bag.metrics import bag_params, load_series
 from eha_control.model.eha import rhs_arrays
 
@@ -57,16 +61,20 @@ FLOOR_FORCE = 0.01  # a parameter that may be zero is identified (as ~0) if its 
 MAX_PERIODS = 3000  # stage 2 uses at most this many periods, evenly strided (each prediction is independent)
 R_RANGE = (1.0, 1000.0)  # search range of the load's rate r [rad/m]
 SUBSTEPS = 20  # RK4 steps per period in the one-step prediction (as the simulator's plant)
+LSQ_XTOL = 1e-10  # the prediction fit stops at steps below this, relative to the scaled parameters [-]
 LSQ_MAX_EVALS = 400  # residual evaluations of the prediction fit at most (least_squares' max_nfev)
 TRUNCATE = 4.0  # the smoothing kernel's half-length [sigma]
 HAC_MAX_RHO = 0.99  # the scores' lag-1 correlation taken at most this in the bandwidth rule [-]
 NON_NEGATIVE = ("b", "beta")  # may be zero; never negative in the model
 ALL = ("m", "b", "dist_a", "dist_m_L", "dist_r", "alpha", "beta", "G")
+REVERSAL_MARGIN = 1.0  # clear of a reversal: |x2| above this many std of its one-period change [-]
+CAN_BRIDGE_STATUS = "eha/can_bridge"  # the CAN bridge's diagnostics status name
+DIAG_SCAN = 50  # /diagnostics messages looked at for it
+VELOCITY_WINDOW = 7  # samples of the centred derivative of a CAN bag's encoder positions (a cubic fit)
 MIN_SAMPLES = 500  # fewer state samples in the window than this: nothing to fit
 PAIR_TOLERANCE = 0.3  # two samples are one period apart when their stamps differ by dt within 30 % [-]
 MIN_PAIR_FRACTION = 0.5  # fewer one-period pairs than this fraction of the samples: too many gaps to fit [-]
 MECH = ("m", "b", "dist_a", "dist_m_L", "dist_r")
-PRESS = ("alpha", "beta", "G")
 UNITS = {"m": "kg", "b": "N s/m", "dist_a": "N", "dist_m_L": "N", "dist_r": "rad/m", "alpha": "Pa/m",
          "beta": "1/s", "G": "Pa/(s mA sqrt(Pa))", "gamma": "-", "G/alpha": "m/(s mA sqrt(Pa))"}
 
@@ -143,7 +151,29 @@ def signals(bag: str | Path, window: tuple[float, float] | None) -> tuple[dict[s
         raise IdentifyError(f"{bag}: only {100 * np.mean(pair):.0f} % of the state samples are one period from "
                             f"the next (lost or late frames; at least {100 * MIN_PAIR_FRACTION:.0f} % are needed): "
                             f"choose a --window with fewer gaps")
+    if recorded_over_can(bag):  # x2 is the bridge's estimate, which lags: the encoder's own derivative
+        x2 = encoder_velocity(x1, pair, dt, x2)
     return {"t": t, "x1": x1, "x2": x2, "x3": x3, "u": u, "pair": pair}, params, dt
+
+
+def recorded_over_can(bag: str | Path) -> bool:
+    """Whether the bag's states came from the CAN bridge (its diagnostics status is in the bag)."""
+    for i, (_tp, _ty, _log, msg) in enumerate(read_messages(bag, topics=["/diagnostics"])):
+        if any(st.name == CAN_BRIDGE_STATUS for st in msg.status):
+            return True
+        if i >= DIAG_SCAN:
+            break
+    return False
+
+
+def encoder_velocity(x1: np.ndarray, pair: np.ndarray, dt: float, fallback: np.ndarray) -> np.ndarray:
+    """The velocity at each sample from the positions around it: scipy's Savitzky-Golay derivative (a
+    cubic over `VELOCITY_WINDOW` samples, centred: no lag, unlike a recursive estimator), stretch by
+    stretch of one-period samples; `fallback` where a stretch is too short."""
+    v = fallback.copy()
+    for sl in segments(pair, VELOCITY_WINDOW):
+        v[sl] = savgol_filter(x1[sl], VELOCITY_WINDOW, 3, deriv=1, delta=dt)
+    return v
 
 
 def one_period_pairs(t: np.ndarray, dt: float) -> np.ndarray:
@@ -154,6 +184,16 @@ def one_period_pairs(t: np.ndarray, dt: float) -> np.ndarray:
 def pair_mask(sig: dict[str, np.ndarray]) -> np.ndarray:
     """`sig`'s one-period pairs (`signals` gives them; signals without gaps: every pair)."""
     return sig["pair"] if "pair" in sig else np.ones(len(sig["x1"]) - 1, bool)
+
+
+def no_reversal(x2: np.ndarray) -> np.ndarray:
+    """For each sample but the last: whether the velocity stays clear of zero over the period (|x2| at
+    both ends above `REVERSAL_MARGIN` standard deviations of its one-period change). Near a reversal the
+    friction a*sgn(x2) switches within the period, where the prediction's residual is not smooth in the
+    parameters (a small change moves the switch across a substep): such periods give the fit local
+    minima (measured: the mass 0.7 % off on noise-free data) and are left out."""
+    margin = REVERSAL_MARGIN * float(np.std(np.diff(x2)))
+    return np.minimum(np.abs(x2[:-1]), np.abs(x2[1:])) > margin
 
 
 def segments(pair: np.ndarray, min_len: int) -> list[slice]:
@@ -284,7 +324,7 @@ def stage1(sig: dict[str, np.ndarray], segs: list[slice], A: float, Ps: float, d
 def fit(sig: dict[str, np.ndarray], params: dict[str, dict[str, Any]], dt: float) -> Fit:
     """Stage 1 for the starting point, stage 2 for the estimates (see the module docstring)."""
     model = _model(params)
-    A, Ps = float(model["A"]), float(model["Ps"])
+    A, Ps, k = float(model["A"]), float(model["Ps"]), float(model.get("k", 0.0))  # k: the run's
     segs = _stretches(sig, SMOOTH_S / dt)
     pm, pp, out = stage1(sig, segs, A, Ps, dt)
     out.samples, out.window_s = len(sig["x1"]), (float(sig["t"][0]), float(sig["t"][-1]))
@@ -292,7 +332,7 @@ def fit(sig: dict[str, np.ndarray], params: dict[str, dict[str, Any]], dt: float
     alpha0 = float(model["alpha"])
     th0 = np.array([float(model["m"]), max(float(model.get("b", 0.0)), 1.0), pm[2], pm[3], pm[4], alpha0,
                     float(model["beta"]), pp[2] / pp[0] * alpha0])
-    th, cov, rms = prediction_fit(sig, th0, A, Ps, dt, float(model.get("k", 0.0)))  # k: the run's
+    th, cov, rms = prediction_fit(sig, th0, A, Ps, dt, k)
     x2, x3 = sig["x2"], sig["x3"]
     floor = {"b": FLOOR_FORCE * float(np.std(A * x3)) / max(float(np.std(x2)), 1e-12),
              "beta": FLOOR_FORCE * float(np.std(alpha0 * x2)) / max(float(np.std(x3)), 1e-12)}
@@ -328,7 +368,7 @@ def prediction_fit(sig: dict[str, np.ndarray], th0: np.ndarray, A: float, Ps: fl
                    ) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
     """scipy's least_squares on the scaled one-step residuals, the parameters relative to `th0`:
     estimates, their covariance (`hac_cov`), the residual RMS per state."""
-    pairs = np.flatnonzero(pair_mask(sig))  # k: samples k and k+1 one period apart
+    pairs = np.flatnonzero(pair_mask(sig) & no_reversal(sig["x2"]))  # k: samples k and k+1 one period apart
     pairs = pairs[::max(1, math.ceil(len(pairs) / MAX_PERIODS))]
     now = tuple(sig[n][pairs] for n in ("x1", "x2", "x3", "u"))
     nxt = tuple(sig[n][pairs + 1] for n in ("x1", "x2", "x3"))
@@ -338,9 +378,11 @@ def prediction_fit(sig: dict[str, np.ndarray], th0: np.ndarray, A: float, Ps: fl
     def res(z: np.ndarray) -> np.ndarray:
         pred = predict(z * pscale, *now, A, Ps, dt, k)
         return np.concatenate([(p - y) / s for p, y, s in zip(pred, nxt, scale)])
-    sol = least_squares(res, np.ones(len(th0)), method="lm", x_scale="jac", max_nfev=LSQ_MAX_EVALS)
+    sol = least_squares(res, np.ones(len(th0)), method="lm", x_scale="jac", xtol=LSQ_XTOL, max_nfev=LSQ_MAX_EVALS)
     n = len(pairs)
-    cov = hac_cov(sol.jac, sol.fun.reshape(3, n)) * np.outer(pscale, pscale)
+    # the solver resolves each parameter to its step tolerance, not finer (noise-free data: no narrower)
+    resolution = np.diag((LSQ_XTOL * (1.0 + np.abs(sol.x))) ** 2)
+    cov = (hac_cov(sol.jac, sol.fun.reshape(3, n)) + resolution) * np.outer(pscale, pscale)
     rms = {f"one-step {name} [{unit}]": float(np.sqrt(np.mean((sol.fun[i * n:(i + 1) * n] * scale[i]) ** 2)))
            for i, (name, unit) in enumerate((("x1", "m"), ("x2", "m/s"), ("x3", "Pa")))}
     return sol.x * pscale, cov, rms
