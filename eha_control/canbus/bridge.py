@@ -51,6 +51,7 @@ CAN_ERR_RESTARTED = 0x100  # controller restarted after bus-off
 BUS_STATE_POLL_S = 1.0  # how often `bus.state` is read (some interfaces query the driver)
 IDLE_S = 0.01  # longest wait while the bus is closed
 RX_BATCH = 32  # frames handled per wake-up before the deadline is checked again
+# FrameError.kind -> the counter of such frames
 MALFORMED_COUNTER = {"dlc": "dlc_errors", "crc": "crc_errors", "remote": "remote_frames", "range": "range_errors"}
 GAP_PERIODS = 1.5  # an ENCODER frame arriving more than this many periods after the one before is a gap
 PHASE_AVG = 0.01  # running-mean weight of the reported |TX phase error| (~100 frames)
@@ -97,7 +98,6 @@ class BridgeConfig:
 def phase_error(target: float, deadline: float, period: float) -> float:
     """Signed shift [s] that moves the deadline grid (deadline + k T) onto `target`, in [-T/2, T/2)."""
     return (target - deadline + 0.5 * period) % period - 0.5 * period
-
 
 
 class VelocityEstimator:
