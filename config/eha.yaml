@@ -145,8 +145,11 @@ recorder_node:
     lockstep: true      # log times = simulation time from the data (false: system clock at reception)
     drain_quiet: 0.2    # after SIGINT/SIGTERM keep recording until nothing arrived for this long [s]
     poll_period: 0.005  # take what all topics queued every 5 ms (no wake-up per message; 2000-deep queues) [s]
-    writer_nice: 0      # composed (chain_node): the bag is written by a thread of its own at normal scheduling and
-                        # this nice, never by the 1 kHz thread (a write() can wait for the disk)
+    writer_nice: 0      # composed (chain_node): the bag is written by a thread of its own, never by the 1 kHz
+                        # thread (a write() can wait for the disk); at normal scheduling, at this nice
+    writer_realtime: true  # ... with a realtime chain, that thread at SCHED_FIFO one below the chain instead: it
+                        # shares the chain's GIL, and preempted at normal scheduling while holding it, it stalled
+                        # the chain (docs/performance.md "CAN: sample instants, GIL inversion")
     nice: -10           # as the lockstep chain, which runs flat out: at 0 the recorder's DDS threads starved and a
                         # 1 s lockstep bag lost its last 293 states (the plant exited before DDS repaired them)
     drain_timeout: 5.0  # ... but close after this long at most [s]

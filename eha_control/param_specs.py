@@ -171,6 +171,8 @@ RECORDER = {
     "poll_period": ("take what every topic queued this often (DDS queues hold 2000 each)", "s", 1e-4, 0.5),
     "writer_nice": ("composed (chain_node): nice of the thread that writes the bag (normal scheduling)", "-",
                     -20, 19),
+    "writer_realtime": ("composed with a realtime chain: the bag writer at SCHED_FIFO one below the chain (it "
+                        "shares the chain's GIL), else normal scheduling at writer_nice", "bool", None, None),
     "drain_timeout": ("after a stop, close after this long at most", "s", 0.0, 60.0),
     **NICE,
     **CPU_DMA,

@@ -288,8 +288,14 @@ def main(args: list[str] | None = None) -> None:
             nodes.append(members[name])
         process_settings(head)
         src = members.get("plant_node") or members["can_bridge_node"]
-        if not bool(src.p["lockstep"]):  # every thread of the process, DDS's included (after they exist)
+        realtime = not bool(src.p["lockstep"])
+        if realtime:  # every thread of the process, DDS's included (after they exist)
             prepare_realtime(head, int(head.p["rt_priority"]))
+        rec = members.get("recorder_node")
+        if rec is not None:  # its bag writer thread: below the chain, never preempted while it holds the GIL
+            why = rec.schedule_writer(int(head.p["rt_priority"]) if realtime else 0)
+            if why:
+                head.get_logger().warning(f"bag writer scheduling not applied ({why})")
 
     def body(nodes: list[Node], executor: Any, running: Callable[[], bool]) -> int:
         head = nodes[0]

@@ -106,6 +106,10 @@ class Recorder(ChainMember, Protocol):
         """After a stop: take in what DDS still holds, `serve(timeout)` serving the executor meanwhile."""
         ...
 
+    def schedule_writer(self, chain_priority: int) -> str:
+        """Its bag writer thread's scheduling for a chain at SCHED_FIFO `chain_priority` (0: normal); why not, or ''."""
+        ...
+
 
 @runtime_checkable
 class Ticked(ChainMember, Protocol):

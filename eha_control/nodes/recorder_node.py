@@ -8,8 +8,10 @@ chunk. The run's parameters are stored as a metadata record and the params file 
 
 In chain_node (`members` with recorder_node, `./eha.sh run --compose`) the recorder is a node of the
 chain's process: the chain's thread takes what is queued every poll_period, between two samples, and
-hands it to a writer thread at normal scheduling (nice `writer_nice`) that writes the bag: file I/O
-never runs on the 1 kHz thread (a write() can wait tens of ms for the disk). Its readers of the chain's
+hands it to a writer thread that writes the bag: file I/O never runs on the 1 kHz thread (a write() can
+wait tens of ms for the disk). With a realtime chain the writer runs at SCHED_FIFO one below it
+(`writer_realtime`, `schedule_writer`): it shares the chain's GIL, and at normal scheduling a writer
+preempted while holding it stalled the chain. Its readers of the chain's
 topics are then in the writers' own process: Fast DDS delivers inside publish(), where a reader in another
 process costs each writer a UDP send per message (measured ~75 us of the writer's CPU per message on a
 2-core VM, docs/design.md "Composed chain").
@@ -42,7 +44,6 @@ from eha_control.nodes.polled import PolledInputs
 from eha_control.nodes.qos import EHA_QOS, LATCHED_QOS
 from eha_control.nodes.runner import run
 from eha_control.param_specs import RECORDER
-from eha_control.rt.loop import background_process
 from eha_control.topics import RECORDED_TOPICS, TOPIC_DHAT, TOPIC_RECORDER_READY, TOPIC_REF, TOPIC_STATE
 
 READY_POLL_S = 0.05  # matched-publisher check period until ready [s]
@@ -149,9 +150,29 @@ class RecorderNode(Node):
         else:
             self.bag.flush()
 
+    def schedule_writer(self, chain_priority: int) -> str:
+        """Composed: the bag writer thread's scheduling, set by the chain once its own is (chain_priority: the
+        chain's SCHED_FIFO priority, 0 = normal scheduling). With `writer_realtime` and a realtime chain, SCHED_FIFO
+        one below the chain: a thread at normal scheduling that is preempted while it holds the GIL stalls the
+        1 kHz thread until it gets a CPU again (a priority inversion: 30 ms chain stalls over CAN with normal-
+        priority load beside, the machine's FIFO probe undisturbed). Else normal scheduling at `writer_nice`.
+        '' on success, else why not."""
+        if self._writer is None or self._writer.native_id is None:
+            return ""
+        tid = self._writer.native_id
+        try:
+            if bool(self.p["writer_realtime"]) and chain_priority > 1:
+                policy = os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0)
+                os.sched_setscheduler(tid, policy, os.sched_param(chain_priority - 1))
+            else:
+                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+                os.setpriority(os.PRIO_PROCESS, tid, int(self.p["writer_nice"]))
+        except OSError as exc:
+            return str(exc)
+        return ""
+
     def _write_loop(self) -> None:
-        """Composed: the bag's writes, off the chain's thread, until _STOP."""
-        background_process(int(self.p["writer_nice"]))
+        """Composed: the bag's writes, off the chain's thread, until _STOP (its scheduling: schedule_writer)."""
         while True:
             item = self._queue.get()
             if item is _STOP:
