@@ -40,8 +40,11 @@ def test_member_class_has_the_protocols_methods_with_their_signatures(name):
     for proto in ROLES[name]:
         for meth, sig in _methods(proto).items():
             assert callable(getattr(cls, meth, None)), f"{name} has no {meth}()"
-            assert list(inspect.signature(getattr(cls, meth)).parameters)[:len(sig.parameters)] == \
-                list(sig.parameters), f"{name}.{meth}{inspect.signature(getattr(cls, meth))} is not {meth}{sig}"
+            params = list(inspect.signature(getattr(cls, meth)).parameters.values())
+            want = list(sig.parameters)
+            extra = params[len(want):]  # more parameters only with defaults: the chain's call still fits
+            assert [p.name for p in params[:len(want)]] == want and all(p.default is not p.empty for p in extra), \
+                f"{name}.{meth}{inspect.signature(getattr(cls, meth))} is not {meth}{sig}"
 
 
 def _build(names: list[str], args: list[str]) -> dict[str, object]:
