@@ -11,7 +11,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = sorted(".".join(p.parent.relative_to(ROOT).parts) for pkg in ("eha_control", "eha_sim")
                   for p in (ROOT / pkg).rglob("__init__.py"))
-WITHOUT_ALL = {"eha_control.canbus"}  # declared with the reorganisation of its modules
+WITHOUT_ALL: set[str] = set()
 
 
 def public_names(package: str) -> set[str]:
