@@ -37,11 +37,17 @@ def test_paper_gains_hurwitz_too():
     assert error_dynamics_hurwitz(g)
 
 
+# Decay rate [1/s] of the hydraulic mode with the damping designed for each rate (the design is
+# deterministic: these are the digits `_mode_growth` prints); without the damping terms -0.4, -2.6 1/s.
+MODE_DECAY = {1000.0: -17.6, 10000.0: -52.9}
+
+
 @pytest.mark.parametrize("rate", [1000.0, 10000.0])
 def test_sampled_design_stable(rate):
-    """The hydraulic mode of the sampled closed loop decays at 1 kHz and 10 kHz (measured -17.6, -52.9 1/s
-    with the damping designed for each rate; -0.4, -2.6 1/s without it)."""
-    assert _mode_growth(load_params(), rate) < -0.2
+    """The hydraulic mode of the sampled closed loop decays at 1 kHz and 10 kHz at least half as fast as
+    designed (measured -17.56, -52.85 1/s): a 2x margin for a neighbouring grid pair, and still 20x the
+    undamped loop's -0.4, -2.6 1/s, so a lost or mis-signed damping term fails."""
+    assert _mode_growth(load_params(), rate) < 0.5 * MODE_DECAY[rate]
 
 
 def test_literal_law_unstable_at_1khz_stable_at_10khz():
@@ -51,12 +57,18 @@ def test_literal_law_unstable_at_1khz_stable_at_10khz():
     assert np.max(np.abs(np.linalg.eigvals(_loop(lit, 10000.0)))) < 1.0
 
 
-@pytest.mark.parametrize("bad", [{"K3": -1.0}, {"K1": float("nan")}, {"u_max": 0.0}, {"law": "magic"},
-                                 {"K0": 1e12}])
-def test_invalid_gains_rejected_with_reason(bad):
+@pytest.mark.parametrize("bad, reason", [
+    ({"K3": -1.0}, "K3 must be >= 0"),
+    ({"K1": float("nan")}, "K1 must be finite"),
+    ({"u_max": 0.0}, "u_max must be > 0"),
+    ({"law": "magic"}, "law must be one of ('comp', 'nocomp', 'pi')"),
+    ({"K0": 1e12}, "K0, K1, K2, K1v do not make the tracking-error matrix Am of (31) Hurwitz"),
+])
+def test_invalid_gains_rejected_with_reason(bad, reason):
+    """The message is exactly the one reason, naming the parameter at fault (and no other)."""
     with pytest.raises(ValueError) as err:
         Gains.from_dict({**load_params()["controller_node"], **bad})
-    assert str(err.value)
+    assert str(err.value) == reason
 
 
 def test_no_wind_up_of_e0_while_saturated():

@@ -98,7 +98,9 @@ def test_error_tf_poles_and_cutoff(model: EHAParams, gains: tuple[float, float])
     assert -(p1 + p2).real == pytest.approx(KP / model.m)
 
 
+@pytest.mark.timing
 def test_measurement_is_cheap(model: EHAParams, gains: tuple[float, float]) -> None:
+    """Eight frequencies of the simulated DOB response in under 2 s: a measurement of this machine."""
     t0 = time.perf_counter()
     measure_dob_response(model, *gains, DT, [0.3, 0.5, 1.0, 2.0, 3.0, 10.0, 30.0, 100.0])
     assert time.perf_counter() - t0 < 2.0

@@ -12,6 +12,7 @@ from eha_control.tools.robustness import Variant, job_params, read_variants, run
 from eha_sim.simulate import metrics, simulate
 
 P = load_params()
+JOB_RMS_MM = {"4": 2.25e-4, "pi": 8.24e-4}  # nominal run_job RMS error over 2.5 s, measured [mm]
 
 
 def test_default_variants_cover_the_model_errors_a_rig_has():
@@ -64,7 +65,8 @@ def test_jobs_in_order_on_any_executor():
         rows = run_jobs(jobs, run_job, ex)
     assert [r["case"] for r in rows] == ["4", "pi"]
     assert rows == [run_job(j) for j in jobs]  # the executor changes nothing
-    assert all(not r["diverged"] and 0 < r["rms_err_mm"] < 0.01 for r in rows)
+    # RMS error measured 2.25e-4 mm (Case 4) and 8.24e-4 mm (PI + FF) over these 2.5 s: within 2x of that
+    assert all(not r["diverged"] and 0 < r["rms_err_mm"] < 2.0 * JOB_RMS_MM[r["case"]] for r in rows)
 
 
 def test_cli_writes_tables_and_heat_map(tmp_path, capsys):

@@ -1,0 +1,281 @@
+"""Mutation check of the ROS-free core: mutate eha_control/control/ and eha_control/model/, run the offline
+core tests against each mutant, report which ones the tests catch.
+
+    nice -n 19 .venv/bin/python test/mutation.py [--jobs 2] [--json OUT.json] [--only FILE] [--ids 3,17]
+                                                 [--tests test/test_x.py::name ...]
+
+Mutants, one operator at a time: + <-> -, * <-> / (also in +=, -=, *=, /=) and every comparison negated
+(< >=, <= >, == !=). Each mutant is a text edit of one operator token, in a copy of the tree under a
+temporary directory (the checkout is never written); its tests run in a fresh process with PYTHONPATH on
+the copy, `-x`, the mutated module's own test files first. A mutant is caught when pytest fails (or times
+out, or cannot even collect); one whose line the unmutated tests never execute (coverage, if installed)
+is reported as not covered without a run. Written for this tree (no mutation tool is a dependency): a
+tokenizer-exact edit keeps every other byte, so line numbers and the numba cache keys stay meaningful.
+"""
+from __future__ import annotations
+
+import argparse
+import ast
+import concurrent.futures
+import io
+import json
+import os
+import queue
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+import tokenize
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+TARGETS = ("eha_control/control", "eha_control/model")
+COPIED = ("eha_control", "eha_sim", "config", "test", "pyproject.toml", "setup.cfg")
+# The offline core tests, fastest first; a mutant's own module's files go to the front.
+CORE_TESTS = ("test/test_reference.py", "test/test_adaptation.py", "test/test_observer.py", "test/test_plant.py",
+              "test/test_robustness.py", "test/test_cases.py", "test/test_controller.py", "test/test_design.py")
+OWN_TESTS = {
+    "controller.py": ("test/test_controller.py", "test/test_adaptation.py"),
+    "design.py": ("test/test_design.py", "test/test_controller.py"),
+    "observer.py": ("test/test_observer.py",),
+    "dob_response.py": ("test/test_observer.py",),
+    "flow_adaptation.py": ("test/test_adaptation.py",),
+    "reference.py": ("test/test_reference.py",),
+    "paper_cases.py": ("test/test_cases.py",),
+    "eha.py": ("test/test_plant.py",),
+}
+SWAP = {"+": "-", "-": "+", "*": "/", "/": "*", "+=": "-=", "-=": "+=", "*=": "/=", "/=": "*=",
+        "<": ">=", ">=": "<", ">": "<=", "<=": ">", "==": "!=", "!=": "=="}
+BINOPS = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/"}
+CMPOPS = {ast.Lt: "<", ast.LtE: "<=", ast.Gt: ">", ast.GtE: ">=", ast.Eq: "==", ast.NotEq: "!="}
+TIMEOUT_FACTOR = 4.0  # a mutant running this many times the unmutated run's time counts as caught (a hang)
+
+
+@dataclass
+class Mutant:
+    id: int
+    file: str  # relative to the tree
+    line: int
+    col: int  # character column of the operator
+    old: str
+    new: str
+    last_line: int  # the mutated expression's last line (coverage: covered if any of its lines ran)
+    status: str = ""  # caught | survived | not covered | timeout | error
+    test: str = ""  # the first failing test
+    seconds: float = 0.0
+
+    def source_line(self) -> str:
+        return (ROOT / self.file).read_text().splitlines()[self.line - 1].strip()
+
+
+def _char_col(line: str, byte_col: int) -> int:
+    return len(line.encode()[:byte_col].decode())
+
+
+def mutants_of(rel: str, first_id: int) -> list[Mutant]:
+    """Every operator mutant of one file, in source order."""
+    src = (ROOT / rel).read_text()
+    lines = src.splitlines(keepends=True)
+    ops = [(t.start, t.string) for t in tokenize.generate_tokens(io.StringIO(src).readline) if t.type == tokenize.OP]
+
+    def token_between(a: tuple[int, int], b: tuple[int, int], sym: str) -> tuple[int, int]:
+        """The one `sym` token after a and before b ((line, byte col) of the AST)."""
+        lo = (a[0], _char_col(lines[a[0] - 1], a[1]))
+        hi = (b[0], _char_col(lines[b[0] - 1], b[1]))
+        found = [pos for pos, s in ops if lo <= pos < hi and s == sym]
+        if len(found) != 1:
+            raise RuntimeError(f"{rel}:{a[0]}: {len(found)} '{sym}' tokens where one was expected")
+        return found[0]
+
+    out: list[Mutant] = []
+    tree = ast.parse(src)
+    in_fstring = {id(n) for j in ast.walk(tree) if isinstance(j, ast.JoinedStr) for n in ast.walk(j)}
+    for node in ast.walk(tree):
+        if id(node) in in_fstring:  # message text (and 3.11 gives no token positions inside f-strings)
+            continue
+        sites: list[tuple[tuple[int, int], str]] = []
+        if isinstance(node, ast.BinOp) and type(node.op) in BINOPS:
+            sym = BINOPS[type(node.op)]
+            sites.append((token_between((node.left.end_lineno, node.left.end_col_offset),
+                                        (node.right.lineno, node.right.col_offset), sym), sym))
+        elif isinstance(node, ast.AugAssign) and type(node.op) in BINOPS:
+            sym = BINOPS[type(node.op)] + "="
+            sites.append((token_between((node.target.end_lineno, node.target.end_col_offset),
+                                        (node.value.lineno, node.value.col_offset), sym), sym))
+        elif isinstance(node, ast.Compare):
+            left = node.left
+            for op, right in zip(node.ops, node.comparators):
+                if type(op) in CMPOPS:
+                    sym = CMPOPS[type(op)]
+                    sites.append((token_between((left.end_lineno, left.end_col_offset),
+                                                (right.lineno, right.col_offset), sym), sym))
+                left = right
+        for (line, col), sym in sites:
+            out.append(Mutant(first_id + len(out), rel, line, col, sym, SWAP[sym], node.end_lineno or line))
+    out.sort(key=lambda m: (m.line, m.col))
+    for i, m in enumerate(out):
+        m.id = first_id + i
+    return out
+
+
+def all_mutants(only: str | None) -> list[Mutant]:
+    files = sorted(str(p.relative_to(ROOT)) for t in TARGETS for p in (ROOT / t).glob("*.py"))
+    out: list[Mutant] = []
+    for rel in files:
+        out += mutants_of(rel, len(out))
+    return [m for m in out if only is None or m.file == only or m.file.endswith("/" + only)]
+
+
+def mutated_text(m: Mutant) -> str:
+    lines = (ROOT / m.file).read_text().splitlines(keepends=True)
+    text = lines[m.line - 1]
+    assert text[m.col:m.col + len(m.old)] == m.old, (m, text)
+    lines[m.line - 1] = text[:m.col] + m.new + text[m.col + len(m.old):]
+    return "".join(lines)
+
+
+def make_copy(dest: Path) -> Path:
+    for name in COPIED:
+        src = ROOT / name
+        if src.is_dir():
+            shutil.copytree(src, dest / name, ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
+        else:
+            shutil.copy2(src, dest / name)
+    return dest
+
+
+def run_tests(tree: Path, tests: list[str], timeout: float, env_extra: dict[str, str] | None = None,
+              cover: Path | None = None) -> tuple[int, str, float]:
+    """pytest -x over `tests` in `tree`: (returncode, output, seconds); returncode -9 on a timeout."""
+    env = {**os.environ, "PYTHONPATH": str(tree), **(env_extra or {})}
+    env.pop("PYTEST_XDIST_WORKER", None)
+    pre = [sys.executable, "-m", "coverage", "run", f"--data-file={cover}", "--include=eha_control/*"] if cover \
+        else [sys.executable]
+    cmd = [*pre, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "-p", "no:randomly", "-n", "0",
+           "--no-header", "-rf", *tests]
+    t0 = time.monotonic()
+    try:
+        r = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return -9, "", time.monotonic() - t0
+    return r.returncode, r.stdout + r.stderr, time.monotonic() - t0
+
+
+def first_failure(output: str) -> str:
+    for line in output.splitlines():
+        if line.startswith(("FAILED ", "ERROR ")):
+            return line.split(" ")[1]
+    return ""
+
+
+def order_for(m: Mutant, tests: list[str] | None) -> list[str]:
+    if tests:
+        return tests
+    own = OWN_TESTS.get(Path(m.file).name, ())
+    return [*own, *(t for t in CORE_TESTS if t not in own)]
+
+
+def covered_lines(data_file: Path, tree: Path) -> dict[str, set[int]]:
+    import coverage
+
+    data = coverage.CoverageData(basename=str(data_file))
+    data.read()
+    out = {}
+    for f in data.measured_files():
+        rel = str(Path(f).resolve().relative_to(tree.resolve()))
+        out[rel] = set(data.lines(f) or ())
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--jobs", type=int, default=1, help="mutants run at once (each in its own copy)")
+    ap.add_argument("--json", type=Path, default=None, help="every mutant and its result")
+    ap.add_argument("--only", default=None, help="one target file (e.g. controller.py)")
+    ap.add_argument("--ids", default=None, help="comma-separated mutant ids only")
+    ap.add_argument("--tests", nargs="*", default=None, help="test files or ids instead of the core set")
+    ap.add_argument("--list", action="store_true", help="list the mutants and exit")
+    args = ap.parse_args(argv)
+    if args.jobs < 1:
+        print("mutation: --jobs must be >= 1", file=sys.stderr)
+        return 2
+    muts = all_mutants(args.only)
+    if args.ids:
+        try:
+            want = {int(v) for v in args.ids.split(",")}
+        except ValueError:
+            print(f"mutation: --ids '{args.ids}' is not a comma-separated list of integers", file=sys.stderr)
+            return 2
+        muts = [m for m in muts if m.id in want]
+    if args.list:
+        for m in muts:
+            print(f"{m.id:4d} {m.file}:{m.line}:{m.col} {m.old} -> {m.new}   {m.source_line()}")
+        return 0
+    with tempfile.TemporaryDirectory(prefix="eha-mutation-") as tmp:
+        trees: queue.Queue[Path] = queue.Queue()
+        for j in range(args.jobs):
+            trees.put(make_copy(Path(tmp) / f"w{j}"))
+        base_tree = trees.get()
+        base_tests = args.tests or list(CORE_TESTS)
+        cover = Path(tmp) / "coverage"
+        try:
+            import coverage  # noqa: F401
+        except ImportError:
+            cover = None
+        code, out, base_s = run_tests(base_tree, base_tests, 3600.0, cover=cover)
+        trees.put(base_tree)
+        if code != 0:
+            print(f"mutation: the unmutated tests fail (exit {code}):\n{out[-3000:]}", file=sys.stderr)
+            return 1
+        lines = covered_lines(cover, base_tree) if cover else None
+        print(f"unmutated: {base_tests} pass in {base_s:.1f} s; {len(muts)} mutants", flush=True)
+        timeout = max(60.0, TIMEOUT_FACTOR * base_s)
+
+        def one(m: Mutant) -> Mutant:
+            if lines is not None and not (set(range(m.line, m.last_line + 1)) & lines.get(m.file, set())):
+                m.status = "not covered"
+                return m
+            tree = trees.get()
+            target = tree / m.file
+            original = target.read_text()
+            try:
+                target.write_text(mutated_text(m))
+                extra = {}
+                if m.file.startswith("eha_control/model/"):  # the compiled kernel inlines model.eha.rhs
+                    extra["NUMBA_CACHE_DIR"] = tempfile.mkdtemp(dir=tmp)
+                code, out, m.seconds = run_tests(tree, order_for(m, args.tests), timeout, extra)
+            finally:
+                target.write_text(original)
+                trees.put(tree)
+            m.status = {0: "survived", 1: "caught", -9: "timeout"}.get(code, "error")
+            m.test = first_failure(out) if code == 1 else (f"exit {code}" if code not in (0, -9) else "")
+            return m
+
+        done: list[Mutant] = []
+        with concurrent.futures.ThreadPoolExecutor(max_workers=args.jobs) as ex:
+            for m in ex.map(one, muts):
+                done.append(m)
+                print(f"{m.id:4d} {m.status:11s} {m.file}:{m.line} {m.old} -> {m.new}  {m.test}", flush=True)
+    if args.json:
+        args.json.write_text(json.dumps([asdict(m) for m in done], indent=1))
+    print(summary(done))
+    return 0
+
+
+def summary(done: list[Mutant]) -> str:
+    """Markdown: per file the mutants made, caught (failing test, timeout or error), survived, not covered."""
+    rows = ["| module | mutants | caught | survived | not covered |", "|---|---|---|---|---|"]
+    for f in sorted({m.file for m in done}) + ["total"]:
+        ms = [m for m in done if f in ("total", m.file)]
+        caught = sum(m.status in ("caught", "timeout", "error") for m in ms)
+        rows.append(f"| {f} | {len(ms)} | {caught} | {sum(m.status == 'survived' for m in ms)} | "
+                    f"{sum(m.status == 'not covered' for m in ms)} |")
+    surv = [f"- {m.id} {m.file}:{m.line} `{m.old}` -> `{m.new}` ({m.status}): `{m.source_line()}`"
+            for m in done if m.status in ("survived", "not covered")]
+    return "\n".join(rows + ["", *surv])
+
+
+if __name__ == "__main__":
+    sys.exit(main())
