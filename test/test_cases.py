@@ -1,8 +1,16 @@
 """The paper's cases offline (Section IV) at 1 kHz and 10 kHz: the issue's 'must show' bounds.
 
-Measured at 1 kHz (./eha.sh cases): RMS error 2-6 s [mm] case 1 7e-5, case 2 7.3e-3, case 3 6.7e-3,
-case 4 5.0e-4, pi 8.2e-4; d_hat error 7.9 % RMS; max |u| 3.75 mA; force amplitude 163 N.
-Regression bounds are 2x the measured value; the issue's own bounds are asserted as well.
+Measured with `nice -n 19 ./eha.sh cases` and `./eha.sh cases --rate 10000` (metrics over 2-6 s; 2-core VM,
+2026-12-21), the same figures the fixture below computes, to the digit:
+
+| rate | RMS error [mm]: case 1 | 2 | 3 | 4 | pi | d_hat err (case 4) | max abs u | force amp |
+|---|---|---|---|---|---|---|---|---|
+| 1 kHz | 1.356e-5 | 9.748e-4 | 2.270e-3 | 2.256e-4 | 8.247e-4 | 8.0 % | 3.75 mA | 163 N |
+| 10 kHz | 2.433e-8 | 9.996e-4 | 8.535e-3 | 3.423e-4 | 4.418e-3 | 6.9 % | 3.75 mA | 162 N |
+
+The offline loop is deterministic: the regression bounds are 2x these RMS figures (a margin for a
+change of the design's grid pair or of the integrator, not for noise); the issue's own bounds (10 um,
+10 %, case 4 best) are asserted as well.
 """
 import pytest
 
@@ -10,7 +18,10 @@ from eha_control.config import load_params
 from eha_control.control.paper_cases import CASES, case_params, set_rate
 from eha_sim.simulate import metrics, simulate
 
-MEASURED_RMS_MM = {1000.0: {"1": 7e-5, "4": 5.0e-4}, 10000.0: {"1": 1e-5, "4": 3.0e-3}}
+MEASURED_RMS_MM = {  # RMS tracking error 2-6 s [mm], measured (table above)
+    1000.0: {"1": 1.356e-5, "2": 9.748e-4, "3": 2.270e-3, "4": 2.256e-4, "pi": 8.247e-4},
+    10000.0: {"1": 2.433e-8, "2": 9.996e-4, "3": 8.535e-3, "4": 3.423e-4, "pi": 4.418e-3},
+}
 
 
 @pytest.fixture(scope="module", params=[1000.0, 10000.0], ids=["1kHz", "10kHz"])
@@ -32,6 +43,12 @@ def test_case1_and_case4_within_10um(results):
     rate, res = results
     for c in ("1", "4"):
         assert res[c]["rms_err_mm"] <= 0.01, c
+        assert res[c]["rms_err_mm"] <= 2.0 * MEASURED_RMS_MM[rate][c], c
+
+
+def test_every_case_within_2x_of_its_measured_rms(results):
+    rate, res = results
+    for c in CASES:
         assert res[c]["rms_err_mm"] <= 2.0 * MEASURED_RMS_MM[rate][c], c
 
 
