@@ -1,8 +1,9 @@
 """Shared fixtures: every test that starts ROS nodes gets loopback-only DDS and its own domain.
 
 `./eha.sh test` runs the suite in parallel processes (pytest-xdist); each process has a ROS domain of
-its own, and the modules whose nodes run in real time (the fault, start-gate, CAN, bench and idle-state
-tests) all run in one of them, one after another, so that no two realtime graphs share the cores.
+its own, and the tests marked `realtime` (their modules set `pytestmark = pytest.mark.realtime`: the
+fault, start-gate, CAN, bench and idle-state tests, whose nodes run in real time) all run in one of
+them, one after another, so that no two realtime graphs share the cores.
 """
 import os
 
@@ -12,9 +13,6 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 _base = int(os.environ.get("ROS_DOMAIN_ID") or 120 + os.getpid() % 80)
 _worker = os.environ.get("PYTEST_XDIST_WORKER", "")  # gw0, gw1, ...
 os.environ["ROS_DOMAIN_ID"] = str(1 + (_base + 41 * int(_worker[2:] or 0)) % 230) if _worker else str(_base)
-
-REALTIME_MODULES = ("test_faults", "test_polled", "test_can_bridge", "test_bench", "test_idle_states",
-                    "test_dds_profile", "test_live", "test_chain_realtime")
 
 
 _EXIT_STATUS = [0]
@@ -33,7 +31,7 @@ def pytest_collection_modifyitems(config, items):
         config.hook.pytest_deselected(items=[it for it in items if it not in keep])
         items[:] = keep
     for it in items:
-        if it.module.__name__.rpartition(".")[2] in REALTIME_MODULES:
+        if it.get_closest_marker("realtime") is not None:
             it.add_marker(pytest.mark.xdist_group("realtime"))
 
 

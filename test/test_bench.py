@@ -10,6 +10,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.realtime  # runs on the real clock: in the one realtime xdist group (conftest)
+
 REPO = Path(__file__).resolve().parent.parent
 KEYS = ("step_us_median", "plant_rtf", "period_p99_ms", "bare_period_p99_ms", "naive_timer_period_p99_ms",
         "latency_p99_ms", "lockstep_rtf", "recorder_lost", "composed_latency_p99_ms", "composed_controller_rate_hz",

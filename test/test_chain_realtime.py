@@ -10,11 +10,14 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 import yaml
 
 from eha_control.bag.mcap_io import read_messages
 from eha_control.config import load_params, write_params
 from eha_control.tools.graph import GRAPH, compose, plant_started, run_params, run_summary, start_graph, stop
+
+pytestmark = pytest.mark.realtime  # runs on the real clock: in the one realtime xdist group (conftest)
 
 REPO = Path(__file__).resolve().parent.parent
 GUARD_S = 120.0  # hang guard of each wait: a starved machine is slow, not wrong [s]

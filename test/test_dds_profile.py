@@ -11,8 +11,12 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from eha_control.config import config_file
 from eha_control.nodes.common import FASTDDS_PROFILES_ENV
+
+pytestmark = pytest.mark.realtime  # runs on the real clock: in the one realtime xdist group (conftest)
 
 WRITER = """
 import sys, time, rclpy

@@ -30,6 +30,8 @@ from eha_control.nodes.common import EHA_QOS, EVENT_LOG_INTERVAL_S, LATCHED_QOS,
 from eha_control.nodes.polled import PolledInputs
 from eha_control.tools.graph import start_graph, stop
 
+pytestmark = pytest.mark.realtime  # runs on the real clock: in the one realtime xdist group (conftest)
+
 REPO = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
 P = load_params()

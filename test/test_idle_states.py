@@ -18,6 +18,8 @@ import pytest
 from eha_control.rt import loop
 from eha_control.rt.loop import CPU_DMA_LATENCY, hold_cpu_dma_latency
 
+pytestmark = pytest.mark.realtime  # runs on the real clock: in the one realtime xdist group (conftest)
+
 BIN = Path(sys.executable).parent
 ENV = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
 

@@ -26,6 +26,8 @@ from eha_control.nodes.recorder_node import TOPICS, type_name
 from eha_control.tools.graph import GRAPH, run_params, start_graph, stop
 from eha_control.tools.live_probe import OP_MESSAGE_DATA, SUBPROTOCOL
 
+pytestmark = pytest.mark.realtime  # runs on the real clock: in the one realtime xdist group (conftest)
+
 REPO = Path(__file__).resolve().parent.parent
 N_STATES = 500  # /eha/state messages the client decodes
 GUARD_S = 120.0  # hang guard for each wait below: a starved machine is slow, not wrong [s]

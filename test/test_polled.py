@@ -17,6 +17,8 @@ from eha_control.bag import cdr
 from eha_control.nodes.common import EHA_QOS
 from eha_control.nodes.polled import PolledInputs
 
+pytestmark = pytest.mark.realtime  # runs on the real clock: in the one realtime xdist group (conftest)
+
 PUBLISHER = """
 import sys, time, rclpy
 from rclpy.experimental import EventsExecutor
