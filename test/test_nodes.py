@@ -349,20 +349,28 @@ def test_bad_params_file_fails_with_reason(tmp_path):
     assert "K3" in r.stdout + r.stderr
 
 
-def test_event_log_and_log_at_take_every_level_from_one_call_site():
+def test_event_log_and_log_at_take_every_level_from_one_call_site(capfd):
     """rclpy raises when one call site logs at a second severity; the loops' EventLog and the bridge's
     log callback pass every level through one function, so each level needs a site of its own (a
-    controller died at its first "control resumed" after a warning)."""
+    controller died at its first "control resumed" after a warning). Every line comes out, in order,
+    at the severity asked for (rcutils writes them to stderr)."""
     from eha_control.nodes.common import EventLog, log_at
 
+    levels = ("warning", "info", "error", "info", "warn")
+    severity = {"warning": "WARN", "warn": "WARN", "info": "INFO", "error": "ERROR"}
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     try:
         node = rclpy.create_node("event_log_test", context=ctx)
         event = EventLog(node, min_interval=0.0)
-        for level in ("warning", "info", "error", "info", "warning"):
+        for level in levels:
             event(level, f"event at {level}")
             log_at(node.get_logger(), level, f"line at {level}")
+        assert event.suppressed == 0  # min_interval 0: nothing held back
         node.destroy_node()
     finally:
         rclpy.shutdown(context=ctx)
+    got = [(ln.split("]")[0].lstrip("["), ln.rpartition(": ")[2]) for ln in capfd.readouterr().err.splitlines()
+           if "[event_log_test]" in ln]
+    want = [(severity[lv], f"{kind} at {lv}") for lv in levels for kind in ("event", "line")]
+    assert got == want
