@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from eha_control.config import load_params
+
 pytestmark = pytest.mark.realtime  # runs on the real clock: in the one realtime xdist group (conftest)
 
 REPO = Path(__file__).resolve().parent.parent
@@ -21,7 +23,33 @@ KEYS = ("step_us_median", "plant_rtf", "period_p99_ms", "bare_period_p99_ms", "n
 # A stop's reaction exists only if the watching node's loop ran while the other was stopped (30 ms): on a
 # starved machine it may not have, and the figure's count says so
 REACTIONS = ("watchdog_reaction_p99_ms", "stale_reaction_p99_ms")
+# The timeout each reaction is measured against (config/eha.yaml, the bench's default parameters)
+TIMEOUTS = {"watchdog_reaction_p99_ms": ("plant_node", "watchdog_timeout"),
+            "stale_reaction_p99_ms": ("controller_node", "state_timeout")}
 KILLS = "chain_kill_zero_p99_ms"  # the killed chain on CAN: measured where a network namespace can be made (root)
+
+
+def reaction_problem(res: dict, key: str, timeout_ms: float) -> str:
+    """What is wrong with a fault-reaction figure ('' if nothing): its count is a whole number of
+    reactions; none gives NaN, some give a finite p99 that is not below the timeout: a node notices a
+    silent input only once it is older than the timeout (the watchdog trips, the state goes stale past
+    it), and each reaction is measured from the input's last sample, so no reaction can be shorter."""
+    n, v = res[f"{key}_n"], res[key]
+    if not (n >= 0 and n == int(n)):
+        return f"{key}: count {n} is not a whole number of reactions"
+    if n == 0:
+        return "" if math.isnan(v) else f"{key}: {v} ms from no reactions"
+    if not math.isfinite(v) or v < timeout_ms:
+        return f"{key}: p99 {v} ms over {n} reactions, below the {timeout_ms} ms timeout or not finite"
+    return ""
+
+
+@pytest.mark.parametrize("n, v, ok", [(0, math.nan, True), (20, 6.5, True), (2, 6.0, True), (-1, math.nan, False),
+                                      (1.5, 6.5, False), (0, 6.5, False), (3, math.nan, False),
+                                      (3, 5.9, False)])
+def test_reaction_figure_check(n: float, v: float, ok: bool) -> None:
+    """The check above on good and broken figures (6 ms timeout; 6.5 ms over 20 measured, docs/performance.md)."""
+    assert (reaction_problem({"r": v, "r_n": n}, "r", 6.0) == "") == ok
 
 
 def test_bench_writes_every_figure_with_its_sample_count(tmp_path):
@@ -35,8 +63,11 @@ def test_bench_writes_every_figure_with_its_sample_count(tmp_path):
     for key in KEYS:
         assert key in res and math.isfinite(res[key]), key
         assert res[f"{key}_n"] > 0, f"{key} has no sample count"
+    params = load_params()
     for key in REACTIONS:
-        assert res[f"{key}_n"] >= 0 and (math.isfinite(res[key]) or res[f"{key}_n"] == 0), key
+        node, name = TIMEOUTS[key]
+        problem = reaction_problem(res, key, 1e3 * float(params[node][name]))
+        assert not problem, problem
     assert (res[f"{KILLS}_n"] == 1 and math.isfinite(res[KILLS])) or (res[f"{KILLS}_n"] == 0 and
                                                                        "chain_kill_skipped" in res), res.get(KILLS)
     assert res["lockstep_bit_exact"] == 1.0  # the composed chain computes what the separate nodes compute
