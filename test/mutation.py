@@ -50,7 +50,9 @@ SWAP = {"+": "-", "-": "+", "*": "/", "/": "*", "+=": "-=", "-=": "+=", "*=": "/
         "<": ">=", ">=": "<", ">": "<=", "<=": ">", "==": "!=", "!=": "=="}
 BINOPS = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/"}
 CMPOPS = {ast.Lt: "<", ast.LtE: "<=", ast.Gt: ">", ast.GtE: ">=", ast.Eq: "==", ast.NotEq: "!="}
-TIMEOUT_FACTOR = 4.0  # a mutant running this many times the unmutated run's time counts as caught (a hang)
+# A mutant running this many times the unmutated run's time (measured under coverage, itself ~2x slower)
+# counts as caught: a hang
+TIMEOUT_FACTOR = 1.5
 
 
 @dataclass
@@ -254,14 +256,27 @@ def main(argv: list[str] | None = None) -> int:
             return m
 
         done: list[Mutant] = []
+        log = args.json.with_suffix(".jsonl").open("w") if args.json else None
         with concurrent.futures.ThreadPoolExecutor(max_workers=args.jobs) as ex:
-            for m in ex.map(one, muts):
+            for m in ex.map(one, interleaved(muts)):  # every module early: a stopped run is a fair sample
                 done.append(m)
                 print(f"{m.id:4d} {m.status:11s} {m.file}:{m.line} {m.old} -> {m.new}  {m.test}", flush=True)
+                if log:
+                    log.write(json.dumps(asdict(m)) + "\n")
+                    log.flush()
     if args.json:
-        args.json.write_text(json.dumps([asdict(m) for m in done], indent=1))
+        args.json.write_text(json.dumps(sorted((asdict(m) for m in done), key=lambda d: d["id"]), indent=1))
     print(summary(done))
     return 0
+
+
+def interleaved(muts: list[Mutant]) -> list[Mutant]:
+    """Round robin over the files, each file in source order."""
+    by_file: dict[str, list[Mutant]] = {}
+    for m in muts:
+        by_file.setdefault(m.file, []).append(m)
+    lists = list(by_file.values())
+    return [ms[i] for i in range(max(map(len, lists), default=0)) for ms in lists if i < len(ms)]
 
 
 def summary(done: list[Mutant]) -> str:
