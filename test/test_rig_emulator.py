@@ -333,6 +333,7 @@ def test_cli_stops_on_sigint_even_when_started_with_it_ignored(tmp_path) -> None
     from pathlib import Path
 
     summary = tmp_path / "emu.json"
+    t_spawn = time.monotonic()
     proc = subprocess.Popen([str(Path(sys.executable).parent / "rig_emulator"), "--can-interface", "virtual",
                              "--can-channel", channel(), "--summary", str(summary)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -347,8 +348,14 @@ def test_cli_stops_on_sigint_even_when_started_with_it_ignored(tmp_path) -> None
     finally:
         if proc.poll() is None:
             proc.kill()
+    wall = time.monotonic() - t_spawn
     assert proc.returncode == 0, err
-    assert json.loads(out)["steps"] == json.loads(summary.read_text())["steps"] >= 0  # stopped at once, stats out
+    printed, written = json.loads(out), json.loads(summary.read_text())
+    assert printed == written  # one record, on stdout and in the file
+    # Steps paced by absolute deadlines, never ahead of real time: at most one per DT of the process's
+    # life (the SIGINT may even come before the first step: 0 is right); simulated time is steps * DT
+    assert 0 <= printed["steps"] <= wall / DT + 1 and printed["t"] == pytest.approx(printed["steps"] * DT, abs=1e-6)
+    assert printed["received"] == printed["valve_cmds"] == 0  # nothing else on its own virtual channel
 
 
 def _sigint_handled(pid: int) -> bool:
