@@ -6,7 +6,18 @@ import numpy as np
 import pytest
 
 from eha_control.config import load_params
-from eha_control.control.design import command_delay, controller_gains, design_gains, loop_matrix, poles, zoh
+from eha_control.control.design import (
+    FLOW_GAIN_RTOL,
+    FLOW_GAIN_SCAN,
+    command_delay,
+    controller_gains,
+    design_gains,
+    flow_gain_range,
+    least_damped_pole,
+    loop_matrix,
+    poles,
+    zoh,
+)
 from eha_control.control.paper_cases import case_params
 from eha_sim.plant import EHAPlant
 
@@ -97,3 +108,45 @@ def test_the_command_delay_is_designed_for():
     assert all(math.isfinite(e) for e in d_rt.energy)
     with pytest.raises(ValueError, match="command delay"):
         loop_matrix(model, g0, KP, KI, DT, delay=DT)
+
+
+def test_flow_gain_margin():
+    """docs/design.md "Stability at the adaptation's bounds": the derived nominal loop is stable for a
+    plant flow gain x0.05 (the scan's lowest) to x3.193 of the model's, one contiguous range; with
+    Kd3 = -300, Kd2 = -0.1 (designed without the theta_hat set) only to x1.303. Both edges measured by
+    `flow_gain_range` (bisected to 0.1 %, so asserted to 0.2 %)."""
+    model, gains, _ = controller_gains(CP, DT)
+    KP, KI = float(CP["KP"]), float(CP["KI"])
+    for g, edge in ((gains, 3.193), (gains.with_(Kd3=-300.0, Kd2=-0.1), 1.303)):
+        lo, hi, one = flow_gain_range(model, g, KP, KI, DT)
+        print(f"Kd3 {g.Kd3:g}, Kd2 {g.Kd2:g}: stable for flow-gain factors x{lo:.3g} to x{hi:.4g}, "
+              f"{'one contiguous range' if one else 'not contiguous'} ({len(FLOW_GAIN_SCAN)} factors scanned)")
+        assert lo == FLOW_GAIN_SCAN[0] and one
+        assert hi == pytest.approx(edge, rel=2 * FLOW_GAIN_RTOL)
+
+
+# docs/performance.md "Plant = model" table, per model: hydraulic mode [Hz], Kd3 [1/s], Kd2, the plant-mass
+# band the design holds, the least-damped pole (real part [1/s], |imaginary part| [rad/s]) as printed there
+EXACT_MODELS = {
+    "m 0.25 kg": ({"m": 0.25}, 1292, 50.0, -0.1, (0.50, 1.19), -12.6, 0),
+    "m 0.5 (paper)": ({}, 914, -450.0, -0.07, (1.00, 1.25), -12.2, 525),
+    "m 1.0": ({"m": 1.0}, 646, -300.0, -0.07, (0.59, 2.00), -15.8, 11),
+    "m 2.0": ({"m": 2.0}, 457, -300.0, -0.2, (0.50, 2.00), -7.8, 11),
+    "alpha x0.7": ({"alpha": 0.7}, 764, -300.0, -0.2, (0.84, 2.00), -14.9, 0),
+    "alpha x1.3": ({"alpha": 1.3}, 1042, 200.0, 0.03, (0.80, 1.00), -4.2, 263),
+}
+
+
+@pytest.mark.parametrize("name", list(EXACT_MODELS))
+def test_the_exact_model_table(name):
+    """Each row of the table is what `controller_gains` derives for that model, to the digits printed."""
+    change, hz, kd3, kd2, band, re, im = EXACT_MODELS[name]
+    cp = {**CP, **{k: (float(CP[k]) * v if k == "alpha" else v) for k, v in change.items()}}
+    model, gains, d = controller_gains(cp, DT)
+    masses = [f for f, _ in d.plants]
+    s = least_damped_pole(d.poles)
+    print(f"{name}: {model.omega_h / (2 * math.pi):.0f} Hz, Kd3 {gains.Kd3:g}, Kd2 {gains.Kd2:g}, "
+          f"x{min(masses):.2f}-x{max(masses):.2f}, least-damped pole {s.real:.1f} {s.imag:+.0f}j 1/s")
+    assert round(model.omega_h / (2 * math.pi)) == hz and (gains.Kd3, gains.Kd2) == (kd3, kd2)
+    assert (round(min(masses), 2), round(max(masses), 2)) == band
+    assert (round(s.real, 1), round(abs(s.imag))) == (re, im)

@@ -243,6 +243,45 @@ def theta_set(lo: float, hi: float, points: int = 5) -> tuple[float, ...]:
     return tuple(sorted({1.0, *(float(v) for v in np.geomspace(lo, hi, points))}))
 
 
+SLOW_POLE = 1.0  # [1/s] poles slower than this are the loop's integrators (e0, the DOB), not a mode of it
+# Flow-gain factors theta/theta_hat scanned for the stable range: geometric, x0.05 to x8 [-]
+FLOW_GAIN_SCAN = tuple(float(v) for v in np.geomspace(0.05, 8.0, 41))
+FLOW_GAIN_RTOL = 1e-3  # the range's upper edge is bisected to this relative width [-]
+
+
+def least_damped_pole(s: tuple[complex, ...] | np.ndarray, floor: float = SLOW_POLE) -> complex:
+    """Of continuous-equivalent poles `s` [1/s] (as `poles` gives them), the slowest-decaying one faster
+    than `floor`: the loop's least-damped mode (docs/performance.md "Plant = model")."""
+    fast = [complex(v) for v in s if abs(v) > floor]
+    return max(fast, key=lambda v: v.real) if fast else complex("nan")
+
+
+def flow_gain_range(model: EHAParams, gains: Gains, KP: float, KI: float, dt: float, delay: float = 0.0,
+                    factors: tuple[float, ...] = FLOW_GAIN_SCAN, rtol: float = FLOW_GAIN_RTOL
+                    ) -> tuple[float, float, bool]:
+    """The flow-gain factors for which the sampled loop is stable: a plant whose valve delivers theta
+    times the flow the controller assumes (theta_hat = 1), theta over `factors`. Returns the smallest and
+    the largest stable factor (that one bisected towards the next, unstable factor to `rtol`) and whether
+    the stable factors of the scan are one contiguous run; (nan, nan, False) if none is stable."""
+    def stable(theta: float) -> bool:
+        jac = loop_matrix(model, gains, KP, KI, dt, theta=theta, delay=delay)
+        return float(np.max(np.abs(np.linalg.eigvals(jac)))) < 1.0
+
+    ok = [stable(f) for f in factors]
+    idx = [i for i, v in enumerate(ok) if v]
+    if not idx:
+        return math.nan, math.nan, False
+    lo, hi = idx[0], idx[-1]
+    edge = factors[hi]
+    if hi + 1 < len(factors):
+        a, b = edge, factors[hi + 1]
+        while b / a > 1.0 + rtol:
+            mid = math.sqrt(a * b)
+            a, b = (mid, b) if stable(mid) else (a, mid)
+        edge = a
+    return factors[lo], edge, hi - lo + 1 == len(idx)
+
+
 def controller_gains(p: dict[str, Any], dt: float) -> tuple[EHAParams, Gains, Design | None]:
     """The controller's model and gains from its parameters (controller_node's section): with
     derive_damping, Kd3 and Kd2 come from `design_gains` for this model and its command delay, else as
