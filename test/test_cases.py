@@ -8,9 +8,11 @@ Measured with `nice -n 19 ./eha.sh cases` and `./eha.sh cases --rate 10000` (met
 | 1 kHz | 1.356e-5 | 9.748e-4 | 2.270e-3 | 2.256e-4 | 8.247e-4 | 8.0 % | 3.75 mA | 163 N |
 | 10 kHz | 2.433e-8 | 9.996e-4 | 8.535e-3 | 3.423e-4 | 4.418e-3 | 6.9 % | 3.75 mA | 162 N |
 
-The offline loop is deterministic: the regression bounds are 2x these RMS figures (a margin for a
-change of the design's grid pair or of the integrator, not for noise); the issue's own bounds (10 um,
-10 %, case 4 best) are asserted as well.
+The offline loop is deterministic (the same digits on every run), so the regression bounds are these
+RMS figures plus 25 %: a margin for floating-point differences between builds and for small numerical
+changes, not for noise; a real change of the law or its tuning re-measures them. Case 4's feed-forward
+velocity lead with its sign flipped costs 1.74x (a mutant a 2x bound let pass). The issue's own bounds
+(10 um, 10 %, case 4 best) are asserted as well.
 """
 import pytest
 
@@ -18,6 +20,7 @@ from eha_control.config import load_params
 from eha_control.control.paper_cases import CASES, case_params, set_rate
 from eha_sim.simulate import metrics, simulate
 
+REGRESSION_MARGIN = 1.25  # bound / measured RMS (docstring) [-]
 MEASURED_RMS_MM = {  # RMS tracking error 2-6 s [mm], measured (table above)
     1000.0: {"1": 1.356e-5, "2": 9.748e-4, "3": 2.270e-3, "4": 2.256e-4, "pi": 8.247e-4},
     10000.0: {"1": 2.433e-8, "2": 9.996e-4, "3": 8.535e-3, "4": 3.423e-4, "pi": 4.418e-3},
@@ -43,13 +46,13 @@ def test_case1_and_case4_within_10um(results):
     rate, res = results
     for c in ("1", "4"):
         assert res[c]["rms_err_mm"] <= 0.01, c
-        assert res[c]["rms_err_mm"] <= 2.0 * MEASURED_RMS_MM[rate][c], c
+        assert res[c]["rms_err_mm"] <= REGRESSION_MARGIN * MEASURED_RMS_MM[rate][c], c
 
 
-def test_every_case_within_2x_of_its_measured_rms(results):
+def test_every_case_within_25_percent_of_its_measured_rms(results):
     rate, res = results
     for c in CASES:
-        assert res[c]["rms_err_mm"] <= 2.0 * MEASURED_RMS_MM[rate][c], c
+        assert res[c]["rms_err_mm"] <= REGRESSION_MARGIN * MEASURED_RMS_MM[rate][c], c
 
 
 def test_case4_beats_cases_2_3_and_pi(results):

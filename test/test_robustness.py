@@ -13,6 +13,7 @@ from eha_sim.simulate import metrics, simulate
 
 P = load_params()
 JOB_RMS_MM = {"4": 2.25e-4, "pi": 8.24e-4}  # nominal run_job RMS error over 2.5 s, measured [mm]
+JOB_RMS_MARGIN = 1.25  # bound / measured RMS: the offline loop is deterministic (test_cases.py's margin) [-]
 
 
 def test_default_variants_cover_the_model_errors_a_rig_has():
@@ -65,8 +66,8 @@ def test_jobs_in_order_on_any_executor():
         rows = run_jobs(jobs, run_job, ex)
     assert [r["case"] for r in rows] == ["4", "pi"]
     assert rows == [run_job(j) for j in jobs]  # the executor changes nothing
-    # RMS error measured 2.25e-4 mm (Case 4) and 8.24e-4 mm (PI + FF) over these 2.5 s: within 2x of that
-    assert all(not r["diverged"] and 0 < r["rms_err_mm"] < 2.0 * JOB_RMS_MM[r["case"]] for r in rows)
+    # within 25 % of the measured RMS error: a flipped feed-forward velocity lead (x1.74) is not
+    assert all(not r["diverged"] and 0 < r["rms_err_mm"] < JOB_RMS_MARGIN * JOB_RMS_MM[r["case"]] for r in rows)
 
 
 def test_cli_writes_tables_and_heat_map(tmp_path, capsys):
