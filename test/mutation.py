@@ -19,6 +19,7 @@ import ast
 import concurrent.futures
 import io
 import json
+import math
 import os
 import queue
 import shutil
@@ -156,7 +157,7 @@ def run_tests(tree: Path, tests: list[str], timeout: float, env_extra: dict[str,
     pre = [sys.executable, "-m", "coverage", "run", f"--data-file={cover}", "--include=eha_control/*"] if cover \
         else [sys.executable]
     cmd = [*pre, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "-p", "no:randomly", "-n", "0",
-           "--no-header", "-rf", *tests]
+           "--no-header", "-rfE", *tests]
     t0 = time.monotonic()
     try:
         r = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True, timeout=timeout)
@@ -199,6 +200,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ids", default=None, help="comma-separated mutant ids only")
     ap.add_argument("--tests", nargs="*", default=None, help="test files or ids instead of the core set")
     ap.add_argument("--list", action="store_true", help="list the mutants and exit")
+    ap.add_argument("--covered", type=Path, default=None,
+                    help="JSON {file: [lines]} the unmutated tests execute: read if it exists (no unmutated run, "
+                         "give --timeout), else written by the unmutated run")
+    ap.add_argument("--timeout", type=float, default=None, help="per mutant [s] (default: from the unmutated run)")
+    ap.add_argument("--resume", type=Path, default=None,
+                    help="a previous run's .jsonl: its mutants (same file, line, column, edit) are not run again")
     args = ap.parse_args(argv)
     if args.jobs < 1:
         print("mutation: --jobs must be >= 1", file=sys.stderr)
@@ -215,25 +222,46 @@ def main(argv: list[str] | None = None) -> int:
         for m in muts:
             print(f"{m.id:4d} {m.file}:{m.line}:{m.col} {m.old} -> {m.new}   {m.source_line()}")
         return 0
+    previous: list[Mutant] = []
+    if args.resume:
+        rows = [json.loads(r) for r in args.resume.read_text().splitlines() if r.strip()]
+        by_key = {(m.file, m.line, m.col, m.new): m for m in muts}
+        for r in rows:
+            m = by_key.pop((r["file"], r["line"], r["col"], r["new"]), None)
+            if m is not None:
+                m.status, m.test, m.seconds = r["status"], r["test"], r["seconds"]
+                previous.append(m)
+        muts = list(by_key.values())
     with tempfile.TemporaryDirectory(prefix="eha-mutation-") as tmp:
         trees: queue.Queue[Path] = queue.Queue()
         for j in range(args.jobs):
             trees.put(make_copy(Path(tmp) / f"w{j}"))
-        base_tree = trees.get()
-        base_tests = args.tests or list(CORE_TESTS)
-        cover = Path(tmp) / "coverage"
-        try:
-            import coverage  # noqa: F401
-        except ImportError:
-            cover = None
-        code, out, base_s = run_tests(base_tree, base_tests, 3600.0, cover=cover)
-        trees.put(base_tree)
-        if code != 0:
-            print(f"mutation: the unmutated tests fail (exit {code}):\n{out[-3000:]}", file=sys.stderr)
-            return 1
-        lines = covered_lines(cover, base_tree) if cover else None
-        print(f"unmutated: {base_tests} pass in {base_s:.1f} s; {len(muts)} mutants", flush=True)
-        timeout = max(60.0, TIMEOUT_FACTOR * base_s)
+        lines: dict[str, set[int]] | None = None
+        if args.covered and args.covered.exists():
+            if args.timeout is None:
+                print("mutation: --covered from a file needs --timeout (no unmutated run to measure)", file=sys.stderr)
+                return 2
+            lines = {k: set(v) for k, v in json.loads(args.covered.read_text()).items()}
+            base_s = math.nan
+        else:
+            base_tree = trees.get()
+            base_tests = args.tests or list(CORE_TESTS)
+            cover: Path | None = Path(tmp) / "coverage"
+            try:
+                import coverage  # noqa: F401
+            except ImportError:
+                cover = None
+            code, out, base_s = run_tests(base_tree, base_tests, 3600.0, cover=cover)
+            trees.put(base_tree)
+            if code != 0:
+                print(f"mutation: the unmutated tests fail (exit {code}):\n{out[-3000:]}", file=sys.stderr)
+                return 1
+            lines = covered_lines(cover, base_tree) if cover else None
+            if lines is not None and args.covered:
+                args.covered.write_text(json.dumps({k: sorted(v) for k, v in lines.items()}))
+            print(f"unmutated: {base_tests} pass in {base_s:.1f} s", flush=True)
+        print(f"{len(muts)} mutants to run, {len(previous)} from {args.resume}", flush=True)
+        timeout = args.timeout or max(60.0, TIMEOUT_FACTOR * base_s)
 
         def one(m: Mutant) -> Mutant:
             if lines is not None and not (set(range(m.line, m.last_line + 1)) & lines.get(m.file, set())):
@@ -255,8 +283,9 @@ def main(argv: list[str] | None = None) -> int:
             m.test = first_failure(out) if code == 1 else (f"exit {code}" if code not in (0, -9) else "")
             return m
 
-        done: list[Mutant] = []
-        log = args.json.with_suffix(".jsonl").open("w") if args.json else None
+        done: list[Mutant] = list(previous)
+        log = args.json.with_suffix(".jsonl").open("a" if args.resume == args.json.with_suffix(".jsonl") else "w") \
+            if args.json else None
         with concurrent.futures.ThreadPoolExecutor(max_workers=args.jobs) as ex:
             for m in ex.map(one, interleaved(muts)):  # every module early: a stopped run is a fair sample
                 done.append(m)
