@@ -38,16 +38,25 @@ def test_paper_gains_hurwitz_too():
 
 
 # Decay rate [1/s] of the hydraulic mode with the damping designed for each rate (the design is
-# deterministic: these are the digits `_mode_growth` prints); without the damping terms -0.4, -2.6 1/s.
+# deterministic: these are the digits `_mode_growth` gives); without the damping terms -0.13, -2.76 1/s.
 MODE_DECAY = {1000.0: -17.6, 10000.0: -52.9}
 
 
 @pytest.mark.parametrize("rate", [1000.0, 10000.0])
 def test_sampled_design_stable(rate):
     """The hydraulic mode of the sampled closed loop decays at 1 kHz and 10 kHz at least half as fast as
-    designed (measured -17.56, -52.85 1/s): a 2x margin for a neighbouring grid pair, and still 20x the
-    undamped loop's -0.4, -2.6 1/s, so a lost or mis-signed damping term fails."""
+    designed (measured -17.56, -52.85 1/s): a 2x margin for a neighbouring grid pair, and still 10x the
+    undamped loop's -0.13, -2.76 1/s, so a lost damping term fails (the test below)."""
     assert _mode_growth(load_params(), rate) < 0.5 * MODE_DECAY[rate]
+
+
+@pytest.mark.parametrize("rate", [1000.0, 10000.0])
+def test_mode_decay_bound_fails_without_the_damping(rate):
+    """The bound above separates the designed damping from none: with Kd3 = Kd2 = 0 the mode decays at
+    -0.13 and -2.76 1/s (measured), which the old bound (< -0.2 1/s) let pass at 10 kHz."""
+    p = load_params()
+    p["controller_node"].update(derive_damping=False, Kd3=0.0, Kd2=0.0)
+    assert _mode_growth(p, rate) > 0.5 * MODE_DECAY[rate]
 
 
 def test_literal_law_unstable_at_1khz_stable_at_10khz():
