@@ -12,6 +12,7 @@ from eha_control.control.design import (
     command_delay,
     controller_gains,
     design_gains,
+    expm,
     flow_gain_range,
     least_damped_pole,
     loop_matrix,
@@ -29,6 +30,18 @@ def _fast_growth(jac: np.ndarray) -> float:
     """Largest real part [1/s] of the loop's poles faster than 1 /s (the slow e0 pole left out)."""
     s = poles(jac, DT)
     return float(max(s.real[np.abs(s) > 1.0]))
+
+
+def test_expm_matches_closed_forms():
+    """A rotation by the hydraulic mode's angle per period (914 Hz at 1 kHz: 5.74 rad) and a Jordan block:
+    exact to round-off (scaling by 2^-5, 20 Taylor terms: truncation ~1e-31, squaring ~1e-15 relative).
+    (7)'s own matrix is no check of the series: its units make the scaling so deep that only the linear
+    term counts.)"""
+    w, lam = 2 * math.pi * 914.0e-3, -0.7
+    rot = np.array([[0.0, w], [-w, 0.0]])
+    assert np.allclose(expm(rot), [[math.cos(w), math.sin(w)], [-math.sin(w), math.cos(w)]], rtol=0, atol=1e-12)
+    jordan = np.array([[lam, 1.0], [0.0, lam]])
+    assert np.allclose(expm(jordan), math.exp(lam) * np.array([[1.0, 1.0], [0.0, 1.0]]), rtol=0, atol=1e-12)
 
 
 def test_zoh_is_the_plant_integrator_linearized():
