@@ -210,7 +210,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.jobs < 1:
         print("mutation: --jobs must be >= 1", file=sys.stderr)
         return 2
+    if args.resume and not args.resume.is_file():
+        print(f"mutation: --resume {args.resume}: no such file", file=sys.stderr)
+        return 2
     muts = all_mutants(args.only)
+    if not muts:
+        print(f"mutation: no mutants in {args.only!r} (a file of {', '.join(TARGETS)})", file=sys.stderr)
+        return 2
     if args.ids:
         try:
             want = {int(v) for v in args.ids.split(",")}
