@@ -204,12 +204,30 @@ def main(argv: list[str] | None = None) -> int:
                     help="JSON {file: [lines]} the unmutated tests execute: read if it exists (no unmutated run, "
                          "give --timeout), else written by the unmutated run")
     ap.add_argument("--timeout", type=float, default=None, help="per mutant [s] (default: from the unmutated run)")
+    ap.add_argument("--report", type=Path, nargs="+", default=None,
+                    help="print the summary of these .jsonl results (a stopped run's) and exit")
     ap.add_argument("--resume", type=Path, default=None,
                     help="a previous run's .jsonl: its mutants (same file, line, column, edit) are not run again")
     args = ap.parse_args(argv)
     if args.jobs < 1:
         print("mutation: --jobs must be >= 1", file=sys.stderr)
         return 2
+    if args.report:
+        missing = [str(f) for f in args.report if not f.is_file()]
+        if missing:
+            print(f"mutation: --report: no such file {', '.join(missing)}", file=sys.stderr)
+            return 2
+        by_key = {(m.file, m.line, m.col, m.new): m for m in all_mutants(None)}
+        done = {}
+        for f in args.report:
+            for r in (json.loads(t) for t in f.read_text().splitlines() if t.strip()):
+                m = by_key.get((r["file"], r["line"], r["col"], r["new"]))
+                if m is not None:
+                    m.status, m.test, m.seconds = r["status"], r["test"], r["seconds"]
+                    done[m.id] = m
+        print(f"{len(done)} of {len(by_key)} mutants\n")
+        print(summary(list(done.values())))
+        return 0
     if args.resume and not args.resume.is_file():
         print(f"mutation: --resume {args.resume}: no such file", file=sys.stderr)
         return 2
@@ -316,14 +334,15 @@ def interleaved(muts: list[Mutant]) -> list[Mutant]:
 
 def summary(done: list[Mutant]) -> str:
     """Markdown: per file the mutants made, caught (failing test, timeout or error), survived, not covered."""
-    rows = ["| module | mutants | caught | survived | not covered |", "|---|---|---|---|---|"]
+    rows = ["| module | mutants run or judged | caught | timed out | survived | not covered |",
+            "|---|---|---|---|---|---|"]
     for f in sorted({m.file for m in done}) + ["total"]:
         ms = [m for m in done if f in ("total", m.file)]
-        caught = sum(m.status in ("caught", "timeout", "error") for m in ms)
-        rows.append(f"| {f} | {len(ms)} | {caught} | {sum(m.status == 'survived' for m in ms)} | "
-                    f"{sum(m.status == 'not covered' for m in ms)} |")
+        n = {k: sum(m.status == k for m in ms) for k in ("timeout", "survived", "not covered")}
+        caught = sum(m.status in ("caught", "error") for m in ms)
+        rows.append(f"| {f} | {len(ms)} | {caught} | {n['timeout']} | {n['survived']} | {n['not covered']} |")
     surv = [f"- {m.id} {m.file}:{m.line} `{m.old}` -> `{m.new}` ({m.status}): `{m.source_line()}`"
-            for m in done if m.status in ("survived", "not covered")]
+            for m in sorted(done, key=lambda m: m.id) if m.status in ("survived", "not covered", "timeout")]
     return "\n".join(rows + ["", *surv])
 
 
