@@ -6,6 +6,7 @@ import pytest
 from eha_control.config import load_params
 from eha_control.control.controller import TrackingController
 from eha_control.control.design import controller_gains
+from eha_control.control.flow_adaptation import FlowAdaptation, filter_coefficient
 from eha_control.control.paper_cases import case_params
 from eha_sim.simulate import metrics, simulate
 
@@ -104,3 +105,24 @@ def test_invalid_bounds_rejected():
         with pytest.raises(ValueError, match="theta_min"):
             _controller(**bad)
     assert math.isfinite(_controller().theta_hat)
+
+
+def test_learns_from_compression_flow_alone():
+    """A blocked piston (x2 = 0): all of the valve's flow compresses the oil, x3' + beta*x3 = theta*w.
+    theta_hat learns theta = 0.7 from the x3' term of the balance alone (on the tracking references the
+    alpha*x2 term is ~200x larger and would hide an error in it). x3 is the exact response to each held w;
+    theta_hat measured 3.3e-6 relative off after 3 s: the 0.1 % bound is 300x that."""
+    cp = load_params()["controller_node"]
+    alpha, beta, dt, theta = float(cp["alpha"]), float(cp["beta"]), 1e-3, 0.7
+    w_min = alpha * float(cp["adapt_v_min"])
+    est = FlowAdaptation()
+    c = filter_coefficient(float(cp["adapt_filter_hz"]), dt)
+    decay = math.exp(-beta * dt)
+    x3 = 0.0
+    for k in range(3000):
+        w = 5.0 * w_min * math.sin(2 * math.pi * 2.0 * k * dt)  # 2 Hz, 5x the dead zone [Pa/s]
+        est.observe(0.0, x3, alpha, beta, dt, c, float(cp["adapt_rate"]), w_min, float(cp["theta_min"]),
+                    float(cp["theta_max"]), True)
+        est.commanded(0.0, x3, w, True)
+        x3 = decay * x3 + (1.0 - decay) / beta * theta * w  # the plant over the period, w held
+    assert est.theta_hat == pytest.approx(theta, rel=1e-3)
