@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 
 import pytest
 
@@ -106,10 +107,14 @@ def test_measurement_is_cheap(model: EHAParams, gains: tuple[float, float]) -> N
     assert time.perf_counter() - t0 < 2.0
 
 
-@pytest.mark.parametrize("moving", [False, True])
-def test_dob_converges_to_constant_disturbance(model: EHAParams, gains: tuple[float, float], moving: bool) -> None:
-    """Constant d = 150 N: held piston (A x3 = d) or free piston (x3 = 0, x2 = -d t/m); d_hat -> d in 2 s."""
+@pytest.mark.parametrize("moving, b", [(False, None), (True, None), (True, 200.0)])
+def test_dob_converges_to_constant_disturbance(model: EHAParams, gains: tuple[float, float], moving: bool,
+                                               b: float | None) -> None:
+    """Constant d = 150 N: held piston (A x3 = d) or free piston (x3 = 0, x2 = -d t/m); d_hat -> d in 2 s.
+    The model's b is 0: a viscous 200 N s/m (the robustness variant) makes the b*x2 term count."""
     D = 150.0
+    if b is not None:
+        model = replace(model, b=b)
     obs = DisturbanceObserver(model, *gains)
     d_hat = 0.0
     n = round(2.0 / DT)

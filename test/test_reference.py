@@ -1,4 +1,6 @@
 """Reference profiles: each derivative is the time derivative of the one before (central differences)."""
+import math
+
 import pytest
 
 from eha_control.config import load_params
@@ -7,7 +9,7 @@ from eha_control.control.reference import Reference, shift
 H = 1e-6  # [s] central-difference step; truncation error ~H^2 * (next derivative)
 
 
-@pytest.mark.parametrize("profile", ["sine", "step", "chirp", "multisine"])
+@pytest.mark.parametrize("profile", ["sine", "step", "chirp", "multisine", "ident"])
 def test_derivatives_consistent(profile):
     ref = Reference.from_dict({**load_params()["reference_node"], "profile": profile})
     for t in (0.13, 0.55, 0.61, 1.7, 3.3):
@@ -16,6 +18,20 @@ def test_derivatives_consistent(profile):
             fd = (hi[i] - lo[i]) / (2 * H)
             scale = max(abs(mid[i + 1]), 1e-3 * ref.amplitude)
             assert fd == pytest.approx(mid[i + 1], abs=1e-5 * scale + 1e-9), (profile, t, i)
+
+
+def test_multisine_and_ident_are_their_sums_of_sines():
+    """multisine: equal sines of amplitude/n; ident: ident_amplitudes at ident_freqs with Schroeder phases
+    pi*i^2/n, shifted to start at 0 (each profile its own, not the other's)."""
+    p = load_params()["reference_node"]
+    ms, ident = (Reference.from_dict({**p, "profile": v}) for v in ("multisine", "ident"))
+    n, k = len(ms.multisine_freqs), len(ident.ident_freqs)
+    for t in (0.13, 0.61, 1.7):
+        want = sum(ms.amplitude / n * math.sin(2 * math.pi * f * t) for f in ms.multisine_freqs)
+        assert ms(t)[0] == pytest.approx(want, abs=1e-15)
+        want = sum(a * (math.sin(2 * math.pi * f * t + math.pi * i * i / k) - math.sin(math.pi * i * i / k))
+                   for i, (f, a) in enumerate(zip(ident.ident_freqs, ident.ident_amplitudes)))
+        assert ident(t)[0] == pytest.approx(want, abs=1e-15)
 
 
 def test_paper_sine_and_shift():
