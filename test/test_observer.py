@@ -8,7 +8,7 @@ from dataclasses import replace
 import pytest
 
 from eha_control.config import load_params
-from eha_control.control.dob_response import measure_dob_response, measure_point, observer_poles
+from eha_control.control.dob_response import measure_dob_response, measure_point, observer_poles, settle_time
 from eha_control.control.observer import (
     DisturbanceObserver,
     FriedlandEstimator,
@@ -97,6 +97,14 @@ def test_error_tf_poles_and_cutoff(model: EHAParams, gains: tuple[float, float])
     assert p1.real < 0 and p2.real < 0
     assert abs(p1 * p2) == pytest.approx(KI / model.m)
     assert -(p1 + p2).real == pytest.approx(KP / model.m)
+
+
+def test_settle_time_is_15_time_constants_of_the_slowest_pole(model: EHAParams, gains: tuple[float, float]) -> None:
+    """How long the response measurement lets the observer settle (a time, not a rate: the wall-clock cost
+    of a wrong one is only seen by the timing test below)."""
+    KP, KI = gains
+    tau = max(-1.0 / z.real for z in observer_poles(KP, KI, model.m))  # the slowest pole's time constant [s]
+    assert settle_time(KP, KI, model.m) == pytest.approx(15.0 * tau, rel=1e-12)
 
 
 @pytest.mark.timing
