@@ -1,5 +1,6 @@
 """Sampled-data design (control/design.py): the exact-ZOH loop, gains derived per model, the bounds."""
 import copy
+import dataclasses
 import math
 
 import numpy as np
@@ -44,9 +45,13 @@ def test_expm_matches_closed_forms():
     assert np.allclose(expm(jordan), math.exp(lam) * np.array([[1.0, 1.0], [0.0, 1.0]]), rtol=0, atol=1e-12)
 
 
-def test_zoh_is_the_plant_integrator_linearized():
-    """Phi, Gam of the exact hold agree with the simulator's RK4 plant (20 substeps) about rest."""
+@pytest.mark.parametrize("b", [None, 200.0])
+def test_zoh_is_the_plant_integrator_linearized(b):
+    """Phi, Gam of the exact hold agree with the simulator's RK4 plant (20 substeps) about rest; also with
+    viscous friction (b = 200 N s/m, the robustness variant; the model's b is 0)."""
     model, _, _ = controller_gains(CP, DT)
+    if b is not None:
+        model = dataclasses.replace(model, b=b)
     phi, gam, _ = zoh(model, DT)
     h = (1e-9, 1e-7, 1.0, 1e-6)  # x1, x2, x3, u [mA]
 
