@@ -45,13 +45,13 @@ def test_expm_matches_closed_forms():
     assert np.allclose(expm(jordan), math.exp(lam) * np.array([[1.0, 1.0], [0.0, 1.0]]), rtol=0, atol=1e-12)
 
 
-@pytest.mark.parametrize("b", [None, 200.0])
-def test_zoh_is_the_plant_integrator_linearized(b):
+@pytest.mark.parametrize("change", [{}, {"b": 200.0, "k": 1e5}])
+def test_zoh_is_the_plant_integrator_linearized(change):
     """Phi, Gam of the exact hold agree with the simulator's RK4 plant (20 substeps) about rest; also with
-    viscous friction (b = 200 N s/m, the robustness variant; the model's b is 0)."""
+    viscous friction and a load spring (b = 200 N s/m, the robustness variant, k = 1e5 N/m; the model's
+    b and k are 0)."""
     model, _, _ = controller_gains(CP, DT)
-    if b is not None:
-        model = dataclasses.replace(model, b=b)
+    model = dataclasses.replace(model, **change)
     phi, gam, _ = zoh(model, DT)
     h = (1e-9, 1e-7, 1.0, 1e-6)  # x1, x2, x3, u [mA]
 

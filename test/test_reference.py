@@ -22,9 +22,10 @@ def test_derivatives_consistent(profile):
 
 def test_multisine_and_ident_are_their_sums_of_sines():
     """multisine: equal sines of amplitude/n; ident: ident_amplitudes at ident_freqs with Schroeder phases
-    pi*i^2/n, shifted to start at 0 (each profile its own, not the other's)."""
+    pi*i^2/n, shifted to start at 0 (each profile its own, not the other's); a sine at its own frequency."""
     p = load_params()["reference_node"]
     ms, ident = (Reference.from_dict({**p, "profile": v}) for v in ("multisine", "ident"))
+    sine = Reference.from_dict({**p, "profile": "sine", "frequency": 2.5})  # not the paper's 1 Hz
     n, k = len(ms.multisine_freqs), len(ident.ident_freqs)
     for t in (0.13, 0.61, 1.7):
         want = sum(ms.amplitude / n * math.sin(2 * math.pi * f * t) for f in ms.multisine_freqs)
@@ -32,6 +33,7 @@ def test_multisine_and_ident_are_their_sums_of_sines():
         want = sum(a * (math.sin(2 * math.pi * f * t + math.pi * i * i / k) - math.sin(math.pi * i * i / k))
                    for i, (f, a) in enumerate(zip(ident.ident_freqs, ident.ident_amplitudes)))
         assert ident(t)[0] == pytest.approx(want, abs=1e-15)
+        assert sine(t)[0] == pytest.approx(sine.amplitude * math.sin(2 * math.pi * 2.5 * t), abs=1e-15)
 
 
 def test_paper_sine_and_shift():
