@@ -33,6 +33,8 @@ from eha_control.nodes.qos import EHA_QOS, LATCHED_QOS
 from eha_control.tools.graph import start_graph, stop
 from eha_control.topics import TOPIC_RECORDER_READY
 
+pytestmark = pytest.mark.realtime  # runs on the real clock: in the one realtime xdist group (conftest)
+
 REPO = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
 P = load_params()

@@ -29,6 +29,8 @@ from eha_control.topics import RECORDED_TOPICS
 
 TOPICS = {t: message_class(name) for t, name in RECORDED_TOPICS.items()}  # the recorded topics' message classes
 
+pytestmark = pytest.mark.realtime  # runs on the real clock: in the one realtime xdist group (conftest)
+
 REPO = Path(__file__).resolve().parent.parent
 N_STATES = 500  # /eha/state messages the client decodes
 GUARD_S = 120.0  # hang guard for each wait below: a starved machine is slow, not wrong [s]

@@ -3,11 +3,12 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 
 import pytest
 
 from eha_control.config import load_params
-from eha_control.control.dob_response import measure_dob_response, measure_point, observer_poles
+from eha_control.control.dob_response import measure_dob_response, measure_point, observer_poles, settle_time
 from eha_control.control.observer import (
     DisturbanceObserver,
     FriedlandEstimator,
@@ -98,16 +99,30 @@ def test_error_tf_poles_and_cutoff(model: EHAParams, gains: tuple[float, float])
     assert -(p1 + p2).real == pytest.approx(KP / model.m)
 
 
+def test_settle_time_is_15_time_constants_of_the_slowest_pole(model: EHAParams, gains: tuple[float, float]) -> None:
+    """How long the response measurement lets the observer settle (a time, not a rate: the wall-clock cost
+    of a wrong one is only seen by the timing test below)."""
+    KP, KI = gains
+    tau = max(-1.0 / z.real for z in observer_poles(KP, KI, model.m))  # the slowest pole's time constant [s]
+    assert settle_time(KP, KI, model.m) == pytest.approx(15.0 * tau, rel=1e-12)
+
+
+@pytest.mark.timing
 def test_measurement_is_cheap(model: EHAParams, gains: tuple[float, float]) -> None:
+    """Eight frequencies of the simulated DOB response in under 2 s: a measurement of this machine."""
     t0 = time.perf_counter()
     measure_dob_response(model, *gains, DT, [0.3, 0.5, 1.0, 2.0, 3.0, 10.0, 30.0, 100.0])
     assert time.perf_counter() - t0 < 2.0
 
 
-@pytest.mark.parametrize("moving", [False, True])
-def test_dob_converges_to_constant_disturbance(model: EHAParams, gains: tuple[float, float], moving: bool) -> None:
-    """Constant d = 150 N: held piston (A x3 = d) or free piston (x3 = 0, x2 = -d t/m); d_hat -> d in 2 s."""
+@pytest.mark.parametrize("moving, b", [(False, None), (True, None), (True, 200.0)])
+def test_dob_converges_to_constant_disturbance(model: EHAParams, gains: tuple[float, float], moving: bool,
+                                               b: float | None) -> None:
+    """Constant d = 150 N: held piston (A x3 = d) or free piston (x3 = 0, x2 = -d t/m); d_hat -> d in 2 s.
+    The model's b is 0: a viscous 200 N s/m (the robustness variant) makes the b*x2 term count."""
     D = 150.0
+    if b is not None:
+        model = replace(model, b=b)
     obs = DisturbanceObserver(model, *gains)
     d_hat = 0.0
     n = round(2.0 / DT)
