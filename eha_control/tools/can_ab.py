@@ -15,7 +15,8 @@ Each run is `./eha.sh run --mode can --compose --with-emulator --case C`. Figure
   whole CPU minus the loop share).
 `hog=True` runs one CPU hog (`while True: pass`, nice 0) beside each run.
 Used by `./eha.sh bench --can-ab N` (figures `can_ab_*`) and runnable alone:
-`python -m eha_control.tools.can_ab N [--hog] [--duration S] [--json FILE]`.
+`python -m eha_control.tools.can_ab N [--hog] [--duration S] [--json FILE] [--case 4|pi] [--vs NODE.PARAM=VALUE]`
+(`--vs`: each case also with one parameter changed, alternated: an A/B of that parameter).
 """
 from __future__ import annotations
 
@@ -207,31 +208,50 @@ def one_run(ns: str, out: Path, case: str, duration: float, hog: bool, params: s
             "loop_window_s": loop_s, "summary_rms_mm": summary.get("rms_err_mm")}
 
 
+def vs_overlay(out: Path, params: str | None, vs: str) -> str:
+    """A params overlay: `params` (a file, or none) with one more parameter, `vs` = 'NODE.PARAM=VALUE'."""
+    target, _, value = vs.partition("=")
+    node, _, name = target.partition(".")
+    if not node or not name or not value:
+        raise ValueError(f"--vs {vs!r} is not NODE.PARAM=VALUE")
+    data = yaml.safe_load(Path(params).read_text()) if params else {}
+    data = data or {}
+    data.setdefault(node, {}).setdefault("ros__parameters", {})[name] = yaml.safe_load(value)
+    path = out / f"vs-{node}-{name}.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return str(path)
+
+
 def ab(n: int, out: Path, duration: float = 10.0, hog: bool = False, cases: tuple[str, ...] = ("4", "pi"),
-       params: str | None = None, compose: bool = True) -> dict:
-    """`n` rounds of the cases alternated, in one network namespace; the runs and their medians."""
+       params: str | None = None, compose: bool = True, vs: str | None = None) -> dict:
+    """`n` rounds of the cases alternated, in one network namespace; the runs and their medians. With `vs`
+    ('NODE.PARAM=VALUE'), each case runs with `params` and then with that parameter changed (case label 'Cvs')."""
     why = netns.unavailable()
     if why:
         return {"can_ab_skipped": why}
     out.mkdir(parents=True, exist_ok=True)
+    variants = [("", params)] + ([("vs", vs_overlay(out, params, vs))] if vs else [])
+    labels = tuple(c + tag for c in cases for tag, _ in variants)
     runs: list[dict[str, Any]] = []
     with netns.namespace(f"eha_ab_{os.getpid()}") as ns:
         for _ in range(n):
             for case in cases:
-                try:
-                    runs.append(one_run(ns, out, case, duration, hog, params, compose))
-                    print(line(runs[-1]), file=sys.stderr, flush=True)
-                except RuntimeError as exc:  # a run that failed is a figure too: counted, the A/B goes on
-                    runs.append({"case": case, "hog": hog, "compose": compose, "failed": str(exc)})
-                    print(f"case {case:>2}: FAILED: {exc}", file=sys.stderr, flush=True)
-    return {"runs": runs, **medians(runs, cases)}
+                for tag, p in variants:
+                    try:
+                        runs.append({**one_run(ns, out, case, duration, hog, p, compose), "label": case + tag})
+                        print(line(runs[-1]), file=sys.stderr, flush=True)
+                    except RuntimeError as exc:  # a run that failed is a figure too: counted, the A/B goes on
+                        runs.append({"case": case, "label": case + tag, "hog": hog, "compose": compose,
+                                     "failed": str(exc)})
+                        print(f"case {case + tag:>4}: FAILED: {exc}", file=sys.stderr, flush=True)
+    return {"runs": runs, **medians(runs, labels)}
 
 
 def medians(runs: list[dict[str, Any]], cases: tuple[str, ...]) -> dict[str, float]:
     out: dict[str, float] = {}
     for c in cases:
-        out[f"case{c}_failed_runs"] = sum("failed" in r for r in runs if r["case"] == c)
-        rs = [r for r in runs if r["case"] == c and "failed" not in r]
+        out[f"case{c}_failed_runs"] = sum("failed" in r for r in runs if r.get("label", r["case"]) == c)
+        rs = [r for r in runs if r.get("label", r["case"]) == c and "failed" not in r]
         if not rs:
             continue
         for k in ("rate_hz", "gap_share_pct", "max_gap_ms", "arrival_gap_share_pct", "arrival_gap_max_ms",
@@ -253,7 +273,7 @@ def medians(runs: list[dict[str, Any]], cases: tuple[str, ...]) -> dict[str, flo
 def line(r: dict[str, Any]) -> str:
     cpu = " ".join(f"{k}={v:.3f}" for k, v in r["cpu_loop"].items())
     mode = ("" if r["compose"] else " separate") + (" +hog" if r["hog"] else "")
-    return (f"case {r['case']:>2}{mode}: {r['rate_hz']:.1f} Hz, gaps>{GAP_MS} ms: arrivals "
+    return (f"case {r.get('label', r['case']):>2}{mode}: {r['rate_hz']:.1f} Hz, gaps>{GAP_MS} ms: arrivals "
             f"{r['arrival_gap_share_pct']:.2f} % (max {r['arrival_gap_max_ms']:.2f} ms), receipts "
             f"{r['gap_share_pct']:.2f} % (max {r['max_gap_ms']:.2f} ms), RMS {r['rms_mm']:.5f} mm, max "
             f"{r['max_mm']:.4f} mm, |u| max {r['max_applied_mA']:.2f} mA, 0 mA periods {r['zero_applied']}, "
@@ -277,11 +297,19 @@ def main(argv: list[str] | None = None) -> int:
                     help="the emulator's plant: ideal (model (7), config/ideal_emulator.yaml) or rig (rig-like, "
                          "its plant_profile); --params replaces it")
     ap.add_argument("--separate", action="store_true", help="separate processes instead of the composed chain")
+    ap.add_argument("--case", action="append", choices=("4", "pi"), default=None, help="the cases (default: both)")
+    ap.add_argument("--vs", default=None, metavar="NODE.PARAM=VALUE",
+                    help="each case also with this parameter changed, alternated (its figures as case 'Cvs')")
     a = ap.parse_args(argv)
     if a.probe is not None:  # the bare probe beside a run (a process of its own)
         print(json.dumps(bare_probe(a.probe, a.probe_priority)))
         return 0
-    r = ab(a.rounds, Path(a.out), a.duration, a.hog, params=a.params or PLANTS[a.plant], compose=not a.separate)
+    try:
+        r = ab(a.rounds, Path(a.out), a.duration, a.hog, tuple(a.case or ("4", "pi")), a.params or PLANTS[a.plant],
+               not a.separate, a.vs)
+    except (ValueError, OSError, yaml.YAMLError) as exc:
+        print(f"can_ab: {exc}", file=sys.stderr)
+        return 2
     text = json.dumps(r, indent=1, default=float)
     if a.json:
         Path(a.json).write_text(text)
