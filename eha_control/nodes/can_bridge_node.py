@@ -210,7 +210,8 @@ class CanBridgeNode(Node):
         """Composed: take one record from the I/O child (a state is published from here); True if one came."""
         if self.io.drain(1) > 0:
             return True
-        self.check_io()
+        if self.io.closed:  # the pipe's end: the child is gone (check_io's process check runs on its timer)
+            self.check_io()
         return False
 
     def check_io(self) -> None:
