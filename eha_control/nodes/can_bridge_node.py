@@ -106,8 +106,10 @@ class CanBridgeNode(Node):
         self.create_timer(DIAG_PERIOD_S, self.publish_diagnostics)
         if float(self.p["duration"]) > 0.0:
             self.create_timer(DONE_CHECK_S, self.check_done)
-        self.io_lost = ""  # why the CAN I/O child is gone while the node runs ("" = it runs)
-        self.create_timer(DONE_CHECK_S, self.check_io)
+        # why the CAN I/O child is gone while the node runs ("" = it runs); checked with the 1 Hz diagnostics and,
+        # composed, when the pipe closes: no timer of its own, the composed chain serves one executor callback
+        # per SERVICE_PERIOD_S and a 20 Hz timer here starved the reference's first-state subscription
+        self.io_lost = ""
         # Start gate (as plant_node): /eha/state only once the graph and the recorder are up, so the
         # reference starts with the first recorded sample; the valve gets 0 mA frames meanwhile.
         self.started = False
@@ -210,7 +212,7 @@ class CanBridgeNode(Node):
         """Composed: take one record from the I/O child (a state is published from here); True if one came."""
         if self.io.drain(1) > 0:
             return True
-        if self.io.closed:  # the pipe's end: the child is gone (check_io's process check runs on its timer)
+        if self.io.closed:  # the pipe's end: the child is gone (else check_io runs with the diagnostics)
             self.check_io()
         return False
 
@@ -271,6 +273,7 @@ class CanBridgeNode(Node):
         return 0, "ok"
 
     def publish_diagnostics(self) -> None:
+        self.check_io()
         snap = {**self.io.snapshot(), **{f"ros_{k}": v for k, v in self.counts.items()}}
         level, message = self.status(snap)
         self.pub_diag.publish(diagnostics(self, "eha/can_bridge", snap, level, message))
