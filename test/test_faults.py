@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 import rclpy
+import rclpy.duration
 from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
@@ -424,6 +425,10 @@ def _feed(probe: Probe, duration: float) -> int:
         pub.publish(_state(1e-3, time.time_ns()))
         n += 1
         time.sleep(0.002)
+    # every state delivered before the caller's signal: the recorder drains until drain_quiet (0.2 s) passes
+    # without a message, and on a loaded machine this publisher's DDS threads once held 16 of 364 states back
+    # longer than that (a fresh clone's suite); what is checked is the signal's handling, not the machine
+    assert pub.wait_for_all_acked(rclpy.duration.Duration(seconds=10)), "the recorder did not acknowledge every state"
     return n
 
 
