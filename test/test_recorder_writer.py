@@ -34,7 +34,7 @@ def _policy(node) -> tuple[int, int, int]:
 def test_below_a_realtime_chain(recorder) -> None:
     why = recorder.schedule_writer(10)
     if why:
-        pytest.skip(f"SCHED_FIFO not permitted here: {why}")
+        pytest.skip(f"needs root or CAP_SYS_NICE to set SCHED_FIFO (refused: {why})")
     assert _policy(recorder)[:2] == (os.SCHED_FIFO, 9)
     assert recorder.schedule_writer(0) == ""  # lockstep / normal chain: normal scheduling
     assert _policy(recorder)[:2] == (os.SCHED_OTHER, 0)

@@ -44,6 +44,7 @@ from eha_control.nodes.polled import PolledInputs
 from eha_control.nodes.qos import EHA_QOS, LATCHED_QOS
 from eha_control.nodes.runner import run
 from eha_control.param_specs import RECORDER
+from eha_control.rt.loop import background_process, set_thread_realtime
 from eha_control.topics import RECORDED_TOPICS, TOPIC_DHAT, TOPIC_RECORDER_READY, TOPIC_REF, TOPIC_STATE
 
 READY_POLL_S = 0.05  # matched-publisher check period until ready [s]
@@ -160,16 +161,9 @@ class RecorderNode(Node):
         if self._writer is None or self._writer.native_id is None:
             return ""
         tid = self._writer.native_id
-        try:
-            if bool(self.p["writer_realtime"]) and chain_priority > 1:
-                policy = os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0)
-                os.sched_setscheduler(tid, policy, os.sched_param(chain_priority - 1))
-            else:
-                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
-                os.setpriority(os.PRIO_PROCESS, tid, int(self.p["writer_nice"]))
-        except OSError as exc:
-            return str(exc)
-        return ""
+        if bool(self.p["writer_realtime"]) and chain_priority > 1:
+            return set_thread_realtime(tid, chain_priority - 1)
+        return background_process(int(self.p["writer_nice"]), tid)
 
     def _write_loop(self) -> None:
         """Composed: the bag's writes, off the chain's thread, until _STOP (its scheduling: schedule_writer)."""

@@ -37,6 +37,10 @@ def set_timer_slack(ns: int = 1) -> bool:
         return False
 
 
+# SCHED_FIFO, and a process a FIFO thread forks starts at normal scheduling (set_realtime_priority)
+FIFO_POLICY = getattr(os, "SCHED_FIFO", 1) | getattr(os, "SCHED_RESET_ON_FORK", 0)
+
+
 def set_realtime_priority(priority: int, cpu_limit_s: float = RT_CPU_LIMIT_S) -> str:
     """SCHED_FIFO at `priority` for every thread of this process (threads started later inherit it).
 
@@ -60,24 +64,34 @@ def set_realtime_priority(priority: int, cpu_limit_s: float = RT_CPU_LIMIT_S) ->
         if soft == infinite or soft > want:
             new_hard = hard if hard != infinite and hard < want + 1_000_000 else want + 1_000_000
             resource.setrlimit(resource.RLIMIT_RTTIME, (min(want, new_hard), new_hard))
-        policy = os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0)
         for tid in os.listdir("/proc/self/task"):
-            os.sched_setscheduler(int(tid), policy, os.sched_param(priority))
+            os.sched_setscheduler(int(tid), FIFO_POLICY, os.sched_param(priority))
         return ""
     except (OSError, AttributeError, ValueError, ImportError) as exc:
         return str(exc)
 
 
-def background_process(nice: int) -> None:
-    """The calling thread to normal scheduling at `nice`, never a peer of the 1 kHz chain: the initializer of
-    a worker process (the controller's design worker; 19 by default) or the first call of a background thread
-    of a FIFO process (the composed recorder's bag writer; Linux schedules each thread on its own). Lives here,
-    not in a node module, so that the spawned worker imports no rclpy before it runs."""
+def background_process(nice: int, tid: int | None = None) -> str:
+    """A thread (the calling one, or `tid`) to normal scheduling at `nice`, never a peer of the 1 kHz chain: the
+    initializer of a worker process (the controller's design worker; 19 by default) or a background thread of a
+    FIFO process (the composed recorder's bag writer; Linux schedules each thread on its own). Lives here, not in
+    a node module, so that the spawned worker imports no rclpy before it runs. '' on success, else why not."""
     try:
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
-    except OSError:
-        pass
+        os.sched_setscheduler(0 if tid is None else tid, os.SCHED_OTHER, os.sched_param(0))
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id() if tid is None else tid, nice)
+    except OSError as exc:
+        return str(exc)
+    return ""
+
+
+def set_thread_realtime(tid: int, priority: int) -> str:
+    """One thread of this process to SCHED_FIFO at `priority` (with SCHED_RESET_ON_FORK, as
+    `set_realtime_priority`); '' on success, else why not."""
+    try:
+        os.sched_setscheduler(tid, FIFO_POLICY, os.sched_param(priority))
+    except OSError as exc:
+        return str(exc)
+    return ""
 
 
 def set_nice(nice: int) -> str:
