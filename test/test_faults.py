@@ -13,6 +13,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 import rclpy
@@ -409,8 +410,9 @@ def _recorder(tmp: Path) -> tuple[subprocess.Popen, Path, Path]:
     return proc, bag, summary
 
 
-def _feed(probe: Probe, duration: float) -> int:
-    """Publish states for `duration` once the recorder says it is ready (every topic it records matched)."""
+def _feed(probe: Probe, duration: float) -> tuple[int, Any]:
+    """Publish states for `duration` once the recorder says it is ready (every topic it records matched);
+    (states sent, their publisher)."""
     node = probe.node
     pub = node.create_publisher(JointState, "/eha/state", EHA_QOS)
     others = [node.create_publisher(cls, topic, EHA_QOS) for cls, topic in (
@@ -425,18 +427,14 @@ def _feed(probe: Probe, duration: float) -> int:
         pub.publish(_state(1e-3, time.time_ns()))
         n += 1
         time.sleep(0.002)
-    # every state delivered before the caller's signal: the recorder drains until drain_quiet (0.2 s) passes
-    # without a message, and on a loaded machine this publisher's DDS threads once held 16 of 364 states back
-    # longer than that (a fresh clone's suite); what is checked is the signal's handling, not the machine
-    assert pub.wait_for_all_acked(rclpy.duration.Duration(seconds=10)), "the recorder did not acknowledge every state"
-    return n
+    return n, pub
 
 
 def _killed_recorder(tmp_path: Path, probe: Probe) -> tuple[float, int]:
     """A recorder SIGKILLed after 3 s of states: its bag is truncated yet readable up to its last chunk;
     (seconds between the last state in the bag and the kill, states sent)."""
     proc, bag, _ = _recorder(tmp_path)
-    sent = _feed(probe, 3.0)
+    sent, _ = _feed(probe, 3.0)
     t_kill_ns = time.time_ns()
     proc.kill()
     proc.wait()
@@ -462,7 +460,11 @@ def test_recorder_sigkill_loses_at_most_a_flush_period(tmp_path, probe):
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_recorder_signal_closes_bag_with_everything(tmp_path, probe, sig):
     proc, bag, summary = _recorder(tmp_path)
-    sent = _feed(probe, 1.0)
+    sent, pub = _feed(probe, 1.0)
+    # every state delivered before the signal: the recorder drains until drain_quiet (0.2 s) passes without a
+    # message, and on a loaded machine this publisher's DDS threads once held 16 of 364 states back longer than
+    # that (a fresh clone's suite); what is checked is the signal's handling, not the machine
+    assert pub.wait_for_all_acked(rclpy.duration.Duration(seconds=10)), "the recorder did not acknowledge every state"
     proc.send_signal(sig)
     assert proc.wait(timeout=15) == 0
     info = read_bag_info(bag)
