@@ -198,6 +198,8 @@ can_bridge_node:
     rx_buffer_bytes: 4194304  # socket receive buffer (socketcan, udp_multicast): ~1 s of frames, not ~50 ms [bytes]
     rt_priority: 50         # SCHED_FIFO priority of the CAN I/O process (no DDS threads in it; 0 = normal; needs CAP_SYS_NICE)
     io_process: true        # CAN I/O (rx, guard, 1 kHz VALVE_CMD) in a child process: never waits for rclpy's GIL
+    chain_io: true          # composed: the chain's thread receives, answers and sends VALVE_CMD itself (no I/O child;
+                            # a stalled chain sends nothing and the driver's own watchdog gives 0 mA). false: the I/O child
     chain_rt_priority: 10   # ./eha.sh run --mode can sets dob_node's, controller_node's and chain_node's rt_priority to
                             # this: the 1 kHz chain above the recorder and reference (5), below its I/O child (50)
                             # and the emulator (60); at 0 a normal-priority process cost the chain its rate

@@ -241,6 +241,9 @@ CAN_BRIDGE = {
     **NICE,
     **CPU_DMA,
     "io_process": ("CAN I/O in a child process (not for the in-process virtual bus)", "bool", None, None),
+    "chain_io": ("composed: the chain's thread receives the frames, answers them and sends VALVE_CMD itself "
+                 "(no I/O child; the guard's watchdog then runs with that thread, the driver's if it stalls)",
+                 "bool", None, None),
     "tx_phase_lock": ("VALVE_CMD deadlines follow the ENCODER frames", "bool", None, None),
     "tx_offset": ("locked: VALVE_CMD this long after each encoder frame", "s", 0.0, 1.0),
     "tx_phase_gain": ("locked: fraction of the phase error corrected per frame", "-", 0.0, 1.0),

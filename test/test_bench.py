@@ -76,7 +76,9 @@ def test_bench_writes_every_figure_with_its_sample_count(tmp_path):
         assert [r["case"] for r in runs] == ["4", "pi"]
         for r in runs:
             assert r["rate_hz"] > 0 and math.isfinite(r["rms_mm"]) and r["bare_late_periods"] >= 0
-            assert set(r["cpu_loop"]) >= {"chain_node", "can_io", "rig_emulator"}
+            assert set(r["cpu_loop"]) >= {"chain_node", "rig_emulator"}
+            # the CAN I/O child is a process of its own only without chain_io
+            assert ("can_io" in r["cpu_loop"]) == (not params["can_bridge_node"]["chain_io"])
         assert res["can_ab_case4_runs"] == res["can_ab_casepi_runs"] == 1
     md = out.with_suffix(".md").read_text()
     assert all(key in md for key in KEYS + REACTIONS) and "| figure | value | samples | target | met |" in md

@@ -17,7 +17,8 @@ def node(tmp_path):
     from eha_control.nodes.can_bridge_node import CanBridgeNode
 
     rclpy.init(args=["--ros-args", "-p", "interface:=udp_multicast", "-p", "channel:=239.74.250.1",
-                     "-p", "rt_priority:=0", "-p", f"summary_path:={tmp_path / 'bridge.json'}"])
+                     "-p", "rt_priority:=0", "-p", "chain_io:=false",  # composed with the I/O child
+                     "-p", f"summary_path:={tmp_path / 'bridge.json'}"])
     n = CanBridgeNode(composed=True)
     try:
         yield n

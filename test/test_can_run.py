@@ -79,18 +79,29 @@ def test_graph_over_udp_multicast_tracks_in_netns(netns: str, tmp_path: Path) ->
     assert s["rms_err_mm"] < 0.5, json.dumps(s["can"])
 
 
-def test_killed_chain_leaves_the_valve_at_zero_in_netns(netns: str, tmp_path: Path) -> None:
-    """SIGKILL of the composed chain (bridge, DOB, controller in one process): its CAN I/O child settles the
-    bus at 0 mA, then disables the driver; the run fails and says which process died. The time from the
-    kill to the settling is `./eha.sh bench`'s chain_kill_zero figure (the same trial), not asserted here."""
-    trial = netns_tools.kill_trial(netns, tmp_path / "kill.d")
+@pytest.mark.parametrize("chain_io", [True, False], ids=["chain_io", "io_child"])
+def test_killed_chain_leaves_the_valve_at_zero_in_netns(netns: str, tmp_path: Path, chain_io: bool) -> None:
+    """SIGKILL of the composed chain (bridge, DOB, controller in one process); the run fails and says which
+    process died. The time from the kill to 0 mA is `./eha.sh bench`'s chain_kill_zero figure (the same
+    trial), not asserted here.
+
+    - I/O child: it settles the bus at 0 mA, then disables the driver.
+    - chain_io (the chain's thread sends VALVE_CMD): the frames end with the chain and the driver's own
+      watchdog applies 0 mA, which its DRIVER_STATUS frames report."""
+    overlay = tmp_path / "io.yaml"
+    overlay.write_text(f"can_bridge_node:\n  ros__parameters:\n    chain_io: {str(chain_io).lower()}\n")
+    trial = netns_tools.kill_trial(netns, tmp_path / "kill.d", str(overlay))
     assert trial.returncode == 1 and "chain_node exited with code -9" in trial.stderr, trial.stderr
     assert any(r[1] != 0.0 for r in trial.before)  # the chain was driving the valve
-    # the I/O child's watchdog (no command for watchdog_timeout) or its pipe's end (the kernel closes a dead
-    # process's files after unmapping its memory: 9 ms once for the chain), whichever comes first, settles
-    # the bus at 0 mA for good, and the child's last frames disable the driver (neutral)
-    assert trial.safe(), trial.after[-5:]
-    assert trial.settled_index() < len(trial.after) - 1  # more than the one last frame: a held 0 mA
+    assert trial.commands_continued() != chain_io, trial.after[-5:]
+    assert trial.safe(), (trial.after[-5:], trial.status_after[-5:])
+    if chain_io:
+        assert trial.driver_settled_index() < len(trial.status_after) - 1  # more than one report of 0 mA
+    else:
+        # the I/O child's watchdog (no command for watchdog_timeout) or its pipe's end (the kernel closes a
+        # dead process's files after unmapping its memory: 9 ms once for the chain), whichever comes first,
+        # settles the bus at 0 mA for good, and the child's last frames disable the driver (neutral)
+        assert trial.settled_index() < len(trial.after) - 1  # more than the one last frame: a held 0 mA
 
 
 def test_bridge_node_rides_through_rig_bus_off_in_netns(netns: str, tmp_path: Path) -> None:

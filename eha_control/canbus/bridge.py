@@ -165,13 +165,14 @@ class CanBridge:
         log: Callable[[str, str], None] = _noop,
         clock: Callable[[], float] = time.monotonic,
         wall: Callable[[], float] = time.time,
+        sleep: Callable[[float], None] = time.sleep,
     ) -> None:
         self.cfg = config or BridgeConfig()
         if self.cfg.velocity_source == "encoder" and not codec.has("encoder", "x2"):
             raise ValueError("velocity_source 'encoder' but the DBC/name map has no encoder velocity signal")
         self.open_bus, self.codec, self.guard = open_bus, codec, guard
         self.on_state, self.on_applied, self.log = on_state, on_applied, log
-        self.clock, self.wall = clock, wall
+        self.clock, self.wall, self.sleep = clock, wall, sleep
         self.period = 1.0 / self.cfg.rate_hz
         self.estimator = VelocityEstimator(self.cfg.velocity_bandwidth_hz, self.cfg.encoder_period)
         self.sample_clock = SampleClock(self.cfg.encoder_period, self.cfg.sample_clock_window,
@@ -476,6 +477,15 @@ class CanBridge:
             self.stop()
             self.log("error", f"{self.io_error}; valve sent to neutral")
 
+    def end_thread(self) -> None:
+        """End the I/O thread after its current iteration, bus left open: the caller drives the bridge on
+        (`run_answering`)."""
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join()
+        self._thread = None
+        self._stop.clear()
+
     def request_stop(self) -> None:
         """Make `run_loop` return after the current iteration (thread safe)."""
         self._stop.set()
@@ -515,6 +525,49 @@ class CanBridge:
                 shift = self.cfg.tx_phase_gain * e
                 t0 += shift
                 deadline += shift
+
+    def run_answering(self, answer: Callable[[], None], serve: Callable[[], None],
+                      running: Callable[[], bool]) -> None:
+        """The I/O loop with the answer inside it, in the calling thread (the composed chain's, no I/O thread).
+
+        Each state is emitted (`on_state`), answered by `answer()` (which commands the guard) and its
+        VALVE_CMD sent before the next frame is read. With `tx_phase_lock` the VALVE_CMD goes out `tx_offset`
+        after the ENCODER frame's arrival (a constant command delay, as the deadline loop's) and `serve()`
+        runs in the wait before it (one more wake-up per period, the VALVE_CMD's); without, it goes out at
+        once and `serve()` after it (one wake-up per period, the frame's). A period with no state (a late or
+        lost sample) still sends the guard's current (its last command, 0 mA once its watchdog ran out)
+        `GAP_PERIODS` periods after the previous VALVE_CMD. `running()` is asked every iteration.
+        """
+        period, gap = self.period, GAP_PERIODS * self.period
+        deadline = self.clock() + gap
+        while running():
+            now = self.clock()
+            if now >= deadline:  # no state for GAP_PERIODS: the guard's current, answered on what the chain has
+                answer()
+                self.tx_step(now)
+                deadline = self.clock() + period
+                self.missed_deadlines += 1
+                serve()
+                continue
+            if self.bus is None and not self._reset_reason and now < self._reopen_at:
+                self.sleep(min(deadline - now, IDLE_S))
+                continue
+            n = self.counts["states"]
+            self.poll(timeout=max(0.0, min(deadline, self.pair_deadline) - now), max_frames=1, flush=False)
+            if self.counts["states"] == n:
+                continue
+            answer()
+            locked = self.cfg.tx_phase_lock
+            if locked:
+                serve()
+                wait = self.t_sample + self.cfg.tx_offset - self.clock()
+                if wait > 0.0:
+                    self.sleep(wait)
+            now = self.clock()
+            self.tx_step(now)
+            deadline = now + gap
+            if not locked:
+                serve()
 
     def stop(self) -> None:
         """Stop the I/O thread, send the valve to neutral (0 mA, enable 0), close the bus."""

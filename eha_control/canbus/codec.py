@@ -231,8 +231,34 @@ class _Layout:
         return out
 
 
+_INT_KEYS = ("status_bits", "bad_frames", "bus_off_count", "state")  # decoded keys rounded to int
+
+
+class _Plan:
+    """A message's encode and decode fused over its `_Layout` (built once): per mapped key the SI factor, the
+    range and the bit field, so a frame is one pass over its own signals (no intermediate dict of every
+    signal's value, as `_Layout.pack` / `unpack` need). Same conversions, so bit-identical to them."""
+
+    __slots__ = ("base", "counter", "dec", "enc")
+
+    def __init__(self, m: _Msg) -> None:
+        assert m.layout is not None
+        field = {f[0]: f for f in m.layout.fields}  # name -> (name, shift, mask, sign, to_raw, to_phys)
+        # encode: dkey -> (factor, lo, hi, shift, mask, to_raw); the unmapped signals' defaults and a zero CRC
+        # make the constant `base` word
+        self.enc = {dkey: (s.factor, s.lo, s.hi, *field[s.name][1:3], field[s.name][4]) for dkey, s in m.sigs.items()}
+        self.base = 0
+        for name, v in m.defaults.items():
+            _, shift, mask, _, to_raw, _ = field[name]
+            self.base |= (int(to_raw(v)) & mask) << shift
+        self.counter = field[m.counter][1:] if m.counter is not None else None
+        # decode: (dkey, signal name, shift, mask, sign bit, to_phys, lo_ok, hi_ok, factor, lo, hi)
+        self.dec = [(dkey, s.name, *field[s.name][1:4], field[s.name][5], s.lo_ok, s.hi_ok, s.factor, s.lo, s.hi)
+                    for dkey, s in m.sigs.items()]
+
+
 class _Msg:
-    __slots__ = ("counter", "crc", "crc_byte", "defaults", "kind", "layout", "message", "modulo", "sigs")
+    __slots__ = ("counter", "crc", "crc_byte", "defaults", "kind", "layout", "message", "modulo", "plan", "sigs")
 
     def __init__(self, kind: str, message: Any) -> None:
         self.kind = kind
@@ -244,6 +270,7 @@ class _Msg:
         self.modulo = 16
         self.defaults: dict[str, float] = {}
         self.layout: _Layout | None = _Layout(message) if _Layout.supports(message) else None
+        self.plan: _Plan | None = None  # set once sigs, counter, crc and defaults are known (RigCodec._add)
 
 
 class RigCodec:
@@ -316,6 +343,8 @@ class RigCodec:
                 lim = _Sig(s, "none")
                 v = s.raw_initial * s.scale + s.offset if s.raw_initial is not None else 0.0
                 m.defaults[s.name] = min(max(v, lim.lo), lim.hi)
+        if m.layout is not None:
+            m.plan = _Plan(m)
         self._msgs[kind] = m
         self._by_id[(message.frame_id, bool(message.is_extended_frame))] = m
 
@@ -353,6 +382,8 @@ class RigCodec:
         m = self._msgs.get(kind)
         if m is None:
             raise KeyError(f"the DBC/name map has no '{kind}' message")
+        if m.layout is not None and m.plan is not None:
+            return self._encode_planned(kind, m, m.plan, values, counter)
         data: dict[str, float] = dict(m.defaults)
         for dkey, value in values.items():
             s = m.sigs.get(dkey)
@@ -371,6 +402,33 @@ class RigCodec:
             payload = m.layout.pack(data)
         else:
             payload = bytearray(msg.encode(data, scaling=True, padding=False, strict=False))
+        if m.crc is not None:
+            payload[m.crc_byte] = self._crc(msg.frame_id, payload[: m.crc_byte] + payload[m.crc_byte + 1:])
+        return can.Message(arbitration_id=msg.frame_id, is_extended_id=bool(msg.is_extended_frame),
+                           data=payload, dlc=len(payload))
+
+    def _encode_planned(self, kind: str, m: _Msg, plan: _Plan, values: dict[str, float], counter: int) -> can.Message:
+        """`_encode` through the message's `_Plan` (same saturation, NaN check and conversions)."""
+        word = plan.base
+        enc = plan.enc
+        n = 0
+        for dkey, value in values.items():
+            e = enc.get(dkey)
+            if e is None:
+                continue
+            n += 1
+            factor, lo, hi, shift, mask, to_raw = e
+            v = float(value) / factor
+            if v != v:
+                raise ValueError(f"{kind}.{dkey} is NaN")
+            word |= (int(to_raw(min(max(v, lo), hi))) & mask) << shift
+        if n != len(enc):  # as the layout's pack: every mapped signal needs a value
+            raise KeyError(f"{kind}: no value for {sorted(set(enc) - set(values))}")
+        if plan.counter is not None:
+            shift, mask, _, to_raw, _ = plan.counter
+            word |= (int(to_raw(int(counter) % m.modulo)) & mask) << shift
+        msg = m.message
+        payload = bytearray(word.to_bytes(m.layout.length if m.layout is not None else msg.length, "little"))
         if m.crc is not None:
             payload[m.crc_byte] = self._crc(msg.frame_id, payload[: m.crc_byte] + payload[m.crc_byte + 1:])
         return can.Message(arbitration_id=msg.frame_id, is_extended_id=bool(msg.is_extended_frame),
@@ -426,6 +484,8 @@ class RigCodec:
             expect = self._crc(message.frame_id, payload[: m.crc_byte] + payload[m.crc_byte + 1:])
             if payload[m.crc_byte] != expect:
                 raise FrameError("crc", f"{message.name}: CRC 0x{payload[m.crc_byte]:02X}, expected 0x{expect:02X}")
+        if m.layout is not None and m.plan is not None:
+            return m.kind, self._decode_planned(m, m.plan, payload)
         if m.layout is not None:
             raw = m.layout.unpack(payload)
         else:
@@ -436,10 +496,43 @@ class RigCodec:
             if not (s.lo_ok <= v <= s.hi_ok):
                 raise FrameError("range", f"{message.name}.{s.name} = {v} outside [{s.lo}, {s.hi}]")
             out[dkey] = v * s.factor
-        for dkey in ("enable", "status_bits", "bad_frames", "bus_off_count", "state"):
+        if "enable" in out:
+            out["enable"] = bool(out["enable"])
+        for dkey in _INT_KEYS:
             if dkey in out:
-                out[dkey] = bool(out[dkey]) if dkey == "enable" else round(out[dkey])
+                out[dkey] = round(out[dkey])
         if m.kind == "pressures":
             out["x3"] = out["pa"] - out["pb"]
         out["counter"] = int(raw[m.counter]) if m.counter is not None else None
         return m.kind, out
+
+    @staticmethod
+    def _decode_planned(m: _Msg, plan: _Plan, payload: bytes) -> dict[str, Any]:
+        """`decode`'s fields through the message's `_Plan`: the same values and range check as the layout's
+        `unpack` followed by the per-signal conversion."""
+        word = int.from_bytes(payload, "little")
+        out: dict[str, Any] = {}
+        for dkey, name, shift, mask, sign, to_phys, lo_ok, hi_ok, factor, lo, hi in plan.dec:
+            raw = (word >> shift) & mask
+            if raw & sign:
+                raw -= mask + 1
+            v = to_phys(raw, False)
+            if not (lo_ok <= v <= hi_ok):
+                raise FrameError("range", f"{m.message.name}.{name} = {v} outside [{lo}, {hi}]")
+            out[dkey] = v * factor
+        if "enable" in out:
+            out["enable"] = bool(out["enable"])
+        for dkey in _INT_KEYS:
+            if dkey in out:
+                out[dkey] = round(out[dkey])
+        if m.kind == "pressures":
+            out["x3"] = out["pa"] - out["pb"]
+        if plan.counter is not None:
+            shift, mask, sign, _, to_phys = plan.counter
+            raw = (word >> shift) & mask
+            if raw & sign:
+                raw -= mask + 1
+            out["counter"] = int(to_phys(raw, False))
+        else:
+            out["counter"] = None
+        return out

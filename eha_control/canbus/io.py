@@ -93,6 +93,18 @@ class InProcessIo:
         return self.bridge.snapshot(lifetime=True)
 
 
+class InlineIo(InProcessIo):
+    """`InProcessIo` whose thread runs until the composed chain takes the bridge over (`take_over`) and drives
+    it from its own thread (`CanBridge.run_answering`): receive, answer and VALVE_CMD in one thread, no
+    process or thread hand-over. The guard's watchdog then acts only while that thread runs: if it stalls, no
+    VALVE_CMD goes out and the driver's own watchdog takes the valve to 0 mA."""
+
+    def take_over(self) -> CanBridge:
+        """Stop the I/O thread (its last iteration ends) and hand the bridge to the caller."""
+        self.bridge.end_thread()
+        return self.bridge
+
+
 def _readable(conn: Any) -> Callable[[], bool]:
     """A cheap `conn.poll(0)`: one poll(2) on a poll object made once (Connection.poll builds a
     selector per call, ~15 us of Python at 1 kHz or more)."""

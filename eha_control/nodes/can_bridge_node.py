@@ -23,9 +23,9 @@ from std_srvs.srv import Trigger
 
 from eha_control.bag import cdr
 from eha_control.bag.cdr_templates import Float64Cdr, JointStateCdr
-from eha_control.canbus.bridge import BridgeConfig, StateSample
+from eha_control.canbus.bridge import BridgeConfig, CanBridge, StateSample
 from eha_control.canbus.codec import DEFAULT_NAMES, DriverState, RigCodec
-from eha_control.canbus.io import ChildProcessIo, InProcessIo
+from eha_control.canbus.io import ChildProcessIo, InlineIo, InProcessIo
 from eha_control.canbus.valve_guard import GuardLimits, GuardStatus
 from eha_control.nodes.diagnostics import diagnostics, write_summary
 from eha_control.nodes.executor import SERVICE_PERIOD_S
@@ -89,8 +89,11 @@ class CanBridgeNode(Node):
         cfg, limits, cb = BridgeConfig.from_dict(self.p), guard_limits(self.p), {
             "on_state": self.publish_state, "on_applied": self.publish_applied, "log": self.log}
         self.last_status = GuardStatus.NO_COMMAND
-        if bool(self.p["io_process"]) and self.p["interface"] != "virtual":
-            self.io: InProcessIo | ChildProcessIo = ChildProcessIo(
+        self.io: InProcessIo | ChildProcessIo
+        if composed and bool(self.p["chain_io"]):  # the chain's thread drives the bridge (take_over_io)
+            self.io = InlineIo(bus_kwargs(self.p), codec, limits, cfg, **cb)
+        elif bool(self.p["io_process"]) and self.p["interface"] != "virtual":
+            self.io = ChildProcessIo(
                 bus_kwargs(self.p), self.p["dbc_file"] or None, signal_names(self.p), limits, cfg,
                 int(self.p["rt_priority"]), **cb)  # composed: the chain's thread takes over its records
         else:  # python-can's virtual bus exists only inside this process
@@ -119,7 +122,8 @@ class CanBridgeNode(Node):
         self.answers = ReadyRoles(self)  # DOB, controller and reference announce that they answer
         self.gate_timer = self.create_timer(GATE_POLL_S, self.check_gate)
         self.io.start()  # rt_priority applies to the I/O child only: FIFO here would starve this process' DDS threads
-        where = "child process" if isinstance(self.io, ChildProcessIo) else "thread"
+        where = ("child process" if isinstance(self.io, ChildProcessIo) else
+                 "thread until the chain's thread takes it over" if isinstance(self.io, InlineIo) else "thread")
         self.get_logger().info(f"CAN bridge on {self.p['interface']}:{self.p['channel']} "
                                f"({codec.dbc_path.name}, I/O in a {where})")
 
@@ -207,6 +211,11 @@ class CanBridgeNode(Node):
             return None
         io.take_over()
         return io.fileno()
+
+    def take_over_bridge(self) -> CanBridge | None:
+        """Composed with `chain_io`: the bridge, its I/O thread ended, for the chain's thread to drive
+        (`CanBridge.run_answering`); None with another I/O."""
+        return self.io.take_over() if isinstance(self.io, InlineIo) else None
 
     def drain_one(self) -> bool:
         """Composed: take one record from the I/O child (a state is published from here); True if one came."""

@@ -237,6 +237,12 @@ class Chain:
 
     def run_can(self, running: Callable[[], bool]) -> None:
         bridge: CanSource = self.src
+        io = bridge.take_over_bridge()
+        if io is not None:  # chain_io: receive, answer and send in this thread
+            warm_up_logging()
+            with no_gc():
+                self._drive_inline(io, running)
+            return
         fd = bridge.take_over_io()
         warm_up_logging()
         if fd is None:  # in-process bus: the bridge's I/O thread publishes, delivered here inside publish()
@@ -252,6 +258,24 @@ class Chain:
         timeout_ms = 1e3 * self.dt
         with no_gc():
             self._drive_can(poller, timeout_ms, running)
+
+    def _drive_inline(self, io: Any, running: Callable[[], bool]) -> None:
+        """`chain_io`: the bridge's loop with the DOB, the controller and the valve command inside it."""
+        bridge: CanSource = self.src
+        check_at = [0.0]
+
+        def still_running() -> bool:
+            now = time.monotonic()
+            if now < check_at[0]:
+                return True
+            check_at[0] = now + RUNNING_CHECK_S
+            return running()
+
+        def answer() -> None:
+            self.answer(True)
+            bridge.pump()  # the current, into the guard before its VALVE_CMD
+
+        io.run_answering(answer, self.serve_due, still_running)
 
     def _drive_can(self, poller: select.poll, timeout_ms: float, running: Callable[[], bool]) -> None:
         bridge: CanSource = self.src

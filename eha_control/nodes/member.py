@@ -63,6 +63,10 @@ class CanSource(Pumped, Protocol):
         """Publish the next record of the I/O child; False when none is left."""
         ...
 
+    def take_over_bridge(self) -> Any:
+        """The bridge for the chain's thread to drive (`chain_io`), None with an I/O child or thread."""
+        ...
+
 
 @runtime_checkable
 class Estimator(Pumped, Protocol):

@@ -17,13 +17,15 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 KILL_AFTER_S = 1.0  # a trial's chain runs this long after its first state before the SIGKILL [s]
 WATCH_S = 60.0  # the valve watcher's lifetime at most [s]
 START_GUARD_S = 120.0  # a trial's graph start: a hang guard, not a timing bound [s]
 STARTED = "graph ready: publishing /eha/state"  # can_bridge_node's info line at its start gate
+STATUS = "status"  # the watcher's tag of a DRIVER_STATUS row
+CHILD_FRAMES_S = 0.05  # VALVE_CMD frames this long after a kill come from the I/O child, not the chain [s]
 
 
 def unavailable() -> str | None:
@@ -86,23 +88,58 @@ def _watch(grp: str, out: str, seconds: float) -> None:
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))  # flushes `out` on the way
     with open(out, "w", buffering=1) as f, can.Bus(interface="udp_multicast", channel=grp,
                                                    receive_own_messages=False) as bus:
+        offset = time.time() - time.monotonic()  # system clock - monotonic [s]
         print("listening", flush=True)
         while time.monotonic() < t_end:
             msg = bus.recv(0.05)
             d = codec.decode(msg) if msg is not None else None
-            if d is not None and d[0] == "valve":
-                f.write(json.dumps([time.monotonic(), d[1]["current_mA"], bool(d[1].get("enable", True))]) + "\n")
+            if d is None:
+                continue
+            # the kernel's receive time (udp_multicast's SO_TIMESTAMPNS, system clock) on the monotonic clock: a
+            # watcher that falls behind still stamps each frame when it reached the host
+            t = msg.timestamp - offset
+            if d[0] == "valve":
+                f.write(json.dumps([t, d[1]["current_mA"], bool(d[1].get("enable", True))]) + "\n")
+            elif d[0] == "status":  # what the driver applies (its own watchdog included)
+                f.write(json.dumps([t, STATUS, d[1]["applied_mA"], int(d[1]["status_bits"])]) + "\n")
 
 
 @dataclass
 class KillTrial:
-    """A composed CAN graph whose chain process was SIGKILLed: what the bus carried before and after."""
+    """A composed CAN graph whose chain process was SIGKILLed: what the bus carried before and after.
+
+    Two outcomes are safe. With the CAN I/O child (`chain_io` false) the child keeps sending VALVE_CMD and
+    settles the bus at 0 mA, then disables the driver. With `chain_io` the VALVE_CMD frames end with the
+    chain, and the driver's own watchdog takes the valve to 0 mA: its DRIVER_STATUS frames (every 10 ms)
+    report 0 mA applied with the WATCHDOG bit from then on."""
 
     t_kill: float  # monotonic time of the SIGKILL [s]
-    before: list[list]  # VALVE_CMD frames [t, mA, enable] received before it
+    before: list[list]  # VALVE_CMD frames [t, mA, enable] that reached the host before it (kernel receive time)
     after: list[list]  # ... and after it
     returncode: int  # of `./eha.sh run`
     stderr: str
+    status_after: list[list] = field(default_factory=list)  # DRIVER_STATUS after it: [t, STATUS, mA, bits]
+
+    def commands_continued(self) -> bool:
+        """Whether VALVE_CMD frames went on after the kill for longer than the driver's watchdog (the I/O
+        child's), rather than ending with the chain."""
+        return bool(self.after) and self.after[-1][0] - self.t_kill > CHILD_FRAMES_S
+
+    def driver_settled_index(self) -> int | None:
+        """Index in `status_after` of the first DRIVER_STATUS from which the driver applied only 0 mA with its
+        watchdog bit set (None if the last one did not)."""
+        from eha_control.canbus.codec import DriverStatus
+
+        rows = self.status_after
+
+        def zero(r: list) -> bool:
+            return r[2] == 0.0 and bool(r[3] & DriverStatus.WATCHDOG)
+        if not rows or not zero(rows[-1]):
+            return None
+        i = len(rows)
+        while i > 0 and zero(rows[i - 1]):
+            i -= 1
+        return i
 
     def settled_index(self) -> int | None:
         """Index in `after` of the first frame from which the bus carried only 0 mA (None if the last frame
@@ -116,13 +153,21 @@ class KillTrial:
         return i
 
     def safe(self) -> bool:
-        """The bus settled at 0 mA and its last frames disable the driver."""
-        return self.settled_index() is not None and not self.after[-1][2]
+        """The bus settled at 0 mA and its last frames disable the driver; or the commands ended with the chain
+        and the driver's watchdog holds 0 mA."""
+        if self.commands_continued():
+            return self.settled_index() is not None and not self.after[-1][2]
+        j = self.driver_settled_index()  # ... reported after the last VALVE_CMD the bus carried
+        return j is not None and (not self.after or self.status_after[j][0] > self.after[-1][0])
 
     def zero_ms(self) -> float:
-        """The kill -> the bus settled at 0 mA [ms] (NaN if it did not)."""
-        i = self.settled_index()
-        return float("nan") if i is None else 1e3 * (self.after[i][0] - self.t_kill)
+        """The kill -> the bus settled at 0 mA, or the driver reported 0 mA (to within its status period) [ms]
+        (NaN if neither)."""
+        if self.commands_continued():
+            i = self.settled_index()
+            return float("nan") if i is None else 1e3 * (self.after[i][0] - self.t_kill)
+        j = self.driver_settled_index()
+        return float("nan") if j is None else 1e3 * (self.status_after[j][0] - self.t_kill)
 
 
 def kill_trial(ns: str, run_dir: Path, params: str | None = None) -> KillTrial:
@@ -160,8 +205,9 @@ def kill_trial(ns: str, run_dir: Path, params: str | None = None) -> KillTrial:
         watcher.terminate()
         watcher.wait(timeout=10)
     rows = [json.loads(line) for line in frames.read_text().splitlines()]
-    return KillTrial(t_kill, [r for r in rows if r[0] < t_kill], [r for r in rows if r[0] >= t_kill],
-                     run.returncode, err)
+    valve = [r for r in rows if r[1] != STATUS]
+    return KillTrial(t_kill, [r for r in valve if r[0] < t_kill], [r for r in valve if r[0] >= t_kill],
+                     run.returncode, err, [r for r in rows if r[1] == STATUS and r[0] >= t_kill])
 
 
 if __name__ == "__main__":  # the watcher: python -m eha_control.tools.netns watch GROUP OUT SECONDS
