@@ -28,11 +28,13 @@ import json
 import math
 import os
 import random
+import select
 import signal
 import sys
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 import can
@@ -144,6 +146,7 @@ class RigEmulator:
         self._t_valve: tuple[float, float] | None = None  # wall (monotonic) time of the first / last VALVE_CMD
         self._scheduled: list[tuple[float, str, float]] = []  # (emulator time, fault, argument)
         self.echo_filtered = False  # its own frames dropped in the kernel (udp_multicast, set by main)
+        self._queued: Callable[[], bool] | None | bool = False  # `_readable()` once known (False: not yet)
 
     # ----- faults ---------------------------------------------------------------------------
     @property
@@ -207,9 +210,27 @@ class RigEmulator:
             self.stats["faults"] += 1
         self._transmit(dt, bus_off)
 
+    def _readable(self) -> Callable[[], bool] | None:
+        """A cheap "is a frame queued?" on the bus's socket (one poll(2), no python-can receive path), None for
+        a bus without a descriptor (python-can's virtual bus): `_receive` then asks `recv(timeout=0)`."""
+        try:
+            fd = self.bus.fileno()
+        except (NotImplementedError, AttributeError, OSError, ValueError):
+            return None
+        if not isinstance(fd, int) or fd < 0:
+            return None
+        poller = select.poll()
+        poller.register(fd, select.POLLIN)
+        return lambda: bool(poller.poll(0))
+
     def _receive(self, bus_off: bool) -> None:
         valve_id = self._valve_id
+        if self._queued is False:  # first step: look up the bus's descriptor once
+            self._queued = self._readable()
+        queued = self._queued
         for _ in range(_MAX_RX_PER_STEP):
+            if queued is not None and not queued():  # nothing queued: no receive call that returns None
+                break
             msg = self.bus.recv(timeout=0)
             if msg is None:
                 break
