@@ -7,8 +7,9 @@ Each run is `./eha.sh run --mode can --compose --with-emulator --case C`. Figure
   ENCODER arrivals (whole run): the share of intervals over 1.5 ms and the longest one [ms];
 - tracking RMS and max error over 2 s to the end [mm], max |applied current| and whether it reached
   the current limit;
-- the emulator's overruns (a fixture failure beyond `can_run.FIXTURE_OVERRUNS_MAX`) and the valve guard's
-  watchdog trips (the valve went to 0 mA because no fresh command came);
+- the emulator's overruns (a fixture failure beyond `can_run.FIXTURE_OVERRUNS_MAX`), the valve guard's
+  watchdog trips and the driver's (the emulator's, whole run): the valve went to 0 mA because no fresh command
+  came (with `chain_io` a stalled chain sends nothing, and it is the driver's watchdog that acts);
 - CPU per second of loop, start-up and shutdown excluded: each process's utime + stime from /proc between
   1 s after the graph's start gate and 1 s before its end, over the wall time between (chain_node, its
   CAN I/O child, recorder, reference; the emulator apart); start-up and shutdown CPU beside it (the run's
@@ -195,6 +196,9 @@ def one_run(ns: str, out: Path, case: str, duration: float, hog: bool, params: s
             "emulator_overruns": int(emu.get("overruns", -1)),
             "fixture_ok": int(emu.get("overruns", 0)) <= FIXTURE_OVERRUNS_MAX,
             "guard_watchdog_trips": int(bridge["can"].get("guard_watchdog_trips", -1)),
+            # the driver's own watchdog (the emulator's: no fresh VALVE_CMD for watchdog_timeout), whole run: with
+            # chain_io it is what takes the valve to 0 mA when the chain stalls
+            "driver_watchdog_trips": int(emu.get("watchdog_trips", -1)),
             # ENCODER frames arriving > 1.5 periods after the one before, over the whole run (the bridge's count)
             "arrival_gap_share_pct": 100.0 * int(bridge["can"].get("encoder_gaps", 0))
             / max(1, int(bridge["can"].get("rx_encoder", 0))),
@@ -255,7 +259,7 @@ def medians(runs: list[dict[str, Any]], cases: tuple[str, ...]) -> dict[str, flo
         if not rs:
             continue
         for k in ("rate_hz", "gap_share_pct", "max_gap_ms", "arrival_gap_share_pct", "arrival_gap_max_ms",
-                  "rms_mm", "max_mm", "emulator_overruns", "zero_applied",
+                  "rms_mm", "max_mm", "emulator_overruns", "zero_applied", "driver_watchdog_trips",
                   "bare_late_periods", "steal_s",
                   "cpu_product_loop", "cpu_emulator_loop", "cpu_product_startup_s", "cpu_emulator_startup_s"):
             out[f"case{c}_{k}_median"] = statistics.median(r[k] for r in rs)
@@ -277,7 +281,8 @@ def line(r: dict[str, Any]) -> str:
             f"{r['arrival_gap_share_pct']:.2f} % (max {r['arrival_gap_max_ms']:.2f} ms), receipts "
             f"{r['gap_share_pct']:.2f} % (max {r['max_gap_ms']:.2f} ms), RMS {r['rms_mm']:.5f} mm, max "
             f"{r['max_mm']:.4f} mm, |u| max {r['max_applied_mA']:.2f} mA, 0 mA periods {r['zero_applied']}, "
-            f"emulator overruns {r['emulator_overruns']}; machine: bare FIFO loop {r['bare_late_periods']} periods "
+            f"emulator overruns {r['emulator_overruns']}, driver watchdog trips {r['driver_watchdog_trips']}; "
+            f"machine: bare FIFO loop {r['bare_late_periods']} periods "
             f">1 ms late (max {r['bare_late_max_ms']:.2f} ms), steal {r['steal_s']:.2f} s; CPU per s of loop: "
             f"product {r['cpu_product_loop']:.3f}, emulator {r['cpu_emulator_loop']:.3f} ({cpu}); start-up and "
             f"shutdown CPU: product {r['cpu_product_startup_s']:.2f} s, emulator {r['cpu_emulator_startup_s']:.2f} s")
