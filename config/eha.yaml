@@ -112,6 +112,9 @@ controller_node:
     adapt_v_min: 0.005  # commanded flow below alpha*adapt_v_min (a piston at 5 mm/s): theta_hat held (dead zone) [m/s]
     theta_min: 0.5      # projection bounds of theta_hat [-]: the valve delivers between half ...
     theta_max: 2.0      # ... and twice the model's flow
+    null_rate: 2.0      # rate at which i0_hat, the valve's null bias (its current of no flow), follows the flow balance:
+                        # below the 1 Hz reference, so a gain error (which follows the flow) is not taken for it [1/s]
+    null_max: 1.0       # |i0_hat| <= 1 mA: catalogue null bias < 2-3 % of the rated current plus < 2 % null shift [mA]
     state_timeout: 0.006 # state, d_hat or reference older than this -> 0 mA and a fault [s]
     sample_delay: 3.5e-4  # realtime: the control deadline is phase-locked this long after each state sample [s]
     rt_priority: 10     # realtime: SCHED_FIFO priority of all the node's threads (0 = normal; as plant_node's)

@@ -30,6 +30,7 @@ class Trace:
     d_hat: list[float] = field(default_factory=list)  # [N]
     u: list[float] = field(default_factory=list)  # commanded current [mA]
     theta_hat: list[float] = field(default_factory=list)  # flow-gain estimate after the step [-]
+    i0_hat: list[float] = field(default_factory=list)  # null-bias estimate after the step [mA]
 
 
 def simulate(params: dict[str, dict[str, Any]], duration: float,
@@ -77,6 +78,7 @@ def simulate(params: dict[str, dict[str, Any]], duration: float,
         tr.d_hat.append(d_hat)
         tr.u.append(u)
         tr.theta_hat.append(ctl.theta_hat)
+        tr.i0_hat.append(ctl.i0_hat)
         if not (math.isfinite(plant.x1) and abs(plant.x1) < 1.0):
             break  # diverged: the trace ends here, metrics report it
         if i < n:

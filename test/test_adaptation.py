@@ -123,6 +123,51 @@ def test_learns_from_compression_flow_alone():
         w = 5.0 * w_min * math.sin(2 * math.pi * 2.0 * k * dt)  # 2 Hz, 5x the dead zone [Pa/s]
         est.observe(0.0, x3, alpha, beta, dt, c, float(cp["adapt_rate"]), w_min, float(cp["theta_min"]),
                     float(cp["theta_max"]), True)
-        est.commanded(0.0, x3, w, True)
+        est.commanded(0.0, x3, w, 1.0, True)  # c: unused, the null bias is held (rate_0 = 0)
         x3 = decay * x3 + (1.0 - decay) / beta * theta * w  # the plant over the period, w held
     assert est.theta_hat == pytest.approx(theta, rel=1e-3)
+
+
+def _run_null(i0: float, ref: dict | None = None, duration: float = 6.0):
+    p = {k: dict(v) for k, v in BASE.items()}
+    p["plant_node"]["valve_null"] = i0
+    p["reference_node"].update(ref or {})
+    tr = simulate(p, duration)
+    return tr, metrics(tr)
+
+
+@pytest.mark.parametrize("i0", [0.3, -0.3])
+def test_null_bias_estimate_converges_to_the_valves(i0):
+    """A valve with a null bias i0 (no flow at u = i0): i0_hat converges to it at null_rate (2 /s: within
+    e^-8 of the start after 4 s), and theta_hat is not misled (without i0_hat it swung 0.87-1.14 on the
+    1 Hz sine); tracking is the nominal order. Measured: i0_hat 0.3000 / -0.2999 mA at 6 s, theta_hat
+    within 0.5 % of 1 over 2-6 s, RMS 0.23 um; the bounds: a 1 % offset, 1 % of theta, the nominal test's."""
+    tr, m = _run_null(i0)
+    assert tr.i0_hat[-1] == pytest.approx(i0, rel=0.01)
+    late = [th for t, th in zip(tr.t, tr.theta_hat) if t >= 2.0]
+    assert max(abs(th - 1.0) for th in late) < 0.01
+    assert m["rms_err_mm"] <= 0.0006
+
+
+def test_null_bias_learnt_at_rest():
+    """Holding a position after a smoothed step: the null bias is all of the flow balance's error, and
+    i0_hat learns it outside theta_hat's dead zone (measured 0.29996 mA at 6 s)."""
+    tr, _ = _run_null(0.3, STEP)
+    assert tr.i0_hat[-1] == pytest.approx(0.3, rel=0.01)
+
+
+def test_no_null_bias_on_the_exact_plant():
+    """Plant = model: i0_hat stays at the balance's equation error (measured at most 2.1e-4 mA on the sine,
+    1.3e-4 mA with a step, during its motion); 0.005 mA is 20x that and 1.7 % of the 0.3 mA of a rig's valve."""
+    for ref in (None, STEP):
+        tr, _ = _run_null(0.0, ref)
+        assert max(abs(v) for v in tr.i0_hat) < 0.005
+
+
+def test_null_rate_zero_holds_i0_hat():
+    """null_rate 0: i0_hat stays 0 and the law is the one without it."""
+    p = {k: dict(v) for k, v in BASE.items()}
+    p["plant_node"]["valve_null"] = 0.3
+    p["controller_node"]["null_rate"] = 0.0
+    tr = simulate(p, 1.0)
+    assert set(tr.i0_hat) == {0.0}

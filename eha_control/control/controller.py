@@ -3,8 +3,8 @@
 Symbols follow the paper: e0 = int(x1 - x1d) [m s], e1 = x1 - x1d [m], e2 = x2 - x2* [m/s],
 e3 = x3 - x3* [Pa]; x2* = x1d' - K1v e1 [m/s]; x3d (25) and x3* (28) [Pa]; u [mA].
 theta_hat [-] is the estimate of the valve's flow gain relative to the model's (gamma*kv*sqrt(Ps)):
-the IO linearization (29) divides by it; `flow_adaptation` estimates it (docs/design.md
-"Flow-gain adaptation").
+the IO linearization (29) divides by it; i0_hat [mA], the valve's null bias, is added to the current;
+`flow_adaptation` estimates both (docs/design.md "Flow-gain adaptation").
 """
 from __future__ import annotations
 
@@ -53,6 +53,8 @@ class Gains:
     adapt_v_min: float  # commanded flow (as piston velocity) below which theta_hat is held [m/s]
     theta_min: float  # projection: lower bound of theta_hat [-]
     theta_max: float  # projection: upper bound of theta_hat [-]
+    null_rate: float  # rate at which i0_hat, the valve's null bias, follows the flow balance (0: held) [1/s]
+    null_max: float  # projection: |i0_hat| <= null_max [mA]
 
     def __post_init__(self) -> None:
         problems = validate_gains(self)
@@ -82,7 +84,7 @@ def validate_gains(g: Gains) -> list[str]:
             out.append(f"{name} must be finite")
     for name in ("K0", "K1", "K2", "K3", "K1v", "K0v", "d_tilde_max", "tanh_h", "p0", "p1", "p2", "dpf_hz",
                  "ff_lead", "dhat_rate", "pi_Kp", "pi_Ki", "pi_Kff", "u_max", "adapt", "adapt_rate",
-                 "adapt_filter_hz", "adapt_v_min", "theta_min", "theta_max"):
+                 "adapt_filter_hz", "adapt_v_min", "theta_min", "theta_max", "null_rate", "null_max"):
         v = getattr(g, name)
         if not math.isfinite(v):
             out.append(f"{name} must be finite")
@@ -113,9 +115,9 @@ class TrackingController:
     step() is called once per period with the reference, the measured state and d_hat, and
     returns the current held until the next call. Gains are swapped with set_gains().
 
-    Flow-gain adaptation (gains.adapt): u = u_b/(theta_hat*g*sqrt(dp)), theta_hat from the flow
-    balance of the pressure equation (`flow_adaptation`). step(adapt=False) and a saturated last
-    command hold it; the node calls idle() when it sends 0 mA instead of a step.
+    Flow-gain adaptation (gains.adapt): u = u_b/(theta_hat*g*sqrt(dp)) + i0_hat, theta_hat and the null
+    bias i0_hat from the flow balance of the pressure equation (`flow_adaptation`). step(adapt=False) and a
+    saturated last command hold them; the node calls idle() when it sends 0 mA instead of a step.
     """
 
     def __init__(self, model: EHAParams, gains: Gains, dt: float) -> None:
@@ -149,10 +151,16 @@ class TrackingController:
         """Flow-gain estimate: plant flow gain / model flow gain [-]."""
         return self.flow.theta_hat
 
+    @property
+    def i0_hat(self) -> float:
+        """Null-bias estimate: the current at which the valve delivers no flow [mA]."""
+        return self.flow.i0_hat
+
     def set_gains(self, gains: Gains) -> None:
-        """Swap the whole gain set at once (called between two steps); theta_hat kept within the new bounds."""
+        """Swap the whole gain set at once (called between two steps); theta_hat, i0_hat kept within the new bounds."""
         self.gains = gains
         self.flow.clamp(gains.theta_min, gains.theta_max)
+        self.flow.i0_hat = max(-gains.null_max, min(gains.null_max, self.flow.i0_hat))
         self._c_dpf = filter_coefficient(gains.dpf_hz, self.dt)  # the damping's low-pass, per step [-]
         self._c_adapt = filter_coefficient(gains.adapt_filter_hz, self.dt)  # the flow balance's [-]
 
@@ -163,14 +171,16 @@ class TrackingController:
             u = self._pi(ref, x1)
         else:
             if g.adapt > 0.0:
-                self.flow.observe(x2, x3, p.alpha, p.beta, self.dt, self._c_adapt,
-                                  g.adapt_rate, p.alpha * g.adapt_v_min, g.theta_min, g.theta_max, adapt)
+                self.flow.observe(x1, x3, p.alpha, p.beta, self.dt, self._c_adapt,
+                                  g.adapt_rate, p.alpha * g.adapt_v_min, g.theta_min, g.theta_max, adapt,
+                                  g.null_rate, g.null_max)
             u = self._tracking(ref, x1, x2, x3, d_hat)
         out = _clamp(u, g.u_max)
         self.saturated = out != u
         self._u_last = out
         if g.law != "pi" and g.adapt > 0.0:
-            self.flow.commanded(x2, x3, p.g * math.sqrt(self._dp) * out, not self.saturated)
+            c = p.g * math.sqrt(self._dp)  # model flow per mA at this current's sign [Pa/(s mA)]
+            self.flow.commanded(x1, x3, c * out, c, not self.saturated)
         return out
 
     def idle(self) -> None:
@@ -228,7 +238,7 @@ class TrackingController:
         if not (self.saturated and self._u_last * e1 < 0.0):
             self.e0 = e0 + self.dt * e1
         self._dp = dp
-        return ub / (self.flow.theta_hat * p.g * math.sqrt(dp))
+        return ub / (self.flow.theta_hat * p.g * math.sqrt(dp)) + self.flow.i0_hat  # (29), opening + null bias
 
     def _pi(self, ref: Ref, x1: float) -> float:
         """PI on position error with velocity feed-forward (Section V baseline)."""

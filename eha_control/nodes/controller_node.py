@@ -324,10 +324,11 @@ class ControllerNode(AnsweringNode):
         self.counts["saturated"] += int(self.ctl.saturated)
 
     def adaptation_values(self) -> dict[str, Any]:
-        """theta_hat (repr: every bit) with the stamp of the state sample whose step produced it, its
-        update counts, and the error and damping gains in use (a live change shows in the bag)."""
+        """theta_hat and i0_hat (repr: every bit) with the stamp of the state sample whose step produced them,
+        the update counts, and the error and damping gains in use (a live change shows in the bag)."""
         f, g = self.ctl.flow, self.ctl.gains
-        return {"theta_hat": repr(f.theta_hat), "theta_stamp_ns": str(self.theta_stamp_ns), "adapt": g.adapt,
+        return {"theta_hat": repr(f.theta_hat), "i0_hat": repr(f.i0_hat), "theta_stamp_ns": str(self.theta_stamp_ns),
+                "adapt": g.adapt,
                 "adapt_updates": float(f.updates), "adapt_held": float(f.held), "Kd3": g.Kd3, "Kd2": g.Kd2,
                 "K0": g.K0, "K1": g.K1, "K2": g.K2, "K3": g.K3}
 
