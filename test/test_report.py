@@ -104,6 +104,29 @@ def test_report_contents(cases, tmp_path):
     assert m2["tracking"]["rms_err_mm"] > 3 * m4["tracking"]["rms_err_mm"]
 
 
+def test_experiment_layout_of_two_bags(cases, tmp_path):
+    """report --vs: experiment.png, the paper's Figs. 10-11 layout, with both runs in each of its five panels
+    (position, error, force, d_hat, current) and each run's error figures in the legend."""
+    from eha_control.tools.plots import plot_experiment
+    from eha_control.tools.report import _lines, compute_metrics, load_run, run_label
+
+    m4, files = make_report(cases["4"][0], tmp_path / "r", vs=cases["2"][0])
+    png = tmp_path / "r" / "experiment.png"
+    assert png in files and png.stat().st_size > 20_000 and png.read_bytes()[:4] == b"\x89PNG"
+    runs = {}
+    for c in ("4", "2"):
+        run = load_run(cases[c][0])
+        m, fig = compute_metrics(run)
+        runs[run_label(run, m)] = _lines(fig)
+    fig = plot_experiment(runs, tmp_path / "direct.png", "two runs")
+    assert [a.get_title(loc="left")[:3] for a in fig.axes] == ["(a)", "(b)", "(c)", "(d)", "(e)"]
+    for a in fig.axes:
+        labels = [str(line.get_label()) for line in a.get_lines()]
+        assert all(any(name in lab for lab in labels) for name in ("Case 4", "Case 2")), labels
+    rms4 = m4["tracking"]["rms_err_mm"]
+    assert any(f"RMS {rms4:.3g} mm" in str(line.get_label()) for line in fig.axes[1].get_lines())
+
+
 def test_report_truncated_bag(cases, tmp_path):
     src = cases["4"][0]
     cut = tmp_path / "cut.mcap"

@@ -366,3 +366,90 @@ def plot_comparison(traces: dict[str, Trace], path: str | os.PathLike, settle: f
     fig.suptitle("Tracking error of the cases", fontsize=11)
     fig.tight_layout(rect=(0.0, 0.015 + 0.022 * (len(labels) + 1), 1.0, 1.0))
     fig.savefig(path)
+
+
+_EXPERIMENT_PANELS = {
+    "pos": "Position tracking performance",
+    "err": r"Position tracking error ($x_{1d} - x_1$)",
+    "force": r"Force ($Ax_3$)",
+    "dist": r"Estimated disturbance $\hat d$ (thin grey: the same run's force $Ax_3$)",
+    "u": r"Control input ($u$)",
+}
+
+_RUN_COLORS = ("C3", "C0", "C2", "C4", "C1")  # the runs of `plot_experiment`, in order
+
+
+def plot_experiment(runs: dict[str, dict[str, Line]], path: str | os.PathLike, title: str,
+                    window: tuple[float, float] = (2.0, math.inf), settle: float = SETTLE_S) -> Figure:
+    """PNG in the layout of the paper's experiment (Figs. 10-11): two or more runs overlaid, five panels.
+
+    runs: label -> signals as for `plot_run` (x1d, x1, err [m], force, d_hat [N], u [mA]; each (t [s], y)).
+    (a) x1d of the first run and x1 of each, (b) x1d - x1 with RMS and max over `window` in the legend,
+    (c) A x3 with its max and min over `window` (asymmetric when the load's zero is not the actuator's),
+    (d) d_hat with the run's own force beside it (the paper: d_hat close to the force, the mass being
+    small), (e) u. Returns the figure (its five axes, for a caller that checks them)."""
+    fig = Figure(figsize=(7.5, 11), dpi=DPI)
+    axs = fig.subplots(len(_EXPERIMENT_PANELS), 1, sharex=True)
+    ax = dict(zip(_EXPERIMENT_PANELS, axs, strict=True))
+    err_lines: list[Line] = []
+    scaled: dict[str, list[Line]] = {"force": [], "dist": [], "u": []}
+    tmin, tmax = math.inf, -math.inf
+    for i, (label, lines) in enumerate(runs.items()):
+        has = {k: v for k, v in lines.items() if v is not None and len(v[0])}
+        color, style = _RUN_COLORS[i % len(_RUN_COLORS)], "-" if i == 0 else "--"
+        for t, _ in has.values():
+            tmin, tmax = min(tmin, float(t[0])), max(tmax, float(t[-1]))
+        if i == 0 and "x1d" in has:
+            ax["pos"].plot(has["x1d"][0], 1e3 * has["x1d"][1], color="0.2", lw=1.6, label=r"$x_{1d}$")
+        if "x1" in has:
+            ax["pos"].plot(has["x1"][0], 1e3 * has["x1"][1], color=color, lw=0.9, ls=style, label=rf"$x_1$, {label}")
+        if "err" in has:
+            t, e = has["err"][0], 1e3 * has["err"][1]
+            rms, emax, t0 = _rms_max(t, e, *window)
+            ax["err"].plot(t, e, color=color, lw=0.8, alpha=0.7,
+                           label=f"{label}: {_window_text(t0, window[1])} RMS {rms:.3g} mm, max {emax:.3g} mm")
+            err_lines.append((t, e))
+        if "force" in has:
+            t, f = has["force"]
+            late = f[(t >= window[0]) & (t <= window[1])]
+            span = f": {_window_text(window[0], window[1])} max {np.max(late):+.0f} N, min {np.min(late):+.0f} N" \
+                if len(late) else ""
+            ax["force"].plot(t, f, color=color, lw=0.8, alpha=0.7, label=label + span)
+            scaled["force"].append(has["force"])
+        if "d_hat" in has:
+            if "force" in has:
+                ax["dist"].plot(*has["force"], color="0.75", lw=0.6)
+                scaled["dist"].append(has["force"])
+            ax["dist"].plot(*has["d_hat"], color=color, lw=1.0, ls=style, label=rf"$\hat d$, {label}")
+            scaled["dist"].append(has["d_hat"])
+        if "u" in has:
+            ax["u"].plot(*has["u"], color=color, lw=0.8, alpha=0.7, label=label)
+            scaled["u"].append(has["u"])
+    ax["err"].axhline(0.0, color="0.6", lw=0.5)
+    ax["err"].yaxis.set_major_formatter(_mm_formatter())
+    if err_lines:
+        _scale_after(ax["err"], err_lines, settle, "mm", headroom=0.35)
+    for key, unit in (("force", "N"), ("dist", "N"), ("u", "mA")):
+        if scaled[key]:
+            _scale_after(ax[key], scaled[key], settle, unit, headroom=0.3)
+    amp = max((float(np.nanmax(np.abs(line.get_ydata()))) for line in ax["pos"].get_lines()), default=0.0)
+    if amp > 0 and math.isfinite(amp):
+        ax["pos"].set_ylim(-1.15 * amp, 1.8 * amp)
+    for key, ylabel in (("pos", "Position [mm]"), ("err", "Position error [mm]"), ("force", "Force [N]"),
+                        ("dist", "Disturbance [N]"), ("u", "Current [mA]")):
+        a = ax[key]
+        a.set_ylabel(ylabel)
+        a.set_title(f"({'abcde'[list(ax).index(key)]}) {_EXPERIMENT_PANELS[key]}", loc="left", fontsize=9)
+        a.grid(True, lw=0.4, alpha=0.6)
+        a.tick_params(labelbottom=True, labelsize=8)
+        if any(not str(line.get_label()).startswith("_") for line in a.get_lines()):
+            a.legend(loc="upper right", fontsize=7, ncol=1 if key in ("err", "force") else 2)
+        if not a.get_lines():
+            _note(a, "no data")
+    if math.isfinite(tmin) and tmax > tmin:
+        axs[-1].set_xlim(tmin, tmax)
+    axs[-1].set_xlabel("Time [s]")
+    fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path)
+    return fig

@@ -6,6 +6,8 @@ complete chunk) and writes, into ``--out`` (default ``<bag>-report/``):
 * ``paper.png``: the paper's Figs. 5-8 layout (position and reference, tracking error, force A x3,
   d_hat with the true d when the bag has /eha/sim/disturbance, valve current);
 * ``timing.png``: state sample-period histogram and trace, state-to-valve latency where derivable;
+* ``experiment.png`` with ``--vs BAG2``: both runs overlaid in the paper's Figs. 10-11 layout (position,
+  error, force, d_hat, current), e.g. Case 4 against PI + FF on a rig;
 * ``metrics.json`` and ``metrics.md``: RMS and max error over the window, max |u|, saturation time,
   rate and period percentiles, dropped samples, the parameters the run used.
 
@@ -307,12 +309,9 @@ def _timing(run: RunData, a: dict[str, np.ndarray], periods: np.ndarray,
     return out, latency
 
 
-def write_figures(run: RunData, m: dict[str, Any], fig: dict, out: Path) -> list[Path]:
-    """paper.png and timing.png; returns the files written."""
-    a, err, w = fig["a"], fig["err"], fig["window"]
-    case = m["case"]
-    title = f"{CASE_TITLES.get(case, 'Run') if case else 'Run'}\n{run.path.name}" + (" (truncated)"
-                                                                                    if m["truncated"] else "")
+def _lines(fig: dict) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The signals of the paper's figures, (t [s] from the first state, y) each, from `compute_metrics`'s arrays."""
+    a, err = fig["a"], fig["err"]
     lines: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     if len(a["ref_t"]):
         lines["x1d"] = (a["ref_t"], a["x1d"])
@@ -328,6 +327,38 @@ def write_figures(run: RunData, m: dict[str, Any], fig: dict, out: Path) -> list
         lines["d"] = (a["dt_t"], a["d"])
     if len(a["u"]):
         lines["u"] = (a["u_t"], a["u"])
+    return lines
+
+
+def run_label(run: RunData, m: dict[str, Any]) -> str:
+    """A run's name in a figure: its case (Case 4, PI + velocity feed-forward baseline, ...) and its file."""
+    case = m["case"]
+    name = _SHORT_NAMES.get(case or "", CASE_TITLES[case].split(":")[0] if case in CASE_TITLES else "run")
+    return f"{name} ({run.path.name})"
+
+
+_SHORT_NAMES = {"pi": "PI + FF"}  # a case's name in a figure's legend where its title is long
+
+
+def write_experiment(runs: list[tuple[RunData, dict[str, Any], dict]], path: Path) -> Path:
+    """experiment.png: the runs overlaid in the paper's Figs. 10-11 layout (position, error, force, d_hat,
+    current); the metrics window of the first run."""
+    from eha_control.tools.plots import plot_experiment  # matplotlib: only when drawing
+
+    labels = [run_label(r, m) for r, m, _ in runs]
+    title = "Experiment layout (paper Figs. 10-11): " + " vs ".join(lab.split(" (")[0] for lab in labels)
+    plot_experiment({lab: _lines(f) for lab, (_, _, f) in zip(labels, runs, strict=True)}, path, title,
+                    window=runs[0][2]["window"])
+    return path
+
+
+def write_figures(run: RunData, m: dict[str, Any], fig: dict, out: Path) -> list[Path]:
+    """paper.png and timing.png; returns the files written."""
+    a, w = fig["a"], fig["window"]
+    case = m["case"]
+    title = f"{CASE_TITLES.get(case, 'Run') if case else 'Run'}\n{run.path.name}" + (" (truncated)"
+                                                                                    if m["truncated"] else "")
+    lines = _lines(fig)
     from eha_control.tools.plots import plot_adaptation, plot_run, plot_timing  # matplotlib: only when drawing
 
     need = {"pos": [TOPIC_STATE, TOPIC_REF], "err": [TOPIC_STATE, TOPIC_REF],
@@ -442,13 +473,21 @@ def markdown(m: dict[str, Any]) -> str:
 
 
 def make_report(bag: str | Path, out: str | Path | None = None,
-                window: tuple[float, float] | None = None) -> tuple[dict[str, Any], list[Path]]:
-    """Write figures, metrics.json and metrics.md for `bag` into `out`; return the metrics and the files."""
+                window: tuple[float, float] | None = None,
+                vs: str | Path | None = None) -> tuple[dict[str, Any], list[Path]]:
+    """Write figures, metrics.json and metrics.md for `bag` into `out`; return the metrics and the files.
+    `vs`: a second bag (e.g. PI + FF beside Case 4), drawn with this one in experiment.png."""
     run = load_run(bag)
     m, fig = compute_metrics(run, window)
+    other = None
+    if vs is not None:
+        run_vs = load_run(vs)
+        other = (run_vs, *compute_metrics(run_vs, tuple(fig["window"])))
     out_dir = Path(out) if out else run.path.with_name(run.path.stem + "-report")
     out_dir.mkdir(parents=True, exist_ok=True)
     files = write_figures(run, m, fig, out_dir)
+    if other is not None:
+        files.append(write_experiment([(run, m, fig), other], out_dir / "experiment.png"))
     (out_dir / "metrics.json").write_text(json.dumps(_clean(m), indent=1))
     (out_dir / "metrics.md").write_text(markdown(m))
     return m, [*files, out_dir / "metrics.json", out_dir / "metrics.md"]
@@ -457,9 +496,10 @@ def make_report(bag: str | Path, out: str | Path | None = None,
 def run_cli(args: argparse.Namespace) -> int:
     """Make the report, print the headline; a bad or missing file is a clear error, not a traceback."""
     try:
-        m, files = make_report(args.bag, args.out, tuple(args.window) if args.window else None)
+        m, files = make_report(args.bag, args.out, tuple(args.window) if args.window else None, args.vs)
     except (OSError, ValueError) as exc:
-        print(f"eha.sh report: cannot read {args.bag}: {exc}", file=sys.stderr)
+        bags = args.bag + (f" or {args.vs}" if args.vs else "")
+        print(f"eha.sh report: cannot read {bags}: {exc}", file=sys.stderr)
         return 2
     print("\n".join(headline(m)))
     print(f"wrote {files[0].parent}/: " + ", ".join(f.name for f in files))
@@ -472,6 +512,9 @@ def add_arguments(rp: argparse.ArgumentParser) -> None:
     rp.add_argument("--out", default=None, help="output directory (default: <bag>-report next to the bag)")
     rp.add_argument("--window", nargs=2, type=float, metavar=("T0", "T1"), default=None,
                     help="metrics window [s] from the first state sample (default: 2 s to the end)")
+    rp.add_argument("--vs", default=None, metavar="BAG",
+                    help="a second bag (e.g. PI + FF beside Case 4) drawn with this one in experiment.png, the "
+                         "paper's Figs. 10-11 layout: position, error, force, d_hat, current")
 
 
 def main(argv: list[str] | None = None) -> int:
