@@ -53,8 +53,8 @@ def test_constant_reference_does_not_drift():
     """A smoothed step, then the piston holds: only the leakage flow beta*x3 is commanded, about 1 % of
     alpha*adapt_v_min: the dead zone holds theta_hat (without it, 1e-3/s of drift was measured)."""
     tr, _ = _run(ref=STEP, duration=4.0)
-    # exact model: the step itself moves theta_hat by 0.0021 (measured; the sampled balance's equation
-    # error during the acceleration), the hold by nothing
+    # exact model: the step itself moves theta_hat by 1e-4 (measured; the sampled balance's equation error
+    # during the acceleration; 0.0021 with the velocity trapezoid in place of the displacement), the hold by nothing
     assert max(abs(th - 1.0) for th in tr.theta_hat) < 0.005
     held = [th for t, th in zip(tr.t, tr.theta_hat) if t >= 1.5]
     assert len(set(held)) == 1
