@@ -101,6 +101,7 @@ controller_node:
     design_nice: 19       # realtime: nice of the worker that designs after a live model change (never competes with the loop)
     Kd3: -450.0         # dynamic pressure feedback u_b -= Kd3*(e3 - e3_lp), signed [1/s] (derived for this model)
     Kd2: -0.07          # dynamic velocity feedback u_b -= Kd2*alpha*(e2 - e2_lp), signed [-] (derived for this model)
+    Kd3d: 0.0           # the pressure feedback one period late: u_b -= Kd3d*(e3 - e3_lp) of the last step, signed [1/s]
     dpf_hz: 50.0        # corner of the low-passes e3_lp, e2_lp: the feedback acts on what lies above [Hz]
     command_delay: 4.5e-4 # realtime: a sample's current reaches the valve this long after the sample [s] (sample_delay
                           # + compute + DDS, 0.42 ms median measured); the design assumes it (a damping designed for 0

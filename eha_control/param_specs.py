@@ -122,6 +122,7 @@ CONTROLLER = {
                     "(19: it never competes with the loop, and takes longer on a busy machine)", "-", 0, 19),
     "Kd3": ("dynamic pressure feedback on e3 above dpf_hz (signed)", "1/s", -1e6, 1e6),
     "Kd2": ("dynamic velocity feedback on e2 above dpf_hz, times alpha (signed)", "-", -100.0, 100.0),
+    "Kd3d": ("dynamic pressure feedback on e3 above dpf_hz one period late (signed)", "1/s", -1e6, 1e6),
     "dpf_hz": ("corner of the dynamic feedbacks' low-passes", "Hz", 0.01, 1e4),
     "command_delay": ("realtime: sample to valve, assumed by the damping design (lockstep: 0)", "s", 0.0, 0.1),
     "adapt": ("adapt the flow-gain estimate theta_hat (comp, nocomp)", "bool", None, None),

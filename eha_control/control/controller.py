@@ -46,6 +46,7 @@ class Gains:
     u_max: float  # [mA]
     Kd3: float  # dynamic pressure feedback: u_b -= Kd3*(e3 - e3_lp), signed (sampled-data damping) [1/s]
     Kd2: float  # dynamic velocity feedback: u_b -= Kd2*alpha*(e2 - e2_lp), signed [-]
+    Kd3d: float  # the pressure feedback one period late: u_b -= Kd3d*(e3 - e3_lp) of the last step, signed [1/s]
     dpf_hz: float  # corner of the low-passes e3_lp, e2_lp: the feedback acts on what lies above [Hz]
     adapt: float  # 1: adapt theta_hat (comp and nocomp laws), 0: hold it
     adapt_rate: float  # rate at which theta_hat follows the flow balance when excited [1/s]
@@ -79,7 +80,7 @@ def validate_gains(g: Gains) -> list[str]:
         out.append(f"law must be one of {LAWS}")
     if g.flow_velocity not in FLOW_VELOCITY:
         out.append(f"flow_velocity must be one of {FLOW_VELOCITY}")
-    for name in ("Kd3", "Kd2"):  # signed: their sign depends on where the aliased hydraulic mode lies
+    for name in ("Kd3", "Kd2", "Kd3d"):  # signed: their sign depends on where the aliased hydraulic mode lies
         if not math.isfinite(getattr(g, name)):
             out.append(f"{name} must be finite")
     for name in ("K0", "K1", "K2", "K3", "K1v", "K0v", "d_tilde_max", "tanh_h", "p0", "p1", "p2", "dpf_hz",
@@ -136,6 +137,7 @@ class TrackingController:
         self._u_last = 0.0  # the last current sent [mA]
         self.e3_lp = 0.0  # low-passed e3 of the dynamic pressure feedback [Pa]
         self.e2_lp = 0.0  # low-passed e2 of the dynamic velocity feedback [m/s]
+        self.e3_hp_prev = 0.0  # e3 - e3_lp of the last step, for Kd3d [Pa]
 
     def reset(self) -> None:
         self.e0 = 0.0
@@ -143,7 +145,7 @@ class TrackingController:
         self.d_hat_prev = 0.0
         self.saturated = False
         self._u_last = 0.0
-        self.e3_lp = self.e2_lp = 0.0
+        self.e3_lp = self.e2_lp = self.e3_hp_prev = 0.0
         self.flow.reset()
 
     @property
@@ -226,7 +228,9 @@ class TrackingController:
         e3_hp, e2_hp = e3 - self.e3_lp, e2 - self.e2_lp
         self.e3_lp += self._c_dpf * e3_hp
         self.e2_lp += self._c_dpf * e2_hp
-        damping = g.Kd3 * e3_hp + g.Kd2 * p.alpha * e2_hp  # sampled-data damping of the hydraulic mode [Pa/s]
+        # sampled-data damping of the hydraulic mode [Pa/s]; the late term turns the phase where the mode aliases
+        damping = g.Kd3 * e3_hp + g.Kd2 * p.alpha * e2_hp + g.Kd3d * self.e3_hp_prev
+        self.e3_hp_prev = e3_hp
         v_flow = v_ff - g.K1v * e1 - g.K0v * e0 if g.flow_velocity == "desired" else x2
         ub = p.alpha * v_flow + p.beta * x3 - g.K3 * e3 + x3s_dot - damping  # u_b of (29)
         s = 1.0 if ub >= 0.0 else -1.0

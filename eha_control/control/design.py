@@ -26,10 +26,10 @@ from eha_control.control.observer import DisturbanceObserver
 from eha_control.model.eha import EHAParams
 
 # Finite-difference steps per closed-loop state: x1 [m], x2 [m/s], x3 [Pa], e0 [m s],
-# d_hat_prev [N], x2_hat [m/s], integ [m]. The maps are linear in them but for the VSC's tanh and the
+# d_hat_prev [N], x2_hat [m/s], integ [m], e3_lp [Pa], e2_lp [m/s], e3_hp_prev [Pa], u_prev [mA]. The maps are linear in them but for the VSC's tanh and the
 # square root, whose curvature these steps keep below 1e-9 relative.
-_DELTA = (1e-9, 1e-7, 1.0, 1e-12, 1e-6, 1e-7, 1e-10, 1.0, 1e-7, 1e-6)
-STATE_NAMES = ("x1", "x2", "x3", "e0", "d_hat_prev", "x2_hat", "integ", "e3_lp", "e2_lp", "u_prev")
+_DELTA = (1e-9, 1e-7, 1.0, 1e-12, 1e-6, 1e-7, 1e-10, 1.0, 1e-7, 1.0, 1e-6)
+STATE_NAMES = ("x1", "x2", "x3", "e0", "d_hat_prev", "x2_hat", "integ", "e3_lp", "e2_lp", "e3_hp_prev", "u_prev")
 
 
 def expm(a: np.ndarray) -> np.ndarray:
@@ -90,14 +90,16 @@ def loop_matrix(model: EHAParams, gains: Gains, KP: float, KI: float, dt: float,
     ref = (0.0, 0.0, 0.0, 0.0)
 
     def one_period(z: np.ndarray) -> np.ndarray:
-        x1, x2, x3, e0, dprev, x2h, integ, e3lp, e2lp, u_prev = (float(v) for v in z)
+        x1, x2, x3, e0, dprev, x2h, integ, e3lp, e2lp, e3hp, u_prev = (float(v) for v in z)
         dob = DisturbanceObserver(model, KP, KI, x2_hat=x2h, integ=integ)
         d_hat = dob.update(x1, x2, x3, dt)
         ctl = TrackingController(model, gains, dt)
         ctl.e0, ctl.d_hat_prev, ctl.e3_lp, ctl.e2_lp, ctl.flow.theta_hat = e0, dprev, e3lp, e2lp, theta_hat
+        ctl.e3_hp_prev = e3hp
         u = ctl.step(ref, x1, x2, x3, d_hat, adapt=False)
         x_next = phi @ np.array([x1, x2, x3]) + gam * u + gam1 * u_prev
-        return np.array([*x_next, ctl.e0, ctl.d_hat_prev, dob.x2_hat, dob.integ, ctl.e3_lp, ctl.e2_lp, u])
+        return np.array([*x_next, ctl.e0, ctl.d_hat_prev, dob.x2_hat, dob.integ, ctl.e3_lp, ctl.e2_lp,
+                         ctl.e3_hp_prev, u])
 
     n = len(_DELTA)
     jac = np.zeros((n, n))
