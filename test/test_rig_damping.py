@@ -40,10 +40,10 @@ def test_late_term_keeps_the_model_loops_stable():
     cp = load_params(config_file("rig_damping.yaml"))["controller_node"]
     model, gains, _ = controller_gains(cp, DT)
     assert gains.Kd3d != 0.0
-    KP, KI = float(cp["KP"]), float(cp["KI"])
+    kp, ki = float(cp["KP"]), float(cp["KI"])  # the DOB gains KP, KI
     for kw in ({}, {"theta_hat": gains.theta_min}, {"theta_hat": gains.theta_max},
                {"plant": dataclasses.replace(model, m=1.25 * model.m)}):
-        jac = loop_matrix(model, gains, KP, KI, DT, **kw)
+        jac = loop_matrix(model, gains, kp, ki, DT, **kw)
         assert float(np.max(np.abs(np.linalg.eigvals(jac)))) < 1.0
         assert least_damped_pole(poles(jac, DT)).real < -5.0
     assert _rms_um("4", "rig_damping.yaml", {}) <= 0.6

@@ -26,8 +26,9 @@ from eha_control.control.observer import DisturbanceObserver
 from eha_control.model.eha import EHAParams
 
 # Finite-difference steps per closed-loop state: x1 [m], x2 [m/s], x3 [Pa], e0 [m s],
-# d_hat_prev [N], x2_hat [m/s], integ [m], e3_lp [Pa], e2_lp [m/s], e3_hp_prev [Pa], u_prev [mA]. The maps are linear in them but for the VSC's tanh and the
-# square root, whose curvature these steps keep below 1e-9 relative.
+# d_hat_prev [N], x2_hat [m/s], integ [m], e3_lp [Pa], e2_lp [m/s], e3_hp_prev [Pa], u_prev [mA]. The
+# maps are linear in them but for the VSC's tanh and the square root, whose curvature these steps keep
+# below 1e-9 relative.
 _DELTA = (1e-9, 1e-7, 1.0, 1e-12, 1e-6, 1e-7, 1e-10, 1.0, 1e-7, 1.0, 1e-6)
 STATE_NAMES = ("x1", "x2", "x3", "e0", "d_hat_prev", "x2_hat", "integ", "e3_lp", "e2_lp", "e3_hp_prev", "u_prev")
 
