@@ -3,8 +3,8 @@
 Symbols follow the paper: e0 = int(x1 - x1d) [m s], e1 = x1 - x1d [m], e2 = x2 - x2* [m/s],
 e3 = x3 - x3* [Pa]; x2* = x1d' - K1v e1 [m/s]; x3d (25) and x3* (28) [Pa]; u [mA].
 theta_hat [-] is the estimate of the valve's flow gain relative to the model's (gamma*kv*sqrt(Ps)):
-the IO linearization (29) divides by it; `flow_adaptation` estimates it (docs/design.md
-"Flow-gain adaptation").
+the IO linearization (29) divides by it; i0_hat [mA], the valve's null bias, is added to the current;
+`flow_adaptation` estimates both (docs/design.md "Flow-gain adaptation").
 """
 from __future__ import annotations
 
@@ -46,6 +46,7 @@ class Gains:
     u_max: float  # [mA]
     Kd3: float  # dynamic pressure feedback: u_b -= Kd3*(e3 - e3_lp), signed (sampled-data damping) [1/s]
     Kd2: float  # dynamic velocity feedback: u_b -= Kd2*alpha*(e2 - e2_lp), signed [-]
+    Kd3d: float  # the pressure feedback one period late: u_b -= Kd3d*(e3 - e3_lp) of the last step, signed [1/s]
     dpf_hz: float  # corner of the low-passes e3_lp, e2_lp: the feedback acts on what lies above [Hz]
     adapt: float  # 1: adapt theta_hat (comp and nocomp laws), 0: hold it
     adapt_rate: float  # rate at which theta_hat follows the flow balance when excited [1/s]
@@ -53,6 +54,8 @@ class Gains:
     adapt_v_min: float  # commanded flow (as piston velocity) below which theta_hat is held [m/s]
     theta_min: float  # projection: lower bound of theta_hat [-]
     theta_max: float  # projection: upper bound of theta_hat [-]
+    null_rate: float  # rate at which i0_hat, the valve's null bias, follows the flow balance (0: held) [1/s]
+    null_max: float  # projection: |i0_hat| <= null_max [mA]
 
     def __post_init__(self) -> None:
         problems = validate_gains(self)
@@ -77,12 +80,12 @@ def validate_gains(g: Gains) -> list[str]:
         out.append(f"law must be one of {LAWS}")
     if g.flow_velocity not in FLOW_VELOCITY:
         out.append(f"flow_velocity must be one of {FLOW_VELOCITY}")
-    for name in ("Kd3", "Kd2"):  # signed: their sign depends on where the aliased hydraulic mode lies
+    for name in ("Kd3", "Kd2", "Kd3d"):  # signed: their sign depends on where the aliased hydraulic mode lies
         if not math.isfinite(getattr(g, name)):
             out.append(f"{name} must be finite")
     for name in ("K0", "K1", "K2", "K3", "K1v", "K0v", "d_tilde_max", "tanh_h", "p0", "p1", "p2", "dpf_hz",
                  "ff_lead", "dhat_rate", "pi_Kp", "pi_Ki", "pi_Kff", "u_max", "adapt", "adapt_rate",
-                 "adapt_filter_hz", "adapt_v_min", "theta_min", "theta_max"):
+                 "adapt_filter_hz", "adapt_v_min", "theta_min", "theta_max", "null_rate", "null_max"):
         v = getattr(g, name)
         if not math.isfinite(v):
             out.append(f"{name} must be finite")
@@ -113,9 +116,9 @@ class TrackingController:
     step() is called once per period with the reference, the measured state and d_hat, and
     returns the current held until the next call. Gains are swapped with set_gains().
 
-    Flow-gain adaptation (gains.adapt): u = u_b/(theta_hat*g*sqrt(dp)), theta_hat from the flow
-    balance of the pressure equation (`flow_adaptation`). step(adapt=False) and a saturated last
-    command hold it; the node calls idle() when it sends 0 mA instead of a step.
+    Flow-gain adaptation (gains.adapt): u = u_b/(theta_hat*g*sqrt(dp)) + i0_hat, theta_hat and the null
+    bias i0_hat from the flow balance of the pressure equation (`flow_adaptation`). step(adapt=False) and a
+    saturated last command hold them; the node calls idle() when it sends 0 mA instead of a step.
     """
 
     def __init__(self, model: EHAParams, gains: Gains, dt: float) -> None:
@@ -134,6 +137,7 @@ class TrackingController:
         self._u_last = 0.0  # the last current sent [mA]
         self.e3_lp = 0.0  # low-passed e3 of the dynamic pressure feedback [Pa]
         self.e2_lp = 0.0  # low-passed e2 of the dynamic velocity feedback [m/s]
+        self.e3_hp_prev = 0.0  # e3 - e3_lp of the last step, for Kd3d [Pa]
 
     def reset(self) -> None:
         self.e0 = 0.0
@@ -141,7 +145,7 @@ class TrackingController:
         self.d_hat_prev = 0.0
         self.saturated = False
         self._u_last = 0.0
-        self.e3_lp = self.e2_lp = 0.0
+        self.e3_lp = self.e2_lp = self.e3_hp_prev = 0.0
         self.flow.reset()
 
     @property
@@ -149,10 +153,16 @@ class TrackingController:
         """Flow-gain estimate: plant flow gain / model flow gain [-]."""
         return self.flow.theta_hat
 
+    @property
+    def i0_hat(self) -> float:
+        """Null-bias estimate: the current at which the valve delivers no flow [mA]."""
+        return self.flow.i0_hat
+
     def set_gains(self, gains: Gains) -> None:
-        """Swap the whole gain set at once (called between two steps); theta_hat kept within the new bounds."""
+        """Swap the whole gain set at once (called between two steps); theta_hat, i0_hat kept within the new bounds."""
         self.gains = gains
         self.flow.clamp(gains.theta_min, gains.theta_max)
+        self.flow.i0_hat = max(-gains.null_max, min(gains.null_max, self.flow.i0_hat))
         self._c_dpf = filter_coefficient(gains.dpf_hz, self.dt)  # the damping's low-pass, per step [-]
         self._c_adapt = filter_coefficient(gains.adapt_filter_hz, self.dt)  # the flow balance's [-]
 
@@ -163,14 +173,16 @@ class TrackingController:
             u = self._pi(ref, x1)
         else:
             if g.adapt > 0.0:
-                self.flow.observe(x2, x3, p.alpha, p.beta, self.dt, self._c_adapt,
-                                  g.adapt_rate, p.alpha * g.adapt_v_min, g.theta_min, g.theta_max, adapt)
+                self.flow.observe(x1, x3, p.alpha, p.beta, self.dt, self._c_adapt,
+                                  g.adapt_rate, p.alpha * g.adapt_v_min, g.theta_min, g.theta_max, adapt,
+                                  g.null_rate, g.null_max)
             u = self._tracking(ref, x1, x2, x3, d_hat)
         out = _clamp(u, g.u_max)
         self.saturated = out != u
         self._u_last = out
         if g.law != "pi" and g.adapt > 0.0:
-            self.flow.commanded(x2, x3, p.g * math.sqrt(self._dp) * out, not self.saturated)
+            c = p.g * math.sqrt(self._dp)  # model flow per mA at this current's sign [Pa/(s mA)]
+            self.flow.commanded(x1, x3, c * out, c, not self.saturated)
         return out
 
     def idle(self) -> None:
@@ -216,7 +228,9 @@ class TrackingController:
         e3_hp, e2_hp = e3 - self.e3_lp, e2 - self.e2_lp
         self.e3_lp += self._c_dpf * e3_hp
         self.e2_lp += self._c_dpf * e2_hp
-        damping = g.Kd3 * e3_hp + g.Kd2 * p.alpha * e2_hp  # sampled-data damping of the hydraulic mode [Pa/s]
+        # sampled-data damping of the hydraulic mode [Pa/s]; the late term turns the phase where the mode aliases
+        damping = g.Kd3 * e3_hp + g.Kd2 * p.alpha * e2_hp + g.Kd3d * self.e3_hp_prev
+        self.e3_hp_prev = e3_hp
         v_flow = v_ff - g.K1v * e1 - g.K0v * e0 if g.flow_velocity == "desired" else x2
         ub = p.alpha * v_flow + p.beta * x3 - g.K3 * e3 + x3s_dot - damping  # u_b of (29)
         s = 1.0 if ub >= 0.0 else -1.0
@@ -228,7 +242,7 @@ class TrackingController:
         if not (self.saturated and self._u_last * e1 < 0.0):
             self.e0 = e0 + self.dt * e1
         self._dp = dp
-        return ub / (self.flow.theta_hat * p.g * math.sqrt(dp))
+        return ub / (self.flow.theta_hat * p.g * math.sqrt(dp)) + self.flow.i0_hat  # (29), opening + null bias
 
     def _pi(self, ref: Ref, x1: float) -> float:
         """PI on position error with velocity feed-forward (Section V baseline)."""
