@@ -96,3 +96,19 @@ def test_loop_stats_counts_overruns_and_rate():
     assert out["count"] == 11 and out["overruns"] == 1
     assert out["rate_hz"] == pytest.approx(10 / 0.011)
     assert out["period_max_ms"] == pytest.approx(2.0)
+
+
+def test_sorted_percentile_is_numpys_linear_percentile_bit_for_bit() -> None:
+    """The diagnostics' plain-Python percentile (cheap on the 1 kHz chain's thread) gives numpy's value exactly."""
+    import random
+
+    import numpy as np
+
+    from eha_control.rt.stats import sorted_percentile
+
+    rng = random.Random(7)
+    for n in (1, 2, 3, 10, 1000):
+        for _ in range(50):
+            v = sorted(rng.random() * 10 ** rng.randint(-6, 2) for _ in range(n))
+            for q in (0, 1, 25, 50, 90, 99, 99.9, 100):
+                assert sorted_percentile(v, q) == float(np.percentile(v, q))

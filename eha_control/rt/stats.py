@@ -80,8 +80,27 @@ def summarize(window: deque[float], hist: Histogram, lifetime: bool, prefix: str
     if lifetime:
         return {f"{prefix}_p50": scale * hist.percentile(50), f"{prefix}_p99": scale * hist.percentile(99),
                 f"{prefix}_max": scale * hist.max if hist.count else math.nan}
-    return {f"{prefix}_p50": scale * percentile(window, 50), f"{prefix}_p99": scale * percentile(window, 99),
-            f"{prefix}_max": scale * max(window) if window else math.nan}
+    if not window:
+        return {f"{prefix}_p50": math.nan, f"{prefix}_p99": math.nan, f"{prefix}_max": math.nan}
+    a = sorted(window)
+    return {f"{prefix}_p50": scale * sorted_percentile(a, 50), f"{prefix}_p99": scale * sorted_percentile(a, 99),
+            f"{prefix}_max": scale * a[-1]}
+
+
+def sorted_percentile(a: Sequence[float], q: float) -> float:
+    """`percentile` of an already sorted, non-empty sequence, in plain Python: numpy's linear method step by
+    step (virtual index, then its lerp), so the same value. Why not numpy: a member's 1 Hz diagnostics run on
+    the 1 kHz chain's thread, and np.percentile's fixed cost per call (~0.2 ms here, with the deque's
+    conversion) made the bridge's snapshot 1.2 ms."""
+    n = len(a)
+    qf = q / 100.0
+    vi = (n - 1) * qf  # numpy's virtual index of the linear method
+    lo = min(max(math.floor(vi), 0), n - 1)
+    hi = min(lo + 1, n - 1)
+    t = vi - math.floor(vi)
+    x, y = float(a[lo]), float(a[hi])
+    d = y - x
+    return y - d * (1.0 - t) if t >= 0.5 else x + d * t
 
 
 class Samples:
