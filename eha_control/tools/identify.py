@@ -50,6 +50,7 @@ import yaml
 from scipy.ndimage import gaussian_filter1d
 from scipy.optimize import least_squares, minimize_scalar
 from scipy.signal import savgol_filter
+from scipy.sparse import csr_matrix
 
 from eha_control.bag.mcap_io import read_bag_info, read_messages
 from eha_control.bag.metrics import bag_params, load_series
@@ -75,6 +76,14 @@ MIN_SAMPLES = 500  # fewer state samples in the window than this: nothing to fit
 PAIR_TOLERANCE = 0.3  # two samples are one period apart when their stamps differ by dt within 30 % [-]
 MIN_PAIR_FRACTION = 0.5  # fewer one-period pairs than this fraction of the samples: too many gaps to fit [-]
 MECH = ("m", "b", "dist_a", "dist_m_L", "dist_r")
+METHODS = ("output-error", "one-step")  # identify's --method; the first is the default
+OE_WINDOW = 50  # samples per window of the output-error fit at most (50 ms at 1 kHz) [-]
+OE_MIN_WINDOW = 10  # shorter stretches between reversals and gaps are left out of it [-]
+OE_OUTPUTS = (0, 2)  # the states it compares with the measurements: x1 and x3 (x2 of a CAN bag is x1's derivative)
+OE_MAX_EVALS = 300  # residual evaluations per pass of the output-error fit at most (least_squares' max_nfev)
+OE_FTOL = 1e-12  # its relative cost-change tolerance (least_squares' ftol; xtol is LSQ_XTOL) [-]
+WHITE_LAGS = 10  # residual autocorrelation lags of the whiteness test (Ljung-Box) [-]
+WHITE_P = 1e-3  # below this p-value the residuals are not white: the model's structure limits the fit [-]
 UNITS = {"m": "kg", "b": "N s/m", "dist_a": "N", "dist_m_L": "N", "dist_r": "rad/m", "alpha": "Pa/m",
          "beta": "1/s", "G": "Pa/(s mA sqrt(Pa))", "gamma": "-", "G/alpha": "m/(s mA sqrt(Pa))"}
 
@@ -104,6 +113,14 @@ class Fit:
     window_s: tuple[float, float] = (0.0, 0.0)
     residual_rms: dict[str, float] = field(default_factory=dict)  # per equation, in its units
     series: dict[str, np.ndarray] = field(default_factory=dict)  # for the figure: t, measured, predicted
+    method: str = METHODS[0]
+    whiteness: dict[str, float] = field(default_factory=dict)  # per compared state: the residuals' Ljung-Box p
+
+    @property
+    def structure_limited(self) -> bool:
+        """Whether the residuals are not white: what the model (7) lacks shows in them, and the intervals
+        (which cover the noise, not a structural bias) may miss."""
+        return any(p < WHITE_P for p in self.whiteness.values())
 
 
 def signals(bag: str | Path, window: tuple[float, float] | None) -> tuple[dict[str, np.ndarray], dict, float]:
@@ -321,8 +338,12 @@ def stage1(sig: dict[str, np.ndarray], segs: list[slice], A: float, Ps: float, d
     return np.append(p, math.exp(float(best.x))), pp, out
 
 
-def fit(sig: dict[str, np.ndarray], params: dict[str, dict[str, Any]], dt: float) -> Fit:
-    """Stage 1 for the starting point, stage 2 for the estimates (see the module docstring)."""
+def fit(sig: dict[str, np.ndarray], params: dict[str, dict[str, Any]], dt: float, method: str = METHODS[0]
+        ) -> Fit:
+    """Stage 1 for the starting point, stage 2 (one-step prediction) and, by default, stage 3 (output
+    error over short windows) for the estimates (see the module docstring)."""
+    if method not in METHODS:
+        raise IdentifyError(f"unknown method {method!r}: one of {', '.join(METHODS)}")
     model = _model(params)
     A, Ps, k = float(model["A"]), float(model["Ps"]), float(model.get("k", 0.0))  # k: the run's
     segs = _stretches(sig, SMOOTH_S / dt)
@@ -333,6 +354,11 @@ def fit(sig: dict[str, np.ndarray], params: dict[str, dict[str, Any]], dt: float
     th0 = np.array([float(model["m"]), max(float(model.get("b", 0.0)), 1.0), pm[2], pm[3], pm[4], alpha0,
                     float(model["beta"]), pp[2] / pp[0] * alpha0])
     th, cov, rms = prediction_fit(sig, th0, A, Ps, dt, k)
+    out.method = method
+    if method == "output-error":
+        th, cov, rms_oe, out.whiteness, oe_series = output_error_fit(sig, th, A, Ps, dt, k)
+        rms.update(rms_oe)
+        out.series.update(oe_series)
     x2, x3 = sig["x2"], sig["x3"]
     floor = {"b": FLOOR_FORCE * float(np.std(A * x3)) / max(float(np.std(x2)), 1e-12),
              "beta": FLOOR_FORCE * float(np.std(alpha0 * x2)) / max(float(np.std(x3)), 1e-12)}
@@ -388,6 +414,142 @@ def prediction_fit(sig: dict[str, np.ndarray], th0: np.ndarray, A: float, Ps: fl
     return sol.x * pscale, cov, rms
 
 
+def shooting_windows(sig: dict[str, np.ndarray], max_len: int = OE_WINDOW, min_len: int = OE_MIN_WINDOW
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """The output-error fit's windows: first samples and lengths. Each lies within a stretch of samples one
+    period apart with no velocity reversal (`no_reversal`: the friction's switch would make the simulated
+    residual non-smooth in the parameters); each stretch is cut into windows of `max_len` samples, and a rest
+    shorter than `min_len` is left out. The windows share no sample."""
+    usable = pair_mask(sig) & no_reversal(sig["x2"])
+    starts: list[int] = []
+    lengths: list[int] = []
+    for sl in segments(usable, min_len):
+        s = sl.start
+        while sl.stop - s >= min_len:
+            n = min(max_len, sl.stop - s)
+            starts.append(s)
+            lengths.append(n)
+            s += n
+    if not starts:
+        raise IdentifyError(f"no stretch of {min_len} samples without a gap or a velocity reversal in this window: "
+                            "nothing for the output-error fit (try --method one-step)")
+    return np.array(starts, np.int64), np.array(lengths, np.int64)
+
+
+def _oe_sparsity(lengths: np.ndarray, n_par: int) -> csr_matrix:
+    """Which residual depends on which unknown: every residual on the n_par model parameters, those of
+    window w (its samples' x1 rows, then its x3 rows, in `OE_OUTPUTS`' order) on w's three initial states."""
+    n, nw = int(lengths.sum()), len(lengths)
+    win = np.tile(np.repeat(np.arange(nw), lengths), len(OE_OUTPUTS))
+    rows = np.arange(len(win))
+    r = np.concatenate([np.repeat(rows, n_par), np.repeat(rows, 3)])
+    c = np.concatenate([np.tile(np.arange(n_par), len(rows)), (n_par + 3 * win[:, None] + np.arange(3)).ravel()])
+    return csr_matrix((np.ones(len(r), np.int8), (r, c)), shape=(len(OE_OUTPUTS) * n, n_par + 3 * nw))
+
+
+def output_error_fit(sig: dict[str, np.ndarray], th0: np.ndarray, A: float, Ps: float, dt: float, k: float = 0.0
+                     ) -> tuple[np.ndarray, np.ndarray, dict[str, float], dict[str, float], dict[str, np.ndarray]]:
+    """Stage 3, multiple shooting: the model simulated over each window (`shooting_windows`) from its own
+    initial state, the model parameters and every window's initial state fitted together to the measured
+    x1 and x3 of its samples (scipy's least_squares, trust-region with the Jacobian's sparsity). No
+    prediction starts from a measured state, so sensor noise is an output error and biases nothing.
+    Two passes: each output scaled first by its one-step increment's spread, then by its residual RMS
+    (the noise as the first pass leaves it). Returns the estimates, their covariance (`window_cov`), the
+    residual RMS per output, its whiteness (`whiteness`) and the residuals for the figure."""
+    from eha_sim.shooting import simulate_windows  # numba: the simulator's dependency, loaded when used
+
+    starts, lengths = shooting_windows(sig)
+    nw, n_par = len(starts), len(th0)
+    idx = np.concatenate([np.arange(s, s + n) for s, n in zip(starts, lengths)])
+    states = ("x1", "x2", "x3")
+    meas = np.vstack([sig[states[i]][idx] for i in OE_OUTPUTS])
+    x0_meas = np.column_stack([sig[n][starts] for n in states])
+    xscale = np.array([max(float(np.std(np.diff(sig[n]))), 1e-30) for n in states])
+    pscale = np.where(np.abs(th0) > 0, np.abs(th0), 1.0)
+    u = np.ascontiguousarray(sig["u"], dtype=float)
+    weight = xscale[list(OE_OUTPUTS)]
+
+    def res(z: np.ndarray) -> np.ndarray:
+        x0 = x0_meas + z[n_par:].reshape(nw, 3) * xscale
+        sim = simulate_windows(starts, lengths, x0, u, z[:n_par] * pscale, A, k, Ps, dt, SUBSTEPS)
+        return ((sim[list(OE_OUTPUTS)] - meas) / weight[:, None]).ravel()
+    sparsity = _oe_sparsity(lengths, n_par)
+    z = np.concatenate([np.ones(n_par), np.zeros(3 * nw)])
+    for _ in range(2):
+        sol = least_squares(res, z, jac_sparsity=sparsity, method="trf", x_scale="jac", xtol=LSQ_XTOL,
+                            ftol=OE_FTOL, max_nfev=OE_MAX_EVALS)
+        z = sol.x
+        weight = weight * np.sqrt(np.mean(sol.fun.reshape(len(OE_OUTPUTS), -1) ** 2, axis=1))
+    r = sol.fun.reshape(len(OE_OUTPUTS), -1)
+    cov = window_cov(sol.jac.tocsr(), sol.fun, lengths, n_par)
+    resolution = np.diag((LSQ_XTOL * (1.0 + np.abs(z[:n_par]))) ** 2)
+    cov = (cov + resolution) * np.outer(pscale, pscale)
+    units = {"x1": "m", "x2": "m/s", "x3": "Pa"}
+    names = [states[i] for i in OE_OUTPUTS]
+    scale = weight / np.sqrt(np.mean(r ** 2, axis=1))  # the last pass's weights
+    rms = {f"output-error {nm} [{units[nm]}]": float(np.sqrt(np.mean((r[i] * scale[i]) ** 2)))
+           for i, nm in enumerate(names)}
+    white = {nm: whiteness(r[i], lengths) for i, nm in enumerate(names)}
+    series = {"oe_t": sig["t"][idx]} | {f"oe_res_{nm}": r[i] * scale[i] for i, nm in enumerate(names)}
+    return z[:n_par] * pscale, cov, rms, white, series
+
+
+def window_cov(jac: csr_matrix, res: np.ndarray, lengths: np.ndarray, n_par: int) -> np.ndarray:
+    """Covariance of the model parameters of the output-error fit, the windows' initial states profiled
+    out: per window w, the parameters' Jacobian less its projection on w's state columns (J~_w), the
+    bread sum J~_w' J~_w, the scores g_w = J~_w' r_w. The windows share no sample, so with white sensor
+    noise their scores are independent; model error can still carry over from one window to the next,
+    so the meat is the Newey-West long-run covariance of the scores in time order (as `hac_cov`).
+    Sandwich B^-1 S B^-1, scaled by nw/(nw - n_par)."""
+    nw = len(lengths)
+    n = int(lengths.sum())
+    win = np.tile(np.repeat(np.arange(nw), lengths), len(res) // n)
+    order = np.argsort(win, kind="stable")
+    bounds = np.searchsorted(win[order], np.arange(nw + 1))
+    jo, ro = jac[order], res[order]
+    bread = np.zeros((n_par, n_par))
+    scores = np.zeros((nw, n_par))
+    for w in range(nw):
+        blk = jo[bounds[w]:bounds[w + 1]].toarray()
+        jg, js = blk[:, :n_par], blk[:, n_par + 3 * w: n_par + 3 * w + 3]
+        jt = jg - js @ np.linalg.lstsq(js, jg, rcond=None)[0]
+        bread += jt.T @ jt
+        scores[w] = jt.T @ ro[bounds[w]:bounds[w + 1]]
+    return nw / max(1, nw - n_par) * _sandwich(np.linalg.pinv(bread), scores)
+
+
+def _sandwich(bread_inv: np.ndarray, scores: np.ndarray) -> np.ndarray:
+    """B^-1 S B^-1 with S the Bartlett-weighted long-run covariance of the score rows (bandwidth: `hac_lags`)."""
+    g = scores - scores.mean(axis=0)
+    lags = hac_lags(g)
+    meat = g.T @ g
+    for lag in range(1, lags + 1):
+        c = g[lag:].T @ g[:-lag]
+        meat += (1.0 - lag / (lags + 1.0)) * (c + c.T)
+    return bread_inv @ meat @ bread_inv
+
+
+def whiteness(r: np.ndarray, lengths: np.ndarray, lags: int = WHITE_LAGS) -> float:
+    """Ljung-Box p-value of residuals r (window after window): their autocorrelation at lags 1..`lags`,
+    pooled over the pairs within a window. White sensor noise gives a uniform p; what the model lacks
+    (a valve lag, a structural mode, an offset) correlates the residuals from sample to sample and gives
+    p near 0."""
+    from scipy.stats import chi2
+
+    win = np.repeat(np.arange(len(lengths)), lengths)
+    r = r - r.mean()
+    den = float(r @ r)
+    if den <= 0.0:
+        return 1.0
+    q = 0.0
+    n = len(r)
+    for lag in range(1, lags + 1):
+        same = win[lag:] == win[:-lag]
+        rho = float(r[lag:][same] @ r[:-lag][same]) / den
+        q += rho * rho / max(1, n - lag)
+    return float(chi2.sf(n * (n + 2) * q, lags))
+
+
 def hac_cov(jac: np.ndarray, res: np.ndarray) -> np.ndarray:
     """Covariance of least-squares estimates whose residuals are correlated in time (not white: model
     error and filtered noise carry over from one period to the next): the sandwich B^-1 S B^-1 with
@@ -396,14 +558,7 @@ def hac_cov(jac: np.ndarray, res: np.ndarray) -> np.ndarray:
     `res`: (states, periods) in time order; the rows of `jac` in the same state-major order."""
     s, n = res.shape
     g = np.einsum("snp,sn->np", jac.reshape(s, n, -1), res)
-    g = g - g.mean(axis=0)
-    lags = hac_lags(g)
-    meat = g.T @ g
-    for lag in range(1, lags + 1):
-        c = g[lag:].T @ g[:-lag]
-        meat += (1.0 - lag / (lags + 1.0)) * (c + c.T)
-    bread = np.linalg.pinv(jac.T @ jac)
-    return n / max(1, n - jac.shape[1]) * bread @ meat @ bread
+    return n / max(1, n - jac.shape[1]) * _sandwich(np.linalg.pinv(jac.T @ jac), g)
 
 
 def hac_lags(g: np.ndarray) -> int:
