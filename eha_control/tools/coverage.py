@@ -45,9 +45,11 @@ class Row:
     widths: list[float] | None = None
 
 
-def plant(i: int, exact: bool, noise: tuple[float, float, float]) -> dict[str, dict[str, Any]]:
-    """Bag i's parameters: Case 4 with the mismatched plant, varied; sensor noise (seed i) unless exact."""
-    p = case_params("4", load_params())
+def plant(i: int, exact: bool, noise: tuple[float, float, float], params: str | None = None
+          ) -> dict[str, dict[str, Any]]:
+    """Bag i's parameters: Case 4 with the mismatched plant, varied; sensor noise (seed i) unless exact.
+    `params`: a params file laid over config/eha.yaml first (e.g. config/rig_like.yaml's plant)."""
+    p = case_params("4", load_params(params))
     pp = p["plant_node"]
     for k, f in MISMATCH.items():
         pp[k] = pp[k] * f
@@ -70,19 +72,24 @@ def truth(p: dict[str, dict[str, Any]]) -> dict[str, float]:
 
 
 def study(n: int, duration: float = DURATION_S, exact: bool = False, noise: tuple[float, float, float] = NOISE,
-          workdir: Path | None = None) -> dict[str, Row]:
-    """Identify n synthetic bags; per parameter, the intervals that contain the truth."""
+          workdir: Path | None = None, params: str | None = None, limited: list[bool] | None = None
+          ) -> dict[str, Row]:
+    """Identify n synthetic bags; per parameter, the intervals that contain the truth. `limited`, if given,
+    gets each bag's structure-limited verdict (`Fit.structure_limited`)."""
     from eha_sim.simulate import simulate
 
     rows = {k: Row(widths=[]) for k in NAMES}
     with tempfile.TemporaryDirectory(dir=workdir) as tmp:
         for i in range(n):
-            p = plant(i, exact, noise)
+            p = plant(i, exact, noise, params)
             dt = 1.0 / float(p["controller_node"]["rate_hz"])
             bag = Path(tmp) / f"ident-{i}.mcap"
             write_trace_bag(simulate(p, duration), bag, p, dt, float(p["plant_node"]["current_limit"]))
-            sig, params, dt = signals(bag, (SKIP_S, duration))
-            est = fit(sig, params, dt).estimates
+            sig, run_params, dt = signals(bag, (SKIP_S, duration))
+            f = fit(sig, run_params, dt)
+            est = f.estimates
+            if limited is not None:
+                limited.append(f.structure_limited)
             for k, v in truth(p).items():
                 lo, hi = est[k].ci95
                 r = rows[k]
@@ -111,19 +118,27 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--noise", type=float, nargs=3, default=NOISE, metavar=("X1", "X2", "X3"),
                     help="sensor noise std of x1 [m], x2 [m/s], x3 [Pa]")
     ap.add_argument("--exact", action="store_true", help="no sensor noise (the data exactly the model's)")
+    ap.add_argument("--params", help="a params file laid over config/eha.yaml for the plants "
+                                     "(e.g. config/rig_like.yaml: effects the model (7) lacks)")
     args = ap.parse_args(argv)
     if args.n < 1 or not args.duration > SKIP_S + 1.0 or min(args.noise) < 0.0:
         print("coverage: needs N >= 1, --duration above 1.5 s and noise >= 0", file=sys.stderr)
         return 2
+    if args.params and not Path(args.params).is_file():
+        print(f"coverage: no such params file: {args.params}", file=sys.stderr)
+        return 2
+    limited: list[bool] = []
     try:
-        rows = study(args.n, args.duration, args.exact, tuple(args.noise))
+        rows = study(args.n, args.duration, args.exact, tuple(args.noise), params=args.params, limited=limited)
     except (IdentifyError, ValueError) as exc:
         print(f"coverage: {exc}", file=sys.stderr)
         return 2
     noise = ("no sensor noise" if args.exact else
              f"sensor noise x1 {args.noise[0]:g} m, x2 {args.noise[1]:g} m/s, x3 {args.noise[2]:g} Pa")
-    print(f"{args.n} synthetic ident bags, {args.duration:g} s, {noise}:")
+    plants = f", plants over {args.params}" if args.params else ""
+    print(f"{args.n} synthetic ident bags, {args.duration:g} s, {noise}{plants}:")
     print(table(rows))
+    print(f"structure-limited (residuals not white): {sum(limited)}/{len(limited)} bags")
     low = [k for k, r in rows.items() if r.inside < TARGET * r.bags]
     target = f"{100 * TARGET:.0f} %"
     print(f"below {target}: {', '.join(low)}" if low else f"every parameter at {target} or more")

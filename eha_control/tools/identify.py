@@ -481,7 +481,8 @@ def output_error_fit(sig: dict[str, np.ndarray], th0: np.ndarray, A: float, Ps: 
         z = sol.x
         weight = weight * np.sqrt(np.mean(sol.fun.reshape(len(OE_OUTPUTS), -1) ** 2, axis=1))
     r = sol.fun.reshape(len(OE_OUTPUTS), -1)
-    cov = window_cov(sol.jac.tocsr(), sol.fun, lengths, n_par)
+    bread, scores, hlag = window_terms(sol.jac.tocsr(), sol.fun, lengths, n_par)
+    cov = window_cov(bread, scores)
     resolution = np.diag((LSQ_XTOL * (1.0 + np.abs(z[:n_par]))) ** 2)
     cov = (cov + resolution) * np.outer(pscale, pscale)
     units = {"x1": "m", "x2": "m/s", "x3": "Pa"}
@@ -489,32 +490,47 @@ def output_error_fit(sig: dict[str, np.ndarray], th0: np.ndarray, A: float, Ps: 
     scale = weight / np.sqrt(np.mean(r ** 2, axis=1))  # the last pass's weights
     rms = {f"output-error {nm} [{units[nm]}]": float(np.sqrt(np.mean((r[i] * scale[i]) ** 2)))
            for i, nm in enumerate(names)}
-    white = {nm: whiteness(r[i], lengths) for i, nm in enumerate(names)}
+    white = {nm: whiteness(r[i], lengths, hlag[i]) for i, nm in enumerate(names)}
     series = {"oe_t": sig["t"][idx]} | {f"oe_res_{nm}": r[i] * scale[i] for i, nm in enumerate(names)}
     return z[:n_par] * pscale, cov, rms, white, series
 
 
-def window_cov(jac: csr_matrix, res: np.ndarray, lengths: np.ndarray, n_par: int) -> np.ndarray:
-    """Covariance of the model parameters of the output-error fit, the windows' initial states profiled
-    out: per window w, the parameters' Jacobian less its projection on w's state columns (J~_w), the
-    bread sum J~_w' J~_w, the scores g_w = J~_w' r_w. The windows share no sample, so with white sensor
-    noise their scores are independent; model error can still carry over from one window to the next,
-    so the meat is the Newey-West long-run covariance of the scores in time order (as `hac_cov`).
-    Sandwich B^-1 S B^-1, scaled by nw/(nw - n_par)."""
-    nw = len(lengths)
-    n = int(lengths.sum())
-    win = np.tile(np.repeat(np.arange(nw), lengths), len(res) // n)
-    order = np.argsort(win, kind="stable")
-    bounds = np.searchsorted(win[order], np.arange(nw + 1))
-    jo, ro = jac[order], res[order]
+def window_terms(jac: csr_matrix, res: np.ndarray, lengths: np.ndarray, n_par: int
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per window w of the output-error fit (its rows: each output's samples, in `OE_OUTPUTS`' order), the
+    model parameters' Jacobian less its projection on w's three state columns (J~_w): the bread sum
+    J~_w' J~_w, the scores g_w = J~_w' r_w (one row per window, in time order), and, per output and lag
+    0..`WHITE_LAGS`, the sum of the state projection's entries H_j,j+lag within the windows (what fitting
+    the initial states takes out of white noise: `whiteness` expects it)."""
+    nw, n = len(lengths), int(lengths.sum())
+    n_out = len(res) // n
+    offs = np.concatenate([[0], np.cumsum(lengths)])
     bread = np.zeros((n_par, n_par))
     scores = np.zeros((nw, n_par))
+    hlag = np.zeros((n_out, WHITE_LAGS + 1))
     for w in range(nw):
-        blk = jo[bounds[w]:bounds[w + 1]].toarray()
+        rows = np.concatenate([o * n + np.arange(offs[w], offs[w + 1]) for o in range(n_out)])
+        blk = jac[rows].toarray()
         jg, js = blk[:, :n_par], blk[:, n_par + 3 * w: n_par + 3 * w + 3]
         jt = jg - js @ np.linalg.lstsq(js, jg, rcond=None)[0]
         bread += jt.T @ jt
-        scores[w] = jt.T @ ro[bounds[w]:bounds[w + 1]]
+        scores[w] = jt.T @ res[rows]
+        q = np.linalg.svd(js, full_matrices=False)[0]  # an orthonormal basis of the state columns
+        for o in range(n_out):
+            qo = q[o * lengths[w]:(o + 1) * lengths[w]]
+            hlag[o, 0] += float(np.sum(qo * qo))
+            for lag in range(1, min(WHITE_LAGS, lengths[w] - 1) + 1):
+                hlag[o, lag] += float(np.sum(qo[lag:] * qo[:-lag]))
+    return bread, scores, hlag
+
+
+def window_cov(bread: np.ndarray, scores: np.ndarray) -> np.ndarray:
+    """Covariance of the output-error fit's model parameters, the windows' initial states profiled out
+    (`window_terms`). The windows share no sample, so with white sensor noise their scores are
+    independent; model error can still carry over from one window to the next, so the meat is the
+    Newey-West long-run covariance of the scores in time order (as `hac_cov`). The sandwich B^-1 S B^-1,
+    scaled by nw/(nw - n_par)."""
+    nw, n_par = scores.shape
     return nw / max(1, nw - n_par) * _sandwich(np.linalg.pinv(bread), scores)
 
 
@@ -529,25 +545,28 @@ def _sandwich(bread_inv: np.ndarray, scores: np.ndarray) -> np.ndarray:
     return bread_inv @ meat @ bread_inv
 
 
-def whiteness(r: np.ndarray, lengths: np.ndarray, lags: int = WHITE_LAGS) -> float:
-    """Ljung-Box p-value of residuals r (window after window): their autocorrelation at lags 1..`lags`,
-    pooled over the pairs within a window. White sensor noise gives a uniform p; what the model lacks
-    (a valve lag, a structural mode, an offset) correlates the residuals from sample to sample and gives
-    p near 0."""
+def whiteness(r: np.ndarray, lengths: np.ndarray, hlag: np.ndarray) -> float:
+    """Ljung-Box-type p-value of one output's residuals r (window after window): their autocovariance at
+    lags 1..`WHITE_LAGS` within the windows against what white noise leaves after the fit (-s^2 times
+    `hlag`, the state projection's lag sums; s^2 = r'r / (n - hlag[0]), the noise variance), each scaled by its
+    standard deviation under white noise (s^2 sqrt(pairs)). Sensor noise on the right model gives a
+    uniform p; what the model lacks (a valve lag, a structural mode, an offset) correlates the residuals
+    from sample to sample and gives p near 0."""
     from scipy.stats import chi2
 
     win = np.repeat(np.arange(len(lengths)), lengths)
-    r = r - r.mean()
-    den = float(r @ r)
-    if den <= 0.0:
+    s2 = float(r @ r) / max(1.0, len(r) - hlag[0])
+    if s2 <= 0.0:
         return 1.0
     q = 0.0
-    n = len(r)
-    for lag in range(1, lags + 1):
+    for lag in range(1, len(hlag)):
         same = win[lag:] == win[:-lag]
-        rho = float(r[lag:][same] @ r[:-lag][same]) / den
-        q += rho * rho / max(1, n - lag)
-    return float(chi2.sf(n * (n + 2) * q, lags))
+        pairs = int(np.sum(same))
+        if pairs == 0:
+            continue
+        c = float(r[lag:][same] @ r[:-lag][same])
+        q += (c + s2 * hlag[lag]) ** 2 / (s2 * s2 * pairs)
+    return float(chi2.sf(q, len(hlag) - 1))
 
 
 def hac_cov(jac: np.ndarray, res: np.ndarray) -> np.ndarray:
@@ -657,7 +676,7 @@ def run_cli(args: argparse.Namespace) -> int:
         return 2
     try:
         sig, params, dt = signals(bag, window)
-        f = fit(sig, params, dt)
+        f = fit(sig, params, dt, args.method)
     except (ValueError, OSError, KeyError) as exc:  # IdentifyError, a file that is no MCAP bag, a missing param
         print(f"eha.sh identify: {exc}", file=sys.stderr)
         return 2
@@ -669,6 +688,13 @@ def run_cli(args: argparse.Namespace) -> int:
     print(f"identified from {bag} ({f.samples} samples, {f.window_s[0]:.2f}-{f.window_s[1]:.2f} s):")
     print(table(f))
     print("residual RMS: " + ", ".join(f"{k} {v:.4g}" for k, v in f.residual_rms.items()))
+    if f.whiteness:
+        print("residual whiteness (Ljung-Box p, " + f"{WHITE_LAGS} lags): "
+              + ", ".join(f"{k} {v:.2g}" for k, v in f.whiteness.items()))
+    if f.structure_limited:
+        print(f"warning: the model's structure limits this fit: the output-error residuals are not white "
+              f"(p < {WHITE_P:g}): the plant has dynamics the model (7) lacks (a valve lag, a null bias, "
+              "a structural mode, sensor offsets, an input delay); the intervals cover the noise, not that bias")
     missing = [e.name for e in f.estimates.values() if not e.identifiable]
     if missing:
         print(f"not identifiable from this bag (not in the overlay): {', '.join(missing)}")
@@ -681,4 +707,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("bag", help="a bag in the contract (lockstep, realtime or CAN)")
     p.add_argument("--window", nargs=2, type=float, metavar=("T0", "T1"),
                    help="fit over this part of the run [s from the first state]")
+    p.add_argument("--method", choices=METHODS, default=METHODS[0],
+                   help="output-error (default: the model simulated over short windows, fitted to the measured x1 "
+                        "and x3; unbiased by sensor noise) or one-step (each sample predicted from the measured one "
+                        "before: faster, biased by sensor noise)")
     p.add_argument("--out", help="the model overlay to write (default: BAG-model.yaml, figure beside it)")
