@@ -7,7 +7,7 @@ import pytest
 from eha_control.config import load_params
 from eha_control.control.paper_cases import case_params
 from eha_control.tools.cli import main
-from eha_control.tools.identify import IdentifyError, fit, one_period_pairs, overlay
+from eha_control.tools.identify import WHITE_P, IdentifyError, fit, one_period_pairs, overlay
 from eha_sim.simulate import simulate
 
 TRUE = {"alpha": 0.8, "gamma": 1.15, "m": 1.5}  # plant / model, the issue's mismatched plant (and a = 30 N)
@@ -21,12 +21,15 @@ def _plant_run(profile: str = "ident", duration: float = 6.0, params: str | None
         pp[k] = pp[k] * f
     pp.update(dist_a=30.0, **plant)
     p["reference_node"]["profile"] = profile
-    tr = simulate(p, duration)
+    return _samples(simulate(p, duration)), p
+
+
+def _samples(tr) -> dict[str, np.ndarray]:
+    """A simulated trace's samples after 0.5 s, the current clipped to the driver's 10 mA."""
     t = np.array(tr.t)
     sel = t >= 0.5
-    sig = {"t": t[sel], "x1": np.array(tr.x1)[sel], "x2": np.array(tr.x2)[sel], "x3": np.array(tr.x3)[sel],
-           "u": np.clip(np.array(tr.u), -10.0, 10.0)[sel]}
-    return sig, p
+    return {"t": t[sel], "x1": np.array(tr.x1)[sel], "x2": np.array(tr.x2)[sel], "x3": np.array(tr.x3)[sel],
+            "u": np.clip(np.array(tr.u), -10.0, 10.0)[sel]}
 
 
 def test_fit_recovers_the_plant_from_the_identification_profile():
@@ -111,6 +114,25 @@ def test_a_rig_like_plant_shows_in_the_residuals():
     fits = [fit(*_plant_run(params=f), 1e-3) for f in (None, config_file("rig_like.yaml"))]
     ideal, rig = (f.residual_rms["one-step x3 [Pa]"] for f in fits)
     assert ideal < 1.0 and rig > 1e3
+    # and identify says so: the output-error residuals are far from white (what the model lacks carries
+    # over from sample to sample), so the intervals cannot be taken to hold the plant
+    assert fits[1].structure_limited and max(fits[1].whiteness.values()) < WHITE_P
+
+
+def test_output_error_fit_holds_the_plant_on_a_noisy_bag():
+    """The coverage study's first plant with its sensor noise (0.2 um, 0.2 mm/s, 0.02 bar): the output-error
+    fit simulates the model from fitted window states, so the noise is an output error only; every 95 %
+    interval holds the plant's value, and the residuals pass the whiteness test (the model's structure is
+    the plant's: no structure-limited warning)."""
+    from eha_control.tools.coverage import NOISE, plant, truth
+
+    p = plant(0, False, NOISE)
+    sig = _samples(simulate(p, 6.0))
+    f = fit(sig, p, 1e-3)
+    assert f.method == "output-error" and not f.structure_limited, f.whiteness
+    for name, v in truth(p).items():
+        lo, hi = f.estimates[name].ci95
+        assert lo <= v <= hi, (name, v, lo, hi)
 
 
 def test_coverage_study_on_two_exact_bags():

@@ -648,9 +648,11 @@ def table(fit_: Fit) -> str:
 def figure(fit_: Fit, path: Path, title: str) -> None:
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(8, 6), dpi=110)
-    a1, a2 = fig.subplots(2, 1, sharex=True)
     s = fit_.series
+    oe = "oe_t" in s
+    fig = Figure(figsize=(8, 9 if oe else 6), dpi=110)
+    axes = fig.subplots(4 if oe else 2, 1, sharex=True)
+    a1, a2 = axes[0], axes[1]
     a1.plot(s["t"], s["force"], lw=0.8, label="A·x3 (measured, filtered)")
     a1.plot(s["t"], s["force_fit"], lw=0.8, ls="--", label="identified mechanics")
     a1.set_ylabel("Force [N]")
@@ -658,8 +660,13 @@ def figure(fit_: Fit, path: Path, title: str) -> None:
     a2.plot(s["t"], s["flow"] * 1e-6, lw=0.8, label="x3' (measured, filtered)")
     a2.plot(s["t"], s["flow_fit"] * 1e-6, lw=0.8, ls="--", label="identified pressure equation")
     a2.set_ylabel("x3' [MPa/s]")
-    a2.set_xlabel("Time [s]")
     a2.legend(fontsize=8, loc="upper right")
+    if oe:  # the output-error fit's residuals, window by window (sensor noise if the model holds)
+        for ax, key, f_, unit in ((axes[2], "oe_res_x1", 1e6, "µm"), (axes[3], "oe_res_x3", 1e-3, "kPa")):
+            ax.plot(s["oe_t"], s[key] * f_, ".", ms=1.5, label=f"{key[-2:]}: simulated - measured (output error)")
+            ax.set_ylabel(f"residual [{unit}]")
+            ax.legend(fontsize=8, loc="upper right")
+    axes[-1].set_xlabel("Time [s]")
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path)
