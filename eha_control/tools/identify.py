@@ -29,7 +29,17 @@ modelled, not aliased. Periods near a velocity reversal are left out (`no_revers
 of x1, x2 and x3 (each scaled by its one-step increment's spread) are minimized by scipy's
 least_squares over all eight parameters from stage 1's values.
 
-Intervals: the residuals are not white (model error and noise carry over from one period to the
+Stage 3 (the default, `--method output-error`; `one-step` stops after stage 2): stage 2 starts each
+prediction from the measured, noisy state, so sensor noise biases its estimates (errors in the
+variables). Stage 3 simulates the model over short windows between reversals (`shooting_windows`),
+each from its own fitted initial state, and fits the parameters and all window states together to the
+measured x1 and x3 (multiple shooting; least_squares with the Jacobian's sparsity; `output_error_fit`):
+the noise is then an output error only. Its intervals are the sandwich over the windows' scores with
+the states profiled out (`window_terms`, `window_cov`); its residuals, white sensor noise if the model
+holds, are tested for whiteness (`whiteness`): when they are not, the model's structure limits the fit
+(`Fit.structure_limited`) and identify says so.
+
+Intervals of stage 2: the residuals are not white (model error and noise carry over from one period to the
 next), so the covariance is the sandwich with the Newey-West long-run covariance of the scores
 (`hac_cov`), not the Jacobian's s^2 (J'J)^-1. Sensor noise in the measured starting states biases
 the estimates (errors in the variables), which no interval of this kind covers: docs/identification.md
