@@ -1,12 +1,14 @@
-"""``python -m eha_control.tools.coverage N [--duration S] [--noise X1 X2 X3] [--exact]``: how often
-identify's 95 % intervals contain the truth.
+"""``python -m eha_control.tools.coverage N [--duration S] [--noise X1 X2 X3] [--exact] [--params FILE]``:
+how often identify's 95 % intervals contain the truth.
 
 Makes N synthetic bags of the `ident` profile (the offline closed loop of eha_sim under Case 4, written
 in the bag contract as `./eha.sh cases` writes them), each with its own plant (a variation of the
 mismatched plant of docs/identification.md, drawn from `VARIATION`) and its own sensor-noise seed,
 identifies each with `./eha.sh identify`'s code path (signals from the bag, then `fit`) and prints per
 parameter the fraction of bags whose interval contains the plant's value and the median interval width
-relative to the truth. `--exact`: without sensor noise (the model's structure and the data exact).
+relative to the truth, and how many bags identify found structure-limited (residuals not white).
+`--exact`: without sensor noise (the model's structure and the data exact). `--params`: a params file
+laid over config/eha.yaml for the plants (config/rig_like.yaml: effects the model lacks).
 """
 from __future__ import annotations
 
