@@ -33,11 +33,14 @@ class Trace:
 
 
 def simulate(params: dict[str, dict[str, Any]], duration: float,
-             events: Sequence[tuple[float, dict[str, float]]] = ()) -> Trace:
+             events: Sequence[tuple[float, dict[str, float]]] = (),
+             velocity_bandwidth_hz: float | None = None) -> Trace:
     """Run plant + estimator + controller for `duration` seconds; returns the sampled trace.
 
     `events`: (time [s], {plant parameter: new value}) changes of the plant (its model parameters and rig
-    effects) during the run (e.g. the supply pressure dropping); the controller and the DOB keep their model."""
+    effects) during the run (e.g. the supply pressure dropping); the controller and the DOB keep their model.
+    `velocity_bandwidth_hz`: x2 from the CAN bridge's velocity estimator on the measured x1 at this
+    bandwidth, as on the rig (default: the plant's velocity sensor)."""
     pp, dp, cp, rp = (params[n] for n in ("plant_node", "dob_node", "controller_node", "reference_node"))
     rate = float(cp["rate_hz"])
     dt = 1.0 / rate
@@ -49,6 +52,7 @@ def simulate(params: dict[str, dict[str, Any]], duration: float,
     ctl = TrackingController(model, gains, dt)
     ref = Reference.from_dict(rp)
     ilim = float(pp["current_limit"])
+    vel = _velocity_estimator(velocity_bandwidth_hz, dt)
     tr = Trace()
     n = int(round(duration * rate))
     pending = sorted(events, key=lambda e: e[0])
@@ -62,6 +66,7 @@ def simulate(params: dict[str, dict[str, Any]], duration: float,
             plant.p = replace(plant.p, **{k: v for k, v in change.items() if k in EHAParams.__dataclass_fields__})
             plant.rig = replace(plant.rig, **{k: v for k, v in change.items() if k in RigEffects.__dataclass_fields__})
         x1, x2, x3 = sensor.measure(*plant.state)
+        x2 = vel.update(x1) if vel is not None else x2
         r = ref.sample(t, dt)
         d_hat = est.update(x1, x2, x3, dt)
         u = ctl.step(r, x1, x2, x3, d_hat)
@@ -82,6 +87,15 @@ def simulate(params: dict[str, dict[str, Any]], duration: float,
         if i < n:
             plant.advance(max(-ilim, min(ilim, u)), dt)
     return tr
+
+
+def _velocity_estimator(bandwidth_hz: float | None, dt: float) -> Any:
+    """The CAN bridge's estimator of x2 from x1 sampled every dt, or None (bandwidth None)."""
+    if bandwidth_hz is None:
+        return None
+    from eha_control.canbus.bridge import VelocityEstimator  # python-can: only when asked for
+
+    return VelocityEstimator(float(bandwidth_hz), dt)
 
 
 def metrics(tr: Trace, t0: float = 2.0, t1: float = 6.0, u_from: float = 0.5) -> dict[str, float]:

@@ -1,14 +1,14 @@
 """./eha.sh robustness: variant files, the jobs, the executor and the outputs (offline, no ROS graph)."""
 from __future__ import annotations
 
-import concurrent.futures
 import json
 
 import pytest
 
 from eha_control.config import ConfigError, config_file, load_params
 from eha_control.tools.cli import main
-from eha_control.tools.robustness import Variant, job_params, read_variants, run_job, run_jobs
+from eha_control.tools.executor import ExecutorSpec, run_all
+from eha_control.tools.robustness import Variant, job_params, read_variants, run_job
 from eha_sim.simulate import metrics, simulate
 
 P = load_params()
@@ -62,8 +62,7 @@ def test_supply_drop_event_changes_the_plant_from_its_time_on():
 
 def test_jobs_in_order_on_any_executor():
     jobs = [(P, Variant("nominal", {}), c, 2.5) for c in ("4", "pi")]
-    with concurrent.futures.ThreadPoolExecutor(max_workers=2) as ex:
-        rows = run_jobs(jobs, run_job, ex)
+    rows = [o.value for o in run_all(run_job, jobs, ExecutorSpec("processes", 2))]
     assert [r["case"] for r in rows] == ["4", "pi"]
     assert rows == [run_job(j) for j in jobs]  # the executor changes nothing
     # within 25 % of the measured RMS error: a flipped feed-forward velocity lead (x1.74) is not
@@ -74,7 +73,7 @@ def test_cli_writes_tables_and_heat_map(tmp_path, capsys):
     f = tmp_path / "v.yaml"
     f.write_text("variants:\n  nominal: {}\n  gamma x0.8: {scale: {gamma: 0.8}}\n")
     assert main(["robustness", "--cases", "4", "--variants", str(f), "--duration", "2.5", "--jobs", "2",
-                 "--out", str(tmp_path / "out")]) == 0
+                 "--executor", "processes", "--out", str(tmp_path / "out")]) == 0
     out = capsys.readouterr().out
     assert "| gamma x0.8 |" in out and "| nominal |" in out
     data = json.loads((tmp_path / "out" / "robustness.json").read_text())

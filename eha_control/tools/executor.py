@@ -11,6 +11,7 @@ from __future__ import annotations
 import concurrent.futures
 import contextlib
 import dataclasses
+import logging
 import os
 from collections import deque
 from collections.abc import Callable, Iterator, Sequence
@@ -19,7 +20,7 @@ from typing import Any
 EXECUTORS = ("dask", "processes")
 RETRIES = 1  # a job that raised or lost its worker runs this many more times before it is reported as failed
 CONNECT_TIMEOUT_S = 10.0  # --scheduler: give up on an unreachable scheduler after this long [s]
-LOOPBACK = "127.0.0.1"  # the LocalCluster's scheduler and workers listen here only
+LOOPBACK = "127.0.0.1"  # the LocalCluster's scheduler, workers and their HTTP servers listen here only (free ports)
 
 
 class ExecutorError(RuntimeError):
@@ -70,17 +71,29 @@ def _bar(total: int, enabled: bool | None, what: str) -> Any:
                 unit=what, smoothing=0.1, dynamic_ncols=True)
 
 
+Runner = Callable[[Callable[[Any], Any], Sequence[Any]], list[Outcome]]
+
+
 def run_all(fn: Callable[[Any], Any], jobs: Sequence[Any], spec: ExecutorSpec, what: str = "job"
             ) -> list[Outcome]:
     """`fn` over `jobs` on the executor `spec` names; one Outcome per job, in order (ExecutorError if the
     executor cannot be had)."""
     if not jobs:
         return []
+    with open_runner(spec, what) as run:
+        return run(fn, jobs)
+
+
+@contextlib.contextmanager
+def open_runner(spec: ExecutorSpec, what: str = "job") -> Iterator[Runner]:
+    """A `run(fn, jobs) -> [Outcome]` on one executor for several batches (a tune's trials share one cluster)."""
     if spec.kind == "processes":
-        return _run_pool(fn, jobs, spec, what)
-    if spec.kind == "dask":
-        return _run_dask(fn, jobs, spec, what)
-    raise ExecutorError(f"executor '{spec.kind}' is not one of {', '.join(EXECUTORS)}")
+        yield lambda fn, jobs: _run_pool(fn, jobs, spec, what)
+    elif spec.kind == "dask":
+        with dask_client(spec) as client:
+            yield lambda fn, jobs: _run_dask(client, fn, jobs, spec, what)
+    else:
+        raise ExecutorError(f"executor '{spec.kind}' is not one of {', '.join(EXECUTORS)}")
 
 
 def _run_pool(fn: Callable[[Any], Any], jobs: Sequence[Any], spec: ExecutorSpec, what: str) -> list[Outcome]:
@@ -140,29 +153,30 @@ def dask_client(spec: ExecutorSpec) -> Iterator[Any]:
                 yield client
             return
         with LocalCluster(n_workers=spec.n_workers(), threads_per_worker=1, processes=True, host=LOOPBACK,
-                          scheduler_port=0, dashboard_address=None, silence_logs=True) as cluster, \
+                          scheduler_port=0, dashboard_address=f"{LOOPBACK}:0",
+                          worker_dashboard_address=f"{LOOPBACK}:0", silence_logs=logging.ERROR) as cluster, \
                 Client(cluster) as client:
             yield client
 
 
-def _run_dask(fn: Callable[[Any], Any], jobs: Sequence[Any], spec: ExecutorSpec, what: str) -> list[Outcome]:
+def _run_dask(client: Any, fn: Callable[[Any], Any], jobs: Sequence[Any], spec: ExecutorSpec, what: str
+              ) -> list[Outcome]:
     """The jobs as Dask tasks (retried once on an exception; the scheduler retries once on a lost worker)."""
     from distributed import as_completed
 
-    with dask_client(spec) as client:
-        futures = client.map(fn, list(jobs), pure=False, retries=RETRIES)
-        index = {f.key: i for i, f in enumerate(futures)}
-        out: list[Outcome | None] = [None] * len(jobs)
-        with _bar(len(jobs), spec.progress, what) as bar:
-            for f in as_completed(futures):
-                i = index[f.key]
-                if f.status == "finished":
-                    out[i] = Outcome(f.result())
-                else:
-                    exc = f.exception()
-                    killed = type(exc).__name__ == "KilledWorker"
-                    out[i] = Outcome(None, "RuntimeError: its worker process died" if killed else _why(exc),
-                                     RETRIES + 1)
-                bar.update(1)
-                f.release()
+    futures = client.map(fn, list(jobs), pure=False, retries=RETRIES)
+    index = {f.key: i for i, f in enumerate(futures)}
+    out: list[Outcome | None] = [None] * len(jobs)
+    with _bar(len(jobs), spec.progress, what) as bar:
+        for f in as_completed(futures):
+            i = index[f.key]
+            if f.status == "finished":
+                out[i] = Outcome(f.result())
+            else:
+                exc = f.exception()
+                killed = type(exc).__name__ == "KilledWorker"
+                out[i] = Outcome(None, "RuntimeError: its worker process died" if killed else _why(exc),
+                                 RETRIES + 1)
+            bar.update(1)
+            f.release()
     return [o for o in out if o is not None]

@@ -2,15 +2,14 @@
 
 Each job is one (variant, case): `eha_sim.simulate` with the plant's parameters changed as the
 variant says (scale factors, values, changes during the run) while the DOB and the controller keep
-the model of the run's parameters. Jobs are independent; `run_jobs` hands them to an executor (a
-process pool over the machine's cores by default: the one thing a cluster run would replace).
+the model of the run's parameters. Jobs are independent; `executor.run_all` hands them to Dask (a
+LocalCluster of one worker per core by default, or a running scheduler) or to a process pool.
 Output: the table printed, Markdown and JSON tables, and a heat map (variants x cases, RMS on a log
 colour scale, diverged and saturated marked).
 """
 from __future__ import annotations
 
 import argparse
-import concurrent.futures
 import copy
 import dataclasses
 import difflib
@@ -18,7 +17,6 @@ import json
 import math
 import os
 import sys
-from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -28,13 +26,16 @@ import yaml
 from eha_control.config import ConfigError, config_file, load_params
 from eha_control.control.paper_cases import CASES, case_params
 from eha_control.model.eha import EHAParams
-from eha_control.param_specs import MODEL, rig_inconsistency
+from eha_control.param_specs import MODEL, PLANT, rig_inconsistency
+from eha_control.tools.executor import ExecutorError, ExecutorSpec, Outcome, run_all
 from eha_sim.plant import RigEffects, SensorModel
 from eha_sim.simulate import metrics, simulate
 
 SCALABLE = tuple(f.name for f in dataclasses.fields(EHAParams) if f.type in ("float", float))
-SETTABLE = SCALABLE + ("valve_tau",) + tuple(f.name for f in dataclasses.fields(SensorModel)) + \
-    tuple(f.name for f in dataclasses.fields(RigEffects))
+SENSOR_PARAMS = tuple("noise_seed" if f.name == "seed" else f.name for f in dataclasses.fields(SensorModel)
+                      if f.init)  # plant_node's names of SensorModel.from_dict
+SETTABLE = tuple(dict.fromkeys(SCALABLE + ("valve_tau",) + SENSOR_PARAMS
+                                + tuple(f.name for f in dataclasses.fields(RigEffects))))
 WINDOW_S = 2.0  # RMS from this time to the end of the run [s]
 SAT_FRACTION = 0.01  # a job whose |u| sits at u_max for more than this fraction of the window is marked saturated
 
@@ -66,21 +67,42 @@ def _values(where: str, body: Any, base: dict[str, Any]) -> dict[str, float]:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ConfigError(f"{where}: {kind}: {name} must be a finite number, got {v!r}")
             out[name] = float(v) * float(base[name]) if kind == "scale" else float(v)
-            if out[name] < 0.0 or (kind == "scale" and v <= 0.0):
+            if kind == "scale" and v <= 0.0:
                 raise ConfigError(f"{where}: {kind}: {name} must be > 0, got {v!r}")
+            lo, hi = PLANT[name][2], PLANT[name][3]
+            if not lo <= out[name] <= hi:
+                raise ConfigError(f"{where}: {kind}: {name}={out[name]:g} outside [{lo:g}, {hi:g}] {PLANT[name][1]}")
     return out
 
 
-def read_variants(path: str | os.PathLike, base: dict[str, Any]) -> list[Variant]:
-    """The variants of a variant file, resolved against the plant parameters `base` (ConfigError if bad)."""
+def load_yaml(path: str | os.PathLike) -> Any:
+    """A variant (or ranges) file's YAML (ConfigError if it cannot be read)."""
     try:
-        raw = yaml.safe_load(Path(path).read_text())
+        return yaml.safe_load(Path(path).read_text())
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such variant file") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{path}: cannot read: {exc}") from None
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: not valid YAML: {getattr(exc, 'problem', None) or exc}") from None
+
+
+VELOCITY_SOURCES = ("sensor", "estimator")  # x2: the plant's velocity sensor, or the CAN bridge's estimator on x1
+
+
+def read_velocity(path: str | os.PathLike, params: dict[str, dict[str, Any]]) -> float | None:
+    """A variant file's `velocity:` (default sensor): the estimator's bandwidth [Hz] (can_bridge_node's
+    velocity_bandwidth_hz) for `estimator`, None for the plant's velocity sensor."""
+    raw = load_yaml(path)
+    source = raw.get("velocity", "sensor") if isinstance(raw, dict) else "sensor"
+    if source not in VELOCITY_SOURCES:
+        raise ConfigError(f"{path}: velocity must be one of {', '.join(VELOCITY_SOURCES)}, got {source!r}")
+    return float(params["can_bridge_node"]["velocity_bandwidth_hz"]) if source == "estimator" else None
+
+
+def read_variants(path: str | os.PathLike, base: dict[str, Any]) -> list[Variant]:
+    """The variants of a variant file, resolved against the plant parameters `base` (ConfigError if bad)."""
+    raw = load_yaml(path)
     if not isinstance(raw, dict) or not isinstance(raw.get("variants"), dict) or not raw["variants"]:
         raise ConfigError(f"{path}: expected 'variants:' mapping each name to its changes")
     out = []
@@ -126,11 +148,16 @@ def job_params(params: dict[str, dict[str, Any]], case: str, variant: Variant) -
     return p
 
 
-def run_job(job: tuple[dict[str, dict[str, Any]], Variant, str, float]) -> dict[str, Any]:
-    """One (variant, case): the closed loop and its figures over WINDOW_S to the end."""
-    params, variant, case, duration = job
+Job = tuple[dict[str, dict[str, Any]], Variant, str, float] | tuple[dict[str, dict[str, Any]], Variant, str,
+                                                                  float, float | None]
+
+
+def run_job(job: Job) -> dict[str, Any]:
+    """One (variant, case[, velocity estimator bandwidth]): the closed loop and its figures over WINDOW_S to
+    the end (x2 from the CAN bridge's velocity estimator when a bandwidth [Hz] is given)."""
+    params, variant, case, duration, *velocity = job
     p = job_params(params, case, variant)
-    tr = simulate(p, duration, variant.events)
+    tr = simulate(p, duration, variant.events, velocity[0] if velocity else None)
     m = metrics(tr, WINDOW_S, duration)
     u_max = float(p["controller_node"]["u_max"])
     idx = [i for i, t in enumerate(tr.t) if t >= WINDOW_S]
@@ -142,13 +169,9 @@ def run_job(job: tuple[dict[str, dict[str, Any]], Variant, str, float]) -> dict[
             "max_abs_u_mA": m.get("max_abs_u_mA", math.nan)}
 
 
-def run_jobs(jobs: Iterable[Any], fn: Callable[[Any], dict[str, Any]], executor: concurrent.futures.Executor
-             ) -> list[dict[str, Any]]:
-    """`fn` over `jobs` on `executor`, results in the jobs' order."""
-    return list(executor.map(fn, jobs))
-
-
 def _cell(r: dict[str, Any]) -> str:
+    if r.get("failed"):
+        return "failed"
     if r["diverged"]:
         return "diverged"
     return f"{r['rms_err_mm']:.4f}" + (" (sat)" if r["saturated"] else "")
@@ -178,7 +201,8 @@ def heat_map(rows: list[dict[str, Any]], variants: list[str], cases: list[str], 
     for i, v in enumerate(variants):
         for j, c in enumerate(cases):
             r = by[(v, c)]
-            text = "diverged" if r["diverged"] else f"{r['rms_err_mm']:.2g}" + ("\nsat" if r["saturated"] else "")
+            text = "failed" if r.get("failed") else "diverged" if r["diverged"] else \
+                f"{r['rms_err_mm']:.2g}" + ("\nsat" if r["saturated"] else "")
             shade = 1.0 if r["diverged"] else im.norm(r["rms_err_mm"])
             ax.text(j, i, text, ha="center", va="center", fontsize=7, color="black" if shade > 0.6 else "white")
     ax.set_xticks(range(len(cases)), [f"case {c}" for c in cases])
@@ -189,24 +213,55 @@ def heat_map(rows: list[dict[str, Any]], variants: list[str], cases: list[str], 
     fig.savefig(path)
 
 
-def run_cli(args: argparse.Namespace) -> int:
-    params = load_params(args.params)
+def checked_cases(args: argparse.Namespace) -> list[str] | None:
+    """--cases and --duration checked: the cases, or None after one line on stderr."""
     cases = [c.strip() for c in args.cases.split(",") if c.strip()]
     bad = [c for c in cases if c not in CASES]
     if bad or not cases:
         print(f"eha.sh robustness: --cases: unknown case(s) {', '.join(bad) or '(none)'} "
               f"(one or more of {', '.join(CASES)})", file=sys.stderr)
-        return 2
+        return None
     if args.duration <= WINDOW_S:
         print(f"eha.sh robustness: --duration must be > {WINDOW_S} s (the RMS is taken from {WINDOW_S} s on)",
               file=sys.stderr)
+        return None
+    return cases
+
+
+def executor_spec(args: argparse.Namespace) -> ExecutorSpec:
+    """--executor, --jobs and --scheduler as an ExecutorSpec."""
+    return ExecutorSpec(args.executor, args.jobs, args.scheduler)
+
+
+def run_on(spec: ExecutorSpec, jobs: list[Any], what: str) -> list[Outcome] | None:
+    """`run_job` over the jobs on the executor; None after one line on stderr if it cannot be had."""
+    try:
+        return run_all(run_job, jobs, spec, what)
+    except ExecutorError as exc:
+        print(f"eha.sh robustness: {exc}", file=sys.stderr)
+        return None
+
+
+def _failed_row(job: Job, o: Outcome) -> dict[str, Any]:
+    return {"variant": job[1].name, "case": job[2], "rms_err_mm": math.nan, "max_err_mm": math.nan,
+            "diverged": True, "saturated_fraction": math.nan, "saturated": False, "max_abs_u_mA": math.nan,
+            "failed": o.error}
+
+
+def run_cli(args: argparse.Namespace) -> int:
+    params = load_params(args.params)
+    cases = checked_cases(args)
+    if cases is None:
         return 2
     vfile = args.variants or config_file("robustness.yaml")
     variants = read_variants(vfile, params["plant_node"])
-    jobs = [(params, v, c, args.duration) for v in variants for c in cases]
-    workers = args.jobs or os.cpu_count() or 1
-    with concurrent.futures.ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as ex:
-        rows = run_jobs(jobs, run_job, ex)
+    velocity = read_velocity(vfile, params)
+    jobs = [(params, v, c, args.duration, velocity) for v in variants for c in cases]
+    spec = executor_spec(args)
+    outcomes = run_on(spec, jobs, "job")
+    if outcomes is None:
+        return 2
+    rows = [o.value if o.ok else _failed_row(j, o) for j, o in zip(jobs, outcomes, strict=True)]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     names = [v.name for v in variants]
@@ -215,11 +270,14 @@ def run_cli(args: argparse.Namespace) -> int:
             f"{args.params or 'config/eha.yaml'}"
             + (" (variants with model_too: plant = model, gains designed for it)" if any(v.model_too for v in variants)
                else "")
+            + (f"; x2 from the velocity estimator at {velocity:g} Hz" if velocity else "")
             + f". (sat): |u| at u_max more than {100 * SAT_FRACTION:g} % of the time.")
     md = markdown(rows, names, cases, meta)
+    failed = [f"{r['variant']} / case {r['case']}: {r['failed']}" for r in rows if r.get("failed")]
+    md += "".join(f"\nfailed after a retry: {f}" for f in failed) + ("\n" if failed else "")
     (out / "robustness.md").write_text(md)
     (out / "robustness.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1, default=str))
     heat_map(rows, names, cases, out / "robustness.png", f"RMS tracking error, plant vs model ({Path(vfile).name})")
     print(md, end="")
     print(f"wrote {out}/robustness.md, robustness.json, robustness.png")
-    return 0
+    return 1 if failed else 0
