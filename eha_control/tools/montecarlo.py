@@ -13,6 +13,7 @@ import dataclasses
 import difflib
 import json
 import math
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -267,9 +268,11 @@ def run_cli(args: Any) -> int:
     velocity_hz = read_velocity(vfile, params)
     jobs = sample_jobs(params, ranges, cases, args.duration, args.seed, args.samples, velocity_hz)
     spec = executor_spec(args)
+    t0 = time.perf_counter()
     outcomes = run_on(spec, jobs, "sample")
     if outcomes is None:
         return 2
+    wall = time.perf_counter() - t0
     rows = rows_of(jobs, outcomes)
     summary = summarize(rows, cases)
     out = Path(args.out)
@@ -284,11 +287,15 @@ def run_cli(args: Any) -> int:
           + f"\nRe-run the worst alone: {rerun}\n" + "".join(f"\nfailed after a retry: {f}" for f in failed)
           + ("\n" if failed else ""))
     (out / "robustness_mc.md").write_text(md)
-    (out / "robustness_mc.json").write_text(json.dumps({"meta": meta, "summary": summary, "rows": rows}, indent=1))
+    timing = {"executor": spec.describe(), "jobs": len(jobs), "wall_s": wall, "jobs_per_s": len(jobs) / wall}
+    (out / "robustness_mc.json").write_text(json.dumps({"meta": meta, "summary": summary, "rows": rows,
+                                                        "timing": timing}, indent=1))
     title = f"RMS error vs plant parameter ({Path(vfile).name}, {args.samples} samples, seed {args.seed})"
     scatter(rows, ranges, cases, out / "robustness_mc_scatter.png", title)
     hrows, names = percentile_heat_rows(summary)
     heat_map(hrows, names, cases, out / "robustness_mc.png", f"RMS percentiles over {args.samples} samples")
     print(md, end="")
+    print(f"{len(jobs)} jobs ({args.samples} samples x {len(cases)} cases) in {wall:.1f} s on {spec.describe()} "
+          f"(start-up included): {len(jobs) / wall:.2f} jobs/s")
     print(f"wrote {out}/robustness_mc.md, robustness_mc.json, robustness_mc.png, robustness_mc_scatter.png, worst.yaml")
     return 1 if failed else 0
