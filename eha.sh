@@ -42,7 +42,10 @@ usage: ./eha.sh COMMAND [options]     (every command answers --help)
   report    figures, loop timing and metrics of a recorded bag
   replay    play a bag on the ROS graph, or --rerun the DOB and controller over it
   bench     loop timing, latency and cost against same-run baselines
-  robustness  the offline closed loop over plant-vs-model variants (config/robustness.yaml)
+  robustness  the offline closed loop over plant-vs-model variants (config/robustness.yaml), or
+            --samples N --seed S: Monte Carlo plants (config/robustness_mc.yaml) on Dask or --executor processes
+  tune      the design's free parameters by Optuna over Monte Carlo plants: [--objective p95|max]
+            [--trials N] [--samples M] [--out OVERLAY.yaml] [--storage sqlite:///FILE.db]
   identify    fit the model (7) and the load (6) to a bag: estimates with intervals, a model overlay
   rig       the rig emulator on a CAN bus
   live      serve a running graph (or a replay) to Foxglove: [--port 8765] [--host 127.0.0.1]
@@ -59,7 +62,7 @@ case "$cmd" in
   help|-h|--help) usage; exit 0 ;;
   test)   cd "$here" && exec "$venv/bin/python" -m pytest -n "${EHA_TEST_JOBS:-auto}" --dist loadgroup "$@" ;;
   lint)   cd "$here" && exec "$venv/bin/ruff" check . "$@" ;;
-  run|cases|report|replay|bench|rig|robustness|identify|live|param|topic)
+  run|cases|report|replay|bench|rig|robustness|tune|identify|live|param|topic)
           exec "$venv/bin/python" -m eha_control.tools.cli "$cmd" "$@" ;;
-  *) echo "eha.sh: unknown command '$cmd' (commands: run cases report replay bench robustness identify rig live param topic test lint help)" >&2; exit 2 ;;
+  *) echo "eha.sh: unknown command '$cmd' (commands: run cases report replay bench robustness tune identify rig live param topic test lint help)" >&2; exit 2 ;;
 esac

@@ -16,11 +16,12 @@ from eha_control.tools.commands import (
     robustness,
     run,
     topic,
+    tune,
 )
 
 __all__ = ["COMMANDS", "bench", "cases", "identify", "live", "param", "replay", "report", "rig", "robustness",
-           "run", "topic"]
+           "run", "topic", "tune"]
 
 # name -> module, in the order ./eha.sh's help and its "invalid choice" line list them
 COMMANDS = {"run": run, "rig": rig, "cases": cases, "report": report, "replay": replay, "bench": bench,
-            "robustness": robustness, "param": param, "topic": topic, "live": live, "identify": identify}
+            "robustness": robustness, "tune": tune, "param": param, "topic": topic, "live": live, "identify": identify}
