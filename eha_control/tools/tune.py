@@ -30,7 +30,6 @@ from eha_control.tools.executor import ExecutorError, ExecutorSpec, Runner, open
 from eha_control.tools.montecarlo import Range, read_ranges, rows_of, sample_jobs, summarize
 from eha_control.tools.robustness import load_yaml, read_velocity, run_job
 
-OBJECTIVES = ("p95", "max")  # of the RMS errors over the sample set
 COMMON = "/**"  # a parameter of every node (the DOB's KP, KI: the DOB and the controller's design)
 Params = dict[str, dict[str, Any]]
 

@@ -8,12 +8,11 @@ from eha_control.tools.commands.robustness import add_executor_options
 from eha_control.tools.errors import nonnegative_int, positive_float, positive_int
 
 CASES = ("1", "2", "3", "4")  # the designed laws (PI + FF has no free parameters of the design)
+OBJECTIVES = ("p95", "max")  # of the RMS errors over the sample set
 
 
 def add_parser(sub: Any) -> None:
     """Its subparser of ./eha.sh's parser, with the options and their help."""
-    from eha_control.tools.tune import OBJECTIVES
-
     t = sub.add_parser("tune", help="K1v, K0v, K3, the adaptation, the DOB's KP, KI and the velocity estimator "
                                     "by Optuna over Monte Carlo plants; writes a params overlay")
     t.add_argument("--objective", choices=OBJECTIVES, default="p95", help="of the RMS errors over the samples")
