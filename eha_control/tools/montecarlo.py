@@ -40,6 +40,7 @@ from eha_control.tools.robustness import (
 DISTRIBUTIONS = ("uniform", "normal")  # uniform: [low, high]; normal: [mean, std], clipped to the spec's range
 DRAWN = tuple(n for n in SETTABLE if n != "noise_seed")  # noise_seed: drawn per sample, not from a range
 PERCENTILES = (50.0, 95.0)  # reported with the max
+TITLE_SPACE = 0.3  # the scatter's title above its panels [in]
 SEED_MAX = int(PLANT["noise_seed"][3])  # each sample's sensor-noise seed is drawn below this
 
 
@@ -237,7 +238,7 @@ def scatter(rows: Sequence[dict[str, Any]], ranges: Sequence[Range], cases: Sequ
             ax.set_ylabel("RMS error [mm]", fontsize=8)
     fig.axes[0].legend(fontsize=7, markerscale=2)
     fig.suptitle(title + " (x at the top: unstable)", fontsize=9)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0.0, 0.0, 1.0, 1.0 - TITLE_SPACE / fig.get_figheight()))
     fig.savefig(path)
 
 
