@@ -162,3 +162,22 @@ def test_an_unstable_design_is_rejected_before_simulation():
     bad = with_values(P, space, {d.name: P[d.sections(P)[0]][d.name] for d in space} | {"K1v": 20.0, "K0v": 5.0e4})
     assert bad["controller_node"]["K0v"] == 5.0e4 and bad["dob_node"]["KP"] == P["dob_node"]["KP"]
     assert design_rejection(bad, "4") is not None
+
+
+def test_tune_writes_an_overlay_run_takes_and_resumes_its_study(tmp_path, capsys):
+    import optuna
+
+    f = _write_ranges(RANGES, tmp_path / "r.yaml")
+    db = f"sqlite:///{tmp_path / 'study.db'}"
+    out = tmp_path / "tuned.yaml"
+    argv = ["tune", "--trials", "2", "--samples", "2", "--duration", DURATION, "--ranges", f, "--storage", db,
+            "--executor", "processes", "--jobs", "2", "--out", str(out)]
+    assert main(argv) == 0 and main(argv) == 0
+    text = capsys.readouterr().out
+    assert "| shipped defaults | 2 |" in text and "| tuned | 2 |" in text
+    study = optuna.load_study(study_name="eha_tune", storage=db)
+    assert len(study.trials) == 4 and study.trials[0].params["K3"] == P["controller_node"]["K3"]
+    assert len({tuple(sorted(t.params.items())) for t in study.trials}) == 4  # the resumed study did not repeat
+    tuned = load_params(out)  # what ./eha.sh run --params takes
+    assert tuned["controller_node"]["K3"] == study.best_trial.params["K3"]
+    assert tuned["dob_node"]["KP"] == tuned["controller_node"]["KP"] == study.best_trial.params["KP"]
