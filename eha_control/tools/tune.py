@@ -204,7 +204,8 @@ def plot_trials(study: Any, objective: str, path: Path) -> None:
         n, v = zip(*done, strict=True)
         ax.plot(n, v, "o", ms=4, label=f"trial's {objective} RMS")
         ax.step(n, np.minimum.accumulate(v), where="post", label="best so far")
-        ax.plot(rejected, [min(v)] * len(rejected), "x", color="C3", label="rejected (unstable design)")
+        if rejected:
+            ax.plot(rejected, [min(v)] * len(rejected), "x", color="C3", label="rejected (unstable design)")
         ax.set_yscale("log")
     ax.set_xlabel("trial")
     ax.set_ylabel(f"{objective} of RMS error [mm]")
