@@ -13,6 +13,7 @@ ENUMS: dict[str, tuple[str, ...]] = {
 }
 
 # name: (description, unit, min, max); min/max None for strings and booleans
+Spec = tuple[str, str, float | None, float | None]
 RT = {"rt_priority": ("realtime mode: SCHED_FIFO priority of all the node's threads, 0 = normal scheduling",
                       "-", 0, 98)}
 NICE = {"nice": ("nice value of the node's threads (< 0 needs CAP_SYS_NICE; failure is logged)", "-",
@@ -192,14 +193,14 @@ def rig_inconsistency(plant: dict) -> str | None:
     return None
 
 
-def check_value(spec: tuple, name: str, value: object) -> str | None:
+def check_value(spec: Spec, name: str, value: object) -> str | None:
     """Reason `value` is out of range for `name`, or None."""
     lo, hi = spec[2], spec[3]
     if name in ENUMS and value not in ENUMS[name]:
         return f"{name}={value!r} is not one of {' | '.join(ENUMS[name])}"
     if isinstance(value, float) and not math.isfinite(value):
         return f"{name} must be finite"
-    if lo is not None and isinstance(value, (int, float)) and not isinstance(value, bool):
+    if lo is not None and hi is not None and isinstance(value, (int, float)) and not isinstance(value, bool):
         if not lo <= value <= hi:
             return f"{name}={value} outside [{lo}, {hi}] {spec[1]}"
     return None
@@ -273,7 +274,7 @@ LIVE = {
     **NICE,
 }
 
-CHAIN = {
+CHAIN: dict[str, Spec] = {
     "members": ("nodes held in this process: plant_node | can_bridge_node, dob_node, controller_node "
                 "[, reference_node] [, recorder_node]", "names", None, None),
     "rt_priority": ("realtime: SCHED_FIFO priority of all the process's threads, 0 = normal scheduling "
@@ -305,6 +306,6 @@ def check_members(members: list[str]) -> list[str]:
     return [m for m in known if m in members]
 
 
-NODE_SPECS = {"plant_node": PLANT, "dob_node": DOB, "controller_node": CONTROLLER, "reference_node": REFERENCE,
-              "recorder_node": RECORDER, "can_bridge_node": CAN_BRIDGE, "live_node": LIVE,
-              "chain_node": CHAIN}
+NODE_SPECS: dict[str, dict[str, Spec]] = {
+    "plant_node": PLANT, "dob_node": DOB, "controller_node": CONTROLLER, "reference_node": REFERENCE,
+    "recorder_node": RECORDER, "can_bridge_node": CAN_BRIDGE, "live_node": LIVE, "chain_node": CHAIN}

@@ -27,9 +27,9 @@ def state_values(data: bytes) -> tuple[int, tuple[float, float, float] | None]:
     """(header.stamp [ns], (x1, x2, effort)) of a /eha/state JointState's CDR bytes; the values are
     None when a field is missing or non-finite (stamp -1 when the bytes are malformed)."""
     try:
-        t_ns, *vals = cdr.joint_state(data)
+        t_ns, x1, x2, effort = cdr.joint_state(data)
     except cdr.CdrError:
         return -1, None
-    if any(v is None for v in vals) or not finite(*vals):
+    if x1 is None or x2 is None or effort is None or not finite(x1, x2, effort):
         return t_ns, None
-    return t_ns, (vals[0], vals[1], vals[2])
+    return t_ns, (x1, x2, effort)

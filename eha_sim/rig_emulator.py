@@ -58,17 +58,17 @@ def emulator_params(params_file: str | os.PathLike | None = None, profile: bool 
     that; then its own section."""
     all_params = load_params(params_file)
     plant, own = all_params["plant_node"], all_params["rig_emulator"]
-    profile = str(own.get("plant_profile", "")) if profile else ""
-    if profile:
+    profile_file = str(own.get("plant_profile", "")) if profile else ""
+    if profile_file:
         try:
-            path = config_file(profile) if os.sep not in profile else profile
+            path = config_file(profile_file) if os.sep not in profile_file else profile_file
         except FileNotFoundError:
-            raise ConfigError(f"plant_profile '{profile}': no such file in config/") from None
+            raise ConfigError(f"plant_profile '{profile_file}': no such file in config/") from None
         plant = {**plant, **read_overlay(path)[1].get("plant_node", {})}
     base = {**plant, **own}
     reason = rig_inconsistency(base)
     if reason:
-        raise ConfigError(f"plant_profile {profile}: {reason}")
+        raise ConfigError(f"plant_profile {profile_file}: {reason}")
     return base
 
 

@@ -59,7 +59,8 @@ def simulate(params: dict[str, dict[str, Any]], duration: float,
             other = set(change) - set(EHAParams.__dataclass_fields__) - set(RigEffects.__dataclass_fields__)
             if other:
                 raise ValueError(f"events: {', '.join(sorted(other))} cannot change during a run")
-            plant.p = replace(plant.p, **{k: v for k, v in change.items() if k in EHAParams.__dataclass_fields__})
+            model_change: dict[str, Any] = {k: v for k, v in change.items() if k in EHAParams.__dataclass_fields__}
+            plant.p = replace(plant.p, **model_change)
             plant.rig = replace(plant.rig, **{k: v for k, v in change.items() if k in RigEffects.__dataclass_fields__})
         x1, x2, x3 = sensor.measure(*plant.state)
         r = ref.sample(t, dt)

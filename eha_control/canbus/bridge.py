@@ -92,7 +92,8 @@ class BridgeConfig:
     @classmethod
     def from_dict(cls, p: dict[str, Any]) -> BridgeConfig:
         """From a parameter dict (extra keys ignored)."""
-        return cls(**{f.name: type(f.default)(p[f.name]) for f in fields(cls) if f.name in p})
+        defaults = cls()
+        return cls(**{f.name: type(getattr(defaults, f.name))(p[f.name]) for f in fields(cls) if f.name in p})
 
 
 def phase_error(target: float, deadline: float, period: float) -> float:
@@ -283,7 +284,7 @@ class CanBridge:
             t = timeout
             while n < max_frames:
                 try:
-                    msg = bus.recv(timeout=t)
+                    msg = bus.recv(timeout=t)  # type: ignore[union-attr]  # None: closed meanwhile, handled
                 except (can.CanError, OSError, ValueError, AttributeError) as exc:  # Attribute: closed meanwhile
                     self.counts["bus_errors"] += 1
                     self.request_reset(f"receive error: {exc}")

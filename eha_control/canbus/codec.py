@@ -259,7 +259,7 @@ class RigCodec:
         self,
         dbc_path: str | os.PathLike | None = None,
         names: Mapping[str, str | None] | None = None,
-        crc: Callable[[int, bytes], int] = frame_crc,
+        crc: Callable[[int, bytes | bytearray], int] = frame_crc,
     ) -> None:
         self.dbc_path = Path(dbc_path) if dbc_path is not None else default_dbc_path()
         unknown = set(names or {}) - set(DEFAULT_NAMES)
@@ -269,7 +269,10 @@ class RigCodec:
         for key in _REQUIRED:
             if not self.names.get(key):
                 raise ValueError(f"name-map key '{key}' is required")
-        self.db = cantools.database.load_file(str(self.dbc_path))
+        db = cantools.database.load_file(str(self.dbc_path))
+        if not isinstance(db, cantools.database.can.Database):
+            raise ValueError(f"{self.dbc_path}: not a CAN database (a DBC file)")
+        self.db = db
         self._crc = crc
         self._msgs: dict[str, _Msg] = {}
         self._by_id: dict[tuple[int, bool], _Msg] = {}

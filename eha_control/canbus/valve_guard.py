@@ -106,16 +106,17 @@ class ValveGuard:
             return GuardStatus.NO_POSITION | (GuardStatus.FAULT if self.fault else GuardStatus.OK)
         if self.fault:
             return GuardStatus.FAULT
-        finite_x1 = x1 is not None and math.isfinite(x1)
+        mag = math.nan if x1 is None else abs(x1)
+        finite_x1 = math.isfinite(mag)
         if self._retract_only:
-            if finite_x1 and abs(x1) <= lim - self.limits.stroke_hysteresis:
+            if finite_x1 and mag <= lim - self.limits.stroke_hysteresis:
                 self._retract_only = False
             elif finite_x1:
                 return GuardStatus.RETRACT_ONLY
-        outside = lim > 0.0 and x1 is not None and (not finite_x1 or abs(x1) > lim)
+        outside = lim > 0.0 and x1 is not None and (not finite_x1 or mag > lim)
         if not outside:
             return GuardStatus.OK
-        self.fault = f"stroke limit: |x1| = {abs(x1):.4g} m > {lim:.4g} m"
+        self.fault = f"stroke limit: |x1| = {mag:.4g} m > {lim:.4g} m"
         self.counts["faults"] += 1
         return GuardStatus.FAULT
 

@@ -48,7 +48,9 @@ class EHAParams:
     @classmethod
     def from_dict(cls, p: dict[str, Any]) -> EHAParams:
         names = cls.__dataclass_fields__.keys()
-        return cls(**{n: (bool(p[n]) if n == "disturbance_enabled" else float(p[n])) for n in names if n in p})
+        values: dict[str, Any] = {n: (bool(p[n]) if n == "disturbance_enabled" else float(p[n]))
+                                  for n in names if n in p}
+        return cls(**values)
 
 
 def disturbance(p: EHAParams, x1: float, x2: float) -> float:
@@ -75,7 +77,10 @@ def rhs(x1: float, x2: float, x3: float, u: float, m: float, A: float, k: float,
     return x2, (-k * x1 - b * x2 + A * x3 - d) / m, -alpha * x2 - beta * x3 + flow
 
 
-def rhs_params(p: EHAParams) -> tuple[float | bool, ...]:
+RhsParams = tuple[float, float, float, float, float, float, float, float, bool, float, float, float]
+
+
+def rhs_params(p: EHAParams) -> RhsParams:
     """The parameters `rhs` takes after (x1, x2, x3, u), in its order, as floats (and the disturbance switch)."""
     return (float(p.m), float(p.A), float(p.k), float(p.b), float(p.Ps), float(p.alpha), float(p.beta),
             float(p.g), bool(p.disturbance_enabled), float(p.dist_a), float(p.dist_m_L), float(p.dist_r))

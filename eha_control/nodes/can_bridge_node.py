@@ -86,15 +86,16 @@ class CanBridgeNode(Node):
         self.pub_applied = self.create_publisher(Float64, TOPIC_APPLIED, EHA_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         codec = RigCodec(self.p["dbc_file"] or None, signal_names(self.p))  # checks the DBC and the map here
-        cfg, limits, cb = BridgeConfig.from_dict(self.p), guard_limits(self.p), {
-            "on_state": self.publish_state, "on_applied": self.publish_applied, "log": self.log}
+        cfg, limits = BridgeConfig.from_dict(self.p), guard_limits(self.p)
         self.last_status = GuardStatus.NO_COMMAND
         if bool(self.p["io_process"]) and self.p["interface"] != "virtual":
             self.io: InProcessIo | ChildProcessIo = ChildProcessIo(
                 bus_kwargs(self.p), self.p["dbc_file"] or None, signal_names(self.p), limits, cfg,
-                int(self.p["rt_priority"]), **cb)  # composed: the chain's thread takes over its records
+                int(self.p["rt_priority"]), on_state=self.publish_state, on_applied=self.publish_applied,
+                log=self.log)  # composed: the chain's thread takes over its records
         else:  # python-can's virtual bus exists only inside this process
-            self.io = InProcessIo(bus_kwargs(self.p), codec, limits, cfg, **cb)
+            self.io = InProcessIo(bus_kwargs(self.p), codec, limits, cfg, on_state=self.publish_state,
+                                  on_applied=self.publish_applied, log=self.log)
         # polled (nodes/polled.py): poll() waits for commands on this one subscription and forwards them
         # at once; no executor wake-up and no message object per command
         self.clock_offset_ns = time.time_ns() - time.monotonic_ns()  # system clock - monotonic [ns]
@@ -210,9 +211,11 @@ class CanBridgeNode(Node):
 
     def drain_one(self) -> bool:
         """Composed: take one record from the I/O child (a state is published from here); True if one came."""
-        if self.io.drain(1) > 0:
+        io = self.io
+        assert isinstance(io, ChildProcessIo)  # only after take_over_io, which takes over a child's records only
+        if io.drain(1) > 0:
             return True
-        if self.io.closed:  # the pipe's end: the child is gone (else check_io runs with the diagnostics)
+        if io.closed:  # the pipe's end: the child is gone (else check_io runs with the diagnostics)
             self.check_io()
         return False
 

@@ -28,7 +28,7 @@ import select
 import sys
 import time
 import traceback
-from typing import Any, Callable
+from typing import Any, Callable, cast
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
@@ -36,7 +36,7 @@ from rclpy.node import Node
 from eha_control.nodes.diagnostics import diagnostics, write_summary
 from eha_control.nodes.executor import SERVICE_PERIOD_S
 from eha_control.nodes.logs import warm_up_logging
-from eha_control.nodes.member import CanSource, ChainMember, Controller, Estimator, Recorder, SimSource, Ticked
+from eha_control.nodes.member import CanSource, ChainMember, Controller, Estimator, Looped, Recorder, SimSource, Ticked
 from eha_control.nodes.params import declare_params
 from eha_control.nodes.polled import Polled, Waiter
 from eha_control.nodes.ready import pass_start_gate
@@ -63,7 +63,7 @@ MEMBER_CLASSES = {
 }
 
 
-def member_class(name: str) -> type[Node]:
+def member_class(name: str) -> Callable[..., Node]:
     """The node class of a member (its module imported now)."""
     module, _, cls = MEMBER_CLASSES[name].partition(":")
     return getattr(importlib.import_module(module), cls)
@@ -119,12 +119,13 @@ class Chain:
     def __init__(self, head: ChainNode, members: dict[str, ChainMember], executor: Any) -> None:
         self.head = head
         self.executor = executor
-        self.src: SimSource | CanSource = members.get("plant_node") or members["can_bridge_node"]
-        self.dob: Estimator = members["dob_node"]
-        self.ctl: Controller = members["controller_node"]
+        # each member's role by its name (check_members checked the names)
+        self.src = cast("SimSource | CanSource", members.get("plant_node") or members["can_bridge_node"])
+        self.dob = cast(Estimator, members["dob_node"])
+        self.ctl = cast(Controller, members["controller_node"])
         # takes and writes its queues every poll_period (record_due)
-        self.rec: Recorder | None = members.get("recorder_node")
-        ref: Ticked | None = members.get("reference_node")
+        self.rec = cast("Recorder | None", members.get("recorder_node"))
+        ref = cast("Ticked | None", members.get("reference_node"))
         self.ref = ref if ref is not None and not bool(self.src.p["lockstep"]) else None  # realtime: tick()
         self.lockstep = bool(self.src.p["lockstep"])
         self.dt = float(self.ctl.dt)
@@ -223,20 +224,21 @@ class Chain:
         return False
 
     def run_realtime_sim(self, running: Callable[[], bool]) -> None:
-        plant: SimSource = self.src
-        self.ctl.loop = plant.loop  # its diagnostics report the loop that steps it
+        plant = cast(SimSource, self.src)  # no can_bridge_node: plant_node
+        loop = cast(Looped, plant).loop
+        cast(Looped, self.ctl).loop = loop  # its diagnostics report the loop that steps it
 
         def step(now: float) -> None:
             plant.realtime_step(now)  # the state of this period ...
             self.answer(True)  # ... its d_hat and its current ...
             plant.pump()  # ... applied from now on
 
-        plant.loop.step = step
+        loop.step = step
         warm_up_logging()
-        plant.loop.run(self.serve, running)
+        loop.run(self.serve, running)
 
     def run_can(self, running: Callable[[], bool]) -> None:
-        bridge: CanSource = self.src
+        bridge = cast(CanSource, self.src)  # run_can: can_bridge_node
         fd = bridge.take_over_io()
         warm_up_logging()
         if fd is None:  # in-process bus: the bridge's I/O thread publishes, delivered here inside publish()
@@ -254,7 +256,7 @@ class Chain:
             self._drive_can(poller, timeout_ms, running)
 
     def _drive_can(self, poller: select.poll, timeout_ms: float, running: Callable[[], bool]) -> None:
-        bridge: CanSource = self.src
+        bridge = cast(CanSource, self.src)  # run_can: can_bridge_node
         check_at = 0.0
         while True:
             now = time.monotonic()
@@ -275,7 +277,7 @@ class Chain:
 
 
 def main(args: list[str] | None = None) -> None:
-    members: dict[str, Node] = {}
+    members: dict[str, Any] = {}  # the member nodes by name (their roles: nodes/member.py)
 
     def build(nodes: list[Node]) -> None:
         # another thread holding the GIL (the composed recorder's bag writer) gives it up within 0.5 ms when the
@@ -298,7 +300,7 @@ def main(args: list[str] | None = None) -> None:
                 head.get_logger().warning(f"bag writer scheduling not applied ({why})")
 
     def body(nodes: list[Node], executor: Any, running: Callable[[], bool]) -> int:
-        head = nodes[0]
+        head = cast(ChainNode, nodes[0])  # build's first node
         for node in nodes[1:]:  # DOB, controller, reference: matched both ways, then announced
             pass_start_gate(node, running)
         chain = Chain(head, members, executor)

@@ -143,6 +143,8 @@ class ControllerNode(AnsweringNode):
     def take_design(self) -> None:
         """Realtime: a finished design is swapped in between two steps (a failed one keeps the gains)."""
         fut, self.pending = self.pending, None
+        if fut is None:
+            return
         try:
             self._swap(*fut.result())
         except Exception as exc:  # noqa: BLE001 - the design's ValueError or the worker's failure
@@ -281,6 +283,7 @@ class ControllerNode(AnsweringNode):
             self.ctl.idle()  # no command from this sample: the flow-gain adaptation has nothing to learn
             u = 0.0
         else:
+            assert ref is not None  # stale_inputs: no reference is a reason
             u = self.ctl.step(ref, *s[1], d[1] if d is not None else 0.0)
             self.theta_stamp_ns = s[0]
         self.publish_u(u)

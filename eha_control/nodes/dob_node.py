@@ -16,7 +16,7 @@ from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
 
 from eha_control.bag.cdr_templates import WrenchStampedCdr
-from eha_control.control.observer import make_estimator
+from eha_control.control.observer import NoEstimator, make_estimator
 from eha_control.model.eha import EHAParams
 from eha_control.nodes.answering import AnsweringNode
 from eha_control.nodes.diagnostics import diagnostics, write_summary
@@ -62,7 +62,8 @@ class DobNode(AnsweringNode):
         for name in ("KP", "KI", "Ka", "mu"):
             if hasattr(est, name):
                 setattr(self.est, name, getattr(est, name))
-        self.est.model = model
+        if not isinstance(self.est, NoEstimator):  # d_hat = 0 has no model
+            self.est.model = model
         self.model = model
         return None
 

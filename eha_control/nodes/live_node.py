@@ -17,7 +17,7 @@ from rclpy.qos import QoSProfile
 from eha_control.bag.mcap_io import message_class, message_definition
 from eha_control.nodes.diagnostics import diagnostics, write_summary
 from eha_control.nodes.params import declare_params
-from eha_control.nodes.polled import PolledInputs
+from eha_control.nodes.polled import PolledInputs, topic_handler
 from eha_control.nodes.qos import EHA_QOS
 from eha_control.nodes.runner import run
 from eha_control.param_specs import LIVE
@@ -60,8 +60,7 @@ class LiveNode(Node):
         self.inputs = PolledInputs(self)  # runner.run destroys them with the node
         for topic, name in RECORDED_TOPICS.items():
             qos = LIVE_QOS if topic.startswith("/eha") or topic == "/clock" else QoSProfile(depth=100)
-            self.inputs.add(message_class(name), topic, qos, lambda data, info, t=topic: self.send(t, data, info),
-                            raw=True)
+            self.inputs.add(message_class(name), topic, qos, topic_handler(self.send, topic), raw=True)
         where = f"ws://{host}:{self.server.port}"
         local = host in ("127.0.0.1", "localhost", "::1")
         scope = "this machine only" if local else f"open to every client that reaches {host}"

@@ -18,7 +18,9 @@ def warm_up_logging() -> None:
     loaded module to its file: measured 18 ms of CPU inside one 1 ms step (the first EventLog line
     of a run). The log calls of the loops all come through this module (EventLog).
     """
-    inspect.getframeinfo(inspect.currentframe())
+    frame = inspect.currentframe()
+    if frame is not None:  # None only on a Python without stack frame support
+        inspect.getframeinfo(frame)
 
 
 def log_at(logger: Any, level: str, text: str) -> None:

@@ -70,8 +70,8 @@ class PlantNode(Node):
         self.pub_clock = self.create_publisher(Clock, "/clock", EHA_QOS) if self.lockstep else None
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         if self.lockstep and not composed:
-            self.sub_valve = self.create_subscription(Float64, TOPIC_VALVE, self.on_valve, EHA_QOS)
-            self.valve_writers = self.sub_valve.get_publisher_count
+            self.valve_subscription = self.create_subscription(Float64, TOPIC_VALVE, self.on_valve, EHA_QOS)
+            self.valve_writers = self.valve_subscription.get_publisher_count
         elif self.lockstep:  # the chain takes the current right after its controller published it
             self.inputs = PolledInputs(self)
             self.sub_valve = self.inputs.add(Float64, TOPIC_VALVE, EHA_QOS, lambda msg, _info: self.on_valve(msg))

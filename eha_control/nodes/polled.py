@@ -26,6 +26,11 @@ from rclpy.type_support import check_is_valid_msg_type
 Handler = Callable[[Any, dict], None]  # (message or CDR bytes, message info)
 
 
+def topic_handler(handle: Callable[[str, Any, dict], None], topic: str) -> Handler:
+    """A Handler that calls `handle(topic, msg, info)`: one callback serving several subscriptions."""
+    return lambda msg, info: handle(topic, msg, info)
+
+
 @dataclass
 class Polled:
     """One subscription the owner takes from; `handler(msg, info)` gets what `take_all` takes."""

@@ -23,8 +23,7 @@ def announce_ready(node: Node) -> None:
     (RMS 1.4 mm over 2-10 s against 0.002-0.01 mm after; measured)."""
     role = getattr(node, "ready_role", "")
     if role:
-        node.pub_ready = node.create_publisher(String, TOPIC_READY, READY_QOS)
-        node.pub_ready.publish(String(data=role))
+        node.create_publisher(String, TOPIC_READY, READY_QOS).publish(String(data=role))  # the node keeps it
 
 
 class ReadyRoles:
@@ -32,7 +31,10 @@ class ReadyRoles:
 
     def __init__(self, node: Node) -> None:
         self.roles: set[str] = set()
-        node.create_subscription(String, TOPIC_READY, lambda m: self.roles.add(m.data), READY_QOS)
+        node.create_subscription(String, TOPIC_READY, self._add, READY_QOS)
+
+    def _add(self, msg: String) -> None:
+        self.roles.add(msg.data)
 
     def complete(self) -> bool:
         return set(ANSWERING_ROLES) <= self.roles

@@ -40,7 +40,7 @@ from eha_control.bag.mcap_io import BagWriter, message_class
 from eha_control.config import load_params
 from eha_control.nodes.diagnostics import write_summary
 from eha_control.nodes.params import declare_params
-from eha_control.nodes.polled import PolledInputs
+from eha_control.nodes.polled import PolledInputs, topic_handler
 from eha_control.nodes.qos import EHA_QOS, LATCHED_QOS
 from eha_control.nodes.runner import run
 from eha_control.param_specs import RECORDER
@@ -87,7 +87,8 @@ class RecorderNode(Node):
         for topic, type_name in RECORDED_TOPICS.items():
             self.bag.add_topic(topic, type_name)
             qos = RECORD_QOS if topic.startswith("/eha") or topic == "/clock" else QoSProfile(depth=100)
-            self.subs[topic] = self.inputs.add(message_class(type_name), topic, qos, self.write, raw=True)
+            self.subs[topic] = self.inputs.add(message_class(type_name), topic, qos, topic_handler(self.write, topic),
+                                               raw=True)
         self._queue: queue.SimpleQueue | None = None  # composed: (topic, data, t, sent) for the writer thread
         self._writer: threading.Thread | None = None
         if composed:
@@ -167,8 +168,10 @@ class RecorderNode(Node):
 
     def _write_loop(self) -> None:
         """Composed: the bag's writes, off the chain's thread, until _STOP (its scheduling: schedule_writer)."""
+        q = self._queue
+        assert q is not None  # the writer thread exists only with its queue
         while True:
-            item = self._queue.get()
+            item = q.get()
             if item is _STOP:
                 return
             if item is _FLUSH:
@@ -188,7 +191,7 @@ class RecorderNode(Node):
 
     def on_shutdown(self) -> None:
         self.take()  # composed: what the chain's other members published while they shut down
-        if self._writer is not None:
+        if self._writer is not None and self._queue is not None:  # composed: both or neither
             self._queue.put(_STOP)
             self._writer.join()
         self.bag.close()

@@ -4,7 +4,7 @@ from __future__ import annotations
 import signal
 import sys
 import time
-from typing import Any, Callable
+from typing import Any, Callable, cast
 
 import rclpy
 from rclpy.duration import Duration
@@ -15,6 +15,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from eha_control.nodes.executor import SERVICE_PERIOD_S, SPIN_POLL_S, make_executor, poll_loop
 from eha_control.nodes.logs import warm_up_logging
+from eha_control.nodes.member import ChainMember
 from eha_control.nodes.qos import use_fastdds_profiles
 from eha_control.nodes.ready import pass_start_gate
 from eha_control.nodes.scheduling import process_settings
@@ -56,7 +57,7 @@ def shut_down(nodes: list[Node], executor: Any) -> int:
     code = 0
     for node in nodes:
         try:
-            node.on_shutdown()
+            cast(ChainMember, node).on_shutdown()  # every node of this package has its end-of-run hook
         except Exception as exc:  # noqa: BLE001 - report, never hide a failing shutdown
             print(f"error during shutdown of {node.get_name()}: {exc}", file=sys.stderr)
             code = 1

@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import sys
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -42,7 +42,7 @@ class Row:
 
     inside: int = 0
     bags: int = 0
-    widths: list[float] | None = None
+    widths: list[float] = field(default_factory=list)
 
 
 def plant(i: int, exact: bool, noise: tuple[float, float, float]) -> dict[str, dict[str, Any]]:
@@ -74,7 +74,7 @@ def study(n: int, duration: float = DURATION_S, exact: bool = False, noise: tupl
     """Identify n synthetic bags; per parameter, the intervals that contain the truth."""
     from eha_sim.simulate import simulate
 
-    rows = {k: Row(widths=[]) for k in NAMES}
+    rows = {k: Row() for k in NAMES}
     with tempfile.TemporaryDirectory(dir=workdir) as tmp:
         for i in range(n):
             p = plant(i, exact, noise)

@@ -370,7 +370,7 @@ def prediction_fit(sig: dict[str, np.ndarray], th0: np.ndarray, A: float, Ps: fl
     estimates, their covariance (`hac_cov`), the residual RMS per state."""
     pairs = np.flatnonzero(pair_mask(sig) & no_reversal(sig["x2"]))  # k: samples k and k+1 one period apart
     pairs = pairs[::max(1, math.ceil(len(pairs) / MAX_PERIODS))]
-    now = tuple(sig[n][pairs] for n in ("x1", "x2", "x3", "u"))
+    now = (sig["x1"][pairs], sig["x2"][pairs], sig["x3"][pairs], sig["u"][pairs])
     nxt = tuple(sig[n][pairs + 1] for n in ("x1", "x2", "x3"))
     scale = [max(float(np.std(b - a)), 1e-30) for a, b in zip(now, nxt)]
     pscale = np.where(np.abs(th0) > 0, np.abs(th0), 1.0)

@@ -10,8 +10,10 @@ import sys
 import time
 
 from websockets.sync.client import connect
+from websockets.typing import Subprotocol
 
-SUBPROTOCOL = "foxglove.sdk.v1"  # what foxglove-sdk's server speaks (the foxglove.websocket.v1 ops, renamed)
+# what foxglove-sdk's server speaks (the foxglove.websocket.v1 ops, renamed)
+SUBPROTOCOL = Subprotocol("foxglove.sdk.v1")
 OP_MESSAGE_DATA = 0x01  # binary: opcode u8, subscription id u32, log time u64, payload
 
 

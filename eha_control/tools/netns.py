@@ -144,7 +144,8 @@ def kill_trial(ns: str, run_dir: Path, params: str | None = None) -> KillTrial:
         log = run_dir / "chain_node.log"
         while not (log.exists() and STARTED in log.read_text()):
             if run.poll() is not None or time.monotonic() > t_end:
-                raise RuntimeError(f"the composed CAN graph did not start: {run.stderr.read() if run.poll() else ''}")
+                err = run.stderr.read() if run.poll() and run.stderr else ""
+                raise RuntimeError(f"the composed CAN graph did not start: {err}")
             time.sleep(0.05)
         time.sleep(KILL_AFTER_S)
         pid = node_pid(run_dir, "chain_node")

@@ -179,7 +179,7 @@ def heat_map(rows: list[dict[str, Any]], variants: list[str], cases: list[str], 
         for j, c in enumerate(cases):
             r = by[(v, c)]
             text = "diverged" if r["diverged"] else f"{r['rms_err_mm']:.2g}" + ("\nsat" if r["saturated"] else "")
-            shade = 1.0 if r["diverged"] else im.norm(r["rms_err_mm"])
+            shade = 1.0 if r["diverged"] else float(np.asarray(im.norm(r["rms_err_mm"])))
             ax.text(j, i, text, ha="center", va="center", fontsize=7, color="black" if shade > 0.6 else "white")
     ax.set_xticks(range(len(cases)), [f"case {c}" for c in cases])
     ax.set_yticks(range(len(variants)), variants, fontsize=8)
