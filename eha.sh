@@ -49,7 +49,7 @@ usage: ./eha.sh COMMAND [options]     (every command answers --help)
   param     a running node's parameters: list|get|set|dump|load NODE [NAME [VALUE] | FILE]
   topic     the running graph's topics: list | hz TOPIC | echo TOPIC [--count N]
   test      the test suite (timing measurements left out; --timing runs only them)
-  lint      ruff over the project
+  lint      ruff over the project, then mypy over eha_control and eha_sim
   help      this text
 EOF
 }
@@ -58,7 +58,7 @@ cmd="${1:-run}"; [ $# -gt 0 ] && shift
 case "$cmd" in
   help|-h|--help) usage; exit 0 ;;
   test)   cd "$here" && exec "$venv/bin/python" -m pytest -n "${EHA_TEST_JOBS:-auto}" --dist loadgroup "$@" ;;
-  lint)   cd "$here" && exec "$venv/bin/ruff" check . "$@" ;;
+  lint)   cd "$here" && "$venv/bin/ruff" check . "$@" && exec "$venv/bin/mypy" ;;  # mypy: pyproject.toml [tool.mypy]
   run|cases|report|replay|bench|rig|robustness|identify|live|param|topic)
           exec "$venv/bin/python" -m eha_control.tools.cli "$cmd" "$@" ;;
   *) echo "eha.sh: unknown command '$cmd' (commands: run cases report replay bench robustness identify rig live param topic test lint help)" >&2; exit 2 ;;
