@@ -59,7 +59,7 @@ class Rig:
         self.opened.append(bus)
         return bus
 
-    def step(self, u: float | None | Callable[[StateSample], float]) -> StateSample | None:
+    def step(self, u: float | Callable[[StateSample], float] | None) -> StateSample | None:
         """Emulator period, bridge receive, command (a value, or computed from the new sample), transmit."""
         n = len(self.states)
         self.emu.step(DT)

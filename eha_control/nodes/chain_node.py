@@ -28,7 +28,8 @@ import select
 import sys
 import time
 import traceback
-from typing import Any, Callable, cast
+from collections.abc import Callable
+from typing import Any, cast
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node

@@ -7,7 +7,8 @@ run's mode is the member's `p["lockstep"]` (true: simulation time, one pass per 
 """
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, Callable, Protocol, runtime_checkable
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 if TYPE_CHECKING:
     from eha_control.nodes.polled import Polled, PolledInputs

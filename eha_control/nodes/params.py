@@ -1,7 +1,8 @@
 """Node parameters: declared with descriptors (defaults from config/eha.yaml), checked on every live change."""
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.node import Node

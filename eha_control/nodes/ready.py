@@ -3,7 +3,7 @@ then announces its role on /eha/ready; the plant's (or bridge's) start gate wait
 from __future__ import annotations
 
 import time
-from typing import Callable
+from collections.abc import Callable
 
 from rclpy.node import Node
 from std_msgs.msg import String

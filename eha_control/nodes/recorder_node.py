@@ -28,8 +28,8 @@ import os
 import queue
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 from rclpy.node import Node
 from rclpy.qos import QoSProfile

@@ -4,7 +4,8 @@ from __future__ import annotations
 import signal
 import sys
 import time
-from typing import Any, Callable, cast
+from collections.abc import Callable
+from typing import Any, cast
 
 import rclpy
 from rclpy.duration import Duration

@@ -18,8 +18,7 @@ import os
 import struct
 import threading
 import time
-from collections.abc import Iterator
-from typing import Callable
+from collections.abc import Callable, Iterator
 
 SPIN_MARGIN_S = 3.0e-5  # busy-wait the last 30 us before a deadline (measured: docs/performance.md, "Tried")
 # A SCHED_FIFO thread that runs this long without blocking is broken (a loop blocks every period): Linux then

@@ -194,7 +194,7 @@ def compute_metrics(run: RunData, window: tuple[float, float] | None = None) -> 
     sat_a = np.abs(a["ua"]) >= float(ilim) - SAT_TOL_MA if ilim is not None else np.zeros(len(a["ua"]), bool)
     per_s = nominal_ms * 1e-3
     m["control"] = {
-        "samples": int(len(u)),
+        "samples": len(u),
         "max_abs_u_mA": float(np.max(np.abs(u[_in(ut, w)]))) if _in(ut, w).any() else math.nan,
         "max_abs_u_all_mA": float(np.max(np.abs(u))) if len(u) else math.nan,
         "rms_u_mA": float(np.sqrt(np.mean(u[_in(ut, w)] ** 2))) if _in(ut, w).any() else math.nan,
@@ -204,7 +204,7 @@ def compute_metrics(run: RunData, window: tuple[float, float] | None = None) -> 
         "current_limit_mA": float(ilim) if ilim is not None else math.nan,
         "applied_at_limit_s": float(sat_a.sum() * per_s) if len(a["ua"]) else math.nan,
     }
-    dist: dict[str, Any] = {"true_d_known": bool(len(a["d"])), "d_hat_samples": int(len(a["dh"]))}
+    dist: dict[str, Any] = {"true_d_known": bool(len(a["d"])), "d_hat_samples": len(a["dh"])}
     sel = _in(a["dh_t"], w)
     if sel.any():
         dist["d_hat_rms_N"] = float(np.sqrt(np.mean(a["dh"][sel] ** 2)))
@@ -220,7 +220,7 @@ def compute_metrics(run: RunData, window: tuple[float, float] | None = None) -> 
             dist["d_err_rel"] = dist["d_err_rms_N"] / d_rms if d_rms > 0 else math.nan
     m["disturbance"] = dist
     th = a["th"]
-    m["adaptation"] = {"samples": int(len(th)), "enabled": bool(run.param("controller_node", "adapt", False)),
+    m["adaptation"] = {"samples": len(th), "enabled": bool(run.param("controller_node", "adapt", False)),
                        "theta_first": float(th[0]) if len(th) else math.nan,
                        "theta_last": float(th[-1]) if len(th) else math.nan,
                        "theta_min": float(np.min(th)) if len(th) else math.nan,
@@ -261,7 +261,7 @@ def _d_error(a: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarr
 def _timing(run: RunData, a: dict[str, np.ndarray], periods: np.ndarray,
             nominal_ms: float) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     st_ns = a["st_ns"]
-    out: dict[str, Any] = {"state_samples": int(len(st_ns)), "nominal_period_ms": nominal_ms}
+    out: dict[str, Any] = {"state_samples": len(st_ns), "nominal_period_ms": nominal_ms}
     latency: dict[str, np.ndarray] = {}
     if len(st_ns) < 2:
         out["note"] = "fewer than two state samples: no timing"
@@ -278,7 +278,7 @@ def _timing(run: RunData, a: dict[str, np.ndarray], periods: np.ndarray,
     out["late_periods"] = int(np.sum(gaps > LATE_FACTOR * nominal_ms))
     out["duplicate_stamps"] = int(len(st_ns) - len(uniq))
     out["out_of_order"] = int(np.sum(periods < 0))
-    out["states_without_d_hat"] = int(len(np.setdiff1d(uniq, a["dh_ns"]))) if len(a["dh_ns"]) else int(len(uniq))
+    out["states_without_d_hat"] = len(np.setdiff1d(uniq, a["dh_ns"])) if len(a["dh_ns"]) else len(uniq)
     out["valve_minus_state_count"] = int(len(a["u"]) - len(st_ns))
     if run.lockstep:
         out["latency_note"] = ("lockstep: log times are simulation time and the plant waits for every command, so "
