@@ -50,7 +50,7 @@ def simulate(params: dict[str, dict[str, Any]], duration: float,
     ref = Reference.from_dict(rp)
     ilim = float(pp["current_limit"])
     tr = Trace()
-    n = int(round(duration * rate))
+    n = round(duration * rate)
     pending = sorted(events, key=lambda e: e[0])
     for i in range(n + 1):
         t = i * dt

@@ -336,14 +336,14 @@ def summary(done: list[Mutant]) -> str:
     """Markdown: per file the mutants made, caught (failing test, timeout or error), survived, not covered."""
     rows = ["| module | mutants run or judged | caught | timed out | survived | not covered |",
             "|---|---|---|---|---|---|"]
-    for f in sorted({m.file for m in done}) + ["total"]:
+    for f in [*sorted({m.file for m in done}), "total"]:
         ms = [m for m in done if f in ("total", m.file)]
         n = {k: sum(m.status == k for m in ms) for k in ("timeout", "survived", "not covered")}
         caught = sum(m.status in ("caught", "error") for m in ms)
         rows.append(f"| {f} | {len(ms)} | {caught} | {n['timeout']} | {n['survived']} | {n['not covered']} |")
     surv = [f"- {m.id} {m.file}:{m.line} `{m.old}` -> `{m.new}` ({m.status}): `{m.source_line()}`"
             for m in sorted(done, key=lambda m: m.id) if m.status in ("survived", "not covered", "timeout")]
-    return "\n".join(rows + ["", *surv])
+    return "\n".join([*rows, "", *surv])
 
 
 if __name__ == "__main__":

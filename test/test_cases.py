@@ -68,7 +68,7 @@ def test_case4_d_hat_within_10_percent(results):
 
 def test_magnitudes_like_the_paper(results):
     """Figs. 5-8: |u| peaks near 4 mA; force ~1 N without, ~150-200 N with the disturbance."""
-    rate, res = results
+    _rate, res = results
     for c in ("1", "2", "4"):
         assert 3.0 <= res[c]["max_abs_u_mA"] <= 5.0, c
     assert res["1"]["force_amp_N"] < 5.0

@@ -53,7 +53,7 @@ def test_composed_lockstep_equals_separate_bit_for_bit(tmp_path, separate_run, m
         assert got[topic] == want[topic], topic
     run_dir = tmp_path / "composed.d"
     held = members or ["plant_node", "dob_node", "controller_node", "reference_node", "recorder_node"]
-    pids = {json.loads((run_dir / f"{n}.json").read_text())["pid"] for n in held + ["chain_node"]}
+    pids = {json.loads((run_dir / f"{n}.json").read_text())["pid"] for n in [*held, "chain_node"]}
     assert len(pids) == 1  # one process
     assert not (run_dir / "plant_node.log").exists()  # no plant process of its own
     chain = json.loads((run_dir / "chain_node.json").read_text())
@@ -90,14 +90,14 @@ def test_bad_members_are_one_line_and_exit_2(tmp_path, members, why):
     r = _cli("run", "--compose", "--duration", "1", "--record", str(tmp_path / "x.mcap"), "--params", str(pfile))
     assert r.returncode == 2 and why in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert "Traceback" not in r.stderr
-    r = subprocess.run(node_command("chain_node") + ["--ros-args", "--params-file", str(pfile)], env=ENV,
+    r = subprocess.run([*node_command("chain_node"), "--ros-args", "--params-file", str(pfile)], env=ENV,
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and why in r.stderr and "Traceback" not in r.stderr, r.stderr
     assert len(r.stderr.strip().splitlines()) == 1, r.stderr
 
 
 def test_bad_fault_inject_is_one_line(tmp_path):
-    r = subprocess.run(node_command("chain_node") + ["--ros-args", "-p", "fault_inject:=plant_node:3"], env=ENV,
+    r = subprocess.run([*node_command("chain_node"), "--ros-args", "-p", "fault_inject:=plant_node:3"], env=ENV,
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "fault_inject 'plant_node:3'" in r.stderr and "Traceback" not in r.stderr, r.stderr
 

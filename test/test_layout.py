@@ -46,7 +46,7 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str]:
         stack.append(n)
         for d in sorted(graph.get(n, ())):
             if state.get(d) == 1:
-                return stack[stack.index(d):] + [d]
+                return [*stack[stack.index(d):], d]
             if d not in state and (c := visit(d)):
                 return c
         stack.pop()

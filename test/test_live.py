@@ -76,7 +76,7 @@ def live_graph(tmp_path):
     pfile = tmp_path / "params.yaml"
     write_params(params, pfile)
     bag = tmp_path / "live.mcap"
-    procs = start_graph(pfile, tmp_path, bag, False, nodes=GRAPH + ("live_node",), log_level="info")
+    procs = start_graph(pfile, tmp_path, bag, False, nodes=(*GRAPH, "live_node"), log_level="info")
     yield procs, port, bag, tmp_path
     stop(procs, tuple(n for n in procs if n != "recorder_node"))
     stop(procs, ("recorder_node",))

@@ -70,7 +70,7 @@ def _strict_json(path: Path) -> dict:
 
 def test_report_rms_equals_independent_computation(cases, tmp_path):
     for c, (bag, tr) in cases.items():
-        m, files = make_report(bag, tmp_path / c)
+        m, _files = make_report(bag, tmp_path / c)
         assert m["window_s"] == list(WINDOW)
         t, e = _raw_errors(bag)
         sel = (t >= WINDOW[0]) & (t <= WINDOW[1])

@@ -367,7 +367,7 @@ class CanBridge:
             ts -= self.t_sample - self.sample_clock.update(self.t_sample, 1 + lost)
         if self._pending is not None:  # a bunch: the previous sample's pressures did not come in between
             self._flush_state()
-        self._pending, self._t_pending = (int(round(ts * 1e9)), x1, x2), now
+        self._pending, self._t_pending = (round(ts * 1e9), x1, x2), now
 
     @property
     def pair_deadline(self) -> float:

@@ -35,7 +35,7 @@ STATE_NAMES = ("x1", "x2", "x3", "e0", "d_hat_prev", "x2_hat", "integ", "e3_lp",
 def expm(a: np.ndarray) -> np.ndarray:
     """Matrix exponential by scaling and squaring of a Taylor series (small dense matrices)."""
     norm = float(np.max(np.sum(np.abs(a), axis=1))) if a.size else 0.0
-    s = max(0, int(math.ceil(math.log2(norm / 0.25)))) if norm > 0.25 else 0
+    s = max(0, math.ceil(math.log2(norm / 0.25))) if norm > 0.25 else 0
     x = a / (2.0**s)
     out = np.eye(a.shape[0])
     term = np.eye(a.shape[0])

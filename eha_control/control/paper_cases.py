@@ -34,5 +34,5 @@ def set_rate(params: dict[str, dict[str, Any]], rate_hz: float) -> dict[str, dic
     for node in p.values():
         if "rate_hz" in node:
             node["rate_hz"] = float(rate_hz)
-    p["plant_node"]["substeps"] = max(1, int(round(sub * base / rate_hz)))
+    p["plant_node"]["substeps"] = max(1, round(sub * base / rate_hz))
     return p

@@ -147,7 +147,7 @@ class Trajectory:
         if not len(x) == len(v) == len(a) >= 2:
             raise ValueError("a trajectory needs >= 2 points with position, velocity and acceleration")
         self.t0_ns, self.dt, self.x, self.v, self.a = t0_ns, dt, x, v, a
-        self.t_end_ns = t0_ns + int(round((len(x) - 1) * dt * 1e9))  # last point [ns]
+        self.t_end_ns = t0_ns + round((len(x) - 1) * dt * 1e9)  # last point [ns]
 
     @classmethod
     def from_msg(cls, msg: Any, dt: float | None = None, tol: float = SPACING_TOL_S) -> Trajectory:

@@ -51,9 +51,9 @@ class PlantNode(Node):
         self.plant = EHAPlant(self.params, int(self.p["substeps"]), RigEffects.from_dict(self.p))
         self.sensor = SensorModel.from_dict(self.p)
         self.dt = 1.0 / float(self.p["rate_hz"])
-        self.period_ns = int(round(1e9 * self.dt))
+        self.period_ns = round(1e9 * self.dt)
         self.k = 0
-        self.n_end = int(round(float(self.p["duration"]) / self.dt)) if self.p["duration"] > 0 else None
+        self.n_end = round(float(self.p["duration"]) / self.dt) if self.p["duration"] > 0 else None
         self.lockstep = bool(self.p["lockstep"])
         self.clock_every = int(self.p["clock_every"])  # lockstep: /clock every this many periods
         self.guard = ValveGuard(guard_limits(self.p))  # watchdog, clamp, stroke-limit stop, NaN rejection

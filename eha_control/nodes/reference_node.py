@@ -33,7 +33,7 @@ class ReferenceNode(AnsweringNode):
         its steps instead of a timer (served by the chain's executor only every SERVICE_PERIOD_S)."""
         super().__init__("reference_node", REFERENCE, composed)
         self.ref = Reference.from_dict(self.p)
-        self.period_ns = int(round(1e9 * self.dt))
+        self.period_ns = round(1e9 * self.dt)
         # time from one message to the next: a /clock period in lockstep, publish_period in realtime [s]
         spacing = int(self.p["clock_every"]) * self.dt if self.lockstep else float(self.p["publish_period"])
         # points per message: up to the next message plus the margin (>= 2: the last one gives the jerk)

@@ -109,7 +109,7 @@ class ReplayNode(Node):
             if not self._sleep_until(time.monotonic() + float(self.p["start_delay"])):
                 return
             rate = float(self.p["rate"])
-            clock_ns = int(round(float(self.p["clock_period"]) * 1e9))
+            clock_ns = round(float(self.p["clock_period"]) * 1e9)
             first: int | None = None
             last_clock = -1
             msg = Clock()

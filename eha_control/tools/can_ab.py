@@ -166,7 +166,7 @@ def one_run(ns: str, out: Path, case: str, duration: float, hog: bool, params: s
         t_a, cpu_a = time.monotonic(), {k: cpu_s(p) for k, p in pids.items()}
         time.sleep(max(0.0, duration - 2 * SETTLE_S - (time.monotonic() - t_gate)))
         t_b, cpu_b = time.monotonic(), {k: cpu_s(p) for k, p in pids.items()}
-        stdout, stderr = run.communicate(timeout=120)
+        _stdout, stderr = run.communicate(timeout=120)
     finally:
         if run.poll() is None:
             run.kill()

@@ -32,7 +32,7 @@ def write_trace_bag(tr: Trace, path: Path, params: dict, dt: float, ilim: float)
     parameters as the recorder stores them (metadata "eha_params", attachment "params.yaml").
     """
     n = len(tr.t)
-    dns = int(round(dt * 1e9))
+    dns = round(dt * 1e9)
     with BagWriter(path) as bag, tempfile.TemporaryDirectory() as tmp:
         bag.add_metadata("eha_params", {f"{k}.{p}": repr(v) for k, vals in params.items() for p, v in vals.items()})
         write_params(params, Path(tmp) / "params.yaml")

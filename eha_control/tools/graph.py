@@ -41,11 +41,11 @@ def compose(params: dict[str, dict[str, Any]], nodes: tuple[str, ...], run_dir: 
     if "recorder_node" in members:  # what start_graph gives a recorder of its own with -p
         params["recorder_node"]["output"] = str(bag or run_dir.with_suffix(".mcap"))
         params["recorder_node"]["params_file"] = str(run_dir / "params.yaml")
-    for exe in members + [CHAIN]:
+    for exe in [*members, CHAIN]:
         params[exe]["summary_path"] = str(run_dir / f"{exe}.json")
-        if lockstep and exe not in CHAIN_SOURCES + (CHAIN, "recorder_node"):
+        if lockstep and exe not in (*CHAIN_SOURCES, CHAIN, "recorder_node"):
             params[exe]["use_sim_time"] = True
-    return tuple(n for n in nodes if n not in members) + (CHAIN,)
+    return (*tuple(n for n in nodes if n not in members), CHAIN)
 
 
 def run_params(args: argparse.Namespace) -> dict[str, dict[str, Any]]:

@@ -39,6 +39,7 @@ not identifiable and left out of the overlay. Background and measurements: docs/
 from __future__ import annotations
 
 import argparse
+import itertools
 import math
 import sys
 from dataclasses import dataclass, field
@@ -200,7 +201,7 @@ def segments(pair: np.ndarray, min_len: int) -> list[slice]:
     """The stretches of consecutive samples (every neighbour one period away) at least `min_len` long."""
     breaks = np.flatnonzero(~pair) + 1  # a new stretch starts after each broken pair
     edges = np.concatenate([[0], breaks, [len(pair) + 1]])
-    return [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]) if b - a >= min_len]
+    return [slice(int(a), int(b)) for a, b in itertools.pairwise(edges) if b - a >= min_len]
 
 
 def smooth(x: np.ndarray, segs: list[slice], sigma: float, order: int = 0) -> np.ndarray:

@@ -274,7 +274,7 @@ def _timing(run: RunData, a: dict[str, np.ndarray], periods: np.ndarray,
     out["period_ms"] = _pct(periods)
     out["log_period_ms"] = _pct(np.diff(a["st_log_ns"]) * 1e-6)
     # missing sample slots: samples the nominal rate would have produced over the span, minus those received
-    out["dropped_samples"] = max(0, int(round(span * 1e3 / nominal_ms)) + 1 - len(uniq)) if nominal_ms > 0 else 0
+    out["dropped_samples"] = max(0, round(span * 1e3 / nominal_ms) + 1 - len(uniq)) if nominal_ms > 0 else 0
     out["late_periods"] = int(np.sum(gaps > LATE_FACTOR * nominal_ms))
     out["duplicate_stamps"] = int(len(st_ns) - len(uniq))
     out["out_of_order"] = int(np.sum(periods < 0))

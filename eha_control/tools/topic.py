@@ -6,6 +6,7 @@ the figure is the rate at which they reached this process, not the rate at which
 from __future__ import annotations
 
 import argparse
+import itertools
 import math
 import statistics
 import sys
@@ -80,7 +81,7 @@ def rate_line(stamps_ns: list[int]) -> str:
     """`average rate: ... min: ... max: ... std dev: ... window: N` over the reception times."""
     if len(stamps_ns) < 2:
         return "no messages yet" if not stamps_ns else "1 message so far"
-    gaps = [(b - a) * 1e-9 for a, b in zip(stamps_ns, stamps_ns[1:])]
+    gaps = [(b - a) * 1e-9 for a, b in itertools.pairwise(stamps_ns)]
     mean = sum(gaps) / len(gaps)
     rate = 1.0 / mean if mean > 0 else math.inf
     return (f"average rate: {rate:.3f} Hz  min: {min(gaps):.6f} s  max: {max(gaps):.6f} s  "

@@ -22,6 +22,6 @@ def main(args: argparse.Namespace) -> int:
     from eha_control.tools.executables import node_command
 
     print(f"eha.sh live: {registry.use_running_graph()}", file=sys.stderr, flush=True)
-    cmd = node_command("live_node") + ["--ros-args", "-p", f"port:={args.port}", "-p", f"host:={args.host}"]
+    cmd = [*node_command("live_node"), "--ros-args", "-p", f"port:={args.port}", "-p", f"host:={args.host}"]
     os.execvpe(cmd[0], cmd, os.environ)
     return 1  # not reached
