@@ -50,7 +50,7 @@ def test_unknown_profile_rejected():
 
 
 def test_trajectory_samples_grid_points_exactly_and_refuses_outside():
-    from types import SimpleNamespace as NS
+    from types import SimpleNamespace as Ns
 
     from eha_control.control.reference import Trajectory, jerk_from_points
 
@@ -60,10 +60,10 @@ def test_trajectory_samples_grid_points_exactly_and_refuses_outside():
     pts = [ref(t0_ns * 1e-9 + i * dt) for i in range(17)]
 
     def dur(i):
-        return NS(sec=0, nanosec=i * 1_000_000)
+        return Ns(sec=0, nanosec=i * 1_000_000)
 
-    msg = NS(header=NS(stamp=NS(sec=2, nanosec=0)),
-             points=[NS(positions=[p[0]], velocities=[p[1]], accelerations=[p[2]], time_from_start=dur(i))
+    msg = Ns(header=Ns(stamp=Ns(sec=2, nanosec=0)),
+             points=[Ns(positions=[p[0]], velocities=[p[1]], accelerations=[p[2]], time_from_start=dur(i))
                      for i, p in enumerate(pts)])
     tr = Trajectory.from_msg(msg, dt)
     for i in (0, 7, 15):  # grid points: exactly what a 2-point message (t_i, t_i + dt) gives
@@ -74,6 +74,6 @@ def test_trajectory_samples_grid_points_exactly_and_refuses_outside():
     between = tr.sample(t0_ns + 3_500_000)
     assert between == pytest.approx(ref(t0_ns * 1e-9 + 3.5e-3), rel=1e-5, abs=1e-9)
     msg.points[5].time_from_start = dur(6)
-    msg.points[-1].time_from_start = NS(sec=0, nanosec=17_000_000)  # not evenly spaced at dt
+    msg.points[-1].time_from_start = Ns(sec=0, nanosec=17_000_000)  # not evenly spaced at dt
     with pytest.raises(ValueError):
         Trajectory.from_msg(msg, dt)

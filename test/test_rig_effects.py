@@ -3,6 +3,7 @@ with every effect off against RK4 on the model's own rhs, and config/rig_like.ya
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import fields, replace
 
 import numpy as np
@@ -247,7 +248,7 @@ def test_the_emulator_process_takes_the_rig_like_plant(tmp_path):
     ideal.write_text('rig_emulator:\n  ros__parameters:\n    plant_profile: ""\n')
     assert not RigEffects.from_dict(emulator_params(ideal, True)).any
     ideal.write_text('rig_emulator:\n  ros__parameters:\n    plant_profile: "rig_lik.yaml"\n')
-    with pytest.raises(ConfigError, match="plant_profile 'rig_lik.yaml': no such file in config/"):
+    with pytest.raises(ConfigError, match=re.escape("plant_profile 'rig_lik.yaml': no such file in config/")):
         emulator_params(ideal, True)
 
 

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import json
+import re
 
 import pytest
 
@@ -121,5 +122,5 @@ def test_rig_effect_variants_are_the_rig_like_profile_one_at_a_time():
 def test_a_structure_heavier_than_the_model_is_a_clear_error(tmp_path):
     f = tmp_path / "v.yaml"
     f.write_text("variants:\n  v: {set: {struct_k: 7106.0, struct_m: 0.7}}\n")
-    with pytest.raises(ConfigError, match="variant 'v': struct_m=0.7 kg must be > 0 and below m=0.5 kg"):
+    with pytest.raises(ConfigError, match=re.escape("variant 'v': struct_m=0.7 kg must be > 0 and below m=0.5 kg")):
         read_variants(f, P["plant_node"])

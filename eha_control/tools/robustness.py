@@ -33,7 +33,8 @@ from eha_sim.plant import RigEffects, SensorModel
 from eha_sim.simulate import metrics, simulate
 
 SCALABLE = tuple(f.name for f in dataclasses.fields(EHAParams) if f.type in ("float", float))
-SETTABLE = (*SCALABLE, "valve_tau", *tuple(f.name for f in dataclasses.fields(SensorModel)), *tuple(f.name for f in dataclasses.fields(RigEffects)))
+SETTABLE = (*SCALABLE, "valve_tau", *(f.name for f in dataclasses.fields(SensorModel)),
+            *(f.name for f in dataclasses.fields(RigEffects)))
 WINDOW_S = 2.0  # RMS from this time to the end of the run [s]
 SAT_FRACTION = 0.01  # a job whose |u| sits at u_max for more than this fraction of the window is marked saturated
 
