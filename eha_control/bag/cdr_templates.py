@@ -5,7 +5,7 @@ sequence fields several times the cost of publishing ready bytes); `Publisher.pu
 hands serialized bytes to the middleware unchanged. A template is serialized once by rclpy itself
 (so the layout, alignment and byte order are whatever this rmw writes), the offsets of the patched
 fields are found by serializing marker values, and each message is a copy with those fields packed
-in. The result is checked against rclpy's own serialization in test/test_can_bridge.py.
+in. The result is checked against rclpy's own serialization in test/test_cdr_templates.py and test/test_cdr.py.
 """
 from __future__ import annotations
 

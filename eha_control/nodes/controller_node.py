@@ -31,7 +31,7 @@ from trajectory_msgs.msg import JointTrajectory
 from eha_control.bag import cdr
 from eha_control.bag.cdr_templates import Float64Cdr
 from eha_control.control.controller import Gains, TrackingController
-from eha_control.control.design import Design, controller_gains
+from eha_control.control.design import Design, controller_gains, least_damped_pole
 from eha_control.control.reference import Ref, Trajectory
 from eha_control.model.eha import EHAParams
 from eha_control.nodes.answering import AnsweringNode
@@ -50,14 +50,14 @@ from eha_control.topics import TOPIC_DHAT, TOPIC_REF, TOPIC_STATE, TOPIC_VALVE
 PHASE_GAIN = 0.05  # phase-lock filter gain per sample (time constant 20 samples) [-]
 PHASE_SNAP = 0.25  # phase errors above this fraction of a period ... [-]
 PHASE_PERSIST = 20  # ... for this many samples in a row are corrected at once (the plant's grid moved) [-]
+FAST_POLE = 100.0  # the design log line's least-damped pole is the slowest-decaying one faster than this [1/s]
 
 
 def design_line(d: Design | None, gains: Gains) -> str:
     """One log line: the damping gains in use and, when designed, the band and the slowest fast pole."""
     if d is None:
         return f"damping gains as given: Kd3 {gains.Kd3:g} 1/s, Kd2 {gains.Kd2:g}"
-    fast = [p for p in d.poles if abs(p) > 100.0]
-    worst = max(fast, key=lambda p: p.real) if fast else complex("nan")
+    worst = least_damped_pole(d.poles, FAST_POLE)
     masses = [f for f, _ in d.plants]
     return (f"damping gains designed for the model: Kd3 {gains.Kd3:g} 1/s, Kd2 {gains.Kd2:g}; stable for plant "
             f"mass x{min(masses):.2f}..x{max(masses):.2f} and theta_hat {gains.theta_min:g}..{gains.theta_max:g}; "
