@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -410,6 +411,19 @@ def _recorder(tmp: Path) -> tuple[subprocess.Popen, Path, Path]:
     return proc, bag, summary
 
 
+@pytest.fixture
+def recorder(tmp_path: Path) -> Iterator[tuple[subprocess.Popen, Path, Path]]:
+    """A realtime recorder_node (its process, bag, summary); killed at teardown if the test left it running
+    (a failing test), so no recorder outlives its test."""
+    proc, bag, summary = _recorder(tmp_path)
+    try:
+        yield proc, bag, summary
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.communicate()
+
+
 def _feed(probe: Probe, duration: float) -> tuple[int, Any]:
     """Publish states for `duration` once the recorder says it is ready (every topic it records matched);
     (states sent, their publisher)."""
@@ -430,10 +444,10 @@ def _feed(probe: Probe, duration: float) -> tuple[int, Any]:
     return n, pub
 
 
-def _killed_recorder(tmp_path: Path, probe: Probe) -> tuple[float, int]:
+def _killed_recorder(recorder: tuple[subprocess.Popen, Path, Path], probe: Probe) -> tuple[float, int]:
     """A recorder SIGKILLed after 3 s of states: its bag is truncated yet readable up to its last chunk;
     (seconds between the last state in the bag and the kill, states sent)."""
-    proc, bag, _ = _recorder(tmp_path)
+    proc, bag, _ = recorder
     sent, _ = _feed(probe, 3.0)
     t_kill_ns = time.time_ns()
     proc.kill()
@@ -445,21 +459,21 @@ def _killed_recorder(tmp_path: Path, probe: Probe) -> tuple[float, int]:
     return (t_kill_ns - max(got)) * 1e-9, sent
 
 
-def test_recorder_sigkill_leaves_bag_readable_to_last_chunk(tmp_path, probe):
-    _killed_recorder(tmp_path, probe)
+def test_recorder_sigkill_leaves_bag_readable_to_last_chunk(recorder, probe):
+    _killed_recorder(recorder, probe)
 
 
 @pytest.mark.timing
-def test_recorder_sigkill_loses_at_most_a_flush_period(tmp_path, probe):
+def test_recorder_sigkill_loses_at_most_a_flush_period(recorder, probe):
     """Chunks are flushed at least every flush_period: at most that much (plus a scheduling margin of a
     recorder that keeps up with 500 states/s) is lost."""
-    lost_s, _sent = _killed_recorder(tmp_path, probe)
+    lost_s, _sent = _killed_recorder(recorder, probe)
     assert lost_s <= float(P["recorder_node"]["flush_period"]) + 0.3
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_recorder_signal_closes_bag_with_everything(tmp_path, probe, sig):
-    proc, bag, summary = _recorder(tmp_path)
+def test_recorder_signal_closes_bag_with_everything(recorder, probe, sig):
+    proc, bag, summary = recorder
     sent, pub = _feed(probe, 1.0)
     # every state delivered before the signal: the recorder drains until drain_quiet (0.2 s) passes without a
     # message, and on a loaded machine this publisher's DDS threads once held 16 of 364 states back longer than
