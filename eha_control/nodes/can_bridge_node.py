@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -41,6 +42,7 @@ from eha_control.topics import TOPIC_APPLIED, TOPIC_DHAT, TOPIC_RECORDER_READY, 
 # Parameters that may change at run time (the valve guard); everything else is fixed at start.
 LIVE = ("watchdog_timeout", "current_limit", "stroke_limit", "stroke_hysteresis")
 DIAG_PERIOD_S = 1.0
+Callback = Callable[..., None]  # what the CAN I/O calls with a state, an applied current or a log line
 DONE_CHECK_S = 0.05
 GATE_POLL_S = 0.05  # start-gate check period [s]
 START_SETTLE_S = 0.5  # the graph complete this long before the first /eha/state (as plant_node) [s]
@@ -87,15 +89,14 @@ class CanBridgeNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         codec = RigCodec(self.p["dbc_file"] or None, signal_names(self.p))  # checks the DBC and the map here
         cfg, limits = BridgeConfig.from_dict(self.p), guard_limits(self.p)
+        cb: dict[str, Callback] = dict(on_state=self.publish_state, on_applied=self.publish_applied, log=self.log)
         self.last_status = GuardStatus.NO_COMMAND
         if bool(self.p["io_process"]) and self.p["interface"] != "virtual":
             self.io: InProcessIo | ChildProcessIo = ChildProcessIo(
                 bus_kwargs(self.p), self.p["dbc_file"] or None, signal_names(self.p), limits, cfg,
-                int(self.p["rt_priority"]), on_state=self.publish_state, on_applied=self.publish_applied,
-                log=self.log)  # composed: the chain's thread takes over its records
+                int(self.p["rt_priority"]), **cb)  # composed: the chain's thread takes over its records
         else:  # python-can's virtual bus exists only inside this process
-            self.io = InProcessIo(bus_kwargs(self.p), codec, limits, cfg, on_state=self.publish_state,
-                                  on_applied=self.publish_applied, log=self.log)
+            self.io = InProcessIo(bus_kwargs(self.p), codec, limits, cfg, **cb)
         # polled (nodes/polled.py): poll() waits for commands on this one subscription and forwards them
         # at once; no executor wake-up and no message object per command
         self.clock_offset_ns = time.time_ns() - time.monotonic_ns()  # system clock - monotonic [ns]
