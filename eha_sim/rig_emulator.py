@@ -60,17 +60,17 @@ def emulator_params(params_file: str | os.PathLike | None = None, profile: bool 
     that; then its own section."""
     all_params = load_params(params_file)
     plant, own = all_params["plant_node"], all_params["rig_emulator"]
-    profile = str(own.get("plant_profile", "")) if profile else ""
-    if profile:
+    profile_file = str(own.get("plant_profile", "")) if profile else ""
+    if profile_file:
         try:
-            path = config_file(profile) if os.sep not in profile else profile
+            path = config_file(profile_file) if os.sep not in profile_file else profile_file
         except FileNotFoundError:
-            raise ConfigError(f"plant_profile '{profile}': no such file in config/") from None
+            raise ConfigError(f"plant_profile '{profile_file}': no such file in config/") from None
         plant = {**plant, **read_overlay(path)[1].get("plant_node", {})}
     base = {**plant, **own}
     reason = rig_inconsistency(base)
     if reason:
-        raise ConfigError(f"plant_profile {profile}: {reason}")
+        raise ConfigError(f"plant_profile {profile_file}: {reason}")
     return base
 
 
@@ -146,7 +146,8 @@ class RigEmulator:
         self._t_valve: tuple[float, float] | None = None  # wall (monotonic) time of the first / last VALVE_CMD
         self._scheduled: list[tuple[float, str, float]] = []  # (emulator time, fault, argument)
         self.echo_filtered = False  # its own frames dropped in the kernel (udp_multicast, set by main)
-        self._queued: Callable[[], bool] | None | bool = False  # `_readable()` once known (False: not yet)
+        self._queued: Callable[[], bool] | None = None  # `_readable()`, looked up on the first step
+        self._looked_up = False
 
     # ----- faults ---------------------------------------------------------------------------
     @property
@@ -225,8 +226,8 @@ class RigEmulator:
 
     def _receive(self, bus_off: bool) -> None:
         valve_id = self._valve_id
-        if self._queued is False:  # first step: look up the bus's descriptor once
-            self._queued = self._readable()
+        if not self._looked_up:  # first step: look up the bus's descriptor once
+            self._queued, self._looked_up = self._readable(), True
         queued = self._queued
         for _ in range(_MAX_RX_PER_STEP):
             if queued is not None and not queued():  # nothing queued: no receive call that returns None

@@ -55,7 +55,7 @@ def simulate(params: dict[str, dict[str, Any]], duration: float,
     ilim = float(pp["current_limit"])
     vel = _velocity_estimator(velocity_bandwidth_hz, dt)
     tr = Trace()
-    n = int(round(duration * rate))
+    n = round(duration * rate)
     pending = sorted(events, key=lambda e: e[0])
     for i in range(n + 1):
         t = i * dt
@@ -64,7 +64,8 @@ def simulate(params: dict[str, dict[str, Any]], duration: float,
             other = set(change) - set(EHAParams.__dataclass_fields__) - set(RigEffects.__dataclass_fields__)
             if other:
                 raise ValueError(f"events: {', '.join(sorted(other))} cannot change during a run")
-            plant.p = replace(plant.p, **{k: v for k, v in change.items() if k in EHAParams.__dataclass_fields__})
+            model_change: dict[str, Any] = {k: v for k, v in change.items() if k in EHAParams.__dataclass_fields__}
+            plant.p = replace(plant.p, **model_change)
             plant.rig = replace(plant.rig, **{k: v for k, v in change.items() if k in RigEffects.__dataclass_fields__})
         x1, x2, x3 = sensor.measure(*plant.state)
         x2 = vel.update(x1) if vel is not None else x2

@@ -92,7 +92,8 @@ class BridgeConfig:
     @classmethod
     def from_dict(cls, p: dict[str, Any]) -> BridgeConfig:
         """From a parameter dict (extra keys ignored)."""
-        return cls(**{f.name: type(f.default)(p[f.name]) for f in fields(cls) if f.name in p})
+        defaults = cls()
+        return cls(**{f.name: type(getattr(defaults, f.name))(p[f.name]) for f in fields(cls) if f.name in p})
 
 
 def phase_error(target: float, deadline: float, period: float) -> float:
@@ -284,7 +285,7 @@ class CanBridge:
             t = timeout
             while n < max_frames:
                 try:
-                    msg = bus.recv(timeout=t)
+                    msg = bus.recv(timeout=t)  # type: ignore[union-attr]  # None: closed meanwhile, handled
                 except (can.CanError, OSError, ValueError, AttributeError) as exc:  # Attribute: closed meanwhile
                     self.counts["bus_errors"] += 1
                     self.request_reset(f"receive error: {exc}")
@@ -367,7 +368,7 @@ class CanBridge:
             ts -= self.t_sample - self.sample_clock.update(self.t_sample, 1 + lost)
         if self._pending is not None:  # a bunch: the previous sample's pressures did not come in between
             self._flush_state()
-        self._pending, self._t_pending = (int(round(ts * 1e9)), x1, x2), now
+        self._pending, self._t_pending = (round(ts * 1e9), x1, x2), now
 
     @property
     def pair_deadline(self) -> float:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -41,6 +42,7 @@ from eha_control.topics import TOPIC_APPLIED, TOPIC_DHAT, TOPIC_RECORDER_READY, 
 # Parameters that may change at run time (the valve guard); everything else is fixed at start.
 LIVE = ("watchdog_timeout", "current_limit", "stroke_limit", "stroke_hysteresis")
 DIAG_PERIOD_S = 1.0
+Callback = Callable[..., None]  # what the CAN I/O calls with a state, an applied current or a log line
 DONE_CHECK_S = 0.05
 GATE_POLL_S = 0.05  # start-gate check period [s]
 START_SETTLE_S = 0.5  # the graph complete this long before the first /eha/state (as plant_node) [s]
@@ -86,8 +88,8 @@ class CanBridgeNode(Node):
         self.pub_applied = self.create_publisher(Float64, TOPIC_APPLIED, EHA_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         codec = RigCodec(self.p["dbc_file"] or None, signal_names(self.p))  # checks the DBC and the map here
-        cfg, limits, cb = BridgeConfig.from_dict(self.p), guard_limits(self.p), {
-            "on_state": self.publish_state, "on_applied": self.publish_applied, "log": self.log}
+        cfg, limits = BridgeConfig.from_dict(self.p), guard_limits(self.p)
+        cb: dict[str, Callback] = dict(on_state=self.publish_state, on_applied=self.publish_applied, log=self.log)
         self.last_status = GuardStatus.NO_COMMAND
         self.io: InProcessIo | ChildProcessIo
         if composed and bool(self.p["chain_io"]):  # the chain's thread drives the bridge (take_over_io)
@@ -219,9 +221,11 @@ class CanBridgeNode(Node):
 
     def drain_one(self) -> bool:
         """Composed: take one record from the I/O child (a state is published from here); True if one came."""
-        if self.io.drain(1) > 0:
+        io = self.io
+        assert isinstance(io, ChildProcessIo)  # only after take_over_io, which takes over a child's records only
+        if io.drain(1) > 0:
             return True
-        if self.io.closed:  # the pipe's end: the child is gone (else check_io runs with the diagnostics)
+        if io.closed:  # the pipe's end: the child is gone (else check_io runs with the diagnostics)
             self.check_io()
         return False
 

@@ -51,9 +51,9 @@ class PlantNode(Node):
         self.plant = EHAPlant(self.params, int(self.p["substeps"]), RigEffects.from_dict(self.p))
         self.sensor = SensorModel.from_dict(self.p)
         self.dt = 1.0 / float(self.p["rate_hz"])
-        self.period_ns = int(round(1e9 * self.dt))
+        self.period_ns = round(1e9 * self.dt)
         self.k = 0
-        self.n_end = int(round(float(self.p["duration"]) / self.dt)) if self.p["duration"] > 0 else None
+        self.n_end = round(float(self.p["duration"]) / self.dt) if self.p["duration"] > 0 else None
         self.lockstep = bool(self.p["lockstep"])
         self.clock_every = int(self.p["clock_every"])  # lockstep: /clock every this many periods
         self.guard = ValveGuard(guard_limits(self.p))  # watchdog, clamp, stroke-limit stop, NaN rejection
@@ -70,8 +70,8 @@ class PlantNode(Node):
         self.pub_clock = self.create_publisher(Clock, "/clock", EHA_QOS) if self.lockstep else None
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         if self.lockstep and not composed:
-            self.sub_valve = self.create_subscription(Float64, TOPIC_VALVE, self.on_valve, EHA_QOS)
-            self.valve_writers = self.sub_valve.get_publisher_count
+            self.valve_subscription = self.create_subscription(Float64, TOPIC_VALVE, self.on_valve, EHA_QOS)
+            self.valve_writers = self.valve_subscription.get_publisher_count
         elif self.lockstep:  # the chain takes the current right after its controller published it
             self.inputs = PolledInputs(self)
             self.sub_valve = self.inputs.add(Float64, TOPIC_VALVE, EHA_QOS, lambda msg, _info: self.on_valve(msg))

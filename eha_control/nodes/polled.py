@@ -15,8 +15,9 @@ reception timestamps (system clock) and the publication sequence number.
 """
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from typing import Any, Callable, Iterable
+from typing import Any
 
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
@@ -24,6 +25,11 @@ from rclpy.qos import QoSProfile
 from rclpy.type_support import check_is_valid_msg_type
 
 Handler = Callable[[Any, dict], None]  # (message or CDR bytes, message info)
+
+
+def topic_handler(handle: Callable[[str, Any, dict], None], topic: str) -> Handler:
+    """A Handler that calls `handle(topic, msg, info)`: one callback serving several subscriptions."""
+    return lambda msg, info: handle(topic, msg, info)
 
 
 @dataclass

@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 import sys
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -44,7 +44,7 @@ class Row:
 
     inside: int = 0
     bags: int = 0
-    widths: list[float] | None = None
+    widths: list[float] = field(default_factory=list)
 
 
 def plant(i: int, exact: bool, noise: tuple[float, float, float], params: str | None = None
@@ -80,7 +80,7 @@ def study(n: int, duration: float = DURATION_S, exact: bool = False, noise: tupl
     gets each bag's structure-limited verdict (`Fit.structure_limited`)."""
     from eha_sim.simulate import simulate
 
-    rows = {k: Row(widths=[]) for k in NAMES}
+    rows = {k: Row() for k in NAMES}
     with tempfile.TemporaryDirectory(dir=workdir) as tmp:
         for i in range(n):
             p = plant(i, exact, noise, params)

@@ -49,6 +49,7 @@ not identifiable and left out of the overlay. Background and measurements: docs/
 from __future__ import annotations
 
 import argparse
+import itertools
 import math
 import sys
 from dataclasses import dataclass, field
@@ -227,7 +228,7 @@ def segments(pair: np.ndarray, min_len: int) -> list[slice]:
     """The stretches of consecutive samples (every neighbour one period away) at least `min_len` long."""
     breaks = np.flatnonzero(~pair) + 1  # a new stretch starts after each broken pair
     edges = np.concatenate([[0], breaks, [len(pair) + 1]])
-    return [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]) if b - a >= min_len]
+    return [slice(int(a), int(b)) for a, b in itertools.pairwise(edges) if b - a >= min_len]
 
 
 def smooth(x: np.ndarray, segs: list[slice], sigma: float, order: int = 0) -> np.ndarray:
@@ -406,7 +407,7 @@ def prediction_fit(sig: dict[str, np.ndarray], th0: np.ndarray, A: float, Ps: fl
     estimates, their covariance (`hac_cov`), the residual RMS per state."""
     pairs = np.flatnonzero(pair_mask(sig) & no_reversal(sig["x2"]))  # k: samples k and k+1 one period apart
     pairs = pairs[::max(1, math.ceil(len(pairs) / MAX_PERIODS))]
-    now = tuple(sig[n][pairs] for n in ("x1", "x2", "x3", "u"))
+    now = (sig["x1"][pairs], sig["x2"][pairs], sig["x3"][pairs], sig["u"][pairs])
     nxt = tuple(sig[n][pairs + 1] for n in ("x1", "x2", "x3"))
     scale = [max(float(np.std(b - a)), 1e-30) for a, b in zip(now, nxt)]
     pscale = np.where(np.abs(th0) > 0, np.abs(th0), 1.0)

@@ -22,7 +22,7 @@ import numpy as np
 import yaml
 
 from eha_control.config import ConfigError, config_file, load_params
-from eha_control.param_specs import PLANT, rig_inconsistency
+from eha_control.param_specs import PLANT, numeric_range, rig_inconsistency
 from eha_control.tools.executor import Outcome
 from eha_control.tools.robustness import (
     SCALABLE,
@@ -41,7 +41,7 @@ DISTRIBUTIONS = ("uniform", "normal")  # uniform: [low, high]; normal: [mean, st
 DRAWN = tuple(n for n in SETTABLE if n != "noise_seed")  # noise_seed: drawn per sample, not from a range
 PERCENTILES = (50.0, 95.0)  # reported with the max
 TITLE_SPACE = 0.3  # the scatter's title above its panels [in]
-SEED_MAX = int(PLANT["noise_seed"][3])  # each sample's sensor-noise seed is drawn below this
+SEED_MAX = int(numeric_range(PLANT["noise_seed"])[1])  # each sample's sensor-noise seed is drawn below this
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,7 +59,7 @@ class Range:
     def draw(self, rng: np.random.Generator, base: dict[str, Any]) -> float:
         v = rng.uniform(self.a, self.b) if self.dist == "uniform" else rng.normal(self.a, self.b)
         v = v * float(base[self.name]) if self.scale else v
-        lo, hi = PLANT[self.name][2], PLANT[self.name][3]
+        lo, hi = numeric_range(PLANT[self.name])
         return float(min(max(v, lo), hi))
 
 
@@ -87,7 +87,7 @@ def _range(where: str, name: str, body: Any, base: dict[str, Any]) -> Range:
     if (dists[0] == "uniform" and not a <= b) or (dists[0] == "normal" and b < 0.0):
         raise ConfigError(f"{where}: {name}: " + ("uniform needs low <= high" if dists[0] == "uniform"
                                                    else "normal needs a std >= 0") + f", got {pair!r}")
-    lo, hi = PLANT[name][2], PLANT[name][3]
+    lo, hi = numeric_range(PLANT[name])
     centre = [a, b] if dists[0] == "uniform" else [a]
     values = [v * float(base[name]) if scale else v for v in centre]
     if any(not lo <= v <= hi for v in values):

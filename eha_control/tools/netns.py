@@ -93,7 +93,7 @@ def _watch(grp: str, out: str, seconds: float) -> None:
         while time.monotonic() < t_end:
             msg = bus.recv(0.05)
             d = codec.decode(msg) if msg is not None else None
-            if d is None:
+            if msg is None or d is None:
                 continue
             # the kernel's receive time (udp_multicast's SO_TIMESTAMPNS, system clock) on the monotonic clock: a
             # watcher that falls behind still stamps each frame when it reached the host
@@ -189,7 +189,8 @@ def kill_trial(ns: str, run_dir: Path, params: str | None = None) -> KillTrial:
         log = run_dir / "chain_node.log"
         while not (log.exists() and STARTED in log.read_text()):
             if run.poll() is not None or time.monotonic() > t_end:
-                raise RuntimeError(f"the composed CAN graph did not start: {run.stderr.read() if run.poll() else ''}")
+                err = run.stderr.read() if run.poll() and run.stderr else ""
+                raise RuntimeError(f"the composed CAN graph did not start: {err}")
             time.sleep(0.05)
         time.sleep(KILL_AFTER_S)
         pid = node_pid(run_dir, "chain_node")

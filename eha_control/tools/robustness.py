@@ -26,7 +26,7 @@ import yaml
 from eha_control.config import ConfigError, config_file, load_params
 from eha_control.control.paper_cases import CASES, case_params
 from eha_control.model.eha import EHAParams
-from eha_control.param_specs import MODEL, PLANT, rig_inconsistency
+from eha_control.param_specs import MODEL, PLANT, numeric_range, rig_inconsistency
 from eha_control.tools.executor import ExecutorError, ExecutorSpec, Outcome, run_all
 from eha_sim.plant import RigEffects, SensorModel
 from eha_sim.simulate import metrics, simulate
@@ -34,8 +34,8 @@ from eha_sim.simulate import metrics, simulate
 SCALABLE = tuple(f.name for f in dataclasses.fields(EHAParams) if f.type in ("float", float))
 SENSOR_PARAMS = tuple("noise_seed" if f.name == "seed" else f.name for f in dataclasses.fields(SensorModel)
                       if f.init)  # plant_node's names of SensorModel.from_dict
-SETTABLE = tuple(dict.fromkeys(SCALABLE + ("valve_tau",) + SENSOR_PARAMS
-                                + tuple(f.name for f in dataclasses.fields(RigEffects))))
+SETTABLE = tuple(dict.fromkeys((*SCALABLE, "valve_tau", *SENSOR_PARAMS,
+                                *(f.name for f in dataclasses.fields(RigEffects)))))
 WINDOW_S = 2.0  # RMS from this time to the end of the run [s]
 SAT_FRACTION = 0.01  # a job whose |u| sits at u_max for more than this fraction of the window is marked saturated
 
@@ -69,7 +69,7 @@ def _values(where: str, body: Any, base: dict[str, Any]) -> dict[str, float]:
             out[name] = float(v) * float(base[name]) if kind == "scale" else float(v)
             if kind == "scale" and v <= 0.0:
                 raise ConfigError(f"{where}: {kind}: {name} must be > 0, got {v!r}")
-            lo, hi = PLANT[name][2], PLANT[name][3]
+            lo, hi = numeric_range(PLANT[name])
             if not lo <= out[name] <= hi:
                 raise ConfigError(f"{where}: {kind}: {name}={out[name]:g} outside [{lo:g}, {hi:g}] {PLANT[name][1]}")
     return out
@@ -203,7 +203,7 @@ def heat_map(rows: list[dict[str, Any]], variants: list[str], cases: list[str], 
             r = by[(v, c)]
             text = "failed" if r.get("failed") else "diverged" if r["diverged"] else \
                 f"{r['rms_err_mm']:.2g}" + ("\nsat" if r["saturated"] else "")
-            shade = 1.0 if r["diverged"] else im.norm(r["rms_err_mm"])
+            shade = 1.0 if r["diverged"] else float(np.asarray(im.norm(r["rms_err_mm"])))
             ax.text(j, i, text, ha="center", va="center", fontsize=7, color="black" if shade > 0.6 else "white")
     ax.set_xticks(range(len(cases)), [f"case {c}" for c in cases])
     ax.set_yticks(range(len(variants)), variants, fontsize=8)

@@ -25,7 +25,7 @@ import yaml
 from eha_control.config import ConfigError, config_file, load_params
 from eha_control.control.design import controller_gains, loop_matrix, poles
 from eha_control.control.paper_cases import case_params
-from eha_control.param_specs import NODE_SPECS
+from eha_control.param_specs import NODE_SPECS, numeric_range
 from eha_control.tools.executor import ExecutorError, ExecutorSpec, Runner, open_runner
 from eha_control.tools.montecarlo import Range, read_ranges, rows_of, sample_jobs, summarize
 from eha_control.tools.robustness import load_yaml, read_velocity, run_job
@@ -62,16 +62,21 @@ def _dim(where: str, name: str, body: Any) -> Dim:
                           f"got {section!r}")
     if not all(name in s for s in specs):
         raise ConfigError(f"{where}: {name}: not a parameter of {section}")
-    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in (lo, hi)) \
-            or not lo < hi or (log and lo <= 0) or not isinstance(log, bool):
-        raise ConfigError(f"{where}: {name}: needs finite low < high (> 0 with log: true), got [{lo!r}, {hi!r}]")
+    bad = f"{where}: {name}: needs finite low < high (> 0 with log: true), got [{lo!r}, {hi!r}]"
+    if not isinstance(lo, (int, float)) or not isinstance(hi, (int, float)) or isinstance(lo, bool) \
+            or isinstance(hi, bool):
+        raise ConfigError(bad)
+    lo, hi = float(lo), float(hi)
+    if not (math.isfinite(lo) and math.isfinite(hi)) or not lo < hi or (log and lo <= 0) or not isinstance(log, bool):
+        raise ConfigError(bad)
     for s in specs:
-        if not (s[name][2] <= lo and hi <= s[name][3]):
+        s_lo, s_hi = numeric_range(s[name])
+        if not (s_lo <= lo and hi <= s_hi):
             raise ConfigError(f"{where}: {name}: [{lo:g}, {hi:g}] reaches outside its range "
-                              f"[{s[name][2]:g}, {s[name][3]:g}] {s[name][1]}")
+                              f"[{s_lo:g}, {s_hi:g}] {s[name][1]}")
     if not isinstance(body.get("why"), str) or not body["why"].strip():
         raise ConfigError(f"{where}: {name}: needs 'why:', one line saying why these bounds")
-    return Dim(name, section, float(lo), float(hi), log, body["why"].strip())
+    return Dim(name, str(section), lo, hi, log, body["why"].strip())
 
 
 def read_space(path: str | Path) -> list[Dim]:
