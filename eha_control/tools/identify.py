@@ -366,7 +366,7 @@ def fit(sig: dict[str, np.ndarray], params: dict[str, dict[str, Any]], dt: float
     th, cov, rms = prediction_fit(sig, th0, A, Ps, dt, k)
     out.method = method
     if method == "output-error":
-        th, cov, rms_oe, out.whiteness, oe_series = output_error_fit(sig, th, A, Ps, dt, k)
+        th, cov, rms_oe, out.whiteness, oe_series = output_error_fit(sig, th, A, Ps, dt, k, size=th0)
         rms.update(rms_oe)
         out.series.update(oe_series)
     x2, x3 = sig["x2"], sig["x3"]
@@ -457,7 +457,8 @@ def _oe_sparsity(lengths: np.ndarray, n_par: int) -> csr_matrix:
     return csr_matrix((np.ones(len(r), np.int8), (r, c)), shape=(len(OE_OUTPUTS) * n, n_par + 3 * nw))
 
 
-def output_error_fit(sig: dict[str, np.ndarray], th0: np.ndarray, A: float, Ps: float, dt: float, k: float = 0.0
+def output_error_fit(sig: dict[str, np.ndarray], th0: np.ndarray, A: float, Ps: float, dt: float, k: float = 0.0,
+                     size: np.ndarray | None = None
                      ) -> tuple[np.ndarray, np.ndarray, dict[str, float], dict[str, float], dict[str, np.ndarray]]:
     """Stage 3, multiple shooting: the model simulated over each window (`shooting_windows`) from its own
     initial state, the model parameters and every window's initial state fitted together to the measured
@@ -465,7 +466,9 @@ def output_error_fit(sig: dict[str, np.ndarray], th0: np.ndarray, A: float, Ps: 
     prediction starts from a measured state, so sensor noise is an output error and biases nothing.
     Two passes: each output scaled first by its one-step increment's spread, then by its residual RMS
     (the noise as the first pass leaves it). Returns the estimates, their covariance (`window_cov`), the
-    residual RMS per output, its whiteness (`whiteness`) and the residuals for the figure."""
+    residual RMS per output, its whiteness (`whiteness`) and the residuals for the figure. `size`: each
+    parameter's typical size (default |th0|), below which its resolution is not taken finer (a parameter
+    that starts at ~0, as b on noise-free data, is resolved to LSQ_XTOL of its size, not of ~0)."""
     from eha_sim.shooting import simulate_windows  # numba: the simulator's dependency, loaded when used
 
     starts, lengths = shooting_windows(sig)
@@ -493,8 +496,8 @@ def output_error_fit(sig: dict[str, np.ndarray], th0: np.ndarray, A: float, Ps: 
     r = sol.fun.reshape(len(OE_OUTPUTS), -1)
     bread, scores, hlag = window_terms(sol.jac.tocsr(), sol.fun, lengths, n_par)
     cov = window_cov(bread, scores)
-    resolution = np.diag((LSQ_XTOL * (1.0 + np.abs(z[:n_par]))) ** 2)
-    cov = (cov + resolution) * np.outer(pscale, pscale)
+    floor = pscale if size is None else np.maximum(pscale, np.abs(size))
+    cov = cov * np.outer(pscale, pscale) + np.diag((LSQ_XTOL * (floor + np.abs(z[:n_par] * pscale))) ** 2)
     units = {"x1": "m", "x2": "m/s", "x3": "Pa"}
     names = [states[i] for i in OE_OUTPUTS]
     scale = weight / np.sqrt(np.mean(r ** 2, axis=1))  # the last pass's weights
