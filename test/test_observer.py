@@ -164,3 +164,10 @@ def test_dob_tf_plot(tmp_path, model: EHAParams, gains: tuple[float, float], row
     out = tmp_path / "dob_tf.png"
     plot_dob_tf(rows, *gains, model.m, out)
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+def test_paper_eq10_at_the_integrator_frequency():
+    """(10) at s = j sqrt(KI), where s^2 + KI = 0: e = s^2 / (KP s) = s / KP (the value, not only its gap to
+    the observer's own transfer function)."""
+    KP, KI = 2000.0, 1.0e6
+    w = math.sqrt(KI)
+    assert error_tf_paper(KP, KI, w) == pytest.approx(1j * w / KP, rel=1e-12)
