@@ -7,7 +7,6 @@ runs on python-can's in-process virtual bus, the rig emulator is stepped by hand
 """
 from __future__ import annotations
 
-import time
 import uuid
 
 import can
@@ -24,10 +23,26 @@ LIMITS = GuardLimits(watchdog_timeout=0.006, current_limit=10.0, stroke_limit=0.
 STEP_MA = 0.01  # the k-th answer commands k * STEP_MA [mA] (a multiple of the DBC's 0.001 mA resolution)
 
 
+class SimClock:
+    """The bridge's clock, independent of the machine's speed: it moves when the bridge sleeps, and by `tick`
+    on each reading (0: only by sleeping)."""
+
+    def __init__(self, tick: float = 0.0) -> None:
+        self.t, self.tick = 0.0, tick
+
+    def __call__(self) -> float:
+        self.t += self.tick
+        return self.t
+
+    def sleep(self, s: float) -> None:
+        self.t += max(0.0, s)
+
+
 class Answering:
     """Emulator and bridge on one virtual channel; the bridge's answer commands the guard with its count."""
 
-    def __init__(self, **cfg: float | bool) -> None:
+    def __init__(self, clock: SimClock, **cfg: float | bool) -> None:
+        self.clock = clock
         ch = f"eha_answering_{uuid.uuid4().hex}"
         self.buses = [can.Bus(interface="virtual", channel=ch)]
         self.emu = RigEmulator(self.buses[0], {"disturbance_enabled": False}, codec=CODEC)
@@ -41,7 +56,8 @@ class Answering:
             return self.buses[-1]
 
         self.bridge = CanBridge(open_bus, CODEC, self.guard, BridgeConfig(**cfg), on_state=self.states.append,
-                                on_applied=lambda u, s: self.applied.append((u, s)))
+                                on_applied=lambda u, s: self.applied.append((u, s)), clock=clock,
+                                wall=lambda: 1e9 + clock.t, sleep=clock.sleep)
         assert self.bridge.open()
 
     def answer(self) -> None:
@@ -49,7 +65,7 @@ class Answering:
         if self.answers and self.answers[-1] == len(self.states):
             return
         self.answers.append(len(self.states))
-        self.guard.command(STEP_MA * len(self.answers), time.monotonic())
+        self.guard.command(STEP_MA * len(self.answers), self.clock.t)
 
     def valve_frames(self) -> list[float]:
         """The currents of the VALVE_CMD frames the emulator's bus holds, in order."""
@@ -68,7 +84,8 @@ class Answering:
 
 @pytest.fixture
 def rig():
-    r = Answering(tx_phase_lock=False)
+    """Unlocked, on a clock that moves only when the bridge sleeps: no deadline passes while frames are queued."""
+    r = Answering(SimClock(), tx_phase_lock=False)
     yield r
     r.close()
 
@@ -92,7 +109,15 @@ def test_every_bunched_sample_is_answered_before_the_next_and_sent_with_its_answ
     assert rig.valve_frames() == pytest.approx([STEP_MA * k for k in range(1, 6)], abs=1e-9)  # each its own
 
 
-def test_a_period_without_a_state_sends_the_held_command_then_zero_after_the_watchdog(rig: Answering) -> None:
+def test_a_period_without_a_state_sends_the_held_command_then_zero_after_the_watchdog() -> None:
+    rig = Answering(SimClock(tick=5e-5), tx_phase_lock=False)  # time passes as the bridge runs
+    try:
+        _held_then_zero(rig)
+    finally:
+        rig.close()
+
+
+def _held_then_zero(rig: Answering) -> None:
     rig.emu.step(DT)
     rig.bridge.run_answering(rig.answer, lambda: None,
                              until(lambda: bool(rig.applied) and rig.applied[-1][1] & GuardStatus.WATCHDOG))
@@ -105,9 +130,10 @@ def test_a_period_without_a_state_sends_the_held_command_then_zero_after_the_wat
 
 
 def test_phase_locked_command_waits_for_its_instant_and_serves_before_it() -> None:
-    rig = Answering(tx_phase_lock=True, tx_offset=0.0008)
+    clock = SimClock()
+    rig = Answering(clock, tx_phase_lock=True, tx_offset=0.0008)
     events: list[str] = []
-    rig.bridge.sleep = lambda s: events.append("sleep") or time.sleep(s)
+    rig.bridge.sleep = lambda s: events.append("sleep") or clock.sleep(s)
     rig.bridge.on_applied = lambda u, s: events.append("tx")
     try:
         for _ in range(3):
@@ -120,8 +146,7 @@ def test_phase_locked_command_waits_for_its_instant_and_serves_before_it() -> No
         rig.bridge.run_answering(answer, lambda: events.append("serve"), until(lambda: events.count("tx") >= 3))
         # each state: answered, the executor and the recorder served in the wait, then its VALVE_CMD at
         # tx_offset after the frame's arrival (a wait only if the answer and the serving took less)
-        per_state = [e for e in events if e != "sleep"]
-        assert per_state[:9] == ["answer", "serve", "tx"] * 3
+        assert events[:12] == ["answer", "serve", "sleep", "tx"] * 3  # serving takes no time on this clock
         assert rig.valve_frames()[:3] == pytest.approx([STEP_MA * k for k in range(1, 4)], abs=1e-9)
     finally:
         rig.close()
