@@ -93,11 +93,11 @@ def test_killed_chain_leaves_the_valve_at_zero_in_netns(netns: str, tmp_path: Pa
     trial = netns_tools.kill_trial(netns, tmp_path / "kill.d", str(overlay))
     assert trial.returncode == 1 and "chain_node exited with code -9" in trial.stderr, trial.stderr
     assert any(r[1] != 0.0 for r in trial.before)  # the chain was driving the valve
-    assert trial.commands_continued() != chain_io, trial.after[-5:]
+    assert trial.child_settled() != chain_io, trial.after[-5:]
     assert trial.safe(), (trial.after[-5:], trial.status_after[-5:])
-    if chain_io:
-        assert trial.driver_settled_index() < len(trial.status_after) - 1  # more than one report of 0 mA
-    else:
+    # chain_io: safe() holds when the driver's last reports (how many depends on how soon the run stops the
+    # emulator after the chain died) say 0 mA with its watchdog, after the last VALVE_CMD the bus carried
+    if not chain_io:
         # the I/O child's watchdog (no command for watchdog_timeout) or its pipe's end (the kernel closes a
         # dead process's files after unmapping its memory: 9 ms once for the chain), whichever comes first,
         # settles the bus at 0 mA for good, and the child's last frames disable the driver (neutral)

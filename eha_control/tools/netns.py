@@ -25,7 +25,6 @@ WATCH_S = 60.0  # the valve watcher's lifetime at most [s]
 START_GUARD_S = 120.0  # a trial's graph start: a hang guard, not a timing bound [s]
 STARTED = "graph ready: publishing /eha/state"  # can_bridge_node's info line at its start gate
 STATUS = "status"  # the watcher's tag of a DRIVER_STATUS row
-CHILD_FRAMES_S = 0.05  # VALVE_CMD frames this long after a kill come from the I/O child, not the chain [s]
 
 
 def unavailable() -> str | None:
@@ -120,10 +119,10 @@ class KillTrial:
     stderr: str
     status_after: list[list] = field(default_factory=list)  # DRIVER_STATUS after it: [t, STATUS, mA, bits]
 
-    def commands_continued(self) -> bool:
-        """Whether VALVE_CMD frames went on after the kill for longer than the driver's watchdog (the I/O
-        child's), rather than ending with the chain."""
-        return bool(self.after) and self.after[-1][0] - self.t_kill > CHILD_FRAMES_S
+    def child_settled(self) -> bool:
+        """Whether the bus after the kill ended with disabled-driver frames: the I/O child's neutral frames,
+        which a chain that sends VALVE_CMD itself (`chain_io`) never leaves behind when it dies."""
+        return bool(self.after) and not self.after[-1][2]
 
     def driver_settled_index(self) -> int | None:
         """Index in `status_after` of the first DRIVER_STATUS from which the driver applied only 0 mA with its
@@ -155,15 +154,15 @@ class KillTrial:
     def safe(self) -> bool:
         """The bus settled at 0 mA and its last frames disable the driver; or the commands ended with the chain
         and the driver's watchdog holds 0 mA."""
-        if self.commands_continued():
-            return self.settled_index() is not None and not self.after[-1][2]
+        if self.child_settled():
+            return self.settled_index() is not None
         j = self.driver_settled_index()  # ... reported after the last VALVE_CMD the bus carried
         return j is not None and (not self.after or self.status_after[j][0] > self.after[-1][0])
 
     def zero_ms(self) -> float:
         """The kill -> the bus settled at 0 mA, or the driver reported 0 mA (to within its status period) [ms]
         (NaN if neither)."""
-        if self.commands_continued():
+        if self.child_settled():
             i = self.settled_index()
             return float("nan") if i is None else 1e3 * (self.after[i][0] - self.t_kill)
         j = self.driver_settled_index()
