@@ -537,7 +537,8 @@ class CanBridge:
         runs in the wait before it (one more wake-up per period, the VALVE_CMD's); without, it goes out at
         once and `serve()` after it (one wake-up per period, the frame's). A period with no state (a late or
         lost sample) still sends the guard's current (its last command, 0 mA once its watchdog ran out)
-        `GAP_PERIODS` periods after the previous VALVE_CMD. `running()` is asked every iteration.
+        `GAP_PERIODS` periods after the previous VALVE_CMD, and then every period; each such period counts
+        in `missed_deadlines`. `running()` is asked every iteration.
         """
         period, gap = self.period, GAP_PERIODS * self.period
         deadline = self.clock() + gap
