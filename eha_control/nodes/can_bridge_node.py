@@ -1,7 +1,8 @@
 """can_bridge_node: the EHA rig on a CAN bus in place of plant_node (realtime only).
 
 A thin ROS layer over `eha_control.canbus.bridge.CanBridge`, which runs in a child process of its own
-(`io_process`, see `eha_control.canbus.io`; in this process for the in-process `virtual` bus): opens a
+(`io_process`, see `eha_control.canbus.io`; in this process for the in-process `virtual` bus; composed with
+`chain_io`, in the chain's own 1 kHz thread, `CanBridge.run_answering`): opens a
 python-can bus from parameters (interface, channel, bitrate), decodes the rig's sensor frames with
 the DBC (`dbc_file`, signal names remapped by the `dbc_*` parameters) into /eha/state per ENCODER
 frame, and sends /eha/valve_current through the `ValveGuard` (watchdog, current limit, stroke-limit
@@ -92,7 +93,7 @@ class CanBridgeNode(Node):
         cb: dict[str, Callback] = dict(on_state=self.publish_state, on_applied=self.publish_applied, log=self.log)
         self.last_status = GuardStatus.NO_COMMAND
         self.io: InProcessIo | ChildProcessIo
-        if composed and bool(self.p["chain_io"]):  # the chain's thread drives the bridge (take_over_io)
+        if composed and bool(self.p["chain_io"]):  # the chain's thread drives the bridge (take_over_bridge)
             self.io = InlineIo(bus_kwargs(self.p), codec, limits, cfg, **cb)
         elif bool(self.p["io_process"]) and self.p["interface"] != "virtual":
             self.io = ChildProcessIo(

@@ -11,15 +11,18 @@ control -> write without a wake-up between the steps (docs/design.md "Composed c
 Lockstep: a pass over the members is one period (the DOB answers the state, the controller the state,
 d_hat and reference, the plant the current, which publishes the next state). Realtime sim: the plant's
 deadline loop steps, and each of its steps runs the DOB, the controller and the plant's taking of the
-current. CAN: the chain's thread waits on the CAN I/O child's pipe and takes one record at a time: a state
-is published, answered by the DOB and the controller, and its current handed to the I/O child before the
-next record is read, so every sample is answered in order, also when several arrive at once.
+current. CAN with `chain_io` (the default): the chain's thread is the bridge's I/O loop: it receives each
+frame, publishes the state, has the DOB and the controller answer it and sends its VALVE_CMD before the next
+frame is read. CAN with the I/O child: the chain's thread waits on the child's pipe and takes one record at a
+time: a state is published, answered by the DOB and the controller, and its current handed to the I/O child
+before the next record is read. Either way every sample is answered in order, also when several arrive at
+once.
 
 Faults: an exception in the DOB's or the controller's step latches a fault: the controller publishes
 0 mA at once and neither is stepped again, the valve's watchdog (plant, CAN I/O child, driver) holds
 0 mA, /diagnostics says ERROR, a lockstep run ends, and the process exits 1. An exception in the plant,
 the bridge or a callback the executor runs (timers, services, a composed reference) ends the process
-(the CAN I/O child then sends 0 mA on its own, docs/faults.md).
+(the CAN I/O child then sends 0 mA on its own; with `chain_io` the driver's watchdog does, docs/faults.md).
 """
 from __future__ import annotations
 
