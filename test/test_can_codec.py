@@ -273,13 +273,13 @@ def _random_frames(c: RigCodec, seed: int) -> list[can.Message]:
 
 
 def _cantools_only(c: RigCodec) -> RigCodec:
-    """The same codec with every precompiled layout removed: cantools encodes and decodes."""
+    """The same codec with every precompiled layout and plan removed: cantools encodes and decodes."""
     import copy
 
     ref = copy.copy(c)
     ref._msgs = {k: copy.copy(m) for k, m in c._msgs.items()}
     for m in ref._msgs.values():
-        m.layout = None
+        m.layout = m.plan = None
     ref._by_id = {key: ref._msgs[m.kind] for key, m in c._by_id.items()}
     return ref
 

@@ -7,8 +7,9 @@ Every frame may carry a rolling counter and a CRC-8/SAE-J1850 byte over (data ID
 with a wrong DLC, a bad CRC or an implausible (out-of-range) value raise `FrameError`.
 
 Speed: each message's bit layout is compiled once from the DBC (`_Layout`: shift, mask and sign of
-every Intel-order integer signal, packed/unpacked as one Python int; the raw/physical conversion is
-the signal's own cantools conversion, so values are bit-identical to `cantools` encode/decode). A
+every Intel-order integer signal) and fused with the name map into a `_Plan`, so a frame is packed or
+unpacked as one Python int in one pass over its mapped signals; the raw/physical conversion is the
+signal's own cantools conversion, so values are bit-identical to `cantools` encode/decode. A
 message the layout cannot express (Motorola byte order, IEEE float or multiplexed signals) is
 encoded and decoded by cantools as before. Measured ~4-6x faster per frame than cantools.
 """
@@ -189,8 +190,8 @@ class _Sig:
 class _Layout:
     """Precompiled bit layout of one DBC message: Intel-order integer signals as (name, shift, mask, sign bit).
 
-    `pack` and `unpack` do what cantools' `encode(scaling=True, padding=False, strict=False)` and
-    `decode(decode_choices=False, scaling=True)` do for such a message, with the signals' own conversions.
+    `unpack` does what cantools' `decode(decode_choices=False, scaling=True)` does for such a message, with the
+    signals' own conversions (the codec encodes and decodes through `_Plan`, built from these fields).
     """
 
     __slots__ = ("fields", "length", "total_bits")
@@ -211,13 +212,6 @@ class _Layout:
         return not message.is_multiplexed() and all(
             s.byte_order == "little_endian" and not s.is_float and s.start + s.length <= 8 * message.length
             for s in message.signals)
-
-    def pack(self, data: Mapping[str, float]) -> bytearray:
-        """Payload of physical signal values (every signal of the message must be in `data`)."""
-        word = 0
-        for name, shift, mask, _, to_raw, _ in self.fields:
-            word |= (int(to_raw(data[name])) & mask) << shift
-        return bytearray(word.to_bytes(self.length, "little"))
 
     def unpack(self, payload: bytes) -> dict[str, float]:
         """Physical values of every signal of a payload of the message's length."""
@@ -385,7 +379,7 @@ class RigCodec:
         m = self._msgs.get(kind)
         if m is None:
             raise KeyError(f"the DBC/name map has no '{kind}' message")
-        if m.layout is not None and m.plan is not None:
+        if m.plan is not None:
             return self._encode_planned(kind, m, m.plan, values, counter)
         data: dict[str, float] = dict(m.defaults)
         for dkey, value in values.items():
@@ -401,10 +395,7 @@ class RigCodec:
         if m.crc is not None:
             data[m.crc] = 0
         msg = m.message
-        if m.layout is not None:
-            payload = m.layout.pack(data)
-        else:
-            payload = bytearray(msg.encode(data, scaling=True, padding=False, strict=False))
+        payload = bytearray(msg.encode(data, scaling=True, padding=False, strict=False))
         if m.crc is not None:
             payload[m.crc_byte] = self._crc(msg.frame_id, payload[: m.crc_byte] + payload[m.crc_byte + 1:])
         return can.Message(arbitration_id=msg.frame_id, is_extended_id=bool(msg.is_extended_frame),
@@ -425,13 +416,13 @@ class RigCodec:
             if v != v:
                 raise ValueError(f"{kind}.{dkey} is NaN")
             word |= (int(to_raw(min(max(v, lo), hi))) & mask) << shift
-        if n != len(enc):  # as the layout's pack: every mapped signal needs a value
+        if n != len(enc):  # as cantools' encode: every mapped signal needs a value
             raise KeyError(f"{kind}: no value for {sorted(set(enc) - set(values))}")
         if plan.counter is not None:
             shift, mask, _, to_raw, _ = plan.counter
             word |= (int(to_raw(int(counter) % m.modulo)) & mask) << shift
         msg = m.message
-        payload = bytearray(word.to_bytes(m.layout.length if m.layout is not None else msg.length, "little"))
+        payload = bytearray(word.to_bytes(msg.length, "little"))
         if m.crc is not None:
             payload[m.crc_byte] = self._crc(msg.frame_id, payload[: m.crc_byte] + payload[m.crc_byte + 1:])
         return can.Message(arbitration_id=msg.frame_id, is_extended_id=bool(msg.is_extended_frame),
@@ -487,18 +478,17 @@ class RigCodec:
             expect = self._crc(message.frame_id, payload[: m.crc_byte] + payload[m.crc_byte + 1:])
             if payload[m.crc_byte] != expect:
                 raise FrameError("crc", f"{message.name}: CRC 0x{payload[m.crc_byte]:02X}, expected 0x{expect:02X}")
-        if m.layout is not None and m.plan is not None:
-            return m.kind, self._decode_planned(m, m.plan, payload)
-        if m.layout is not None:
-            raw = m.layout.unpack(payload)
+        if m.plan is not None:
+            out, counter = self._decode_planned(m, m.plan, payload)
         else:
             raw = message.decode(payload, decode_choices=False, scaling=True)
-        out: dict[str, Any] = {}
-        for dkey, s in m.sigs.items():
-            v = raw[s.name]
-            if not (s.lo_ok <= v <= s.hi_ok):
-                raise FrameError("range", f"{message.name}.{s.name} = {v} outside [{s.lo}, {s.hi}]")
-            out[dkey] = v * s.factor
+            out = {}
+            for dkey, s in m.sigs.items():
+                v = raw[s.name]
+                if not (s.lo_ok <= v <= s.hi_ok):
+                    raise FrameError("range", f"{message.name}.{s.name} = {v} outside [{s.lo}, {s.hi}]")
+                out[dkey] = v * s.factor
+            counter = int(raw[m.counter]) if m.counter is not None else None
         if "enable" in out:
             out["enable"] = bool(out["enable"])
         for dkey in _INT_KEYS:
@@ -506,13 +496,13 @@ class RigCodec:
                 out[dkey] = round(out[dkey])
         if m.kind == "pressures":
             out["x3"] = out["pa"] - out["pb"]
-        out["counter"] = int(raw[m.counter]) if m.counter is not None else None
+        out["counter"] = counter
         return m.kind, out
 
     @staticmethod
-    def _decode_planned(m: _Msg, plan: _Plan, payload: bytes) -> dict[str, Any]:
-        """`decode`'s fields through the message's `_Plan`: the same values and range check as the layout's
-        `unpack` followed by the per-signal conversion."""
+    def _decode_planned(m: _Msg, plan: _Plan, payload: bytes) -> tuple[dict[str, Any], int | None]:
+        """The mapped signals' SI values (range-checked) and the counter of a payload, through the message's
+        `_Plan`: the values cantools' decode gives, with the signals' own conversions."""
         word = int.from_bytes(payload, "little")
         out: dict[str, Any] = {}
         for dkey, name, shift, mask, sign, to_phys, lo_ok, hi_ok, factor, lo, hi in plan.dec:
@@ -523,19 +513,10 @@ class RigCodec:
             if not (lo_ok <= v <= hi_ok):
                 raise FrameError("range", f"{m.message.name}.{name} = {v} outside [{lo}, {hi}]")
             out[dkey] = v * factor
-        if "enable" in out:
-            out["enable"] = bool(out["enable"])
-        for dkey in _INT_KEYS:
-            if dkey in out:
-                out[dkey] = round(out[dkey])
-        if m.kind == "pressures":
-            out["x3"] = out["pa"] - out["pb"]
-        if plan.counter is not None:
-            shift, mask, sign, _, to_phys = plan.counter
-            raw = (word >> shift) & mask
-            if raw & sign:
-                raw -= mask + 1
-            out["counter"] = int(to_phys(raw, False))
-        else:
-            out["counter"] = None
-        return out
+        if plan.counter is None:
+            return out, None
+        shift, mask, sign, _, to_phys = plan.counter
+        raw = (word >> shift) & mask
+        if raw & sign:
+            raw -= mask + 1
+        return out, int(to_phys(raw, False))
