@@ -28,7 +28,6 @@ import json
 import math
 import os
 import random
-import select
 import signal
 import sys
 import threading
@@ -41,7 +40,7 @@ import can
 
 from eha_control.canbus.codec import DriverStatus, FrameError, RigCodec
 from eha_control.canbus.e2e import CounterCheck, next_counter
-from eha_control.canbus.sockets import set_rx_buffer
+from eha_control.canbus.sockets import readable, set_rx_buffer
 from eha_control.canbus.udp_filter import drop_own_frames
 from eha_control.config import ConfigError, config_file, load_params, read_overlay
 from eha_control.model.eha import EHAParams
@@ -146,8 +145,13 @@ class RigEmulator:
         self._t_valve: tuple[float, float] | None = None  # wall (monotonic) time of the first / last VALVE_CMD
         self._scheduled: list[tuple[float, str, float]] = []  # (emulator time, fault, argument)
         self.echo_filtered = False  # its own frames dropped in the kernel (udp_multicast, set by main)
-        self._queued: Callable[[], bool] | None = None  # `_readable()`, looked up on the first step
-        self._looked_up = False
+        # "is a frame queued?" on the bus's socket, so a step asks no python-can receive that returns None; None
+        # for a bus without a descriptor (python-can's virtual bus): `_receive` then asks `recv(timeout=0)`
+        self._queued: Callable[[], bool] | None
+        try:
+            self._queued = readable(bus)
+        except (NotImplementedError, AttributeError, OSError, ValueError):
+            self._queued = None
 
     # ----- faults ---------------------------------------------------------------------------
     @property
@@ -211,23 +215,8 @@ class RigEmulator:
             self.stats["faults"] += 1
         self._transmit(dt, bus_off)
 
-    def _readable(self) -> Callable[[], bool] | None:
-        """A cheap "is a frame queued?" on the bus's socket (one poll(2), no python-can receive path), None for
-        a bus without a descriptor (python-can's virtual bus): `_receive` then asks `recv(timeout=0)`."""
-        try:
-            fd = self.bus.fileno()
-        except (NotImplementedError, AttributeError, OSError, ValueError):
-            return None
-        if not isinstance(fd, int) or fd < 0:
-            return None
-        poller = select.poll()
-        poller.register(fd, select.POLLIN)
-        return lambda: bool(poller.poll(0))
-
     def _receive(self, bus_off: bool) -> None:
         valve_id = self._valve_id
-        if not self._looked_up:  # first step: look up the bus's descriptor once
-            self._queued, self._looked_up = self._readable(), True
         queued = self._queued
         for _ in range(_MAX_RX_PER_STEP):
             if queued is not None and not queued():  # nothing queued: no receive call that returns None

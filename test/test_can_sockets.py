@@ -69,3 +69,26 @@ def test_a_descriptor_that_is_not_a_socket_is_left_alone() -> None:
         bus.shutdown()
         os.close(r)
         os.close(w)
+
+
+def test_readable_says_whether_something_is_queued_and_refuses_a_source_without_a_descriptor() -> None:
+    import socket
+
+    import can
+    import pytest
+
+    from eha_control.canbus.sockets import readable
+
+    a, b = socket.socketpair()
+    try:
+        queued = readable(b)
+        assert not queued()
+        a.send(b"x")
+        assert queued()
+        b.recv(1)
+        assert not queued()
+    finally:
+        a.close()
+        b.close()
+    with can.Bus(interface="virtual", channel="eha_readable") as bus, pytest.raises(NotImplementedError):
+        readable(bus)  # the rig emulator then falls back to recv(timeout=0)

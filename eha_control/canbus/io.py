@@ -40,6 +40,7 @@ import can
 
 from eha_control.canbus.bridge import BridgeConfig, CanBridge, StateSample
 from eha_control.canbus.codec import RigCodec
+from eha_control.canbus.sockets import readable
 from eha_control.canbus.valve_guard import GuardLimits, GuardStatus, ValveGuard
 from eha_control.rt.loop import set_realtime_priority
 
@@ -105,14 +106,6 @@ class InlineIo(InProcessIo):
         return self.bridge
 
 
-def _readable(conn: Any) -> Callable[[], bool]:
-    """A cheap `conn.poll(0)`: one poll(2) on a poll object made once (Connection.poll builds a
-    selector per call, ~15 us of Python at 1 kHz or more)."""
-    p = select.poll()
-    p.register(conn.fileno(), select.POLLIN)
-    return lambda: bool(p.poll(0))
-
-
 def _child_main(conn: Any, bus_kwargs: dict[str, Any], dbc: str | None, names: dict[str, str | None],
                 limits: tuple[float, ...], cfg: dict[str, Any], rt_priority: int) -> None:
     """Child process: run the bridge loop in this (main) thread until told to quit or the node is gone.
@@ -164,7 +157,7 @@ def _child_main(conn: Any, bus_kwargs: dict[str, Any], dbc: str | None, names: d
     def before_tx(now: float) -> None:
         while True:
             try:
-                if not readable():
+                if not queued():
                     break
                 rec = conn.recv_bytes()
             except (EOFError, OSError):  # the node is gone: stop, valve to neutral
@@ -184,7 +177,7 @@ def _child_main(conn: Any, bus_kwargs: dict[str, Any], dbc: str | None, names: d
             send(T_SNAP + json.dumps(bridge.snapshot(), default=float).encode())
 
     bridge.before_tx = before_tx
-    readable = _readable(conn)
+    queued = readable(conn)
     gc.collect()
     gc.freeze()  # the start-up heap (DBC, codec) is never scanned again: collections stay short
     try:
@@ -222,7 +215,7 @@ class ChildProcessIo:
         self.owner_drains = False
         self._reader = threading.Thread(target=self._read, name="can_io_reader", daemon=True)
         self._drain_lock = threading.Lock()
-        self._readable = _readable(self._conn)
+        self._readable = readable(self._conn)
         self._send_lock = threading.Lock()
         self.rejected = 0
         self.records = {"states": 0, "applied": 0}  # taken from the pipe and handed on

@@ -5,12 +5,14 @@ from __future__ import annotations
 
 import contextlib
 import os
+import select
 import socket
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from typing import Any
 
 import can
 
-__all__ = ["SO_RCVBUFFORCE", "bus_socket", "set_rx_buffer"]
+__all__ = ["SO_RCVBUFFORCE", "bus_socket", "readable", "set_rx_buffer"]
 
 SO_RCVBUFFORCE = 33  # Linux: SO_RCVBUF beyond net.core.rmem_max (needs CAP_NET_ADMIN)
 
@@ -55,3 +57,13 @@ def set_rx_buffer(bus: can.BusABC, nbytes: int) -> int:
             except OSError:
                 continue
         return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+
+
+def readable(source: Any) -> Callable[[], bool]:
+    """A cheap "is something queued?" on anything with a `fileno()` (a socket-based bus, a pipe's Connection):
+    one poll(2) on a poll object made once (`Connection.poll` builds a selector per call, and a python-can
+    `recv(timeout=0)` runs its whole receive path, ~15 us of Python each at 1 kHz or more). Raises what
+    `fileno()` raises for a source without a descriptor (NotImplementedError for python-can's virtual bus)."""
+    p = select.poll()
+    p.register(source.fileno(), select.POLLIN)
+    return lambda: bool(p.poll(0))
