@@ -27,6 +27,7 @@ the bridge or a callback the executor runs (timers, services, a composed referen
 from __future__ import annotations
 
 import importlib
+import math
 import select
 import sys
 import time
@@ -271,31 +272,17 @@ class Chain:
     def _drive_inline(self, io: CanBridge, running: Callable[[], bool]) -> None:
         """`chain_io`: the bridge's loop with the DOB, the controller and the valve command inside it."""
         bridge = cast(CanSource, self.src)
-        check_at = [0.0]
-
-        def still_running() -> bool:
-            now = time.monotonic()
-            if now < check_at[0]:
-                return True
-            check_at[0] = now + RUNNING_CHECK_S
-            return running()
 
         def answer() -> None:
             self.answer(True)
             bridge.pump()  # the current, into the guard before its VALVE_CMD
 
-        io.run_answering(answer, self.serve_due, still_running)
+        io.run_answering(answer, self.serve_due, throttled(running, RUNNING_CHECK_S))
 
     def _drive_can(self, poller: select.poll, timeout_ms: float, running: Callable[[], bool]) -> None:
         bridge = cast(CanSource, self.src)  # run_can: can_bridge_node
-        check_at = 0.0
-        while True:
-            now = time.monotonic()
-            if now >= check_at:  # rclpy.ok() and each member's done flag: 7 % of this loop's busy
-                # samples in a py-spy profile when asked every period
-                if not running():
-                    return
-                check_at = now + RUNNING_CHECK_S
+        still_running = throttled(running, RUNNING_CHECK_S)
+        while still_running():
             if poller.poll(timeout_ms):
                 while bridge.drain_one():  # a state is answered before the next record is read
                     self.answer(True)
@@ -305,6 +292,22 @@ class Chain:
                 self.answer(True)
                 bridge.pump()
             self.serve_due()
+
+
+def throttled(running: Callable[[], bool], period: float) -> Callable[[], bool]:
+    """`running`, asked at most once per `period` [s] (True in between): rclpy.ok() and each member's done flag
+    were 7 % of the CAN loop's busy samples in a py-spy profile when asked every period."""
+    check_at = -math.inf
+    last = True
+
+    def ask() -> bool:
+        nonlocal check_at, last
+        now = time.monotonic()
+        if now >= check_at:
+            check_at, last = now + period, running()
+        return last
+
+    return ask
 
 
 def main(args: list[str] | None = None) -> None:
