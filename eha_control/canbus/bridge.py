@@ -541,6 +541,7 @@ class CanBridge:
         in `missed_deadlines`. `running()` is asked every iteration.
         """
         period, gap = self.period, GAP_PERIODS * self.period
+        locked, offset = self.cfg.tx_phase_lock, self.cfg.tx_offset
         deadline = self.clock() + gap
         while running():
             now = self.clock()
@@ -559,10 +560,9 @@ class CanBridge:
             if self.counts["states"] == n:
                 continue
             answer()
-            locked = self.cfg.tx_phase_lock
             if locked:
                 serve()
-                wait = self.t_sample + self.cfg.tx_offset - self.clock()
+                wait = self.t_sample + offset - self.clock()
                 if wait > 0.0:
                     self.sleep(wait)
             now = self.clock()

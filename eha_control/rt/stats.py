@@ -21,7 +21,7 @@ def percentile(vals: Sequence[float], q: float) -> float:
     """Linear-interpolated percentile of `vals` (q in [0, 100]; numpy's default method); NaN when empty."""
     if len(vals) == 0:
         return math.nan
-    return float(np.percentile(vals, q))
+    return sorted_percentile(sorted(vals), q)
 
 
 class Histogram:
