@@ -22,6 +22,8 @@ def numeric_range(spec: Spec) -> tuple[float, float]:
     if lo is None or hi is None:
         raise ValueError(f"a parameter of kind {spec[1]!r} has no numeric range")
     return float(lo), float(hi)
+
+
 RT = {"rt_priority": ("realtime mode: SCHED_FIFO priority of all the node's threads, 0 = normal scheduling",
                       "-", 0, 98)}
 NICE = {"nice": ("nice value of the node's threads (< 0 needs CAP_SYS_NICE; failure is logged)", "-",
