@@ -130,6 +130,10 @@ class RigEmulator:
         self._tx_counter = {kind: 0 for kind in ("encoder", "pressures", "supply", "status")}
         self._delay: deque[tuple[int, can.Message]] = deque()
         self._stop = threading.Event()
+        # `--trace`: per step (its start [s], the current at its start and at its end [mA], the fraction of the
+        # period at which the last command took effect (-1: none), the position then sent [m]); None: not
+        # recorded. The fixture's truth beside a bag's recorded current.
+        self.trace: list[tuple[float, float, float, float, float]] | None = None
         self.sent_by_kind = {kind: 0 for kind in self._tx_counter}
         self.dropped_by_kind = {kind: 0 for kind in ("encoder", "pressures", "supply")}
         self.stats: dict[str, int] = {
@@ -199,13 +203,35 @@ class RigEmulator:
         return self.t < self._bus_off_until - 1e-12
 
     # ----- one period -----------------------------------------------------------------------
-    def step(self, dt: float) -> None:
-        """One driver/sensor period: receive commands, apply, advance the plant by dt, send frames."""
+    def step(self, dt: float, period_start: float | None = None) -> None:
+        """One driver/sensor period: receive commands, apply them, advance the plant by dt, send frames.
+
+        `period_start` (realtime: the perf_counter time this period began, one period before the step's
+        deadline) places each VALVE_CMD in the period at its arrival (the frame's receive timestamp): the
+        current before it acts until then, the new one from then on, on the plant's RK4 substep grid, as a
+        driver that applies each command as it arrives. None (stepped, tests): every command received acts
+        from the period's start."""
         self._run_schedule()
         bus_off = self.is_bus_off
-        self._receive(bus_off)
+        events = self._receive(bus_off, period_start, dt)
+        t_start = self.t
         self._apply()
-        self.plant.advance(self.applied_mA, dt)
+        u_start, switch = self.applied_mA, -1.0
+        if not events:
+            self.plant.advance(self.applied_mA, dt)
+        else:
+            n, done = self.plant.substeps, 0
+            h = dt / n
+            for frac, current, enable in events:
+                j = min(n, max(done, round(frac * n)))
+                if j > done:
+                    self.plant.advance(self.applied_mA, (j - done) * h, j - done)
+                    done = j
+                self._command(current, enable, t_start + j * h)
+                self._apply()
+                switch = j / n
+            if done < n:
+                self.plant.advance(self.applied_mA, (n - done) * h, n - done)
         self.t += dt
         self.k += 1
         self.stats["steps"] += 1
@@ -213,11 +239,25 @@ class RigEmulator:
         if self.stroke_limit > 0.0 and abs(x1) > self.stroke_limit and x1 * x2 > 0.0 and not self.fault:
             self.fault = True
             self.stats["faults"] += 1
-        self._transmit(dt, bus_off)
+        x1_sent = self._transmit(dt, bus_off)
+        if self.trace is not None:
+            self.trace.append((t_start, u_start, self.applied_mA, switch, x1_sent))
 
-    def _receive(self, bus_off: bool) -> None:
+    def _command(self, current: float, enable: bool, t: float) -> None:
+        """A fresh VALVE_CMD takes effect at emulator time t [s]."""
+        if enable and not self.cmd_enable:
+            self.fault = False  # enable edge clears a latched fault
+        self.cmd_mA, self.cmd_enable, self._t_cmd = current, enable, t
+
+    def _receive(self, bus_off: bool, period_start: float | None, dt: float) -> list[tuple[float, float, bool]]:
+        """Read the pending frames. Stepped (period_start None): each fresh VALVE_CMD takes effect now, [] is
+        returned. Realtime: the fresh commands as (fraction of the period at their arrival, clamped to
+        [0, 1], current [mA], enable), in arrival order, for `step` to apply."""
         valve_id = self._valve_id
         queued = self._queued
+        events: list[tuple[float, float, bool]] = []
+        if period_start is not None:
+            wall_minus_perf = time.time() - time.perf_counter()  # receive timestamps are wall-clock times
         for _ in range(_MAX_RX_PER_STEP):
             if queued is not None and not queued():  # nothing queued: no receive call that returns None
                 break
@@ -260,9 +300,13 @@ class RigEmulator:
                     self.stats["stale_cmds"] += 1
                     continue
             enable = bool(f.get("enable", True))
-            if enable and not self.cmd_enable:
-                self.fault = False  # enable edge clears a latched fault
-            self.cmd_mA, self.cmd_enable, self._t_cmd = f["current_mA"], enable, self.t
+            if period_start is None:
+                self._command(f["current_mA"], enable, self.t)
+                continue
+            stamp = msg.timestamp - wall_minus_perf if msg.timestamp else time.perf_counter()
+            frac = (stamp - period_start) / dt
+            events.append((0.0 if frac < 0.0 else (1.0 if frac > 1.0 else frac), f["current_mA"], enable))
+        return events
 
     def _apply(self) -> None:
         """Driver logic: enable, watchdog, latched fault and current limit -> applied current and status bits."""
@@ -298,7 +342,8 @@ class RigEmulator:
             x1, x2 = self._stuck
         return x1, x2, x3
 
-    def _transmit(self, dt: float, bus_off: bool) -> None:
+    def _transmit(self, dt: float, bus_off: bool) -> float:
+        """Send this step's frames; the position measured for the ENCODER frame [m]."""
         codec, ctr = self.codec, self._tx_counter
         x1, x2, x3 = self._measure()
         ps = self.plant.p.Ps
@@ -339,6 +384,7 @@ class RigEmulator:
             decoded_kind = self._kind_of(msg)
             if decoded_kind:
                 self.sent_by_kind[decoded_kind] += 1
+        return x1
 
     def _due(self, kind: str) -> bool:
         """Whether a frame sent at its own period (SUPPLY, DRIVER_STATUS) is due this step; books the next."""
@@ -378,11 +424,20 @@ class RigEmulator:
                         self.stats["overruns"] += 1
                         if lag > 0.1:
                             t0 = time.perf_counter() - k * dt
-                self.step(dt)
+                self.step(dt, t0 + (k - 1) * dt if realtime else None)
                 k += 1
         finally:  # a stop asked for before run() started ends it at once; the next run() starts afresh
             self._stop.clear()
         return self.stats
+
+
+def write_trace(path: str, rows: list[tuple[float, float, float, float, float]]) -> None:
+    """The `--trace` CSV: t [s] (the step's start, emulator time), u_start_mA and u_end_mA (the applied current
+    at the period's start and end), switch (the fraction of the period at which the last command took effect,
+    -1: none), x1_sent [m] (the ENCODER frame's position)."""
+    with open(path, "w") as f:
+        f.write("t,u_start_mA,u_end_mA,switch,x1_sent\n")
+        f.writelines(f"{t:.6f},{u0:.6f},{u1:.6f},{sw:.4f},{x1:.9f}\n" for t, u0, u1, sw, x1 in rows)
 
 
 def _bus_defaults(params_file: str | None) -> dict[str, Any]:
@@ -436,6 +491,9 @@ def _main(argv: list[str] | None) -> int:
     ap.add_argument("--stuck-encoder", action="append", default=[], metavar="T:D", type=_fault_arg,
                     help="freeze the encoder at time T [s] for D [s] (repeatable)")
     ap.add_argument("--summary", default=None, help="also write the JSON stats to this file")
+    ap.add_argument("--trace", default=None, metavar="CSV",
+                    help="write each step's applied current (at its start and end, and when it switched) and the "
+                         "position sent, as CSV at exit (the fixture's truth beside a bag)")
     ap.add_argument("--rt-priority", type=int, default=None,
                     help="SCHED_FIFO priority of the loop (default: the rt_priority parameter; 0 = normal)")
     args = ap.parse_args(argv)
@@ -474,6 +532,8 @@ def _main(argv: list[str] | None) -> int:
         old = {}
         if threading.current_thread() is threading.main_thread():
             old = {sig: signal.signal(sig, lambda *_: emu.stop()) for sig in (signal.SIGINT, signal.SIGTERM)}
+        if args.trace:
+            emu.trace = []
         gc.collect()
         gc.freeze()  # the start-up heap (DBC, codec, plant) is never scanned again: collections stay short
         print(READY_LINE, file=sys.stderr, flush=True)  # on the bus: `run --with-emulator` starts the graph now
@@ -490,6 +550,8 @@ def _main(argv: list[str] | None) -> int:
         if args.summary:
             with open(args.summary, "w") as f:
                 f.write(text + "\n")
+        if args.trace and emu.trace is not None:
+            write_trace(args.trace, emu.trace)
     finally:
         bus.shutdown()
     return 0

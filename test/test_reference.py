@@ -77,3 +77,30 @@ def test_trajectory_samples_grid_points_exactly_and_refuses_outside():
     msg.points[-1].time_from_start = Ns(sec=0, nanosec=17_000_000)  # not evenly spaced at dt
     with pytest.raises(ValueError):
         Trajectory.from_msg(msg, dt)
+
+
+def test_history_serves_a_late_state_from_an_older_trajectory_and_forgets_after_keep():
+    """A state answered late (a backlog after a stall) is older than the latest trajectory's start: the newest
+    kept trajectory that reaches it answers, exactly as it would have on time; beyond `keep_s` it is gone (the
+    controller then reports the reference stale). A resent message replaces the latest, not shifts it."""
+    from eha_control.control.reference import Trajectory, TrajectoryHistory
+
+    dt, period_ns, n = 1e-3, 10_000_000, 16  # as reference_node: one message per 10 ms, 16 points each
+    ref = Reference.from_dict({**load_params()["reference_node"]})
+
+    def traj(t0_ns: int) -> Trajectory:
+        pts = [ref(t0_ns * 1e-9 + i * dt) for i in range(n)]
+        return Trajectory(t0_ns, dt, [p[0] for p in pts], [p[1] for p in pts], [p[2] for p in pts])
+
+    hist = TrajectoryHistory(keep_s=0.05)
+    sent = [traj(1_000_000_000 + i * period_ns) for i in range(20)]
+    for tr in sent:
+        hist.add(tr)
+    hist.add(traj(sent[-1].t0_ns))  # resent
+    assert list(hist.older) == sent[13:19]  # the ones that end within keep_s before the latest starts
+    late = sent[-1].t0_ns - 26_000_000  # 26 ms before the latest starts: in sent[16] (each spans 15 ms)
+    assert hist.sample(late) == sent[16].sample(late) is not None
+    assert hist.sample(sent[-1].t0_ns + 3_000_000) == sent[-1].sample(sent[-1].t0_ns + 3_000_000)
+    assert hist.sample(sent[-1].t0_ns - 200_000_000) is None  # beyond keep_s
+    assert hist.sample(sent[-1].t_end_ns) is None  # after the latest: stale, as before
+    assert TrajectoryHistory(0.0).sample(0) is None

@@ -367,3 +367,35 @@ def _sigint_handled(pid: int) -> bool:
         if line.startswith("SigCgt:"):
             return bool(int(line.split()[1], 16) & (1 << (2 - 1)))
     return False
+
+
+def test_a_command_acts_from_its_arrival_within_the_period(buses, monkeypatch) -> None:
+    """Realtime stepping: a VALVE_CMD that arrived 0.4 of the way into the period holds the previous current
+    until then and its own from then on, on the RK4 substep grid; bit-exact against the plant advanced in those
+    two pieces."""
+    emu, ctl = make(buses)
+    run(emu, ctl, 50, current=1.0)  # stepped: each command acts from its period's start
+    ref = RigEmulator(can.Bus(interface="virtual", channel=channel()), {}, codec=CODEC).plant
+    ref.x1, ref.x2, ref.x3, ref.i_valve, ref.xv, ref.vv, ref.y, ref.vy = (
+        emu.plant.x1, emu.plant.x2, emu.plant.x3, emu.plant.i_valve, emu.plant.xv, emu.plant.vv, emu.plant.y,
+        emu.plant.vy)
+    period_start = time.perf_counter() - 10 * DT
+    arrival = time.time() - time.perf_counter() + period_start + 0.4 * DT  # a receive timestamp (wall clock)
+    recv = emu.bus.recv
+
+    def stamped(timeout: float | None = None) -> can.Message | None:  # the virtual bus stamps at send
+        msg = recv(timeout)
+        if msg is not None:
+            msg.timestamp = arrival
+        return msg
+
+    monkeypatch.setattr(emu.bus, "recv", stamped)
+    ctl.send(3.0)
+    emu.trace = []
+    emu.step(DT, period_start)
+    n = emu.plant.substeps
+    j = round(0.4 * n)
+    ref.advance(1.0, j * DT / n, j)
+    ref.advance(3.0, (n - j) * DT / n, n - j)
+    assert emu.plant.state == ref.state
+    assert emu.trace[-1][1:4] == (1.0, 3.0, j / n)

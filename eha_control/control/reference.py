@@ -5,6 +5,7 @@ Each profile returns (x1d [m], x1d' [m/s], x1d'' [m/s^2], x1d''' [m/s^3]).
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
@@ -183,3 +184,34 @@ class Trajectory:
         r = jerk_from_points(self.x[i], self.v[i], self.a[i], self.a[i + 1], self.dt)
         rest = tau - i * self.dt
         return r if rest < 1e-12 else shift(r, rest)
+
+
+class TrajectoryHistory:
+    """The latest reference trajectory and the ones before it for `keep_s` [s]: a state sampled before the latest
+    one starts (answered late, a backlog after a stall) is served by the newest older one that reaches it."""
+
+    def __init__(self, keep_s: float) -> None:
+        self.keep_ns = int(1e9 * keep_s)
+        self.latest: Trajectory | None = None
+        self.older: deque[Trajectory] = deque()  # oldest first
+
+    def add(self, traj: Trajectory) -> None:
+        """A new message; one with the latest's start (resent) replaces it."""
+        if self.latest is not None and traj.t0_ns != self.latest.t0_ns:
+            self.older.append(self.latest)
+            keep_from = traj.t0_ns - self.keep_ns
+            while self.older and self.older[0].t_end_ns < keep_from:
+                self.older.popleft()
+        self.latest = traj
+
+    def sample(self, t_ns: int) -> Ref | None:
+        """The reference at t_ns from the latest trajectory, else from the newest older one that reaches it."""
+        if self.latest is None:
+            return None
+        r = self.latest.sample(t_ns)
+        if r is None and t_ns < self.latest.t0_ns:
+            for traj in reversed(self.older):
+                r = traj.sample(t_ns)
+                if r is not None:
+                    break
+        return r

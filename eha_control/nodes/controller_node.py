@@ -32,7 +32,7 @@ from eha_control.bag import cdr
 from eha_control.bag.cdr_templates import Float64Cdr
 from eha_control.control.controller import Gains, TrackingController
 from eha_control.control.design import Design, controller_gains, least_damped_pole
-from eha_control.control.reference import Ref, Trajectory
+from eha_control.control.reference import Ref, Trajectory, TrajectoryHistory
 from eha_control.model.eha import EHAParams
 from eha_control.nodes.answering import AnsweringNode
 from eha_control.nodes.diagnostics import diagnostics, write_summary
@@ -80,7 +80,7 @@ class ControllerNode(AnsweringNode):
         self.state: tuple[int, tuple[float, float, float], float] | None = None
         self.dhat: tuple[int, float] | None = None
         self.ref: Trajectory | None = None  # the latest reference trajectory
-        self.ref_prev: Trajectory | None = None  # the one before: covers states sampled just before `ref` starts
+        self.refs = TrajectoryHistory(float(self.p["reference_history"]))  # `ref` and the ones before it
         self.last_done_ns = -1
         self.u_cdr = Float64Cdr()  # /eha/valve_current pre-serialized (no message object per period)
         self.counts = {"published": 0, "rejected_state": 0, "rejected_dhat": 0, "rejected_ref": 0,
@@ -96,7 +96,7 @@ class ControllerNode(AnsweringNode):
         self.sub_state = self.inputs.add(JointState, TOPIC_STATE, EHA_QOS, self.on_state, raw=True)
         self.sub_dhat = self.inputs.add(WrenchStamped, TOPIC_DHAT, EHA_QOS, self.on_dhat, raw=True)
         self.sub_ref = self.inputs.add(JointTrajectory, TOPIC_REF, EHA_QOS, self.on_ref, raw=True)
-        self.accept_live_changes(fixed=("rate_hz", "lockstep", "design_nice"))
+        self.accept_live_changes(fixed=("rate_hz", "lockstep", "design_nice", "reference_history"))
         self.clock_offset_ns = time.time_ns() - time.monotonic_ns()  # system clock - monotonic [ns]
         if not self.lockstep:
             self.loop = DeadlineLoop(self.dt, self.realtime_step)  # runner.run drives it
@@ -189,8 +189,7 @@ class ControllerNode(AnsweringNode):
         if traj is None or not finite(*traj.x, *traj.v, *traj.a):
             self.counts["rejected_ref"] += 1
             return
-        if self.ref is None or traj.t0_ns != self.ref.t0_ns:  # a resent message replaces, not shifts
-            self.ref_prev = self.ref
+        self.refs.add(traj)
         self.ref = traj
 
     # --- composed (chain_node) ------------------------------------------------------------------
@@ -290,12 +289,8 @@ class ControllerNode(AnsweringNode):
         self.stats.tick(now, time.perf_counter() - t0)
 
     def ref_at(self, t_ns: int) -> Ref | None:
-        """The reference at t_ns from the latest trajectory, or the one before it (None if neither reaches)."""
-        for traj in (self.ref, self.ref_prev):
-            r = traj.sample(t_ns) if traj is not None else None
-            if r is not None:
-                return r
-        return None
+        """The reference at t_ns (None if no trajectory kept reaches it)."""
+        return self.refs.sample(t_ns)
 
     def input_time(self, reason: str, s: tuple, d: tuple | None, r: Trajectory | None) -> float:
         """Monotonic time of the last sample of the input that `reason` names [s]."""
