@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -35,13 +36,14 @@ class Trace:
 
 def simulate(params: dict[str, dict[str, Any]], duration: float,
              events: Sequence[tuple[float, dict[str, float]]] = (),
-             velocity_bandwidth_hz: float | None = None) -> Trace:
+             velocity_bandwidth_hz: float | None = None, command_delay: float = 0.0) -> Trace:
     """Run plant + estimator + controller for `duration` seconds; returns the sampled trace.
 
     `events`: (time [s], {plant parameter: new value}) changes of the plant (its model parameters and rig
     effects) during the run (e.g. the supply pressure dropping); the controller and the DOB keep their model.
     `velocity_bandwidth_hz`: x2 from the CAN bridge's velocity estimator on the measured x1 at this
-    bandwidth, as on the rig (default: the plant's velocity sensor)."""
+    bandwidth, as on the rig (default: the plant's velocity sensor). `command_delay` [s]: each sample's current
+    reaches the valve this long after the sample (as over CAN; on the plant's substep grid), 0: at the sample."""
     pp, dp, cp, rp = (params[n] for n in ("plant_node", "dob_node", "controller_node", "reference_node"))
     rate = float(cp["rate_hz"])
     dt = 1.0 / rate
@@ -57,6 +59,9 @@ def simulate(params: dict[str, dict[str, Any]], duration: float,
     tr = Trace()
     n = round(duration * rate)
     pending = sorted(events, key=lambda e: e[0])
+    sub = int(pp["substeps"])
+    q, n_early = divmod(round(command_delay / dt * sub), sub)  # whole periods, then substeps of the next one
+    sent: deque[float] = deque([0.0] * (q + 1), maxlen=q + 2)  # the commands in flight, oldest first
     for i in range(n + 1):
         t = i * dt
         while pending and t >= pending[0][0] - 1e-12:
@@ -88,7 +93,12 @@ def simulate(params: dict[str, dict[str, Any]], duration: float,
         if not (math.isfinite(plant.x1) and abs(plant.x1) < 1.0):
             break  # diverged: the trace ends here, metrics report it
         if i < n:
-            plant.advance(max(-ilim, min(ilim, u)), dt)
+            sent.append(max(-ilim, min(ilim, u)))
+            if n_early:  # the command before acts until this one arrives
+                plant.advance(sent[-q - 2], n_early * dt / sub, n_early)
+                plant.advance(sent[-q - 1], (sub - n_early) * dt / sub, sub - n_early)
+            else:
+                plant.advance(sent[-q - 1], dt)
     return tr
 
 

@@ -13,14 +13,20 @@ from eha_sim.simulate import simulate
 TRUE = {"alpha": 0.8, "gamma": 1.15, "m": 1.5}  # plant / model, the issue's mismatched plant (and a = 30 N)
 
 
-def _plant_run(profile: str = "ident", duration: float = 6.0, params: str | None = None, **plant):
-    """Case 4 on the mismatched plant (a params file's plant, e.g. config/rig_like.yaml, under it) -> samples."""
+def _plant_params(profile: str = "ident", params: str | None = None, **plant):
+    """Case 4 on the mismatched plant (a params file's plant, e.g. config/rig_like.yaml, under it)."""
     p = case_params("4", load_params(params))
     pp = p["plant_node"]
     for k, f in TRUE.items():
         pp[k] = pp[k] * f
     pp.update(dist_a=30.0, **plant)
     p["reference_node"]["profile"] = profile
+    return p
+
+
+def _plant_run(profile: str = "ident", duration: float = 6.0, params: str | None = None, **plant):
+    """`_plant_params` simulated -> samples, params."""
+    p = _plant_params(profile, params, **plant)
     return _samples(simulate(p, duration)), p
 
 
@@ -148,3 +154,20 @@ def test_coverage_study_on_two_exact_bags():
     lines = table(rows).splitlines()
     assert lines[0].startswith("| parameter | truth inside") and len(lines) == 2 + len(NAMES)
     assert all(line.count("|") == 4 for line in lines)
+
+
+def test_a_command_delay_is_modelled_when_given():
+    """Over CAN each current reaches the valve some time after the sample it answers (the bridge's tx_offset
+    and the frames' latency). The mismatched plant under Case 4 with a 0.6 ms delay, noise-free: with the delay
+    given, every parameter within 0.5 %; taken for 0 (the held-current model of a lockstep run), the mass comes
+    out 30 % or more off."""
+    p = _plant_params()
+    pp = p["plant_node"]
+    sig = _samples(simulate(p, 4.0, command_delay=6e-4))
+    truth = {"m": pp["m"], "alpha": pp["alpha"], "G": pp["gamma"] * pp["kv"], "dist_a": 30.0}
+    right = fit(sig, p, 1e-3, command_delay=6e-4)
+    assert right.command_delay == 6e-4
+    for name, v in truth.items():
+        assert right.estimates[name].value == pytest.approx(v, rel=5e-3), name
+    wrong = fit(sig, p, 1e-3, command_delay=0.0).estimates["m"]
+    assert not wrong.identifiable or abs(wrong.value / pp["m"] - 1) > 0.3

@@ -126,6 +126,7 @@ class Fit:
     series: dict[str, np.ndarray] = field(default_factory=dict)  # for the figure: t, measured, predicted
     method: str = METHODS[0]
     whiteness: dict[str, float] = field(default_factory=dict)  # per compared state: the residuals' Ljung-Box p
+    command_delay: float = 0.0  # from each sample to the valve's change of current, as fitted or given [s]
 
     @property
     def structure_limited(self) -> bool:
@@ -154,7 +155,7 @@ def signals(bag: str | Path, window: tuple[float, float] | None) -> tuple[dict[s
     t_ns = np.array([r[0] for r in st], np.int64)
     x1, x2, x3 = (np.array([r[i] for r in st]) for i in (1, 2, 3))
     x3 = x3 / A
-    lockstep = info["topics"].get("/clock", {}).get("count", 0) > 0
+    lockstep = lockstep_bag(bag)
     ua = s["applied"]
     if lockstep:  # the plant publishes the current of period k after state k+1, one per period, in order
         u = np.array([v for _log, v in ua[: len(t_ns)]] + [0.0] * max(0, len(t_ns) - len(ua)))
@@ -182,6 +183,51 @@ def signals(bag: str | Path, window: tuple[float, float] | None) -> tuple[dict[s
     if recorded_over_can(bag):  # x2 is the bridge's estimate, which lags: the encoder's own derivative
         x2 = encoder_velocity(x1, pair, dt, x2)
     return {"t": t, "x1": x1, "x2": x2, "x3": x3, "u": u, "pair": pair}, params, dt
+
+
+def with_command_delay(sig: dict[str, np.ndarray], delay: float, dt: float) -> dict[str, np.ndarray]:
+    """The signals with the valve's current for a command delay [s]: the command of sample j (sig["u"][j], sent
+    in answer to it) reaches the valve `delay` after that sample. Over period i (sample i to i + 1) the valve
+    then has the command of sample i - q - 1 for the first n_early substeps and that of sample i - q for the
+    rest (q = floor(delay / dt), n_early the remainder on the substep grid); 0 gives the signals unchanged."""
+    if delay < 0.0 or not math.isfinite(delay):
+        raise IdentifyError(f"--command-delay must be >= 0 s, got {delay}")
+    steps = round(delay / dt * SUBSTEPS)
+    q, ne = divmod(steps, SUBSTEPS)
+    if steps == 0:
+        return sig
+    cmd = sig["u"]
+    now = np.concatenate([np.full(q, cmd[0]), cmd[: len(cmd) - q]]) if q else cmd
+    early = np.concatenate([[now[0]], now[:-1]])
+    out = dict(sig)
+    out["u"], out["u_early"], out["n_early"] = now, early, np.full(len(cmd), ne, np.int64)
+    out["command"] = cmd
+    return out
+
+
+def held_mean(sig: dict[str, np.ndarray]) -> np.ndarray:
+    """The valve current averaged over each period (with a command delay: its two pieces weighted)."""
+    if "u_early" not in sig:
+        return sig["u"]
+    w = sig["n_early"] / SUBSTEPS
+    return w * sig["u_early"] + (1.0 - w) * sig["u"]
+
+
+def recorded_command_delay(bag: str | Path, params: dict[str, dict[str, Any]]) -> tuple[float, str]:
+    """The command delay the run was configured with [s] and where it comes from: 0 in lockstep (the plant
+    applies each command at its sample), the CAN bridge's `tx_offset` (its VALVE_CMD after each ENCODER
+    frame), else the controller's `command_delay` (a realtime simulation)."""
+    if lockstep_bag(bag):
+        return 0.0, "lockstep bag"
+    bridge = params.get("can_bridge_node", {})
+    if bridge and bool(bridge.get("tx_phase_lock", False)) and "tx_offset" in bridge:
+        return float(bridge["tx_offset"]), "the CAN bridge's tx_offset"
+    return float(params.get("controller_node", {}).get("command_delay", 0.0)), "the controller's command_delay"
+
+
+def lockstep_bag(bag: str | Path) -> bool:
+    """Whether the bag is of a lockstep run (it has /clock): its plant applied each command at its sample."""
+    return read_bag_info(bag)["topics"].get("/clock", {}).get("count", 0) > 0
 
 
 def recorded_over_can(bag: str | Path) -> bool:
@@ -318,7 +364,7 @@ def stage1(sig: dict[str, np.ndarray], segs: list[slice], A: float, Ps: float, d
            ) -> tuple[np.ndarray, np.ndarray, Fit]:
     """Equation error on the smoothed signals: the mechanics (m, b, a, m_L, r) with r by a bounded 1-D
     search, the pressure equation (alpha, beta, G) linear; their residual RMS and the figure's series."""
-    x1, x2, x3, u = sig["x1"], sig["x2"], sig["x3"], sig["u"]
+    x1, x2, x3, u = sig["x1"], sig["x2"], sig["x3"], held_mean(sig)
     sigma = SMOOTH_S / dt
 
     def f(x: np.ndarray, order: int = 0) -> np.ndarray:
@@ -349,12 +395,14 @@ def stage1(sig: dict[str, np.ndarray], segs: list[slice], A: float, Ps: float, d
     return np.append(p, math.exp(float(best.x))), pp, out
 
 
-def fit(sig: dict[str, np.ndarray], params: dict[str, dict[str, Any]], dt: float, method: str = METHODS[0]
-        ) -> Fit:
+def fit(sig: dict[str, np.ndarray], params: dict[str, dict[str, Any]], dt: float, method: str = METHODS[0],
+        command_delay: float = 0.0) -> Fit:
     """Stage 1 for the starting point, stage 2 (one-step prediction) and, by default, stage 3 (output
-    error over short windows) for the estimates (see the module docstring)."""
+    error over short windows) for the estimates (see the module docstring), each period's current as it
+    reached the valve `command_delay` [s] after the sample it answered (`with_command_delay`)."""
     if method not in METHODS:
         raise IdentifyError(f"unknown method {method!r}: one of {', '.join(METHODS)}")
+    sig = with_command_delay(sig, command_delay, dt)
     model = _model(params)
     A, Ps, k = float(model["A"]), float(model["Ps"]), float(model.get("k", 0.0))  # k: the run's
     segs = _stretches(sig, SMOOTH_S / dt)
@@ -377,20 +425,26 @@ def fit(sig: dict[str, np.ndarray], params: dict[str, dict[str, Any]], dt: float
     out.estimates = _judge(ALL, th, cov, run, floor)
     out.estimates["G/alpha"] = _ratio(th, cov, run["G/alpha"])
     out.residual_rms.update(rms)
+    out.command_delay = command_delay
     return out
 
 
 def predict(th: np.ndarray, x1: np.ndarray, x2: np.ndarray, x3: np.ndarray, u: np.ndarray, A: float,
-            Ps: float, dt: float, k: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            Ps: float, dt: float, k: float = 0.0, u_early: np.ndarray | None = None,
+            n_early: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One-step predictions of every sample from the one before, th = ALL's values: the model's rhs,
-    vectorized over all periods, RK4 with the plant's supply-pressure clamp after each substep."""
+    vectorized over all periods, RK4 with the plant's supply-pressure clamp after each substep; u_early over
+    each period's first n_early substeps (a command delay; None: u over the whole period)."""
     m, b, a, mL, r, alpha, beta, G = th
+    u_now = u
 
     def f(y1: np.ndarray, y2: np.ndarray, y3: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return rhs_arrays(m, A, k, b, Ps, alpha, beta, G, a, mL, r, y1, y2, y3, u)
+        return rhs_arrays(m, A, k, b, Ps, alpha, beta, G, a, mL, r, y1, y2, y3, u_now)
     h = dt / SUBSTEPS
     y1, y2, y3 = x1.copy(), x2.copy(), x3.copy()
-    for _ in range(SUBSTEPS):
+    for step in range(SUBSTEPS):
+        if u_early is not None and n_early is not None:
+            u_now = np.where(step < n_early, u_early, u)
         k1 = f(y1, y2, y3)
         k2 = f(y1 + 0.5 * h * k1[0], y2 + 0.5 * h * k1[1], y3 + 0.5 * h * k1[2])
         k3 = f(y1 + 0.5 * h * k2[0], y2 + 0.5 * h * k2[1], y3 + 0.5 * h * k2[2])
@@ -408,12 +462,13 @@ def prediction_fit(sig: dict[str, np.ndarray], th0: np.ndarray, A: float, Ps: fl
     pairs = np.flatnonzero(pair_mask(sig) & no_reversal(sig["x2"]))  # k: samples k and k+1 one period apart
     pairs = pairs[::max(1, math.ceil(len(pairs) / MAX_PERIODS))]
     now = (sig["x1"][pairs], sig["x2"][pairs], sig["x3"][pairs], sig["u"][pairs])
+    early = (sig["u_early"][pairs], sig["n_early"][pairs]) if "u_early" in sig else (None, None)
     nxt = tuple(sig[n][pairs + 1] for n in ("x1", "x2", "x3"))
     scale = [max(float(np.std(b - a)), 1e-30) for a, b in zip(now, nxt)]
     pscale = np.where(np.abs(th0) > 0, np.abs(th0), 1.0)
 
     def res(z: np.ndarray) -> np.ndarray:
-        pred = predict(z * pscale, *now, A, Ps, dt, k)
+        pred = predict(z * pscale, *now, A, Ps, dt, k, *early)
         return np.concatenate([(p - y) / s for p, y, s in zip(pred, nxt, scale)])
     sol = least_squares(res, np.ones(len(th0)), method="lm", x_scale="jac", xtol=LSQ_XTOL, max_nfev=LSQ_MAX_EVALS)
     n = len(pairs)
@@ -465,11 +520,11 @@ def output_error_fit(sig: dict[str, np.ndarray], th0: np.ndarray, A: float, Ps: 
     initial state, the model parameters and every window's initial state fitted together to the measured
     x1 and x3 of its samples (scipy's least_squares, trust-region with the Jacobian's sparsity). No
     prediction starts from a measured state, so sensor noise is an output error and biases nothing.
-    Two passes: each output scaled first by its one-step increment's spread, then by its residual RMS
-    (the noise as the first pass leaves it). Returns the estimates, their covariance (`window_cov`), the
-    residual RMS per output, its whiteness (`whiteness`) and the residuals for the figure. `size`: each
-    parameter's typical size (default |th0|), below which its resolution is not taken finer (a parameter
-    that starts at ~0, as b on noise-free data, is resolved to LSQ_XTOL of its size, not of ~0)."""
+    Two passes: each output scaled first by its one-step increment's spread, then by its residual RMS (the
+    noise as the first pass leaves it). Returns the estimates, their covariance (`window_cov`), the residual RMS per output, its whiteness
+    (`whiteness`) and the residuals for the figure. `size`: each parameter's typical size (default |th0|),
+    below which its resolution is not taken finer (a parameter that starts at ~0, as b on noise-free data,
+    is resolved to LSQ_XTOL of its size, not of ~0)."""
     from eha_sim.shooting import simulate_windows  # numba: the simulator's dependency, loaded when used
 
     starts, lengths = shooting_windows(sig)
@@ -481,11 +536,13 @@ def output_error_fit(sig: dict[str, np.ndarray], th0: np.ndarray, A: float, Ps: 
     xscale = np.array([max(float(np.std(np.diff(sig[n]))), 1e-30) for n in states])
     pscale = np.where(np.abs(th0) > 0, np.abs(th0), 1.0)
     u = np.ascontiguousarray(sig["u"], dtype=float)
+    u_early = np.ascontiguousarray(sig.get("u_early", u), dtype=float)
+    n_early = np.ascontiguousarray(sig.get("n_early", np.zeros(len(u), np.int64)), dtype=np.int64)
     weight = xscale[list(OE_OUTPUTS)]
 
     def res(z: np.ndarray) -> np.ndarray:
         x0 = x0_meas + z[n_par:].reshape(nw, 3) * xscale
-        sim = simulate_windows(starts, lengths, x0, u, z[:n_par] * pscale, A, k, Ps, dt, SUBSTEPS)
+        sim = simulate_windows(starts, lengths, x0, u, u_early, n_early, z[:n_par] * pscale, A, k, Ps, dt, SUBSTEPS)
         return ((sim[list(OE_OUTPUTS)] - meas) / weight[:, None]).ravel()
     sparsity = _oe_sparsity(lengths, n_par)
     z = np.concatenate([np.ones(n_par), np.zeros(3 * nw)])
@@ -696,8 +753,16 @@ def run_cli(args: argparse.Namespace) -> int:
         print("eha.sh identify: --window needs 0 <= T0 < T1 [s]", file=sys.stderr)
         return 2
     try:
+        delay_arg = args.command_delay.strip().lower()
+        given = None if delay_arg == "auto" else float(delay_arg)
+    except ValueError:
+        print(f"eha.sh identify: --command-delay is 'auto' or a delay in seconds, not {args.command_delay!r}",
+              file=sys.stderr)
+        return 2
+    try:
         sig, params, dt = signals(bag, window)
-        f = fit(sig, params, dt, args.method)
+        delay, how = (given, "given") if given is not None else recorded_command_delay(bag, params)
+        f = fit(sig, params, dt, args.method, delay)
     except (ValueError, OSError, KeyError) as exc:  # IdentifyError, a file that is no MCAP bag, a missing param
         print(f"eha.sh identify: {exc}", file=sys.stderr)
         return 2
@@ -708,6 +773,7 @@ def run_cli(args: argparse.Namespace) -> int:
     figure(f, fig_path, f"identify {bag.name}: filtered measurements and the identified model")
     print(f"identified from {bag} ({f.samples} samples, {f.window_s[0]:.2f}-{f.window_s[1]:.2f} s):")
     print(table(f))
+    print(f"command delay: {1e3 * f.command_delay:.3f} ms ({how})")
     print("residual RMS: " + ", ".join(f"{k} {v:.4g}" for k, v in f.residual_rms.items()))
     if f.whiteness:
         print("residual whiteness (Ljung-Box p, " + f"{WHITE_LAGS} lags): "
@@ -733,3 +799,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "and x3; unbiased by sensor noise) or one-step (each sample predicted from the measured one "
                         "before: faster, biased by sensor noise)")
     p.add_argument("--out", help="the model overlay to write (default: BAG-model.yaml, figure beside it)")
+    p.add_argument("--command-delay", default="auto", metavar="auto|S",
+                   help="from each sample to the valve's change to the current that answered it [s]; auto "
+                        "(default): as the run was configured (0 in lockstep, the CAN bridge's tx_offset, the "
+                        "controller's command_delay); a rig's measured delay includes the frames' bus latency")
