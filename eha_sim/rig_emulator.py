@@ -1,8 +1,10 @@
 """ROS-free emulator of the EHA test rig on a CAN bus (servo-valve driver + sensors + plant).
 
 `RigEmulator` owns an `EHAPlant` and a python-can bus. Each `step(dt)` it reads the pending
-VALVE_CMD frames, applies the latest fresh command through the driver's enable, watchdog, latched
-fault and current limit, advances the plant by dt, then sends ENCODER and PRESSURES
+VALVE_CMD frames, applies each fresh command through the driver's enable, watchdog, latched
+fault and current limit (in realtime from its arrival within the period, by the frame's receive
+timestamp, as a driver that applies commands as they come; stepped from the period's start), advances
+the plant by dt, then sends ENCODER and PRESSURES
 (every step), DRIVER_STATUS and SUPPLY (at their DBC cycle times, 10 ms), quantized by the DBC resolution. Optional
 realism and faults: sensor noise (plant_node noise_* parameters), sensor-frame latency in steps,
 random drop of sensor frames, a stuck encoder and bus-off periods.
@@ -14,7 +16,8 @@ section of that file and then by `overrides`; the emulator-only keys and their d
 `rig_emulator` section of config/eha.yaml. In-process (tests) the plant is plant_node's unless asked.
 
 CLI: `rig_emulator [--can-interface I --can-channel C --bitrate B --duration S --params FILE
---bus-off T:D --stuck-encoder T:D --drop-rate F --latency-steps N --summary FILE]` (also `./eha.sh rig`).
+--bus-off T:D --stuck-encoder T:D --drop-rate F --latency-steps N --summary FILE --trace CSV]` (also
+`./eha.sh rig`; `--trace`: the current the plant got in each step, the fixture's truth beside a bag).
 Bus defaults come from the can_bridge_node section of the parameters (socketcan can0, 1 Mbit/s), so
 the emulator and the bridge agree; on a bench without the rig use vcan0 or a CAN adapter. The
 `virtual` interface is in-process only (tests); udp_multicast only inside a private network
