@@ -521,10 +521,10 @@ def output_error_fit(sig: dict[str, np.ndarray], th0: np.ndarray, A: float, Ps: 
     x1 and x3 of its samples (scipy's least_squares, trust-region with the Jacobian's sparsity). No
     prediction starts from a measured state, so sensor noise is an output error and biases nothing.
     Two passes: each output scaled first by its one-step increment's spread, then by its residual RMS (the
-    noise as the first pass leaves it). Returns the estimates, their covariance (`window_cov`), the residual RMS per output, its whiteness
-    (`whiteness`) and the residuals for the figure. `size`: each parameter's typical size (default |th0|),
-    below which its resolution is not taken finer (a parameter that starts at ~0, as b on noise-free data,
-    is resolved to LSQ_XTOL of its size, not of ~0)."""
+    noise as the first pass leaves it). Returns the estimates, their covariance (`window_cov`), the
+    residual RMS per output, its whiteness (`whiteness`) and the residuals for the figure. `size`: each
+    parameter's typical size (default |th0|), below which its resolution is not taken finer (a parameter
+    that starts at ~0, as b on noise-free data, is resolved to LSQ_XTOL of its size, not of ~0)."""
     from eha_sim.shooting import simulate_windows  # numba: the simulator's dependency, loaded when used
 
     starts, lengths = shooting_windows(sig)
