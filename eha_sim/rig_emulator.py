@@ -137,6 +137,7 @@ class RigEmulator:
         # period at which the last command took effect (-1: none), the position then sent [m]); None: not
         # recorded. The fixture's truth beside a bag's recorded current.
         self.trace: list[tuple[float, float, float, float, float]] | None = None
+        self._later: list[tuple[float, float, bool]] = []  # realtime: commands that arrived after the period's end
         self.sent_by_kind = {kind: 0 for kind in self._tx_counter}
         self.dropped_by_kind = {kind: 0 for kind in ("encoder", "pressures", "supply")}
         self.stats: dict[str, int] = {
@@ -254,11 +255,13 @@ class RigEmulator:
 
     def _receive(self, bus_off: bool, period_start: float | None, dt: float) -> list[tuple[float, float, bool]]:
         """Read the pending frames. Stepped (period_start None): each fresh VALVE_CMD takes effect now, [] is
-        returned. Realtime: the fresh commands as (fraction of the period at their arrival, clamped to
-        [0, 1], current [mA], enable), in arrival order, for `step` to apply."""
+        returned. Realtime: the fresh commands that arrived by the period's end, as (fraction of the period at
+        their arrival, 0 for one before its start, current [mA], enable), in arrival order, for `step` to apply;
+        one that arrived after the period's end (read by a step that woke late) waits for the next period."""
         valve_id = self._valve_id
         queued = self._queued
-        events: list[tuple[float, float, bool]] = []
+        arrived = self._later  # (perf_counter time of arrival, current [mA], enable)
+        self._later = []
         if period_start is not None:
             wall_minus_perf = time.time() - time.perf_counter()  # receive timestamps are wall-clock times
         for _ in range(_MAX_RX_PER_STEP):
@@ -306,9 +309,15 @@ class RigEmulator:
             if period_start is None:
                 self._command(f["current_mA"], enable, self.t)
                 continue
-            stamp = msg.timestamp - wall_minus_perf if msg.timestamp else time.perf_counter()
-            frac = (stamp - period_start) / dt
-            events.append((0.0 if frac < 0.0 else (1.0 if frac > 1.0 else frac), f["current_mA"], enable))
+            arrived.append((msg.timestamp - wall_minus_perf if msg.timestamp else time.perf_counter(),
+                            f["current_mA"], enable))
+        events: list[tuple[float, float, bool]] = []
+        for stamp, current, enable in arrived:
+            frac = (stamp - period_start) / dt if period_start is not None else 0.0
+            if frac > 1.0:
+                self._later.append((stamp, current, enable))
+            else:
+                events.append((frac if frac > 0.0 else 0.0, current, enable))
         return events
 
     def _apply(self) -> None:

@@ -369,27 +369,38 @@ def _sigint_handled(pid: int) -> bool:
     return False
 
 
+def _plant_copy(emu: RigEmulator):
+    """A plant of the same parameters in the emulator's plant's state."""
+    ref = RigEmulator(can.Bus(interface="virtual", channel=channel()), {}, codec=CODEC).plant
+    ref.x1, ref.x2, ref.x3, ref.i_valve, ref.xv, ref.vv, ref.y, ref.vy = (
+        emu.plant.x1, emu.plant.x2, emu.plant.x3, emu.plant.i_valve, emu.plant.xv, emu.plant.vv, emu.plant.y,
+        emu.plant.vy)
+    return ref
+
+
+def _arriving_at(monkeypatch, emu: RigEmulator, arrival_perf: float) -> None:
+    """Every frame the emulator reads carries this receive time (the virtual bus stamps at send)."""
+    wall = time.time() - time.perf_counter() + arrival_perf
+    recv = emu.bus.recv
+
+    def stamped(timeout: float | None = None) -> can.Message | None:
+        msg = recv(timeout)
+        if msg is not None:
+            msg.timestamp = wall
+        return msg
+
+    monkeypatch.setattr(emu.bus, "recv", stamped)
+
+
 def test_a_command_acts_from_its_arrival_within_the_period(buses, monkeypatch) -> None:
     """Realtime stepping: a VALVE_CMD that arrived 0.4 of the way into the period holds the previous current
     until then and its own from then on, on the RK4 substep grid; bit-exact against the plant advanced in those
     two pieces."""
     emu, ctl = make(buses)
     run(emu, ctl, 50, current=1.0)  # stepped: each command acts from its period's start
-    ref = RigEmulator(can.Bus(interface="virtual", channel=channel()), {}, codec=CODEC).plant
-    ref.x1, ref.x2, ref.x3, ref.i_valve, ref.xv, ref.vv, ref.y, ref.vy = (
-        emu.plant.x1, emu.plant.x2, emu.plant.x3, emu.plant.i_valve, emu.plant.xv, emu.plant.vv, emu.plant.y,
-        emu.plant.vy)
+    ref = _plant_copy(emu)
     period_start = time.perf_counter() - 10 * DT
-    arrival = time.time() - time.perf_counter() + period_start + 0.4 * DT  # a receive timestamp (wall clock)
-    recv = emu.bus.recv
-
-    def stamped(timeout: float | None = None) -> can.Message | None:  # the virtual bus stamps at send
-        msg = recv(timeout)
-        if msg is not None:
-            msg.timestamp = arrival
-        return msg
-
-    monkeypatch.setattr(emu.bus, "recv", stamped)
+    _arriving_at(monkeypatch, emu, period_start + 0.4 * DT)
     ctl.send(3.0)
     emu.trace = []
     emu.step(DT, period_start)
@@ -399,3 +410,23 @@ def test_a_command_acts_from_its_arrival_within_the_period(buses, monkeypatch) -
     ref.advance(3.0, (n - j) * DT / n, n - j)
     assert emu.plant.state == ref.state
     assert emu.trace[-1][1:4] == (1.0, 3.0, j / n)
+
+
+def test_a_command_that_arrived_after_the_period_acts_in_the_next(buses, monkeypatch) -> None:
+    """A step that woke late reads a VALVE_CMD that arrived 0.3 of a period after its period's end: that period
+    keeps the previous current to its end, the next one switches 0.3 of the way in (bit-exact)."""
+    emu, ctl = make(buses)
+    run(emu, ctl, 50, current=1.0)
+    ref = _plant_copy(emu)
+    period_start = time.perf_counter() - 10 * DT
+    _arriving_at(monkeypatch, emu, period_start + 1.3 * DT)
+    ctl.send(3.0)
+    emu.step(DT, period_start)
+    ref.advance(1.0, DT)
+    assert emu.plant.state == ref.state and emu.applied_mA == 1.0
+    emu.step(DT, period_start + DT)
+    n = emu.plant.substeps
+    j = round(0.3 * n)
+    ref.advance(1.0, j * DT / n, j)
+    ref.advance(3.0, (n - j) * DT / n, n - j)
+    assert emu.plant.state == ref.state and emu.applied_mA == 3.0
