@@ -90,6 +90,10 @@ def test_bad_bags_one_line_and_exit_2(tmp_path, capsys):
     assert err.startswith("eha.sh identify: ") and err.count("\n") == 1
     assert main(["identify", str(junk), "--window", "3", "1"]) == 2
     assert "--window needs 0 <= T0 < T1" in capsys.readouterr().err
+    for bad in ("soon", "-1e-3", "nan"):
+        assert main(["identify", str(junk), f"--command-delay={bad}"]) == 2
+        err = capsys.readouterr().err
+        assert "--command-delay is 'auto' or a delay >= 0" in err and err.count("\n") == 1
 
 
 def test_the_overlay_is_read_back_by_run_and_rerun(tmp_path):

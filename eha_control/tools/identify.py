@@ -126,7 +126,7 @@ class Fit:
     series: dict[str, np.ndarray] = field(default_factory=dict)  # for the figure: t, measured, predicted
     method: str = METHODS[0]
     whiteness: dict[str, float] = field(default_factory=dict)  # per compared state: the residuals' Ljung-Box p
-    command_delay: float = 0.0  # from each sample to the valve's change of current, as fitted or given [s]
+    command_delay: float = 0.0  # from each sample to the valve's change to its current, as given [s]
 
     @property
     def structure_limited(self) -> bool:
@@ -189,7 +189,8 @@ def with_command_delay(sig: dict[str, np.ndarray], delay: float, dt: float) -> d
     """The signals with the valve's current for a command delay [s]: the command of sample j (sig["u"][j], sent
     in answer to it) reaches the valve `delay` after that sample. Over period i (sample i to i + 1) the valve
     then has the command of sample i - q - 1 for the first n_early substeps and that of sample i - q for the
-    rest (q = floor(delay / dt), n_early the remainder on the substep grid); 0 gives the signals unchanged."""
+    rest (q = floor(delay / dt), n_early the remainder on the substep grid); 0 gives the signals unchanged. The
+    first q + 1 periods of the window take its first command for those before it."""
     if delay < 0.0 or not math.isfinite(delay):
         raise IdentifyError(f"--command-delay must be >= 0 s, got {delay}")
     steps = round(delay / dt * SUBSTEPS)
@@ -201,7 +202,6 @@ def with_command_delay(sig: dict[str, np.ndarray], delay: float, dt: float) -> d
     early = np.concatenate([[now[0]], now[:-1]])
     out = dict(sig)
     out["u"], out["u_early"], out["n_early"] = now, early, np.full(len(cmd), ne, np.int64)
-    out["command"] = cmd
     return out
 
 
@@ -755,8 +755,10 @@ def run_cli(args: argparse.Namespace) -> int:
     try:
         delay_arg = args.command_delay.strip().lower()
         given = None if delay_arg == "auto" else float(delay_arg)
+        if given is not None and not (math.isfinite(given) and given >= 0.0):
+            raise ValueError
     except ValueError:
-        print(f"eha.sh identify: --command-delay is 'auto' or a delay in seconds, not {args.command_delay!r}",
+        print(f"eha.sh identify: --command-delay is 'auto' or a delay >= 0 in seconds, not {args.command_delay!r}",
               file=sys.stderr)
         return 2
     try:
