@@ -1,6 +1,7 @@
 """RigEmulator on an in-process python-can `virtual` bus pair (no traffic leaves the process)."""
 from __future__ import annotations
 
+import copy
 import json
 import math
 import time
@@ -370,12 +371,8 @@ def _sigint_handled(pid: int) -> bool:
 
 
 def _plant_copy(emu: RigEmulator):
-    """A plant of the same parameters in the emulator's plant's state."""
-    ref = RigEmulator(can.Bus(interface="virtual", channel=channel()), {}, codec=CODEC).plant
-    ref.x1, ref.x2, ref.x3, ref.i_valve, ref.xv, ref.vv, ref.y, ref.vy = (
-        emu.plant.x1, emu.plant.x2, emu.plant.x3, emu.plant.i_valve, emu.plant.xv, emu.plant.vv, emu.plant.y,
-        emu.plant.vy)
-    return ref
+    """An independent copy of the emulator's plant, in its state."""
+    return copy.deepcopy(emu.plant)
 
 
 def _arriving_at(monkeypatch, emu: RigEmulator, arrival_perf: float) -> None:

@@ -79,8 +79,7 @@ class ControllerNode(AnsweringNode):
         # Latest samples: (stamp_ns, values, monotonic receive time), swapped whole.
         self.state: tuple[int, tuple[float, float, float], float] | None = None
         self.dhat: tuple[int, float] | None = None
-        self.ref: Trajectory | None = None  # the latest reference trajectory
-        self.refs = TrajectoryHistory(float(self.p["reference_history"]))  # `ref` and the ones before it
+        self.refs = TrajectoryHistory(float(self.p["reference_history"]))  # the latest trajectory and those before
         self.last_done_ns = -1
         self.u_cdr = Float64Cdr()  # /eha/valve_current pre-serialized (no message object per period)
         self.counts = {"published": 0, "rejected_state": 0, "rejected_dhat": 0, "rejected_ref": 0,
@@ -190,7 +189,6 @@ class ControllerNode(AnsweringNode):
             self.counts["rejected_ref"] += 1
             return
         self.refs.add(traj)
-        self.ref = traj
 
     # --- composed (chain_node) ------------------------------------------------------------------
     def pump(self) -> bool:
@@ -257,7 +255,7 @@ class ControllerNode(AnsweringNode):
             self.take_design()
         if not taken:
             self.inputs.take_all()  # what arrived since the last deadline: the latest samples win
-        s, d, r = self.state, self.dhat, self.ref
+        s, d, r = self.state, self.dhat, self.refs.latest
         if s is None:  # nothing to control yet (the plant's watchdog holds its valve at 0 mA)
             return
         self.stepped_ns = s[0]

@@ -155,7 +155,7 @@ def signals(bag: str | Path, window: tuple[float, float] | None) -> tuple[dict[s
     t_ns = np.array([r[0] for r in st], np.int64)
     x1, x2, x3 = (np.array([r[i] for r in st]) for i in (1, 2, 3))
     x3 = x3 / A
-    lockstep = lockstep_bag(bag)
+    lockstep = lockstep_info(info)
     ua = s["applied"]
     if lockstep:  # the plant publishes the current of period k after state k+1, one per period, in order
         u = np.array([v for _log, v in ua[: len(t_ns)]] + [0.0] * max(0, len(t_ns) - len(ua)))
@@ -227,7 +227,12 @@ def recorded_command_delay(bag: str | Path, params: dict[str, dict[str, Any]]) -
 
 def lockstep_bag(bag: str | Path) -> bool:
     """Whether the bag is of a lockstep run (it has /clock): its plant applied each command at its sample."""
-    return read_bag_info(bag)["topics"].get("/clock", {}).get("count", 0) > 0
+    return lockstep_info(read_bag_info(bag))
+
+
+def lockstep_info(info: dict[str, Any]) -> bool:
+    """`lockstep_bag` from the bag's summary (`read_bag_info`)."""
+    return info["topics"].get("/clock", {}).get("count", 0) > 0
 
 
 def recorded_over_can(bag: str | Path) -> bool:
