@@ -95,8 +95,9 @@ def test_killed_chain_leaves_the_valve_at_zero_in_netns(netns: str, tmp_path: Pa
     assert any(r[1] != 0.0 for r in trial.before)  # the chain was driving the valve
     assert trial.child_settled() != chain_io, trial.after[-5:]
     assert trial.safe(), (trial.after[-5:], trial.status_after[-5:])
-    # chain_io: safe() holds when the driver's last reports (how many depends on how soon the run stops the
-    # emulator after the chain died) say 0 mA with its watchdog, after the last VALVE_CMD the bus carried
+    # chain_io: safe() holds when the driver's reports say 0 mA with its watchdog from after the last VALVE_CMD
+    # the bus carried to the end of the watch, HOLD_S after the kill at least
+    assert trial.status_after and trial.status_after[-1][0] - trial.t_kill >= netns_tools.HOLD_S
     if not chain_io:
         # the I/O child's watchdog (no command for watchdog_timeout) or its pipe's end (the kernel closes a
         # dead process's files after unmapping its memory: 9 ms once for the chain), whichever comes first,

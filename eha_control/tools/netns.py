@@ -23,6 +23,7 @@ from pathlib import Path
 KILL_AFTER_S = 1.0  # a trial's chain runs this long after its first state before the SIGKILL [s]
 WATCH_S = 60.0  # the valve watcher's lifetime at most [s]
 START_GUARD_S = 120.0  # a trial's graph start: a hang guard, not a timing bound [s]
+HOLD_S = 0.3  # the driver is watched this long after the kill and after the run's end, whichever is later [s]
 STARTED = "graph ready: publishing /eha/state"  # can_bridge_node's info line at its start gate
 STATUS = "status"  # the watcher's tag of a DRIVER_STATUS row
 
@@ -170,23 +171,41 @@ class KillTrial:
 
 
 def kill_trial(ns: str, run_dir: Path, params: str | None = None) -> KillTrial:
-    """`./eha.sh run --mode can --compose --with-emulator` in `ns`, SIGKILL of its chain_node KILL_AFTER_S
-    after the first state, the VALVE_CMD frames around it. `run_dir` is the run's <bag>.d."""
+    """`./eha.sh run --mode can --compose` in `ns` against a rig emulator of the trial's own, SIGKILL of its
+    chain_node KILL_AFTER_S after the first state, the VALVE_CMD and DRIVER_STATUS frames around it.
+    `run_dir` is the run's <bag>.d.
+
+    The emulator is not the run's (`--with-emulator`): a run stops its emulator as soon as it sees the chain
+    gone, which can be before the driver's watchdog has reported. This one, and the watcher, see the driver
+    until HOLD_S after the kill and after the run's end."""
+    from eha_control.tools.can_run import READY_LINE
     from eha_control.tools.graph import node_pid
 
     grp = group()
     run_dir.parent.mkdir(parents=True, exist_ok=True)
-    frames = run_dir.parent / f"{run_dir.name}.frames.jsonl"
-    bag = run_dir.parent / (run_dir.name.removesuffix(".d") + ".mcap")
+    stem = run_dir.name.removesuffix(".d")
+    frames = run_dir.parent / f"{stem}.frames.jsonl"
+    bag = run_dir.parent / f"{stem}.mcap"
+    emu_log = run_dir.parent / f"{stem}.rig_emulator.log"
     watcher = watch_valve(ns, grp, frames)
+    with open(emu_log, "w") as log:
+        emulator = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m", "eha_sim.rig_emulator",
+                                     "--can-interface", "udp_multicast", "--can-channel", grp,
+                                     *(["--params", params] if params else [])],
+                                    env=env(), stdout=subprocess.DEVNULL, stderr=log)
     cmd = ["ip", "netns", "exec", ns, sys.executable, "-m", "eha_control.tools.cli", "run", "--mode", "can",
-           "--compose", "--case", "4", "--duration", "30", "--with-emulator", "--can-interface", "udp_multicast",
+           "--compose", "--case", "4", "--duration", "30", "--can-interface", "udp_multicast",
            "--can-channel", grp, "--record", str(bag), "--log-level", "info"] + (["--params", params] if params else [])
-    run = subprocess.Popen(cmd, env=env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    run: subprocess.Popen | None = None
     try:
         t_end = time.monotonic() + START_GUARD_S
-        log = run_dir / "chain_node.log"
-        while not (log.exists() and STARTED in log.read_text()):
+        while READY_LINE not in emu_log.read_text():  # on the bus before the graph: no frame of it lost
+            if emulator.poll() is not None or time.monotonic() > t_end:
+                raise RuntimeError(f"the trial's rig_emulator did not start: {emu_log.read_text()[-300:]}")
+            time.sleep(0.02)
+        run = subprocess.Popen(cmd, env=env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        log_path = run_dir / "chain_node.log"
+        while not (log_path.exists() and STARTED in log_path.read_text()):
             if run.poll() is not None or time.monotonic() > t_end:
                 err = run.stderr.read() if run.poll() and run.stderr else ""
                 raise RuntimeError(f"the composed CAN graph did not start: {err}")
@@ -198,12 +217,18 @@ def kill_trial(ns: str, run_dir: Path, params: str | None = None) -> KillTrial:
         os.kill(pid, signal.SIGKILL)
         t_kill = time.monotonic()
         _out, err = run.communicate(timeout=60)
+        time.sleep(max(0.0, t_kill + HOLD_S - time.monotonic()) + HOLD_S)  # the driver, alone on the bus
     finally:
-        if run.poll() is None:
+        if run is not None and run.poll() is None:
             run.kill()
             run.wait()
-        watcher.terminate()
-        watcher.wait(timeout=10)
+        for proc in (emulator, watcher):
+            proc.terminate()
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
     rows = [json.loads(line) for line in frames.read_text().splitlines()]
     valve = [r for r in rows if r[1] != STATUS]
     return KillTrial(t_kill, [r for r in valve if r[0] < t_kill], [r for r in valve if r[0] >= t_kill],
