@@ -68,8 +68,9 @@ def test_bench_writes_every_figure_with_its_sample_count(tmp_path):
         node, name = TIMEOUTS[key]
         problem = reaction_problem(res, key, 1e3 * float(params[node][name]))
         assert not problem, problem
-    assert (res[f"{KILLS}_n"] == 1 and math.isfinite(res[KILLS])) or (res[f"{KILLS}_n"] == 0 and
-                                                                       "chain_kill_skipped" in res), res.get(KILLS)
+    killed = (res[f"{KILLS}_n"] == 1 and math.isfinite(res[KILLS])) or (res[f"{KILLS}_n"] == 0 and
+                                                                         "chain_kill_skipped" in res)
+    assert killed, (res.get(KILLS), res.get("chain_kill_unsafe"), r.stderr[-2000:])
     assert res["lockstep_bit_exact"] == 1.0  # the composed chain computes what the separate nodes compute
     if "can_ab_skipped" not in res:  # one round of the CAN A/B: every run's figures, the machine probe beside
         runs = json.loads(out.with_name("can_ab.json").read_text())
