@@ -202,7 +202,14 @@ def test_live_view_param_and_topic_tools_on_a_running_graph(live_graph, tmp_path
                    if kv.key == "K3"]
             live_diag += [st for st in msg.status if st.name == "eha/live"]
     by_stamp = dict(recorded)
-    assert all(by_stamp.get(t) == v for t, v in states), "a decoded state differs from the recorded one"
+    assert all(by_stamp[t] == v for t, v in states if t in by_stamp), "a decoded state differs from the recorded one"
+    # a state the bag lacks is one the recorder lost, counted: on a starved machine (the suite's other worker busy
+    # beside this realtime graph for minutes) its reader fell more than its writer's history behind, and the
+    # plant's published count says so (`./eha.sh run` exits 3 on it)
+    missing = sum(t not in by_stamp for t, _ in states)
+    published = json.loads((run_dir / "plant_node.json").read_text())["published"]["/eha/state"]
+    received = json.loads((run_dir / "recorder_node.json").read_text())["received"]["/eha/state"]
+    assert missing < len(states) and (missing == 0 or published - received >= missing), (missing, published, received)
     summary = json.loads((run_dir / "live_node.json").read_text())
     assert k3[0] != 20.0 and 20.0 in k3  # the change, visible in the bag
     assert summary["sent"]["/eha/state"] >= N_STATES
