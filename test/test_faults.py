@@ -49,6 +49,8 @@ DIAG_REL = 1e-5  # diagnostics carry values to 6 significant digits
 # How long the probe waits to see an outcome (0 mA on the bus, a diagnostic) on a loaded machine; the
 # timing of the reaction is asserted from the nodes' own measurement, not from this wait [s]
 OUTCOME_WAIT_S = 30.0
+STALL_S = 1.0  # a stop of the plant process [s]
+LOCKED_DRIFT_M = 1e-4  # what the piston may move at 0 mA, locked by the oil, over a stall [m]
 
 
 class Probe:
@@ -74,6 +76,9 @@ class Probe:
         self.inputs.add(Float64, "/eha/applied_current", EHA_QOS,
                         lambda m, info: self.applied.append((sent(info), m.data)))
         self.inputs.add(Float64, "/eha/valve_current", EHA_QOS, lambda m, info: self.valve.append((sent(info), m.data)))
+        self.states: list[tuple[float, float, float]] = []  # (publication time [s, monotonic], x1 [m], x2 [m/s])
+        self.inputs.add(JointState, "/eha/state", EHA_QOS,
+                        lambda m, info: self.states.append((sent(info), m.position[0], m.velocity[0])))
         n.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 100)
         self.executor = make_executor()  # the C++ events executor keeps up with 2 kHz of callbacks
         self.executor.add_node(n)
@@ -220,6 +225,33 @@ def test_commands_queued_in_a_stalled_plant_do_not_rearm_its_watchdog(graph, pro
     # the controller is gone: the watchdog stays tripped, and the queued commands were counted stale
     probe.spin_until(lambda: probe.diag.get("eha/plant", {}).get("watchdog") == "tripped"
                      and float(probe.diag["eha/plant"].get("valve_stale", "0")) > stale0, OUTCOME_WAIT_S, "plant diag")
+
+
+def test_a_stalled_plant_process_holds_the_current_no_longer_than_its_watchdog(graph, probe):
+    """The simulated plant's physics goes on while its process is stopped (SIGSTOP, 1 s): the current the
+    driver holds ends at its watchdog, as a driver's own watchdog would end it, so the piston moves at most
+    what that current moves it in watchdog_timeout. Bound: the fastest velocity before the stall over the
+    watchdog and two periods, plus 0.1 mm for what the locked piston does at 0 mA (oil compression under the
+    load; the held current for the whole second moved it tens of millimetres)."""
+    procs, _pfile, _run_dir = graph
+    _running(probe)
+    plant = procs["plant_node"]
+    plant.send_signal(signal.SIGSTOP)
+    t_stop = time.monotonic()
+    try:
+        time.sleep(STALL_S)
+    finally:
+        plant.send_signal(signal.SIGCONT)
+    t_cont = time.monotonic()
+    n_diag = probe.diag_n.get("eha/plant", 0)
+    probe.spin_until(lambda: probe.states and probe.states[-1][0] > t_cont + 0.1
+                     and probe.diag_n.get("eha/plant", 0) > n_diag, OUTCOME_WAIT_S, "states and diagnostics again")
+    before = [st for st in probe.states if st[0] < t_stop]
+    after = next(st for st in probe.states if st[0] > t_cont)
+    v_max = max(abs(v) for _, _, v in before[-1000:])
+    moved = abs(after[1] - before[-1][1])
+    assert moved <= v_max * (WATCHDOG_S + 2 * PERIOD_S) + LOCKED_DRIFT_M, (moved, v_max, probe.diag.get("eha/plant"))
+    assert probe.level["eha/plant"] != 2, probe.message["eha/plant"]  # no stroke-limit stop
 
 
 def _assert_reacted_at_first_step(diag: dict[str, str], key: str, timeout: float) -> None:

@@ -23,7 +23,7 @@ from websockets.sync.client import connect
 from eha_control.bag.mcap_io import message_class, message_definition, read_messages
 from eha_control.bag.mcap_io import type_name_of as type_name
 from eha_control.config import load_params, write_params
-from eha_control.tools.graph import GRAPH, run_params, start_graph, stop
+from eha_control.tools.graph import GRAPH, compose, run_params, start_graph, stop
 from eha_control.tools.live_probe import OP_MESSAGE_DATA, SUBPROTOCOL
 from eha_control.topics import RECORDED_TOPICS
 
@@ -64,7 +64,12 @@ def _main(capsys, code: int, *args: str) -> tuple[str, str]:
 
 @pytest.fixture()
 def live_graph(tmp_path):
-    """`./eha.sh run --realtime --live` with the plant running until stopped, recording."""
+    """`./eha.sh run --realtime --compose --live` with the plant running until stopped, recording.
+
+    Composed: the separate processes' graph takes most of a 2-core machine (measured alone, 2026-12-21: plant
+    0.60, controller 0.51, DOB 0.35, recorder 0.22, reference 0.10, live 0.09 core), which starved the tools'
+    own processes (a `topic list` took 93 s) and, beside the suite's other worker, the graph itself. The tools
+    reach a member node as they reach a node of its own (test_chain_realtime checks that as well)."""
     args = argparse.Namespace(case="4", realtime=True, duration=1.0, params=None)
     params = run_params(args)
     params["plant_node"]["duration"] = 0.0
@@ -73,10 +78,11 @@ def live_graph(tmp_path):
     params["controller_node"]["design_nice"] = 0
     port = _free_port()
     params["live_node"]["port"] = port
+    bag = tmp_path / "live.mcap"
+    nodes = compose(params, (*GRAPH, "live_node"), tmp_path, False, bag)
     pfile = tmp_path / "params.yaml"
     write_params(params, pfile)
-    bag = tmp_path / "live.mcap"
-    procs = start_graph(pfile, tmp_path, bag, False, nodes=(*GRAPH, "live_node"), log_level="info")
+    procs = start_graph(pfile, tmp_path, bag, False, nodes=nodes, log_level="info")
     yield procs, port, bag, tmp_path
     stop(procs, tuple(n for n in procs if n != "recorder_node"))
     stop(procs, ("recorder_node",))
@@ -184,8 +190,7 @@ def test_live_view_param_and_topic_tools_on_a_running_graph(live_graph, tmp_path
     assert "/eha/state [sensor_msgs/msg/JointState]" in out, out + err
     r = _cli("topic", "hz", "/eha/state", "--duration", "3")
     assert r.returncode == 0 and "average rate:" in r.stdout, r.stdout + r.stderr
-    stop(procs, tuple(n for n in procs if n != "recorder_node"))
-    stop(procs, ("recorder_node",))
+    stop(procs, tuple(procs))
     assert all(p.returncode == 0 for p in procs.values()), {n: p.returncode for n, p in procs.items()}
     # what the client decoded is what the graph published, bit for bit, in order (a view starved by a
     # loaded machine may lose some: the live node counts what its queue lost)

@@ -41,6 +41,21 @@ def test_guard_watchdog_trips_once_and_recovers() -> None:
     assert g.applied(1.5, 0.0) == (0.5, G.CURRENT_LIMIT)
 
 
+def test_a_held_current_ends_at_the_watchdog_across_a_stall() -> None:
+    """What the simulated driver applies between two instants of a process that may have stalled: the held
+    current until the watchdog's expiry after the last command (0.01 s here), 0 mA after it."""
+    g = ValveGuard(LIMITS)
+    assert g.hold_segments(3.0, 0.0, 1.0) == [(0.0, 1.0)]  # no command yet
+    g.command(3.0, 0.0)
+    assert g.hold_segments(3.0, 0.002, 0.003) == [(3.0, 0.001)]  # inside the watchdog: held
+    segs = g.hold_segments(3.0, 0.004, 5.2)  # a 5.2 s stall: 6 ms held, then 0 mA
+    assert [u for u, _ in segs] == [3.0, 0.0] and math.isclose(segs[0][1], 0.006) and math.isclose(
+        sum(d for _, d in segs), 5.196)
+    assert g.hold_segments(3.0, 0.02, 0.03) == [(0.0, 0.03 - 0.02)]  # past it: 0 mA
+    assert g.hold_segments(0.0, 0.004, 5.2) == [(0.0, 5.2 - 0.004)]
+    assert g.hold_segments(3.0, 0.5, 0.5) == []
+
+
 def test_guard_stroke_limit_latches_and_clears_retract_only() -> None:
     g = ValveGuard(LIMITS)
     g.command(4.0, 0.0)

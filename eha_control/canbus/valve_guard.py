@@ -79,6 +79,19 @@ class ValveGuard:
         self.counts["accepted"] += 1
         return True
 
+    def hold_segments(self, u: float, t0: float, t1: float) -> list[tuple[float, float]]:
+        """The current `u` [mA] held from t0 to t1 [s] as the valve driver holds it: until its watchdog expires
+        after the last command, 0 mA from then on, also across a stall of the process that runs this guard (a
+        driver's watchdog is its own). [(current [mA], duration [s])]; empty if t1 <= t0."""
+        if t1 <= t0:
+            return []
+        end = -math.inf if self._cmd is None else self._cmd[1] + self.limits.watchdog_timeout
+        if u == 0.0 or end >= t1:
+            return [(u, t1 - t0)]
+        if end <= t0:
+            return [(0.0, t1 - t0)]
+        return [(u, end - t0), (0.0, t1 - end)]
+
     def clear_fault(self) -> None:
         """Clear a latched stroke-limit fault (operator action)."""
         if self.fault:

@@ -265,6 +265,8 @@ class PlantNode(Node):
         if now - t_sent > self.guard.limits.watchdog_timeout and math.isfinite(msg.data):
             self.counts["valve_stale"] += 1  # older than the watchdog allows: not a fresh command
             return
+        if self.started:
+            self.advance_to(now)  # the old current, as the driver held it, up to now; the new one from now on
         if not self.guard.command(msg.data, t_sent):
             self.counts["valve_rejected"] += 1
             return
@@ -273,18 +275,19 @@ class PlantNode(Node):
             return
         self.latency.add(now - self.t_state_pub)
         self.t_cmd = t_sent
-        self.advance_to(now)  # the old current up to now; the new one from now on
         self.set_applied(self.guarded(now))
 
     def advance_to(self, t: float) -> None:
-        """Integrate the plant from its last instant to monotonic time t with the held current."""
+        """Integrate the plant from its last instant to monotonic time t with the held current, which the
+        driver's watchdog ends watchdog_timeout after the last command even if this process stalled (the
+        physics goes on: the last current held over a 5 s stall of this process drove the piston into its stroke
+        limit)."""
         if self.t_plant is None:
             self.t_plant = t
             return
-        dt = t - self.t_plant
-        if dt > 0.0:
-            self.plant.advance(self.u_applied, dt, max(1, math.ceil(dt / self.h_max)))
-            self.t_plant = t
+        for u, dt in self.guard.hold_segments(self.u_applied, self.t_plant, t):
+            self.plant.advance(u, dt, max(1, math.ceil(dt / self.h_max)))
+        self.t_plant = max(self.t_plant, t)
 
     def set_applied(self, ua: float) -> None:
         self.u_applied = ua
