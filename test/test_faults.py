@@ -51,6 +51,7 @@ DIAG_REL = 1e-5  # diagnostics carry values to 6 significant digits
 OUTCOME_WAIT_S = 30.0
 STALL_S = 1.0  # a stop of the plant process [s]
 LOCKED_DRIFT_M = 1e-4  # what the piston may move at 0 mA, locked by the oil, over a stall [m]
+OLD_SAMPLE_S = 0.05  # a state's age at its delivery, well past state_timeout [s]
 
 
 class Probe:
@@ -297,6 +298,56 @@ def _state(x1: float, stamp_ns: int) -> JointState:
     m = JointState(name=["piston"], position=[x1], velocity=[0.0], effort=[0.0])
     m.header.stamp.sec, m.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
     return m
+
+
+def test_a_state_sampled_longer_ago_than_the_timeout_commands_zero(tmp_path, probe):
+    """A state delivered at once but sampled 50 ms ago (what a chain catching up on a backlog hands on) is
+    stale: the controller commands 0 mA and says so, however promptly it received it; states sampled now
+    are answered with a current again. (Answered from receipt, such states were commanded from: 15 mm of
+    error in a CAN run whose chain fell 400 ms behind.)"""
+    pfile = realtime_params(tmp_path)
+    summary = tmp_path / "ctl.json"
+    ctl = _node("controller_node", pfile, summary)
+    n = probe.node
+    pub_s = n.create_publisher(JointState, "/eha/state", EHA_QOS)
+    pub_d = n.create_publisher(WrenchStamped, "/eha/disturbance_estimate", EHA_QOS)
+    pub_r = n.create_publisher(JointTrajectory, "/eha/reference", EHA_QOS)
+
+    def send(age_s: float) -> None:
+        """A state at x1 = 0, its d_hat 0 and a reference at 1 mm, all stamped age_s ago."""
+        t = time.time_ns() - int(age_s * 1e9)
+        pub_s.publish(_state(0.0, t))
+        d = WrenchStamped()
+        d.header.stamp = _state(0.0, t).header.stamp
+        pub_d.publish(d)
+        r = JointTrajectory(joint_names=["piston"])
+        r.header.stamp = d.header.stamp
+        r.points = [JointTrajectoryPoint(positions=[1e-3], velocities=[0.0], accelerations=[0.0]),
+                    JointTrajectoryPoint(positions=[1e-3], velocities=[0.0], accelerations=[0.0],
+                                         time_from_start=Duration(nanosec=int(PERIOD_S * 1e9)))]
+        pub_r.publish(r)
+
+    def feed_until(age_s: float, cond, what: str) -> None:
+        t_end = time.monotonic() + OUTCOME_WAIT_S
+        while not cond():
+            send(age_s)
+            probe.spin_once(PERIOD_S)
+            assert time.monotonic() < t_end, f"timed out waiting for {what}: {probe.diag.get('eha/controller')}"
+
+    try:
+        n0 = len(probe.valve)
+        feed_until(0.0, lambda: any(u != 0.0 for _, u in probe.valve[n0:]), "a current for fresh states")
+        t_old = time.monotonic()
+        feed_until(OLD_SAMPLE_S, lambda: time.monotonic() > t_old + 0.5
+                   and probe.message.get("eha/controller") == "state stale", "the stale state's diagnostics")
+        # sent from 20 ms after the switch on: a fresh state's command still on its way is sent before, and
+        # one the controller got to later is stale by then as well
+        after = [u for t, u in probe.valve if t > t_old + 0.02]
+        assert after and all(u == 0.0 for u in after), sorted({u for u in after if u != 0.0})[:5]
+        n1 = len(probe.valve)
+        feed_until(0.0, lambda: any(u != 0.0 for _, u in probe.valve[n1:]), "control resumed")
+    finally:
+        _stop_and_summary(ctl, summary)
 
 
 def test_nan_inputs_rejected_never_reach_valve(tmp_path, probe):

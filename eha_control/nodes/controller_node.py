@@ -164,7 +164,12 @@ class ControllerNode(AnsweringNode):
             self.counts["resent_ignored"] += 1
             return
         t_rx = (info["received_timestamp"] - self.clock_offset_ns) * 1e-9  # reception [s, monotonic]
-        self.state = (t_ns, (x1, x2, f / self.ctl.model.A), t_rx)
+        # the state's age counts from its sample (its stamp, the shared system clock) or from its reception if
+        # that is earlier (a stamp ahead of this clock): a state delivered promptly but sampled long ago (a
+        # chain catching up on a backlog) is stale, not an input to command from
+        # (lockstep: stamps are simulation time, and no step judges an age)
+        t_sample = t_rx if self.lockstep else (t_ns - self.clock_offset_ns) * 1e-9
+        self.state = (t_ns, (x1, x2, f / self.ctl.model.A), min(t_rx, t_sample))
         if not self.lockstep and not self.composed:  # phase lock: the next deadline sample_delay after it
             # (filtered, snaps if far off)
             t_sample = (t_ns - self.clock_offset_ns) * 1e-9
