@@ -116,7 +116,11 @@ controller_node:
     null_rate: 2.0      # rate at which i0_hat, the valve's null bias (its current of no flow), follows the flow balance:
                         # below the 1 Hz reference, so a gain error (which follows the flow) is not taken for it [1/s]
     null_max: 1.0       # |i0_hat| <= 1 mA: catalogue null bias < 2-3 % of the rated current plus < 2 % null shift [mA]
-    state_timeout: 0.006 # state (from its sample instant), d_hat or reference older than this -> 0 mA and a fault [s]
+    state_timeout: 0.006 # state (from its reception), d_hat or reference older than this -> 0 mA and a fault [s]
+    sample_age_limit: 0.05 # realtime: a state sampled longer ago than this (its stamp) when its step comes -> 0 mA
+                        # and a fault: a chain that stays that far behind commands from the past (400 ms behind
+                        # beside a hog: 15 mm). Not state_timeout: a backlog of 8-18 ms after a stall, answered in
+                        # a burst that ends with the newest state, costs nothing; 0 mA for it cost 0.4-1.8 mm [s]
     reference_history: 0.1 # the trajectories of the last 100 ms are kept: a state answered late (a chain catching
                         # up after a stall) finds its reference instead of a 0 mA "reference stale" [s]
     sample_delay: 3.5e-4  # realtime: the control deadline is phase-locked this long after each state sample [s]

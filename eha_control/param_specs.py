@@ -146,6 +146,7 @@ CONTROLLER = {
                   "1/s", 0.0, 1e3),
     "null_max": ("bound of |i0_hat| (projection)", "mA", 0.0, 100.0),
     "state_timeout": ("state older than this -> 0 mA", "s", 1e-4, 10.0),
+    "sample_age_limit": ("realtime: a state sampled longer ago than this when stepped -> 0 mA", "s", 1e-3, 10.0),
     "reference_history": ("reference trajectories kept this long for states answered late (a backlog)", "s",
                           0.0, 10.0),
     "sample_delay": ("realtime: control deadline this long after each state sample", "s", 0.0, 0.01),

@@ -51,7 +51,8 @@ DIAG_REL = 1e-5  # diagnostics carry values to 6 significant digits
 OUTCOME_WAIT_S = 30.0
 STALL_S = 1.0  # a stop of the plant process [s]
 LOCKED_DRIFT_M = 1e-4  # what the piston may move at 0 mA, locked by the oil, over a stall [m]
-OLD_SAMPLE_S = 0.05  # a state's age at its delivery, well past state_timeout [s]
+SAMPLE_AGE_LIMIT_S = float(P["controller_node"]["sample_age_limit"])  # controller: older samples -> 0 mA
+OLD_SAMPLE_S = 4 * SAMPLE_AGE_LIMIT_S  # a state's age at its delivery [s]
 
 
 class Probe:
@@ -301,10 +302,10 @@ def _state(x1: float, stamp_ns: int) -> JointState:
 
 
 def test_a_state_sampled_longer_ago_than_the_timeout_commands_zero(tmp_path, probe):
-    """A state delivered at once but sampled 50 ms ago (what a chain catching up on a backlog hands on) is
-    stale: the controller commands 0 mA and says so, however promptly it received it; states sampled now
-    are answered with a current again. (Answered from receipt, such states were commanded from: 15 mm of
-    error in a CAN run whose chain fell 400 ms behind.)"""
+    """A state delivered at once but sampled longer ago than sample_age_limit (what a chain that stays behind
+    hands on) is not commanded from: the controller commands 0 mA and says so, however promptly it received
+    it; states sampled now are answered with a current again. (Judged by receipt alone, such states were
+    commanded from: 15 mm of error in a CAN run whose chain fell 400 ms behind.)"""
     pfile = realtime_params(tmp_path)
     summary = tmp_path / "ctl.json"
     ctl = _node("controller_node", pfile, summary)
@@ -339,9 +340,9 @@ def test_a_state_sampled_longer_ago_than_the_timeout_commands_zero(tmp_path, pro
         feed_until(0.0, lambda: any(u != 0.0 for _, u in probe.valve[n0:]), "a current for fresh states")
         t_old = time.monotonic()
         feed_until(OLD_SAMPLE_S, lambda: time.monotonic() > t_old + 0.5
-                   and probe.message.get("eha/controller") == "state stale", "the stale state's diagnostics")
+                   and probe.message.get("eha/controller") == "state sampled too long ago", "its diagnostic")
         # sent from 20 ms after the switch on: a fresh state's command still on its way is sent before, and
-        # one the controller got to later is stale by then as well
+        # one the controller got to later is stale by then
         after = [u for t, u in probe.valve if t > t_old + 0.02]
         assert after and all(u == 0.0 for u in after), sorted({u for u in after if u != 0.0})[:5]
         n1 = len(probe.valve)

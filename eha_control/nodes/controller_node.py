@@ -164,12 +164,7 @@ class ControllerNode(AnsweringNode):
             self.counts["resent_ignored"] += 1
             return
         t_rx = (info["received_timestamp"] - self.clock_offset_ns) * 1e-9  # reception [s, monotonic]
-        # the state's age counts from its sample (its stamp, the shared system clock) or from its reception if
-        # that is earlier (a stamp ahead of this clock): a state delivered promptly but sampled long ago (a
-        # chain catching up on a backlog) is stale, not an input to command from
-        # (lockstep: stamps are simulation time, and no step judges an age)
-        t_sample = t_rx if self.lockstep else (t_ns - self.clock_offset_ns) * 1e-9
-        self.state = (t_ns, (x1, x2, f / self.ctl.model.A), min(t_rx, t_sample))
+        self.state = (t_ns, (x1, x2, f / self.ctl.model.A), t_rx)
         if not self.lockstep and not self.composed:  # phase lock: the next deadline sample_delay after it
             # (filtered, snaps if far off)
             t_sample = (t_ns - self.clock_offset_ns) * 1e-9
@@ -299,6 +294,8 @@ class ControllerNode(AnsweringNode):
         """Monotonic time of the last sample of the input that `reason` names [s]."""
         if reason == "state stale":
             return s[2]
+        if reason == "state sampled too long ago":
+            return (s[0] - self.clock_offset_ns) * 1e-9
         if reason == "d_hat stale":
             return math.nan if d is None else (d[0] - self.clock_offset_ns) * 1e-9
         return math.nan if r is None else (r.t_end_ns - self.clock_offset_ns) * 1e-9
@@ -308,6 +305,11 @@ class ControllerNode(AnsweringNode):
         timeout = float(self.p["state_timeout"])
         if now - s[2] > timeout:
             return "state stale"
+        # sampled longer ago than sample_age_limit (its stamp, the shared system clock), however promptly it was
+        # handed on: a chain that stays that far behind commands from the past. A backlog it catches up on is
+        # answered (the burst's last command, from the newest state, is what the valve keeps)
+        if now - (s[0] - self.clock_offset_ns) * 1e-9 > float(self.p["sample_age_limit"]):
+            return "state sampled too long ago"
         # d_hat is stale when it answers a sample older than the state by more than the timeout:
         # both are the plant's stamps, so no clock conversion enters the decision
         if self.ctl.gains.law == "comp" and (d is None or (s[0] - d[0]) * 1e-9 > timeout):
