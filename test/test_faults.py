@@ -49,6 +49,10 @@ DIAG_REL = 1e-5  # diagnostics carry values to 6 significant digits
 # How long the probe waits to see an outcome (0 mA on the bus, a diagnostic) on a loaded machine; the
 # timing of the reaction is asserted from the nodes' own measurement, not from this wait [s]
 OUTCOME_WAIT_S = 30.0
+# The graph's start and this probe's discovery of it: a hang guard, not a timing bound. The separate realtime
+# graph takes most of two cores, and beside the suite's other worker the probe (normal scheduling) waited more
+# than 30 s for its first current once, while the loop ran [s]
+START_GUARD_S = 120.0
 STALL_S = 1.0  # a stop of the plant process [s]
 LOCKED_DRIFT_M = 1e-4  # what the piston may move at 0 mA, locked by the oil, over a stall [m]
 SAMPLE_AGE_LIMIT_S = float(P["controller_node"]["sample_age_limit"])  # controller: older samples -> 0 mA
@@ -141,7 +145,7 @@ def graph(tmp_path):
 
 def _running(probe: Probe, settle: float = 1.5) -> None:
     """Control is closed and past its start-up transient: non-zero currents for `settle` seconds."""
-    probe.spin_until(lambda: any(u != 0.0 for _, u in probe.applied), 30.0, "closed loop")
+    probe.spin_until(lambda: any(u != 0.0 for _, u in probe.applied), START_GUARD_S, "closed loop")
     t_end = time.monotonic() + settle
     probe.spin_until(lambda: time.monotonic() > t_end, settle + 5.0, "settling")
 
