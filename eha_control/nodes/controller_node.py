@@ -163,11 +163,11 @@ class ControllerNode(AnsweringNode):
             # answer would reach the plant as the answer to its next sample: never answer twice.
             self.counts["resent_ignored"] += 1
             return
-        t_rx = (info["received_timestamp"] - self.clock_offset_ns) * 1e-9  # reception [s, monotonic]
+        t_rx = self.monotonic_of(info["received_timestamp"])  # reception [s, monotonic]
         self.state = (t_ns, (x1, x2, f / self.ctl.model.A), t_rx)
         if not self.lockstep and not self.composed:  # phase lock: the next deadline sample_delay after it
             # (filtered, snaps if far off)
-            t_sample = (t_ns - self.clock_offset_ns) * 1e-9
+            t_sample = self.monotonic_of(t_ns)
             self.loop.align(t_sample + float(self.p["sample_delay"]), PHASE_GAIN, PHASE_SNAP * self.dt, PHASE_PERSIST)
 
     def on_dhat(self, data: bytes, info: dict) -> None:
@@ -259,7 +259,7 @@ class ControllerNode(AnsweringNode):
         if s is None:  # nothing to control yet (the plant's watchdog holds its valve at 0 mA)
             return
         self.stepped_ns = s[0]
-        self.age.add(now - (s[0] - self.clock_offset_ns) * 1e-9)
+        self.age.add(now - self.monotonic_of(s[0]))
         ref = self.ref_at(s[0])  # the reference at the state's sample time (shared system clock)
         reason = self.stale_inputs(now, s, d, ref)
         if reason != self.fault:
@@ -290,15 +290,19 @@ class ControllerNode(AnsweringNode):
         """The reference at t_ns (None if no trajectory kept reaches it)."""
         return self.refs.sample(t_ns)
 
+    def monotonic_of(self, t_ns: int) -> float:
+        """A stamp on the shared system clock [ns] as a monotonic time [s]."""
+        return (t_ns - self.clock_offset_ns) * 1e-9
+
     def input_time(self, reason: str, s: tuple, d: tuple | None, r: Trajectory | None) -> float:
         """Monotonic time of the last sample of the input that `reason` names [s]."""
         if reason == "state stale":
             return s[2]
         if reason == "state sampled too long ago":
-            return (s[0] - self.clock_offset_ns) * 1e-9
+            return self.monotonic_of(s[0])
         if reason == "d_hat stale":
-            return math.nan if d is None else (d[0] - self.clock_offset_ns) * 1e-9
-        return math.nan if r is None else (r.t_end_ns - self.clock_offset_ns) * 1e-9
+            return math.nan if d is None else self.monotonic_of(d[0])
+        return math.nan if r is None else self.monotonic_of(r.t_end_ns)
 
     def stale_inputs(self, now: float, s: tuple, d: tuple | None, ref: Ref | None) -> str:
         """Why the latest inputs cannot be used ('' when they can): older than state_timeout."""
@@ -308,7 +312,7 @@ class ControllerNode(AnsweringNode):
         # sampled longer ago than sample_age_limit (its stamp, the shared system clock), however promptly it was
         # handed on: a chain that stays that far behind commands from the past. A backlog it catches up on is
         # answered (the burst's last command, from the newest state, is what the valve keeps)
-        if now - (s[0] - self.clock_offset_ns) * 1e-9 > float(self.p["sample_age_limit"]):
+        if now - self.monotonic_of(s[0]) > float(self.p["sample_age_limit"]):
             return "state sampled too long ago"
         # d_hat is stale when it answers a sample older than the state by more than the timeout:
         # both are the plant's stamps, so no clock conversion enters the decision
