@@ -311,9 +311,11 @@ class RigEmulator:
                 continue
             arrived.append((msg.timestamp - wall_minus_perf if msg.timestamp else time.perf_counter(),
                             f["current_mA"], enable))
+        if period_start is None:  # stepped: every command took effect as it was read
+            return []
         events: list[tuple[float, float, bool]] = []
         for stamp, current, enable in arrived:
-            frac = (stamp - period_start) / dt if period_start is not None else 0.0
+            frac = (stamp - period_start) / dt
             if frac > 1.0:
                 self._later.append((stamp, current, enable))
             else:
