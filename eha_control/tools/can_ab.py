@@ -14,6 +14,10 @@ Each run is `./eha.sh run --mode can --compose --with-emulator --case C`. Figure
   1 s after the graph's start gate and 1 s before its end, over the wall time between (chain_node, its
   CAN I/O child, recorder, reference; the emulator apart); start-up and shutdown CPU beside it (the run's
   whole CPU minus the loop share).
+- the machine beside it: one bare 1 kHz deadline loop per CPU, pinned, at the emulator's SCHED_FIFO priority,
+  counts the periods it started late and the host's stalls (STALL_MS or more: on this VM the hypervisor not
+  running a vCPU, phase-locked to 100 ms); each run says whether its largest error lies at such a stall, and its
+  largest error outside them;
 `hog=True` runs one CPU hog (`while True: pass`, nice 0) beside each run.
 Used by `./eha.sh bench --can-ab N` (figures `can_ab_*`) and runnable alone:
 `python -m eha_control.tools.can_ab N [--hog] [--duration S] [--json FILE] [--case 4|pi] [--vs NODE.PARAM=VALUE]`
@@ -47,6 +51,12 @@ SETTLE_S = 1.0  # CPU window: from this long after the start gate to this long b
 T_FROM_S = 2.0  # tracking window start [s]
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 PROBE_PRIORITY = 60  # the bare probe loop's SCHED_FIFO priority: the emulator's (config/eha.yaml)
+# A probe period started this late: its CPU ran nothing of ours meanwhile (above every product thread, the probe is
+# delayed only by the kernel, the emulator's step of ~0.2 ms, or the hypervisor not running the vCPU) [ms]
+STALL_MS = 2.0
+# After a host stall the error it caused decays with the loop's slowest designed pole (about 100 /s): errors
+# within this long after a stall's end are the stall's [s]
+STALL_RECOVERY_S = 0.05
 NODES = ("chain_node", "can_bridge_node", "dob_node", "controller_node", "recorder_node", "reference_node")
 PRODUCT = (*NODES, "can_io")
 
@@ -91,8 +101,11 @@ def run_pids(run_dir: Path) -> dict[str, int]:
     return {k: v for k, v in pids.items() if v is not None}
 
 
-def state_figures(bag: Path, current_limit: float) -> dict[str, float]:
-    """Figures of the bag over the tracking window (T_FROM_S to the last answered state)."""
+def state_figures(bag: Path, current_limit: float, host_stalls: list[list[float]] | None = None) -> dict[str, Any]:
+    """Figures of the bag over the tracking window (T_FROM_S to the last answered state). With the probes'
+    `host_stalls` ([wall-clock start (s), length (ms), cpu]): how many fell in the window, whether the largest
+    error lies within one (from a period before its start to STALL_RECOVERY_S after its end), and the largest
+    error outside them (NaN if the stalls cover the whole window)."""
     s = load_series(bag)
     st = np.array([r[0] for r in s["state"]], dtype=np.int64)
     if len(st) < 10:
@@ -106,7 +119,11 @@ def state_figures(bag: Path, current_limit: float) -> dict[str, float]:
     # late or bunched frame keeps; the receipts show when the product had each sample
     rx = np.array(s["state_log"], dtype=np.int64)
     d_ms = np.diff(rx[sel]) * 1e-6
-    e_mm = 1e3 * err[(err[:, 0] >= T_FROM_S) & (err[:, 0] <= t_end), 1]
+    in_window = (err[:, 0] >= T_FROM_S) & (err[:, 0] <= t_end)
+    e_mm = 1e3 * err[in_window, 1]
+    t_err = st[0] * 1e-9 + err[in_window, 0]  # the samples' instants, system clock [s]
+    near, stalls_in = near_stalls(t_err, host_stalls or [])
+    peak = int(np.argmax(np.abs(e_mm)))
     t0_log = s["state_log"][0] + int(T_FROM_S * 1e9)
     t1_log = s["state_log"][int(np.nonzero(sel)[0][-1])]
     applied = np.array([u for tl, u in s["applied"] if t0_log <= tl <= t1_log])
@@ -115,29 +132,71 @@ def state_figures(bag: Path, current_limit: float) -> dict[str, float]:
             "max_gap_ms": float(d_ms.max()), "rms_mm": float(np.sqrt(np.mean(e_mm ** 2))),
             "max_mm": float(np.abs(e_mm).max()), "max_applied_mA": float(np.abs(applied).max()),
             "at_limit": bool(np.abs(applied).max() >= current_limit - 1e-9),
-            "zero_applied": int(np.sum(applied == 0.0))}
+            "zero_applied": int(np.sum(applied == 0.0)),
+            "host_stalls_in_window": stalls_in, "host_stall_max_ms": max((ms for _t, ms, _c in host_stalls or []),
+                                                                         default=0.0),
+            "peak_at_host_stall": bool(near[peak]),
+            "max_mm_outside_stalls": float(np.abs(e_mm[~near]).max()) if (~near).any() else math.nan}
 
 
-def bare_probe(seconds: float, priority: int) -> dict[str, float]:
-    """The machine beside a run: a bare 1 kHz deadline loop at the emulator's SCHED_FIFO priority (periods
-    started more than 1 ms late, the latest) and the hypervisor's steal time over the same span."""
+def near_stalls(t: np.ndarray, stalls: list[list[float]]) -> tuple[np.ndarray, int]:
+    """Which sample instants `t` [s] lie within a host stall ([start (s), length (ms), cpu]: from a period before
+    its start to STALL_RECOVERY_S after its end), and how many stalls overlap [t[0], t[-1]]."""
+    near = np.zeros(len(t), dtype=bool)
+    n = 0
+    for t_s, ms, _cpu in stalls:
+        t_e = t_s + 1e-3 * ms
+        near |= (t >= t_s - 1e-3) & (t <= t_e + STALL_RECOVERY_S)
+        n += bool(len(t)) and t_e >= t[0] and t_s <= t[-1]
+    return near, n
+
+
+def bare_probe(seconds: float, priority: int, cpu: int | None = None) -> dict[str, Any]:
+    """The machine beside a run: a bare 1 kHz deadline loop at the emulator's SCHED_FIFO priority, pinned to `cpu`
+    (periods started more than 1 ms late, the latest; the stalls: each run of periods more than STALL_MS late as
+    [wall-clock time of its first deadline (s), its lateness (ms)]) and the hypervisor's steal time over the span."""
     steal0 = int(Path("/proc/stat").read_text().split()[8])
     try:
+        if cpu is not None:
+            os.sched_setaffinity(0, {cpu})
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     except OSError:
         pass
     t0, k, late_n, late_max = time.monotonic(), 0, 0, 0.0
+    stalls: list[list[float]] = []
+    in_stall = False
     while k * 1e-3 < seconds:
         deadline = t0 + k * 1e-3
         wait = deadline - time.monotonic()
         if wait > 0.0:
             time.sleep(wait)
-        late = time.monotonic() - deadline
+        now = time.monotonic()
+        late = now - deadline
         late_n += late > 1e-3
         late_max = max(late_max, late)
+        if late > 1e-3 * STALL_MS and not in_stall:
+            stalls.append([time.time() - late, 1e3 * late])
+        in_stall = late > 1e-3 * STALL_MS
         k += 1
     steal = (int(Path("/proc/stat").read_text().split()[8]) - steal0) / CLK_TCK
-    return {"bare_late_periods": late_n, "bare_late_max_ms": 1e3 * late_max, "steal_s": steal}
+    return {"bare_late_periods": late_n, "bare_late_max_ms": 1e3 * late_max, "steal_s": steal, "stalls": stalls}
+
+
+def start_probes(duration: float) -> list[subprocess.Popen]:
+    """One bare probe per CPU this process may use (a stalled vCPU stops what runs on it alone)."""
+    return [subprocess.Popen([sys.executable, "-m", "eha_control.tools.can_ab", "--probe", str(duration),
+                              "--probe-priority", str(PROBE_PRIORITY), "--probe-cpu", str(cpu)],
+                             stdout=subprocess.PIPE, text=True) for cpu in sorted(os.sched_getaffinity(0))]
+
+
+def probe_figures(outputs: list[str]) -> dict[str, Any]:
+    """The probes' figures together: late periods summed over the CPUs, the latest, steal (system-wide, the
+    largest reading), and every CPU's stalls as [wall-clock start (s), length (ms), cpu] in time order."""
+    rs = [json.loads(o) for o in outputs]
+    stalls = sorted([t, ms, cpu] for cpu, r in enumerate(rs) for t, ms in r["stalls"])
+    return {"bare_late_periods": sum(r["bare_late_periods"] for r in rs),
+            "bare_late_max_ms": max(r["bare_late_max_ms"] for r in rs),
+            "steal_s": max(r["steal_s"] for r in rs), "host_stalls": stalls}
 
 
 def one_run(ns: str, out: Path, case: str, duration: float, hog: bool, params: str | None = None,
@@ -151,8 +210,7 @@ def one_run(ns: str, out: Path, case: str, duration: float, hog: bool, params: s
            "--log-level", "info"]
     cmd += ["--params", params] if params else []
     hog_proc = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if hog else None
-    probe = subprocess.Popen([sys.executable, "-m", "eha_control.tools.can_ab", "--probe", str(duration),
-                              "--probe-priority", str(PROBE_PRIORITY)], stdout=subprocess.PIPE, text=True)
+    probes = start_probes(duration)
     t_start = time.monotonic()
     run = subprocess.Popen(cmd, env=netns.env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -175,7 +233,7 @@ def one_run(ns: str, out: Path, case: str, duration: float, hog: bool, params: s
         if hog_proc is not None:
             hog_proc.kill()
             hog_proc.wait()
-        probe_out = probe.communicate(timeout=duration + 60)[0]
+        probe_out = [p.communicate(timeout=duration + 60)[0] for p in probes]
     if run.returncode not in (0,):
         raise RuntimeError(f"the CAN run {name} exited {run.returncode}: {stderr.strip()[-500:]}")
     summary = json.loads((run_dir / "summary.json").read_text())
@@ -191,8 +249,9 @@ def one_run(ns: str, out: Path, case: str, duration: float, hog: bool, params: s
         if f.exists() and n in loop:
             whole[n] = float(json.loads(f.read_text()).get("cpu_s", math.nan))
     loop_s = t_b - t_a
-    return {"case": case, "bag": str(bag), "hog": hog, "compose": compose, **state_figures(bag, limit),
-            **json.loads(probe_out),
+    machine = probe_figures(probe_out)
+    return {"case": case, "bag": str(bag), "hog": hog, "compose": compose, **machine,
+            **state_figures(bag, limit, machine["host_stalls"]),
             "emulator_overruns": int(emu.get("overruns", -1)),
             "fixture_ok": int(emu.get("overruns", 0)) <= FIXTURE_OVERRUNS_MAX,
             "guard_watchdog_trips": int(bridge["can"].get("guard_watchdog_trips", -1)),
@@ -260,12 +319,14 @@ def medians(runs: list[dict[str, Any]], cases: tuple[str, ...]) -> dict[str, flo
             continue
         for k in ("rate_hz", "gap_share_pct", "max_gap_ms", "arrival_gap_share_pct", "arrival_gap_max_ms",
                   "rms_mm", "max_mm", "emulator_overruns", "zero_applied", "driver_watchdog_trips",
-                  "bare_late_periods", "steal_s",
+                  "bare_late_periods", "steal_s", "host_stalls_in_window", "max_mm_outside_stalls",
                   "cpu_product_loop", "cpu_emulator_loop", "cpu_product_startup_s", "cpu_emulator_startup_s"):
             out[f"case{c}_{k}_median"] = statistics.median(r[k] for r in rs)
         out[f"case{c}_rate_hz_min"] = min(r["rate_hz"] for r in rs)
         out[f"case{c}_rms_mm_max"] = max(r["rms_mm"] for r in rs)
         out[f"case{c}_max_mm_max"] = max(r["max_mm"] for r in rs)
+        out[f"case{c}_max_mm_outside_stalls_max"] = max(r["max_mm_outside_stalls"] for r in rs)
+        out[f"case{c}_peak_at_host_stall_runs"] = sum(r["peak_at_host_stall"] for r in rs)
         out[f"case{c}_runs"] = len(rs)
         out[f"case{c}_at_limit_runs"] = sum(r["at_limit"] for r in rs)
         out[f"case{c}_fixture_failed_runs"] = sum(not r["fixture_ok"] for r in rs)
@@ -282,8 +343,10 @@ def line(r: dict[str, Any]) -> str:
             f"{r['gap_share_pct']:.2f} % (max {r['max_gap_ms']:.2f} ms), RMS {r['rms_mm']:.5f} mm, max "
             f"{r['max_mm']:.4f} mm, |u| max {r['max_applied_mA']:.2f} mA, 0 mA periods {r['zero_applied']}, "
             f"emulator overruns {r['emulator_overruns']}, driver watchdog trips {r['driver_watchdog_trips']}; "
-            f"machine: bare FIFO loop {r['bare_late_periods']} periods "
-            f">1 ms late (max {r['bare_late_max_ms']:.2f} ms), steal {r['steal_s']:.2f} s; CPU per s of loop: "
+            f"machine: bare FIFO loops {r['bare_late_periods']} periods >1 ms late (max "
+            f"{r['bare_late_max_ms']:.2f} ms), {r['host_stalls_in_window']} stalls >{STALL_MS} ms in the window "
+            f"(largest error {'at' if r['peak_at_host_stall'] else 'away from'} one; outside them "
+            f"{r['max_mm_outside_stalls']:.4f} mm), steal {r['steal_s']:.2f} s; CPU per s of loop: "
             f"product {r['cpu_product_loop']:.3f}, emulator {r['cpu_emulator_loop']:.3f} ({cpu}); start-up and "
             f"shutdown CPU: product {r['cpu_product_startup_s']:.2f} s, emulator {r['cpu_emulator_startup_s']:.2f} s")
 
@@ -293,6 +356,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("rounds", type=int, nargs="?", default=1)
     ap.add_argument("--probe", type=float, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--probe-priority", type=int, default=PROBE_PRIORITY, help=argparse.SUPPRESS)
+    ap.add_argument("--probe-cpu", type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--hog", action="store_true")
     ap.add_argument("--out", default="out/bench/can_ab")
@@ -307,7 +371,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="each case also with this parameter changed, alternated (its figures as case 'Cvs')")
     a = ap.parse_args(argv)
     if a.probe is not None:  # the bare probe beside a run (a process of its own)
-        print(json.dumps(bare_probe(a.probe, a.probe_priority)))
+        print(json.dumps(bare_probe(a.probe, a.probe_priority, a.probe_cpu)))
         return 0
     try:
         r = ab(a.rounds, Path(a.out), a.duration, a.hog, tuple(a.case or ("4", "pi")), a.params or PLANTS[a.plant],
