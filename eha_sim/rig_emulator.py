@@ -54,6 +54,7 @@ from eha_control.tools.errors import OneLineParser
 from eha_sim.plant import EHAPlant, RigEffects, SensorModel
 
 _MAX_RX_PER_STEP = 1000
+MAX_STALLS = 1000  # overrun runs kept with their times (the count, `overruns`, is complete)
 
 
 def emulator_params(params_file: str | os.PathLike | None = None, profile: bool = False) -> dict[str, Any]:
@@ -137,6 +138,8 @@ class RigEmulator:
         # period at which the last command took effect (-1: none), the position then sent [m]); None: not
         # recorded. The fixture's truth beside a bag's recorded current.
         self.trace: list[tuple[float, float, float, float, float]] | None = None
+        # realtime: each run of overrun steps as [wall-clock time of its first deadline (s), its lag (ms)]
+        self.stalls: list[list[float]] = []
         self._later: list[tuple[float, float, bool]] = []  # realtime: commands that arrived after the period's end
         self.sent_by_kind = {kind: 0 for kind in self._tx_counter}
         self.dropped_by_kind = {kind: 0 for kind in ("encoder", "pressures", "supply")}
@@ -426,6 +429,7 @@ class RigEmulator:
         dt = dt or 1.0 / float(self.params.get("rate_hz", 1000.0))
         t0 = time.perf_counter()
         k = 0
+        late = False
         n = None if duration is None else round(duration / dt)
         try:
             while not self._stop.is_set() and (n is None or k < n):
@@ -436,8 +440,11 @@ class RigEmulator:
                         time.sleep(-lag)
                     elif lag > dt:
                         self.stats["overruns"] += 1
+                        if not late and len(self.stalls) < MAX_STALLS:  # the first step of a stall
+                            self.stalls.append([time.time() - lag, 1e3 * lag])
                         if lag > 0.1:
                             t0 = time.perf_counter() - k * dt
+                    late = lag > dt
                 self.step(dt, t0 + (k - 1) * dt if realtime else None)
                 k += 1
         finally:  # a stop asked for before run() started ends it at once; the next run() starts afresh
@@ -558,7 +565,7 @@ def _main(argv: list[str] | None) -> int:
                 signal.signal(sig, handler)
         rate = emu.valve_rate_hz
         out = {"t": round(emu.t, 6), "x1": emu.plant.x1, "valve_rate_hz": None if math.isnan(rate) else rate,
-               "cpu_s": time.process_time(), "echo_filtered": emu.echo_filtered, **emu.stats}
+               "cpu_s": time.process_time(), "echo_filtered": emu.echo_filtered, **emu.stats, "stalls": emu.stalls}
         text = json.dumps(out)
         print(text, file=sys.stdout, flush=True)
         if args.summary:

@@ -297,6 +297,26 @@ def test_run_realtime_paces_steps(buses) -> None:
     assert _paced(buses) > 0.098  # never ahead of real time (the last step at 99 ms)
 
 
+def test_a_step_held_up_is_counted_and_kept_as_a_stall(buses) -> None:
+    """A step that takes 8 ms (a stalled CPU) is counted as overruns and kept as [start, lag] in `stalls`."""
+    emu, _ctl = make(buses)
+    step, held = emu.step, []
+
+    def slow_step(dt: float, period_start: float | None = None) -> None:
+        if emu.k == 20:
+            held.append(time.time())
+            time.sleep(0.008)
+        step(dt, period_start)
+
+    emu.step = slow_step  # type: ignore[method-assign]
+    stats = emu.run(0.05, realtime=True)
+    # the run of late steps that the held step begins (a step that was itself late starts it earlier)
+    around = [s for s in emu.stalls if held[0] - 0.010 <= s[0] <= held[0] + 0.002]
+    assert around, emu.stalls
+    assert stats["overruns"] >= 6  # 8 ms held: the next 6 deadlines at least pass before the steps catch up
+    assert stats["overruns"] >= len(emu.stalls) >= 1  # one entry per run of overrun steps
+
+
 @pytest.mark.timing
 def test_run_realtime_keeps_up(buses) -> None:
     assert _paced(buses) < 0.5

@@ -14,8 +14,8 @@ Each run is `./eha.sh run --mode can --compose --with-emulator --case C`. Figure
   1 s after the graph's start gate and 1 s before its end, over the wall time between (chain_node, its
   CAN I/O child, recorder, reference; the emulator apart); start-up and shutdown CPU beside it (the run's
   whole CPU minus the loop share).
-- the machine beside it: one bare 1 kHz deadline loop per CPU, pinned, at the emulator's SCHED_FIFO priority,
-  counts the periods it started late and the host's stalls (STALL_MS or more: on this VM the hypervisor not
+- the machine beside it: a bare 1 kHz deadline loop at the emulator's SCHED_FIFO priority counts the periods it
+  started late and the host's stalls (STALL_MS or more: on this VM the hypervisor not
   running a vCPU, phase-locked to 100 ms); each run says whether its largest error lies at such a stall, and its
   largest error outside them;
 `hog=True` runs one CPU hog (`while True: pass`, nice 0) beside each run.
@@ -57,6 +57,7 @@ STALL_MS = 2.0
 # After a host stall the error it caused decays with the loop's slowest designed pole (about 100 /s): errors
 # within this long after a stall's end are the stall's [s]
 STALL_RECOVERY_S = 0.05
+EMULATOR = -1  # the source index of a stall the emulator saw (probes are 0, 1, ...)
 NODES = ("chain_node", "can_bridge_node", "dob_node", "controller_node", "recorder_node", "reference_node")
 PRODUCT = (*NODES, "can_io")
 
@@ -183,15 +184,15 @@ def bare_probe(seconds: float, priority: int, cpu: int | None = None) -> dict[st
 
 
 def start_probes(duration: float) -> list[subprocess.Popen]:
-    """One bare probe per CPU this process may use (a stalled vCPU stops what runs on it alone)."""
+    """The bare probe beside a run, unpinned. One pinned probe per CPU was tried: beside it the emulator and the
+    chain stalled 35-64 ms in 3 of 5 runs (none in the 10 runs before with one probe), so the probe is one."""
     return [subprocess.Popen([sys.executable, "-m", "eha_control.tools.can_ab", "--probe", str(duration),
-                              "--probe-priority", str(PROBE_PRIORITY), "--probe-cpu", str(cpu)],
-                             stdout=subprocess.PIPE, text=True) for cpu in sorted(os.sched_getaffinity(0))]
+                              "--probe-priority", str(PROBE_PRIORITY)], stdout=subprocess.PIPE, text=True)]
 
 
 def probe_figures(outputs: list[str]) -> dict[str, Any]:
-    """The probes' figures together: late periods summed over the CPUs, the latest, steal (system-wide, the
-    largest reading), and every CPU's stalls as [wall-clock start (s), length (ms), cpu] in time order."""
+    """The probes' figures together: late periods summed, the latest, steal (system-wide, the largest reading), and
+    every probe's stalls as [wall-clock start (s), length (ms), probe index] in time order."""
     rs = [json.loads(o) for o in outputs]
     stalls = sorted([t, ms, cpu] for cpu, r in enumerate(rs) for t, ms in r["stalls"])
     return {"bare_late_periods": sum(r["bare_late_periods"] for r in rs),
@@ -250,6 +251,9 @@ def one_run(ns: str, out: Path, case: str, duration: float, hog: bool, params: s
             whole[n] = float(json.loads(f.read_text()).get("cpu_s", math.nan))
     loop_s = t_b - t_a
     machine = probe_figures(probe_out)
+    # the emulator's own stalls (runs of overrun steps; FIFO above the product, so its CPU was taken from it)
+    emu_stalls = [[t, ms, EMULATOR] for t, ms in emu.get("stalls", [])]
+    machine["host_stalls"] = sorted(machine["host_stalls"] + emu_stalls)
     return {"case": case, "bag": str(bag), "hog": hog, "compose": compose, **machine,
             **state_figures(bag, limit, machine["host_stalls"]),
             "emulator_overruns": int(emu.get("overruns", -1)),

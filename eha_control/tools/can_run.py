@@ -117,6 +117,9 @@ def summary(run_dir: Path) -> dict[str, Any]:
         emu = json.loads(ef.read_text())
         out["emulator"] = {k: emu.get(k) for k in ("valve_cmds", "cmd_gaps", "stale_cmds", "malformed",
                                                    "valve_rate_hz", "sent", "overruns", "steps", "watchdog_trips")}
+        stalls = emu.get("stalls") or []  # runs of overrun steps: [wall-clock start (s), lag (ms)]
+        out["emulator"]["stalls"] = len(stalls)
+        out["emulator"]["stall_max_ms"] = max((ms for _t, ms in stalls), default=0.0)
         lost_rx = sum(int(can.get(f"lost_{k}", 0)) for k in ("encoder", "pressures", "status", "supply"))
         out["agree"] = (emu.get("valve_cmds") == can.get("valve_sent") and emu.get("cmd_gaps") == 0
                         and lost_rx == 0)
@@ -136,7 +139,8 @@ def print_summary(s: dict[str, Any]) -> None:
     if e:
         print(f"rig emulator: {e.get('valve_cmds')} VALVE_CMD received at {e.get('valve_rate_hz') or float('nan'):.1f}"
               f" Hz, gaps {e.get('cmd_gaps')}, stale {e.get('stale_cmds')}, malformed {e.get('malformed')}, "
-              f"overruns {e.get('overruns')}; counters agree: {s.get('agree')}")
+              f"overruns {e.get('overruns')} ({e.get('stalls')} stalls, longest "
+              f"{e.get('stall_max_ms') or 0.0:.1f} ms); counters agree: {s.get('agree')}")
         if not s.get("fixture_ok", True):
             print(f"FIXTURE: the rig emulator overran {e.get('overruns')} of {e.get('steps')} periods (more than "
                   f"{FIXTURE_OVERRUNS_MAX}): its physics ran late and its frames bunched; this run's timing and "
