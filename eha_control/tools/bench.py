@@ -549,7 +549,8 @@ def markdown(r: dict[str, Any]) -> str:
                   for k in ("rate_hz_min", "gap_share_pct_median", "rms_mm_median", "max_mm_max", "zero_applied_median",
                             "emulator_overruns_median", "fixture_failed_runs", "at_limit_runs",
                             "bare_late_periods_median", "steal_s_median", "cpu_product_loop_median",
-                            "cpu_emulator_loop_median", "cpu_product_startup_s_median")),
+                            "cpu_emulator_loop_median", "cpu_product_startup_s_median", "peak_at_host_stall_runs",
+                            "max_mm_outside_stalls_max")),
                 "can_ab_hog_ratio_rms_case4_vs_pi"):
         if key in r:
             lines.append(f"| {key} | {r[key]:.4g} |")

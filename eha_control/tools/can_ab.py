@@ -103,8 +103,8 @@ def run_pids(run_dir: Path) -> dict[str, int]:
 
 
 def state_figures(bag: Path, current_limit: float, host_stalls: list[list[float]] | None = None) -> dict[str, Any]:
-    """Figures of the bag over the tracking window (T_FROM_S to the last answered state). With the probes'
-    `host_stalls` ([wall-clock start (s), length (ms), cpu]): how many fell in the window, whether the largest
+    """Figures of the bag over the tracking window (T_FROM_S to the last answered state). With the machine's
+    `host_stalls` ([wall-clock start (s), length (ms), source]): how many fell in the window, whether the largest
     error lies within one (from a period before its start to STALL_RECOVERY_S after its end), and the largest
     error outside them (NaN if the stalls cover the whole window)."""
     s = load_series(bag)
@@ -141,11 +141,11 @@ def state_figures(bag: Path, current_limit: float, host_stalls: list[list[float]
 
 
 def near_stalls(t: np.ndarray, stalls: list[list[float]]) -> tuple[np.ndarray, int]:
-    """Which sample instants `t` [s] lie within a host stall ([start (s), length (ms), cpu]: from a period before
+    """Which sample instants `t` [s] lie within a stall ([start (s), length (ms), source]: from a period before
     its start to STALL_RECOVERY_S after its end), and how many stalls overlap [t[0], t[-1]]."""
     near = np.zeros(len(t), dtype=bool)
     n = 0
-    for t_s, ms, _cpu in stalls:
+    for t_s, ms, _source in stalls:
         t_e = t_s + 1e-3 * ms
         near |= (t >= t_s - 1e-3) & (t <= t_e + STALL_RECOVERY_S)
         n += bool(len(t)) and t_e >= t[0] and t_s <= t[-1]
