@@ -10,6 +10,7 @@ from eha_control.config import load_params
 from eha_control.control.design import (
     FLOW_GAIN_RTOL,
     FLOW_GAIN_SCAN,
+    STATE_NAMES,
     command_delay,
     controller_gains,
     design_gains,
@@ -19,6 +20,7 @@ from eha_control.control.design import (
     loop_matrix,
     poles,
     zoh,
+    zoh_delayed,
 )
 from eha_control.control.paper_cases import case_params
 from eha_sim.plant import EHAPlant
@@ -65,6 +67,40 @@ def test_zoh_is_the_plant_integrator_linearized(change):
     # 1.6e-3 (Gam) relative measured; the hold itself is exact
     assert np.allclose(jac[:, :3], phi, rtol=1e-3, atol=1e-3 * np.abs(phi))
     assert np.allclose(jac[:, 3], gam, rtol=5e-3)
+
+
+@pytest.mark.parametrize("frac", [0.3, 0.5])
+def test_delayed_hold_is_the_plant_integrator_with_the_command_switching_late(frac):
+    """Phi, Gam0, Gam1 of the delayed hold agree with the RK4 plant (20 substeps) about rest when the period's
+    command acts only from `frac` of the period on, the previous one before it (the CAN path's command delay)."""
+    model, _, _ = controller_gains(CP, DT)
+    delay = frac * DT
+    phi, gam0, gam1, _ = zoh_delayed(model, DT, delay)
+    h = (1e-9, 1e-7, 1.0, 1e-6, 1e-6)  # x1, x2, x3, u [mA], u_prev [mA]
+    n_early = round(20 * frac)
+
+    def period(x: np.ndarray) -> np.ndarray:
+        pl = EHAPlant(copy.copy(model), 20)
+        pl.reset(*x[:3])
+        pl.advance(float(x[4]), delay, n_early)
+        pl.advance(float(x[3]), DT - delay, 20 - n_early)
+        return np.array(pl.state)
+    jac = np.column_stack([(period(np.eye(5)[j] * h[j]) - period(-np.eye(5)[j] * h[j])) / (2 * h[j]) for j in range(5)])
+    # the RK4 error of the test above (3e-4 relative on Phi, 1.6e-3 on Gam); the hold itself is exact
+    assert np.allclose(jac[:, :3], phi, rtol=1e-3, atol=1e-3 * np.abs(phi))
+    assert np.allclose(jac[:, 3], gam0, rtol=5e-3)
+    assert np.allclose(jac[:, 4], gam1, rtol=5e-3)
+    assert np.allclose(gam0 + gam1, zoh(model, DT)[1], rtol=1e-9)  # the same current held all period: the hold
+
+
+def test_the_loop_matrix_plant_rows_are_the_delayed_hold():
+    """In the sampled closed loop the plant's next state depends on the previous period's current through
+    Gam1 alone (the controller computes u from the state, not from u_prev)."""
+    model, gains, _ = controller_gains(CP, DT)
+    _, _, gam1, _ = zoh_delayed(model, DT, 0.5 * DT)
+    jac = loop_matrix(model, gains, float(CP["KP"]), float(CP["KI"]), DT, delay=0.5 * DT)
+    u_prev = STATE_NAMES.index("u_prev")
+    assert np.allclose(jac[:3, u_prev], gam1, rtol=1e-6)
 
 
 def test_nominal_design_is_the_configured_gains_and_stable():

@@ -44,6 +44,17 @@ def test_paper_sine_and_shift():
     assert shift(r, 1e-3)[0] == pytest.approx(ref(0.101)[0], abs=1e-12)
 
 
+def test_shift_is_exact_on_a_cubic():
+    """`shift` is the third-order Taylor step: exact, in all four of (x, v, a, j), for a cubic trajectory."""
+    c0, c1, c2, c3 = 0.3, -2.0, 5.0, 7.0
+
+    def cubic(t: float) -> tuple[float, float, float, float]:
+        return (c0 + t * (c1 + t * (c2 + t * c3)), c1 + t * (2 * c2 + 3 * c3 * t), 2 * c2 + 6 * c3 * t, 6 * c3)
+
+    for tau in (1e-3, 0.5e-3, -2e-3, 0.7):
+        assert shift(cubic(0.2), tau) == pytest.approx(cubic(0.2 + tau), rel=1e-12, abs=1e-12)
+
+
 def test_unknown_profile_rejected():
     with pytest.raises(ValueError):
         Reference(profile="square", amplitude=0.01)
