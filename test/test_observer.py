@@ -76,6 +76,17 @@ def test_half_sample_explains_low_frequency_deviation(model: EHAParams, gains: t
         assert abs(h - predicted) < 0.05 * abs(predicted)
 
 
+def test_the_measured_response_does_not_depend_on_the_models_spring_and_damper(model: EHAParams,
+                                                                             gains: tuple[float, float]) -> None:
+    """The measurement's load force A x3 = k x1 + b x2 cancels the model's spring and damper exactly, so the
+    measured response is the same with b = 200 N s/m and k = 1e5 N/m (the configured model has both 0)."""
+    KP, KI = gains
+    stiff = replace(model, b=200.0, k=1e5)
+    for f in (1.0, 10.0):
+        h0, h1 = measure_point(model, KP, KI, DT, f), measure_point(stiff, KP, KI, DT, f)
+        assert abs(h1 - h0) <= 1e-9 * abs(h0)
+
+
 def test_paper_eq10_is_not_what_the_observer_does(rows: list[dict[str, float]], model: EHAParams,
                                                   gains: tuple[float, float]) -> None:
     """(10) omits the 1/m of (8): the real error TF has KP/m and KI/m (m = 0.5 here)."""
