@@ -78,6 +78,16 @@ def test_held_while_saturated():
     assert ctl.theta_hat == 1.0 and ctl.flow.updates == 0 and ctl.flow.held == 50
 
 
+def test_held_at_rest_and_every_period_counted():
+    """At rest the model flow is below w_min: no period teaches, and each is counted as held (the diagnostics'
+    updates + held is the number of periods)."""
+    ctl = _controller()
+    for _ in range(40):
+        ctl.step((0.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, 0.0)
+        assert not ctl.saturated
+    assert ctl.theta_hat == 1.0 and ctl.flow.updates == 0 and ctl.flow.held == 40
+
+
 def test_held_after_a_stale_sample():
     """The node sent 0 mA instead of a step (idle): the next sample has no command to pair with."""
     ctl = _controller(adapt_v_min=1e-6)  # no dead zone for these few samples (the filter starts at 0)

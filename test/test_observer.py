@@ -166,7 +166,10 @@ def test_friedland_converges_to_coulomb_friction(params: dict, model: EHAParams)
             worst = max(worst, abs(d_hat - d))
             count += 1
     assert count > 1500
-    assert worst < 0.01 * a
+    # measured 0.91 mN (the forward-Euler estimator's discretization at 1 kHz): 10 mN is an 11x margin. The gain
+    # Ka*mu of (36) divided instead (Ka/mu, so that z no longer cancels the |x2|^mu term's derivative) gives 0.12 N;
+    # the bound was 0.01*a = 0.2 N, which that passed
+    assert worst < 0.01
 
 
 def test_dob_tf_plot(tmp_path, model: EHAParams, gains: tuple[float, float], rows: list[dict[str, float]]) -> None:
