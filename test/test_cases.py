@@ -74,3 +74,19 @@ def test_magnitudes_like_the_paper(results):
     assert res["1"]["force_amp_N"] < 5.0
     for c in ("2", "4"):
         assert 120.0 <= res[c]["force_amp_N"] <= 240.0, c
+
+
+# Case 1 at 10 kHz with viscous friction and a load spring in the plant and in the controller's model, measured
+# (2026-12-22): the law's model terms (flatness (25), c1, c2, the model's x2') cancel b and k, so the error stays
+# near the sampling floor (2.45e-8 mm without them). A sign error in one of those terms is a force error the law
+# (no DOB in case 1) leaves: b*v_ff with its sign flipped gives 1.71e-5 mm.
+STIFF_MODEL = {"b": 200.0, "k": 1e5}  # [N s/m], [N/m]
+STIFF_RMS_MM = 2.971e-7
+
+
+def test_the_law_cancels_the_models_damper_and_spring():
+    p = set_rate(case_params("1", load_params()), 10000.0)
+    for node in ("plant_node", "controller_node", "dob_node"):
+        p[node].update(STIFF_MODEL)
+    assert metrics(simulate(p, 6.0))["rms_err_mm"] <= REGRESSION_MARGIN * STIFF_RMS_MM
+
