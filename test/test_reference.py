@@ -36,6 +36,17 @@ def test_multisine_and_ident_are_their_sums_of_sines():
         assert sine(t)[0] == pytest.approx(sine.amplitude * math.sin(2 * math.pi * 2.5 * t), abs=1e-15)
 
 
+def test_chirp_sweeps_linearly_from_f0_to_f1_then_holds_f1():
+    """chirp: sin(2 pi (f0 t + (f1 - f0) t^2 / (2 T))) over the sweep T, then on at f1 from where it ended."""
+    p = {**load_params()["reference_node"], "profile": "chirp"}
+    ref = Reference.from_dict(p)
+    f0, f1, T, a = float(p["chirp_f0"]), float(p["chirp_f1"]), float(p["chirp_T"]), ref.amplitude
+    end = 2 * math.pi * (f0 * T + 0.5 * (f1 - f0) * T)  # the phase at the sweep's end [rad]
+    for t in (0.13, 1.7, 3.3, 5.9, T + 0.37, T + 2.1):
+        ph = 2 * math.pi * (f0 * t + 0.5 * (f1 - f0) / T * t * t) if t <= T else end + 2 * math.pi * f1 * (t - T)
+        assert ref(t)[0] == pytest.approx(a * math.sin(ph), abs=1e-12)
+
+
 def test_paper_sine_and_shift():
     ref = Reference.from_dict(load_params()["reference_node"])
     assert ref(0.25)[0] == pytest.approx(0.008)
