@@ -97,3 +97,19 @@ def test_no_wind_up_of_e0_while_saturated():
     assert ctl.e0 == e0  # held
     ctl.step((-0.02, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, 0.0)  # the error reverses: integrating unwinds
     assert ctl.e0 > e0
+
+
+def test_pi_integrates_no_wind_up_while_saturated_in_the_errors_direction():
+    """The PI baseline's conditional integration: saturated by its own error (1 m away: Kp*e = 7440 mA), the
+    integral stays at 0; saturated by the feed-forward against a small error of the other sign, it integrates."""
+    from eha_control.control.controller import TrackingController
+
+    cp = {**load_params()["controller_node"], "law": "pi"}
+    model, gains, _ = controller_gains(cp, 1e-3)
+    ctl = TrackingController(model, gains, 1e-3)
+    for _ in range(20):
+        assert ctl.step((1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, 0.0) == gains.u_max
+    assert ctl.pi_int == 0.0
+    for _ in range(20):  # x1d' = 1 m/s: Kff*v = 74.4 mA; e = -1 um
+        assert ctl.step((0.0, 1.0, 0.0, 0.0), 1e-6, 0.0, 0.0, 0.0) == gains.u_max
+    assert ctl.pi_int == pytest.approx(20 * 1e-3 * -1e-6, rel=1e-9)
