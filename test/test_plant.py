@@ -111,6 +111,7 @@ def test_rhs_arrays_is_the_model():
                   dist_a=30.0, dist_m_L=294.0, dist_r=62.83, disturbance_enabled=True)
     rng = np.random.default_rng(1)
     x1, x2, x3, u = rng.normal(0, 0.01, 50), rng.normal(0, 0.05, 50), rng.normal(0, 1e6, 50), rng.normal(0, 3, 50)
+    x2[::7] = 0.0  # at rest (a bag's samples can be): sgn(0) = 0, no friction
     arr = rhs_arrays(p.m, p.A, p.k, p.b, p.Ps, p.alpha, p.beta, p.g, p.dist_a, p.dist_m_L, p.dist_r, x1, x2, x3, u)
     for i in range(50):
         want = derivatives(p, x1[i], x2[i], x3[i], u[i])
