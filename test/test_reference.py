@@ -47,6 +47,17 @@ def test_chirp_sweeps_linearly_from_f0_to_f1_then_holds_f1():
         assert ref(t)[0] == pytest.approx(a * math.sin(ph), abs=1e-12)
 
 
+def test_step_rises_from_step_time_over_step_rise():
+    """step: 0 until step_time, the amplitude from step_time + step_rise on, half of it midway (a symmetric
+    smooth step)."""
+    p = {**load_params()["reference_node"], "profile": "step"}
+    ref = Reference.from_dict(p)
+    t0, rise, a = float(p["step_time"]), float(p["step_rise"]), ref.amplitude
+    assert ref(t0 - 1e-3) == (0.0, 0.0, 0.0, 0.0)
+    assert ref(t0 + 0.5 * rise)[0] == pytest.approx(0.5 * a, rel=1e-12)
+    assert ref(t0 + rise + 1e-3)[0] == pytest.approx(a, rel=1e-12)
+
+
 def test_paper_sine_and_shift():
     ref = Reference.from_dict(load_params()["reference_node"])
     assert ref(0.25)[0] == pytest.approx(0.008)
