@@ -53,6 +53,7 @@ def test_paper_gains_in_config(gains: tuple[float, float]) -> None:
 def test_measured_gain_matches_derived_tf(rows: list[dict[str, float]]) -> None:
     for r in rows:
         assert abs(r["gain_db"] - r["analytic_gain_db"]) < 0.5, r
+        assert r["err_db"] == pytest.approx(r["gain_db"] - r["analytic_gain_db"], abs=1e-12)  # the row's own
 
 
 def test_measured_phase_close_to_derived_tf(model: EHAParams, gains: tuple[float, float],
