@@ -18,6 +18,7 @@ def test_a_sample_is_near_a_stall_from_a_period_before_it_to_the_recovery_after_
     assert first == 199  # 100.199 s: one period before the stall's start
     assert last == 200 + 5 + round(1e3 * can_ab.STALL_RECOVERY_S)  # its end plus the recovery
     assert near.sum() == last - first + 1 and n == 1
+    assert type(n) is int  # the run's figures are written as JSON (the bench's encoder knows no numpy types)
 
 
 def test_stalls_outside_the_samples_mark_none_and_are_not_counted() -> None:

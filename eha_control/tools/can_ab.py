@@ -148,7 +148,7 @@ def near_stalls(t: np.ndarray, stalls: list[list[float]]) -> tuple[np.ndarray, i
     for t_s, ms, _source in stalls:
         t_e = t_s + 1e-3 * ms
         near |= (t >= t_s - 1e-3) & (t <= t_e + STALL_RECOVERY_S)
-        n += bool(len(t)) and t_e >= t[0] and t_s <= t[-1]
+        n += int(bool(len(t)) and t_e >= t[0] and t_s <= t[-1])  # a Python int: the figures go to JSON
     return near, n
 
 
