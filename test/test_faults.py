@@ -34,6 +34,7 @@ from eha_control.nodes.logs import EVENT_LOG_INTERVAL_S
 from eha_control.nodes.polled import PolledInputs
 from eha_control.nodes.qos import EHA_QOS, LATCHED_QOS
 from eha_control.tools.graph import start_graph, stop
+from eha_control.tools.remote import call
 from eha_control.topics import TOPIC_RECORDER_READY
 
 pytestmark = pytest.mark.realtime  # runs on the real clock: in the one realtime xdist group (conftest)
@@ -449,9 +450,9 @@ def test_nan_parameter_rejected(tmp_path, probe):
         for name, v in (("current_limit", math.nan), ("watchdog_timeout", math.inf), ("m", -math.inf)):
             req = SetParameters.Request(parameters=[Parameter(name=name, value=ParameterValue(
                 type=ParameterType.PARAMETER_DOUBLE, double_value=v))])
-            fut = cli.call_async(req)
-            rclpy.spin_until_future_complete(probe.node, fut, timeout_sec=10)
-            res = fut.result().results[0]
+            # as `./eha.sh param` calls: sent again until answered (a response right after discovery can be
+            # lost: the first request once went unanswered for 10 s in a fresh-clone suite)
+            res = call(probe.node, cli, req).results[0]
             assert not res.successful and res.reason, name
     finally:
         _stop_and_summary(plant, sp)

@@ -176,22 +176,12 @@ def controller(tmp_path):
         proc.wait()
 
 
-def _call(node, cli, req, timeout=10.0, attempts=3):
-    """A service call, sent again if no response comes within timeout / attempts.
+def _call(node, cli, req):
+    """A service call as the shell tools make it (`remote.call`: sent again until answered, the first response
+    can be lost right after discovery; 1 of about 5 fresh-clone suites lost a first get_parameters call)."""
+    from eha_control.tools.remote import call
 
-    Fast DDS can report a service available before the server's response writer has matched this
-    client's reader; a response written before that match is lost, and the call then waits forever
-    (ros2/rmw_fastrtps#238 and later reports). 1 of about 5 fresh-clone suites lost the first
-    get_parameters call so; the calls here are idempotent (get, or set to the same value).
-    """
-    assert cli.wait_for_service(timeout_sec=timeout), "service not available"
-    for _ in range(attempts):
-        fut = cli.call_async(req)
-        rclpy.spin_until_future_complete(node, fut, timeout_sec=timeout / attempts)
-        if fut.done():
-            return fut.result()
-        cli.remove_pending_request(fut)
-    raise AssertionError(f"no response to {type(req).__name__} in {attempts} attempts over {timeout} s")
+    return call(node, cli, req)
 
 
 def _dbl(name: str, v: float) -> Parameter:

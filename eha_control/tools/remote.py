@@ -8,6 +8,7 @@ from eha_control.tools import registry
 
 DEFAULT_WAIT_S = 10.0  # how long a tool waits for a node, a service or a topic, and for an answer [s]
 WAIT = [DEFAULT_WAIT_S]  # this invocation's (--wait): discovery on a busy machine can take seconds
+RESEND_S = 1.0  # a service request not answered this long is sent again (`call`) [s]
 
 
 def wait_s() -> float:
@@ -45,14 +46,32 @@ def tool_node(name: str) -> Iterator:
 
 
 def call(node, client, request):
-    """Call a service and wait (up to wait_s()) for it and its answer; ToolError if there is none."""
+    """Call a service and wait (up to wait_s()) for it and its answer; ToolError if there is none.
+
+    The request is sent again every RESEND_S until one is answered: rmw_fastrtps drops a service's response when
+    the client's response reader is not matched within 100 ms of the request (ros2/rmw_fastrtps#390, #467), which
+    on a busy machine happens right after a node starts; a later request is answered once discovery is done. The
+    parameter services this serves (list, get, set) give the same answer to the same request."""
+    import time
+
     import rclpy
 
     timeout = wait_s()
     if not client.wait_for_service(timeout_sec=timeout):
         raise ToolError(f"no service {client.srv_name} on {where()}")
-    fut = client.call_async(request)
-    rclpy.spin_until_future_complete(node, fut, timeout_sec=timeout)
-    if not fut.done() or fut.result() is None:
-        raise ToolError(f"{client.srv_name} did not answer in {timeout:.0f} s")
-    return fut.result()
+    deadline = time.monotonic() + timeout
+    futures = []
+    try:
+        while True:
+            futures.append(client.call_async(request))
+            rclpy.spin_until_future_complete(node, futures[-1],
+                                             timeout_sec=max(0.0, min(RESEND_S, deadline - time.monotonic())))
+            for fut in futures:
+                if fut.done() and fut.result() is not None:
+                    return fut.result()
+            if time.monotonic() >= deadline:
+                raise ToolError(f"{client.srv_name} did not answer in {timeout:.0f} s ({len(futures)} requests)")
+    finally:
+        for fut in futures:
+            if not fut.done():
+                client.remove_pending_request(fut)
