@@ -42,7 +42,8 @@ def node():
     rclpy.try_shutdown()
 
 
-def test_a_lost_answer_is_asked_again(node) -> None:
+def test_a_lost_answer_is_asked_again(node, monkeypatch) -> None:
+    monkeypatch.setattr(remote, "WAIT", [remote.DEFAULT_WAIT_S])  # a tool's --wait of an earlier test in this process
     cli = LosingClient(lost=2)
     t0 = time.monotonic()
     assert remote.call(node, cli, "req") == ("answer", "req")
