@@ -452,7 +452,7 @@ def test_nan_parameter_rejected(tmp_path, probe):
                 type=ParameterType.PARAMETER_DOUBLE, double_value=v))])
             # as `./eha.sh param` calls: sent again until answered (a response right after discovery can be
             # lost: the first request once went unanswered for 10 s in a fresh-clone suite)
-            res = call(probe.node, cli, req).results[0]
+            res = call(probe.node, cli, req, wait=20.0).results[0]
             assert not res.successful and res.reason, name
     finally:
         _stop_and_summary(plant, sp)

@@ -181,7 +181,7 @@ def _call(node, cli, req):
     can be lost right after discovery; 1 of about 5 fresh-clone suites lost a first get_parameters call)."""
     from eha_control.tools.remote import call
 
-    return call(node, cli, req)
+    return call(node, cli, req, wait=10.0)  # its own wait: a CLI test in this process may leave the tools' at 1 s
 
 
 def _dbl(name: str, v: float) -> Parameter:

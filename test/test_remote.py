@@ -43,10 +43,10 @@ def node():
 
 
 def test_a_lost_answer_is_asked_again(node, monkeypatch) -> None:
-    monkeypatch.setattr(remote, "WAIT", [remote.DEFAULT_WAIT_S])  # a tool's --wait of an earlier test in this process
+    monkeypatch.setattr(remote, "WAIT", [1.0])  # as a CLI test in this process may leave it: `wait` is the call's
     cli = LosingClient(lost=2)
     t0 = time.monotonic()
-    assert remote.call(node, cli, "req") == ("answer", "req")
+    assert remote.call(node, cli, "req", wait=10.0) == ("answer", "req")
     assert cli.sent == 3 and cli.removed == 2  # the two unanswered requests are withdrawn
     assert time.monotonic() - t0 >= 2 * remote.RESEND_S  # each waited its RESEND_S before the next
 

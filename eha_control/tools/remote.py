@@ -45,8 +45,8 @@ def tool_node(name: str) -> Iterator:
         rclpy.try_shutdown()
 
 
-def call(node, client, request):
-    """Call a service and wait (up to wait_s()) for it and its answer; ToolError if there is none.
+def call(node, client, request, wait: float | None = None):
+    """Call a service and wait (up to `wait`, default wait_s()) for it and its answer; ToolError if there is none.
 
     The request is sent again every RESEND_S until one is answered: rmw_fastrtps drops a service's response when
     the client's response reader is not matched within 100 ms of the request (ros2/rmw_fastrtps#390, #467), which
@@ -56,7 +56,7 @@ def call(node, client, request):
 
     import rclpy
 
-    timeout = wait_s()
+    timeout = wait_s() if wait is None else wait
     if not client.wait_for_service(timeout_sec=timeout):
         raise ToolError(f"no service {client.srv_name} on {where()}")
     deadline = time.monotonic() + timeout
