@@ -29,12 +29,12 @@ def test_stalls_outside_the_samples_mark_none_and_are_not_counted() -> None:
     assert not near.any() and n == 0
 
 
-def test_probe_figures_merge_the_cpus_in_time_order() -> None:
-    a = {"bare_late_periods": 3, "bare_late_max_ms": 4.5, "steal_s": 0.02, "stalls": [[10.5, 4.5], [11.0, 2.5]]}
-    b = {"bare_late_periods": 1, "bare_late_max_ms": 2.1, "steal_s": 0.03, "stalls": [[10.7, 2.1]]}
-    f = can_ab.probe_figures([json.dumps(a), json.dumps(b)])
-    assert f["bare_late_periods"] == 4 and f["bare_late_max_ms"] == 4.5 and f["steal_s"] == 0.03
-    assert f["host_stalls"] == [[10.5, 4.5, 0], [10.7, 2.1, 1], [11.0, 2.5, 0]]
+def test_machine_figures_merge_the_probes_and_the_emulators_stalls_in_time_order() -> None:
+    probe = {"bare_late_periods": 3, "bare_late_max_ms": 4.5, "steal_s": 0.02, "stalls": [[10.5, 4.5], [11.0, 2.5]]}
+    f = can_ab.machine_figures(json.dumps(probe), [[10.7, 2.1]])
+    assert f["bare_late_periods"] == 3 and f["bare_late_max_ms"] == 4.5 and f["steal_s"] == 0.02
+    assert f["host_stalls"] == [[10.5, 4.5, can_ab.PROBE], [10.7, 2.1, can_ab.EMULATOR], [11.0, 2.5, can_ab.PROBE]]
+    assert "stalls" not in f
 
 
 def test_the_bare_probe_reports_its_figures_on_a_cpu() -> None:

@@ -57,7 +57,7 @@ STALL_MS = 2.0
 # After a host stall the error it caused decays with the loop's slowest designed pole (about 100 /s): errors
 # within this long after a stall's end are the stall's [s]
 STALL_RECOVERY_S = 0.05
-EMULATOR = -1  # the source index of a stall the emulator saw (probes are 0, 1, ...)
+PROBE, EMULATOR = 0, -1  # the source of a stall: the bare probe saw it, or the emulator
 NODES = ("chain_node", "can_bridge_node", "dob_node", "controller_node", "recorder_node", "reference_node")
 PRODUCT = (*NODES, "can_io")
 
@@ -183,21 +183,19 @@ def bare_probe(seconds: float, priority: int, cpu: int | None = None) -> dict[st
     return {"bare_late_periods": late_n, "bare_late_max_ms": 1e3 * late_max, "steal_s": steal, "stalls": stalls}
 
 
-def start_probes(duration: float) -> list[subprocess.Popen]:
-    """The bare probe beside a run, unpinned. One pinned probe per CPU was tried: beside it the emulator and the
-    chain stalled 35-64 ms in 3 of 5 runs (none in the 10 runs before with one probe), so the probe is one."""
-    return [subprocess.Popen([sys.executable, "-m", "eha_control.tools.can_ab", "--probe", str(duration),
-                              "--probe-priority", str(PROBE_PRIORITY)], stdout=subprocess.PIPE, text=True)]
+def start_probe(duration: float) -> subprocess.Popen:
+    """The bare probe beside a run, unpinned (one pinned probe per CPU made the chain and the emulator stall
+    35-64 ms in 3 of 5 runs: docs/performance.md, "CAN: the host's stalls")."""
+    return subprocess.Popen([sys.executable, "-m", "eha_control.tools.can_ab", "--probe", str(duration),
+                             "--probe-priority", str(PROBE_PRIORITY)], stdout=subprocess.PIPE, text=True)
 
 
-def probe_figures(outputs: list[str]) -> dict[str, Any]:
-    """The probes' figures together: late periods summed, the latest, steal (system-wide, the largest reading), and
-    every probe's stalls as [wall-clock start (s), length (ms), probe index] in time order."""
-    rs = [json.loads(o) for o in outputs]
-    stalls = sorted([t, ms, cpu] for cpu, r in enumerate(rs) for t, ms in r["stalls"])
-    return {"bare_late_periods": sum(r["bare_late_periods"] for r in rs),
-            "bare_late_max_ms": max(r["bare_late_max_ms"] for r in rs),
-            "steal_s": max(r["steal_s"] for r in rs), "host_stalls": stalls}
+def machine_figures(probe_out: str, emulator_stalls: list[list[float]]) -> dict[str, Any]:
+    """The probe's figures, its stalls merged with the emulator's (runs of overrun steps: FIFO above the product,
+    so its CPU was taken from it) as [wall-clock start (s), length (ms), source] in time order."""
+    r = json.loads(probe_out)
+    stalls = sorted([[t, ms, PROBE] for t, ms in r.pop("stalls")] + [[t, ms, EMULATOR] for t, ms in emulator_stalls])
+    return {**r, "host_stalls": stalls}
 
 
 def one_run(ns: str, out: Path, case: str, duration: float, hog: bool, params: str | None = None,
@@ -211,7 +209,7 @@ def one_run(ns: str, out: Path, case: str, duration: float, hog: bool, params: s
            "--log-level", "info"]
     cmd += ["--params", params] if params else []
     hog_proc = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if hog else None
-    probes = start_probes(duration)
+    probe = start_probe(duration)
     t_start = time.monotonic()
     run = subprocess.Popen(cmd, env=netns.env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -234,7 +232,7 @@ def one_run(ns: str, out: Path, case: str, duration: float, hog: bool, params: s
         if hog_proc is not None:
             hog_proc.kill()
             hog_proc.wait()
-        probe_out = [p.communicate(timeout=duration + 60)[0] for p in probes]
+        probe_out = probe.communicate(timeout=duration + 60)[0]
     if run.returncode not in (0,):
         raise RuntimeError(f"the CAN run {name} exited {run.returncode}: {stderr.strip()[-500:]}")
     summary = json.loads((run_dir / "summary.json").read_text())
@@ -250,10 +248,7 @@ def one_run(ns: str, out: Path, case: str, duration: float, hog: bool, params: s
         if f.exists() and n in loop:
             whole[n] = float(json.loads(f.read_text()).get("cpu_s", math.nan))
     loop_s = t_b - t_a
-    machine = probe_figures(probe_out)
-    # the emulator's own stalls (runs of overrun steps; FIFO above the product, so its CPU was taken from it)
-    emu_stalls = [[t, ms, EMULATOR] for t, ms in emu.get("stalls", [])]
-    machine["host_stalls"] = sorted(machine["host_stalls"] + emu_stalls)
+    machine = machine_figures(probe_out, emu.get("stalls", []))
     return {"case": case, "bag": str(bag), "hog": hog, "compose": compose, **machine,
             **state_figures(bag, limit, machine["host_stalls"]),
             "emulator_overruns": int(emu.get("overruns", -1)),
